@@ -1,0 +1,180 @@
+"""The decision process of PROBLEM.md as a pure-functional environment.
+
+``reset(instance) -> State``; ``step(state, action) -> State``. Decision ``t``
+belongs to agent ``t mod m`` and assigns it one free area, a start corner and a
+pattern. Shapes never change, so padded instances (masks in the instance) run in
+the same compiled program as full ones: padded areas are never legal, padded
+agents never get a turn, and ``step`` on a finished state returns it unchanged,
+so a ``lax.scan`` over the padded length ends with the same state as one over
+the real length.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from armata_jax import problem
+from armata_jax.problem import Instance
+
+
+@struct.dataclass
+class Action:
+    """One decision: an area, a start corner (0..3) and a pattern (0..1)."""
+
+    area: jax.Array
+    corner: jax.Array
+    pattern: jax.Array
+
+
+@struct.dataclass
+class State:
+    """Everything the decision process knows after ``step`` decisions.
+
+    Attributes:
+      instance: the (possibly padded) map being solved.
+      position: (M, 2) each agent's current position (its last exit point, or
+        its start before its first area).
+      assigned: (N,) bool, areas already taken.
+      step: () int32, decisions made so far; the agent to move is ``step mod m``.
+      agent_cost: (M,) cost accumulated by each agent, including the flight home
+        once its last area is assigned (when ``return_to_start``).
+      first_area, last_area: (M,) int32 first and latest area of each agent, -1 if none.
+      area, corner, pattern: (N,) int32 the decisions so far in decision order
+        (row ``t`` is decision ``t``), -1 where not yet made.
+    """
+
+    instance: Instance
+    position: jax.Array
+    assigned: jax.Array
+    step: jax.Array
+    agent_cost: jax.Array
+    first_area: jax.Array
+    last_area: jax.Array
+    area: jax.Array
+    corner: jax.Array
+    pattern: jax.Array
+
+    @property
+    def current_agent(self) -> jax.Array:
+        """The agent whose turn it is, ``step mod m``."""
+        return problem.agent_of_step(self.step, self.instance.num_agents)
+
+    @property
+    def done(self) -> jax.Array:
+        """True once every real area is assigned."""
+        return self.step >= self.instance.num_areas
+
+
+def reset(instance: Instance) -> State:
+    """The state before the first decision."""
+    n = instance.half_sizes.shape[-1]
+    m = instance.agents.shape[-2]
+    dtype = instance.agents.dtype
+    none = jnp.full((n,), -1, jnp.int32)
+    return State(
+        instance=instance,
+        position=instance.agents,
+        assigned=jnp.zeros((n,), bool),
+        step=jnp.zeros((), jnp.int32),
+        agent_cost=jnp.zeros((m,), dtype),
+        first_area=jnp.full((m,), -1, jnp.int32),
+        last_area=jnp.full((m,), -1, jnp.int32),
+        area=none,
+        corner=none,
+        pattern=none,
+    )
+
+
+def action_mask(state: State) -> jax.Array:
+    """(N,) bool: the areas the current agent may take (real and free; none once done)."""
+    return state.instance.area_mask & ~state.assigned & ~state.done
+
+
+def is_legal(state: State, action: Action) -> jax.Array:
+    """Whether ``action`` is a legal decision in ``state``."""
+    n = state.assigned.shape[-1]
+    area = jnp.asarray(action.area)
+    in_range = (
+        (area >= 0)
+        & (area < n)
+        & (action.corner >= 0)
+        & (action.corner < problem.NUM_CORNERS)
+        & (action.pattern >= 0)
+        & (action.pattern < problem.NUM_PATTERNS)
+    )
+    return in_range & action_mask(state)[jnp.clip(area, 0, n - 1)]
+
+
+def step_cost(state: State, action: Action) -> jax.Array:
+    """What ``action`` adds to the current agent's tour: flight to the entry
+    corner, the scan, and the flight home if it is the agent's last area."""
+    inst = state.instance
+    a = state.current_agent
+    c = problem.corners(inst.centers[action.area], inst.half_sizes[action.area])
+    lanes = problem.lane_count(inst.half_sizes[action.area], inst.swath)
+    exit_xy = c[problem.exit_corner(action.corner, action.pattern, lanes)]
+    flight = problem.distance(state.position[a], c[action.corner])
+    scan = problem.scan_length(inst.half_sizes[action.area], inst.swath)
+    last_of_agent = state.step + inst.num_agents >= inst.num_areas
+    home = jnp.where(
+        inst.return_to_start & last_of_agent, problem.distance(exit_xy, inst.agents[a]), 0.0
+    )
+    return flight + scan + home
+
+
+def step(state: State, action: Action) -> State:
+    """Apply one decision. On a finished state this is the identity.
+
+    ``action`` must be legal (see :func:`is_legal`; policies sample from
+    :func:`action_mask`): jitted code cannot raise, and an illegal action gives
+    a state that is not a solution (``armata score`` refuses it).
+    """
+    inst = state.instance
+    a = state.current_agent
+    area = jnp.asarray(action.area, jnp.int32)
+    corner = jnp.asarray(action.corner, jnp.int32)
+    pattern = jnp.asarray(action.pattern, jnp.int32)
+    c = problem.corners(inst.centers[area], inst.half_sizes[area])
+    lanes = problem.lane_count(inst.half_sizes[area], inst.swath)
+    exit_xy = c[problem.exit_corner(corner, pattern, lanes)]
+    t = state.step
+    new = state.replace(
+        position=state.position.at[a].set(exit_xy),
+        assigned=state.assigned.at[area].set(True),
+        step=t + 1,
+        agent_cost=state.agent_cost.at[a].add(step_cost(state, action)),
+        first_area=state.first_area.at[a].set(
+            jnp.where(state.first_area[a] < 0, area, state.first_area[a])
+        ),
+        last_area=state.last_area.at[a].set(area),
+        area=state.area.at[t].set(area),
+        corner=state.corner.at[t].set(corner),
+        pattern=state.pattern.at[t].set(pattern),
+    )
+    return jax.tree_util.tree_map(lambda x, y: jnp.where(state.done, x, y), state, new)
+
+
+def total_cost(state: State) -> jax.Array:
+    """Sum of the agents' accumulated costs (the objective once ``done``)."""
+    return jnp.sum(state.agent_cost, axis=-1)
+
+
+def reward(state: State) -> jax.Array:
+    """``-total cost`` on a finished state, 0 before."""
+    return jnp.where(state.done, -total_cost(state), 0.0)
+
+
+def num_steps(instance: Instance) -> int:
+    """Static number of decisions to scan over: the (padded) number of areas."""
+    return instance.half_sizes.shape[-1]
+
+
+def solution(state: State) -> problem.Solution:
+    """The decisions of ``state`` as a :class:`~armata_jax.problem.Solution`
+    (rows of padded or not-yet-made decisions hold -1)."""
+    t = jnp.arange(state.area.shape[-1])
+    made = t < state.step
+    agent = jnp.where(made, problem.agent_of_step(t, state.instance.num_agents), -1)
+    return problem.Solution(agent=agent, area=state.area, corner=state.corner, pattern=state.pattern)

@@ -1,0 +1,245 @@
+"""The problem of PROBLEM.md in pure ``jax.numpy``: geometry, scanning rules and cost.
+
+This module is the only place the rules are written. The environment, the
+policies, the model, the scorer and the classical baselines all call it.
+
+Every function works on one instance; use ``jax.vmap`` for batches. Arrays may be
+padded (more rows than real areas/agents); :class:`Instance` carries the masks.
+Real areas and agents come first: ``area_mask`` and ``agent_mask`` are prefixes.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+NUM_CORNERS = 4
+NUM_PATTERNS = 2
+DEFAULT_SWATH = 0.01
+# PROBLEM.md: the small tolerance keeps float32 and float64 lane counts equal
+# when s / w is a whole number.
+LANE_TOLERANCE = 1e-6
+
+# Corner k -> (sign_x, sign_y) of its offset from the centre, counter-clockwise
+# from bottom-left.
+_CORNER_SIGNS = jnp.array([[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]])
+
+
+@struct.dataclass
+class Instance:
+    """One map, possibly padded. All leaves are arrays, so one compiled program
+    serves every ``swath``/``return_to_start`` and every padding.
+
+    Attributes:
+      agents: (M, 2) start positions.
+      centers: (N, 2) area centres.
+      half_sizes: (N,) half side ``r`` of each area.
+      swath: () sensor width ``w``.
+      return_to_start: () bool, agents fly home after their last area.
+      area_mask: (N,) bool, real areas (a prefix).
+      agent_mask: (M,) bool, real agents (a prefix).
+    """
+
+    agents: jax.Array
+    centers: jax.Array
+    half_sizes: jax.Array
+    swath: jax.Array
+    return_to_start: jax.Array
+    area_mask: jax.Array
+    agent_mask: jax.Array
+
+    @property
+    def num_areas(self) -> jax.Array:
+        """Number of real areas ``n`` (traced int32)."""
+        return jnp.sum(self.area_mask.astype(jnp.int32), axis=-1)
+
+    @property
+    def num_agents(self) -> jax.Array:
+        """Number of real agents ``m`` (traced int32)."""
+        return jnp.sum(self.agent_mask.astype(jnp.int32), axis=-1)
+
+
+def make_instance(
+    agents,
+    centers,
+    half_sizes,
+    swath=DEFAULT_SWATH,
+    return_to_start=True,
+    dtype=jnp.float32,
+) -> Instance:
+    """An unpadded :class:`Instance` from array-likes (no validation; see ``io``)."""
+    agents = jnp.asarray(agents, dtype)
+    centers = jnp.asarray(centers, dtype)
+    half_sizes = jnp.asarray(half_sizes, dtype)
+    batch = half_sizes.shape[:-1]
+    return Instance(
+        agents=agents,
+        centers=centers,
+        half_sizes=half_sizes,
+        swath=jnp.broadcast_to(jnp.asarray(swath, dtype), batch),
+        return_to_start=jnp.broadcast_to(jnp.asarray(return_to_start, bool), batch),
+        area_mask=jnp.ones(half_sizes.shape, bool),
+        agent_mask=jnp.ones(agents.shape[:-1], bool),
+    )
+
+
+def pad_instance(instance: Instance, num_areas: int, num_agents: int) -> Instance:
+    """Pad one (or a batch of) instance(s) to ``num_areas`` areas and ``num_agents`` agents.
+
+    Padded areas are tiny squares far outside the map and padded agents sit at
+    the origin; the masks make them impossible to choose or to act.
+    """
+    n, m = instance.half_sizes.shape[-1], instance.agents.shape[-2]
+    if num_areas < n or num_agents < m:
+        raise ValueError(
+            f"cannot pad an instance with n={n}, m={m} down to n={num_areas}, m={num_agents}"
+        )
+    def pad(x, target, axis_from_end, value):
+        widths = [(0, 0)] * x.ndim
+        widths[x.ndim - axis_from_end] = (0, target - x.shape[x.ndim - axis_from_end])
+        return jnp.pad(x, widths, constant_values=value)
+
+    return instance.replace(
+        agents=pad(instance.agents, num_agents, 2, 0.0),
+        centers=pad(instance.centers, num_areas, 2, -10.0),
+        half_sizes=pad(instance.half_sizes, num_areas, 1, 0.01),
+        area_mask=pad(instance.area_mask, num_areas, 1, False),
+        agent_mask=pad(instance.agent_mask, num_agents, 1, False),
+    )
+
+
+def corners(centers: jax.Array, half_sizes: jax.Array) -> jax.Array:
+    """(…, 4, 2) corner coordinates, counter-clockwise from bottom-left."""
+    return centers[..., None, :] + half_sizes[..., None, None] * _CORNER_SIGNS
+
+
+def area_features(instance: Instance) -> jax.Array:
+    """The paper's feature matrix ``X``: (N, 8) corner coordinates in corner order."""
+    c = corners(instance.centers, instance.half_sizes)
+    return c.reshape(c.shape[:-2] + (2 * NUM_CORNERS,))
+
+
+def lane_count(half_sizes: jax.Array, swath: jax.Array) -> jax.Array:
+    """``L = max(2, ceil(s / w - 1e-6))`` lanes per area (int32)."""
+    side = 2.0 * half_sizes
+    lanes = jnp.ceil(side / swath - LANE_TOLERANCE)
+    return jnp.maximum(2, lanes).astype(jnp.int32)
+
+
+def scan_length(half_sizes: jax.Array, swath: jax.Array) -> jax.Array:
+    """Length of a boustrophedon sweep, ``(L + 1) * s`` (same for both patterns)."""
+    side = 2.0 * half_sizes
+    return (lane_count(half_sizes, swath) + 1).astype(side.dtype) * side
+
+
+def exit_corner(corner: jax.Array, pattern: jax.Array, lanes: jax.Array) -> jax.Array:
+    """Corner index where a sweep that starts at ``corner`` with ``pattern`` ends.
+
+    With ``L`` odd both patterns end diagonally opposite. With ``L`` even,
+    horizontal lanes (``pattern=0``) end at the vertically adjacent corner and
+    vertical lanes (``pattern=1``) at the horizontally adjacent one.
+    """
+    corner = jnp.asarray(corner, jnp.int32)
+    vertical_neighbour = 3 - corner  # 0<->3, 1<->2: same x
+    horizontal_neighbour = corner ^ 1  # 0<->1, 2<->3: same y
+    diagonal = (corner + 2) % NUM_CORNERS
+    even = jnp.where(jnp.asarray(pattern) == 0, vertical_neighbour, horizontal_neighbour)
+    return jnp.where(jnp.asarray(lanes) % 2 == 1, diagonal, even)
+
+
+def mode_points(instance: Instance) -> tuple[jax.Array, jax.Array]:
+    """Entry and exit points of every mode ``(corner, pattern)`` of every area.
+
+    Returns ``(entry, exit)``, each (N, 4, 2, 2): ``[area, corner, pattern, xy]``.
+    """
+    c = corners(instance.centers, instance.half_sizes)  # (N, 4, 2)
+    lanes = lane_count(instance.half_sizes, instance.swath)  # (N,)
+    k = jnp.arange(NUM_CORNERS)[:, None]
+    z = jnp.arange(NUM_PATTERNS)[None, :]
+    exits = exit_corner(k, z, lanes[:, None, None])  # (N, 4, 2)
+    exit_xy = jnp.take_along_axis(c[:, :, None, :], exits[..., None], axis=1)
+    entry_xy = jnp.broadcast_to(c[:, :, None, :], exit_xy.shape)
+    return entry_xy, exit_xy
+
+
+def distance(a: jax.Array, b: jax.Array) -> jax.Array:
+    """Euclidean distance over the last axis."""
+    return jnp.sqrt(jnp.sum(jnp.square(a - b), axis=-1))
+
+
+def decision_costs(
+    instance: Instance,
+    area: jax.Array,
+    corner: jax.Array,
+    pattern: jax.Array,
+) -> jax.Array:
+    """Cost each decision adds, in decision order (N,), for a complete solution.
+
+    Decision ``t`` belongs to agent ``t mod m``; its predecessor is decision
+    ``t - m`` (or the agent's start). Its cost is the flight to its entry corner
+    plus the scan, plus the flight home when it is its agent's last decision and
+    ``return_to_start`` holds. Padded decisions (``t >= n``) cost 0.
+    """
+    n, m = instance.num_areas, instance.num_agents
+    steps = area.shape[-1]
+    t = jnp.arange(steps)
+    real = t < n
+    agent = t % jnp.maximum(m, 1)
+    c = corners(instance.centers, instance.half_sizes)
+    lanes = lane_count(instance.half_sizes, instance.swath)
+    entry = c[area, corner]
+    exit_ = c[area, exit_corner(corner, pattern, lanes[area])]
+    start = instance.agents[agent]
+    prev = jnp.clip(t - m, 0, steps - 1)
+    origin = jnp.where((t >= m)[:, None], exit_[prev], start)
+    home = jnp.where(instance.return_to_start & (t + m >= n), distance(exit_, start), 0.0)
+    cost = distance(origin, entry) + scan_length(instance.half_sizes, instance.swath)[area] + home
+    return jnp.where(real, cost, 0.0)
+
+
+def agent_costs(
+    instance: Instance, area: jax.Array, corner: jax.Array, pattern: jax.Array
+) -> jax.Array:
+    """(M,) tour length of each agent (0 for padded agents) of a complete solution."""
+    t = jnp.arange(area.shape[-1])
+    agent = t % jnp.maximum(instance.num_agents, 1)
+    per_decision = decision_costs(instance, area, corner, pattern)
+    return jnp.zeros(instance.agents.shape[:-1], per_decision.dtype).at[agent].add(per_decision)
+
+
+def total_cost(instance: Instance, area, corner, pattern) -> jax.Array:
+    """The objective: sum of the agents' tour lengths (the paper's ``L(pi)``)."""
+    return jnp.sum(agent_costs(instance, area, corner, pattern), axis=-1)
+
+
+def makespan(instance: Instance, area, corner, pattern) -> jax.Array:
+    """The largest agent's tour length."""
+    return jnp.max(agent_costs(instance, area, corner, pattern), axis=-1)
+
+
+def agent_of_step(t: jax.Array, num_agents: jax.Array) -> jax.Array:
+    """Round-robin order: decision ``t`` belongs to agent ``t mod m``."""
+    return t % jnp.maximum(num_agents, 1)
+
+
+def areas_per_agent(num_areas: int, num_agents: int) -> list[int]:
+    """How many areas each agent covers under the round-robin order."""
+    return [len(range(a, num_areas, num_agents)) for a in range(num_agents)]
+
+
+@struct.dataclass
+class Solution:
+    """A solution in decision order (PROBLEM.md's ``.npz`` layout, one instance
+    or a batch): row ``t`` of each (…, N) int32 array is decision ``t``."""
+
+    agent: jax.Array
+    area: jax.Array
+    corner: jax.Array
+    pattern: jax.Array
+
+
+def evaluate(instance: Instance, solution: Solution) -> tuple[jax.Array, jax.Array]:
+    """``(total cost, makespan)`` of a complete solution of one instance."""
+    costs = agent_costs(instance, solution.area, solution.corner, solution.pattern)
+    return jnp.sum(costs, axis=-1), jnp.max(costs, axis=-1)
