@@ -1,0 +1,313 @@
+"""The ``armata`` command (also ``python -m armata_jax``).
+
+Subcommands::
+
+    armata generate --m M --n N --count B --seed S --out FILE.npz [--swath W] [--open]
+    armata testsets --out DIR [--only NAME ...]
+    armata score INSTANCES.npz SOLUTIONS.npz [--json]
+    armata solve INSTANCES.npz --policy greedy|random --out SOLUTIONS.npz [--seed S]
+
+User errors (missing files, invalid input, bad arguments) print one line
+starting with ``armata: error:`` on stderr and return a non-zero status: 2 for
+bad arguments and invalid input, 1 for other failures (I/O, generation).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from typing import Callable, Sequence
+
+import numpy as np
+
+PROG = "armata"
+EXIT_FAILURE = 1
+EXIT_INVALID = 2
+# Relative disagreement between a file's stored cost and the recomputed one
+# beyond which `score` warns.
+COST_RTOL = 1e-4
+
+
+class CLIError(Exception):
+    """A user error: printed as ``armata: error: <message>``, exit ``code``."""
+
+    def __init__(self, message: str, code: int = EXIT_FAILURE):
+        super().__init__(message)
+        self.code = code
+
+
+# ------------------------------------------------------------------------- solvers
+#
+# A solver maps (instances: batched Instance, key) -> batched Solution and must
+# be traceable by jax.jit (so that compilation can be timed apart from solving).
+# To add one (e.g. a learned model), add an entry here; `--policy` lists them.
+
+
+def _policy_solver(name: str) -> Callable:
+    def solve(instances, key):
+        from armata_jax import policies
+
+        return policies.solve_batch(instances, name, key)
+
+    return solve
+
+
+SOLVERS: dict[str, Callable[[], Callable]] = {
+    "greedy": lambda: _policy_solver("greedy"),
+    "random": lambda: _policy_solver("random"),
+}
+
+
+# --------------------------------------------------------------------- arguments
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
+    return value
+
+
+def _nonnegative_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {value}")
+    return value
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}") from None
+    if not (value > 0 and np.isfinite(value)):
+        raise argparse.ArgumentTypeError(f"expected a positive finite number, got {text}")
+    return value
+
+
+class _Parser(argparse.ArgumentParser):
+    """Raises instead of exiting, so ``main`` returns the status."""
+
+    def error(self, message):
+        raise CLIError(f"{message} (see '{self.prog} --help')", EXIT_INVALID)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(
+        prog=PROG,
+        description="ARMATA multi-agent area-coverage routing: instances, solving and scoring "
+        "(file formats: see armata_jax.io and PROBLEM.md).",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    sub.required = True
+
+    p = sub.add_parser("generate", help="write a batch of random instances (.npz)",
+                       description="Write COUNT random instances with M agents and N areas.")
+    p.add_argument("--m", type=_positive_int, required=True, help="number of agents")
+    p.add_argument("--n", type=_positive_int, required=True, help="number of areas")
+    p.add_argument("--count", type=_positive_int, required=True, help="number of instances B")
+    p.add_argument("--seed", type=_nonnegative_int, required=True, help="PRNG seed (jax.random.PRNGKey(seed))")
+    p.add_argument("--out", required=True, metavar="FILE.npz", help="output instances file")
+    p.add_argument("--swath", type=_positive_float, default=0.01, help="sensor swath width (default 0.01)")
+    p.add_argument("--open", action="store_true", help="agents do not return to their start (return_to_start false)")
+    p.set_defaults(func=cmd_generate)
+
+    p = sub.add_parser("testsets", help="write the fixed test sets",
+                       description="Write the five fixed test sets to DIR/test_<name>.npz.")
+    p.add_argument("--out", required=True, metavar="DIR", help="output directory (created if missing)")
+    p.add_argument("--only", action="append", metavar="NAME", help="write only this set (repeatable), e.g. m5_n40")
+    p.set_defaults(func=cmd_testsets)
+
+    p = sub.add_parser("score", help="validate and score solutions",
+                       description="Validate every solution against its instance and print each "
+                       "instance's total cost and makespan, then the means.")
+    p.add_argument("instances", metavar="INSTANCES.npz")
+    p.add_argument("solutions", metavar="SOLUTIONS.npz")
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
+    p.set_defaults(func=cmd_score)
+
+    p = sub.add_parser("solve", help="solve a batch of instances with a policy",
+                       description="Solve every instance and save the solutions with their costs "
+                       "and per-instance seconds (the batch's wall time after compilation divided "
+                       "by B; compilation is timed and reported separately).")
+    p.add_argument("instances", metavar="INSTANCES.npz")
+    p.add_argument("--policy", required=True, choices=sorted(SOLVERS), help="which solver")
+    p.add_argument("--out", required=True, metavar="SOLUTIONS.npz", help="output solutions file")
+    p.add_argument("--seed", type=_nonnegative_int, default=0, help="PRNG seed for stochastic policies (default 0)")
+    p.set_defaults(func=cmd_solve)
+    return parser
+
+
+# ---------------------------------------------------------------------- commands
+
+
+def _generator():
+    try:
+        from armata_jax import generator
+    except ImportError as e:  # pragma: no cover - only while the module is missing
+        raise CLIError(f"the instance generator is not available ({e})") from None
+    return generator
+
+
+def cmd_generate(args) -> int:
+    import jax
+
+    from armata_jax import io
+
+    generator = _generator()
+    try:
+        instances = generator.generate_batch(
+            jax.random.PRNGKey(args.seed), args.m, args.n, args.count,
+            swath=args.swath, return_to_start=not args.open,
+        )
+    except (ValueError, RuntimeError) as e:
+        raise CLIError(f"cannot generate instances: {e}") from None
+    io.save_instances(args.out, instances)
+    print(f"wrote {args.count} instances (m={args.m}, n={args.n}, seed={args.seed}) to {args.out}")
+    return 0
+
+
+def cmd_testsets(args) -> int:
+    from armata_jax import io
+
+    generator = _generator()
+    names = list(generator.TEST_SETS) if not args.only else list(dict.fromkeys(args.only))
+    unknown = [name for name in names if name not in generator.TEST_SETS]
+    if unknown:
+        raise CLIError(
+            f"unknown test set(s) {', '.join(unknown)}; choose from {', '.join(generator.TEST_SETS)}",
+            EXIT_INVALID,
+        )
+    os.makedirs(args.out, exist_ok=True)
+    for name in names:
+        spec = generator.TEST_SETS[name]
+        path = os.path.join(args.out, f"test_{name}.npz")
+        try:
+            instances = generator.make_test_set(name)
+        except (ValueError, RuntimeError) as e:
+            raise CLIError(f"cannot generate test set {name}: {e}") from None
+        io.save_instances(path, instances)
+        print(f"wrote {path} ({spec.count} instances, m={spec.num_agents}, n={spec.num_areas}, seed={spec.seed})")
+    return 0
+
+
+def _evaluate(instances, solution) -> tuple[np.ndarray, np.ndarray]:
+    """(cost (B,), makespan (B,)) with problem.evaluate, vmapped and jitted."""
+    import jax
+
+    from armata_jax import problem
+
+    cost, span = jax.jit(jax.vmap(problem.evaluate))(instances, solution)
+    return np.asarray(cost, np.float64), np.asarray(span, np.float64)
+
+
+def cmd_score(args) -> int:
+    from armata_jax import io
+
+    instances = io.load_instances(args.instances)
+    solution, stored_cost, seconds = io.load_solutions(args.solutions, instances=instances)
+    cost, span = _evaluate(instances, solution)
+    if stored_cost is not None:
+        stored = np.asarray(stored_cost, np.float64)
+        off = np.abs(stored - cost) > COST_RTOL * np.maximum(np.abs(cost), 1e-12)
+        if off.any():
+            b = int(np.flatnonzero(off)[0])
+            print(
+                f"{PROG}: warning: {args.solutions}: stored cost of instance {b} ({stored[b]:.6f}) differs "
+                f"from the recomputed {cost[b]:.6f} ({int(off.sum())} of {off.size} instances differ "
+                f"by more than {COST_RTOL:g} relative)",
+                file=sys.stderr,
+            )
+    if args.json:
+        out = {
+            "count": int(cost.size),
+            "cost": cost.tolist(),
+            "makespan": span.tolist(),
+            "mean_cost": float(cost.mean()),
+            "mean_makespan": float(span.mean()),
+        }
+        if seconds is not None:
+            out["seconds"] = np.asarray(seconds, np.float64).tolist()
+            out["mean_seconds"] = float(np.mean(seconds))
+        print(json.dumps(out))
+    else:
+        lines = [f"instance {b}: cost {c:.6f} makespan {s:.6f}" for b, (c, s) in enumerate(zip(cost, span))]
+        summary = f"mean over {cost.size} instances: cost {cost.mean():.6f} makespan {span.mean():.6f}"
+        if seconds is not None:
+            summary += f" seconds {float(np.mean(seconds)):.6g}"
+        print("\n".join(lines + [summary]))
+    return 0
+
+
+def cmd_solve(args) -> int:
+    import jax
+
+    from armata_jax import io
+
+    instances = io.load_instances(args.instances)
+    count = int(instances.half_sizes.shape[0])
+    solver = SOLVERS[args.policy]()
+    key = jax.random.PRNGKey(args.seed)
+    started = time.perf_counter()
+    compiled = jax.jit(solver).lower(instances, key).compile()
+    compile_seconds = time.perf_counter() - started
+    started = time.perf_counter()
+    solution = jax.block_until_ready(compiled(instances, key))
+    solve_seconds = time.perf_counter() - started
+    cost, _ = _evaluate(instances, solution)
+    seconds = np.full((count,), solve_seconds / count)
+    try:
+        io.save_solutions(args.out, solution, cost, seconds, instances=instances)
+    except io.InvalidInputError as e:
+        raise CLIError(f"policy {args.policy} produced an invalid solution: {e}") from None
+    print(
+        f"solved {count} instances with {args.policy}: mean cost {cost.mean():.6f}; "
+        f"{solve_seconds:.3f} s ({solve_seconds / count:.3g} s per instance) after {compile_seconds:.2f} s "
+        f"compilation; wrote {args.out}"
+    )
+    return 0
+
+
+# -------------------------------------------------------------------------- main
+
+
+def _error(message: str) -> None:
+    print(f"{PROG}: error: {' '.join(str(message).split())}", file=sys.stderr)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the ``armata`` command with ``argv`` (default ``sys.argv[1:]``); return the exit status."""
+    from armata_jax.io import InvalidInputError
+
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+        return args.func(args)
+    except SystemExit as e:  # --help / --version
+        return e.code if isinstance(e.code, int) else (0 if e.code is None else EXIT_FAILURE)
+    except CLIError as e:
+        _error(e)
+        return e.code
+    except InvalidInputError as e:
+        _error(e)
+        return EXIT_INVALID
+    except OSError as e:
+        where = f"{e.filename}: " if getattr(e, "filename", None) else ""
+        _error(f"{where}{e.strerror or e}")
+        return EXIT_FAILURE
+    except KeyboardInterrupt:
+        _error("interrupted")
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

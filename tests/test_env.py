@@ -1,0 +1,119 @@
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from armata_jax import env, policies, problem
+from armata_jax.rollout import rollout
+from tests import reference
+from tests.conftest import assert_valid_solution, take
+
+SIZES = [(1, 1), (3, 10), (4, 6), (5, 40), (7, 5)]  # n not a multiple of m, n < m
+
+
+@pytest.mark.parametrize("m,n", SIZES)
+@pytest.mark.parametrize("rts", [True, False])
+def test_step_cost_equals_closed_form_and_reference(make_batch, m, n, rts):
+    insts = make_batch(m, n, count=4, seed=m * 100 + n, return_to_start=rts)
+    finals = jax.jit(jax.vmap(lambda i, k: rollout(i, policies.random_policy, k)))(
+        insts, jax.random.split(jax.random.PRNGKey(1), 4)
+    )
+    sol = jax.vmap(env.solution)(finals)
+    assert_valid_solution(sol, m, n)
+    assert bool(jnp.all(finals.done))
+    closed = jax.vmap(problem.agent_costs)(insts, sol.area, sol.corner, sol.pattern)
+    np.testing.assert_allclose(finals.agent_cost, closed, rtol=1e-5, atol=1e-6)
+    for i in range(4):
+        want = reference.solution_costs(
+            insts.agents[i], insts.centers[i], insts.half_sizes[i], 0.01, rts,
+            sol.area[i], sol.corner[i], sol.pattern[i],
+        )
+        np.testing.assert_allclose(finals.agent_cost[i], want, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(jax.vmap(env.reward)(finals), -closed.sum(-1), rtol=1e-5)
+
+
+def _replay(instance, sol, steps):
+    state = env.reset(instance)
+    for t in range(steps):
+        state = env.step(state, env.Action(sol.area[t], sol.corner[t], sol.pattern[t]))
+    return state
+
+
+@pytest.mark.parametrize("rts", [True, False])
+def test_padded_and_unpadded_give_equal_costs(make_batch, rts):
+    m, n = 3, 8
+    inst = take(make_batch(m, n, count=2, seed=7, return_to_start=rts), 0)
+    padded = problem.pad_instance(inst, 13, 5)
+    final = rollout(inst, policies.random_policy, jax.random.PRNGKey(0))
+    sol = env.solution(final)
+    # The same decisions in the padded environment; a padded scan keeps stepping
+    # past the end, which must change nothing.
+    pad_final = _replay(padded, sol, n)
+    assert bool(pad_final.done)
+    later = env.step(pad_final, env.Action(jnp.int32(9), jnp.int32(0), jnp.int32(0)))
+    chex_equal = jax.tree_util.tree_map(lambda a, b: bool(jnp.all(a == b)), pad_final, later)
+    assert all(jax.tree_util.tree_leaves(chex_equal))
+    np.testing.assert_allclose(pad_final.agent_cost[:m], final.agent_cost, rtol=1e-6)
+    np.testing.assert_array_equal(pad_final.agent_cost[m:], 0.0)
+    np.testing.assert_allclose(env.total_cost(pad_final), env.total_cost(final), rtol=1e-6)
+    pad_sol = env.solution(pad_final)
+    np.testing.assert_allclose(
+        problem.evaluate(padded, pad_sol), problem.evaluate(inst, sol), rtol=1e-6
+    )
+    # A deterministic policy scanned over the padded length picks the same actions.
+    g = rollout(inst, policies.greedy_policy, jax.random.PRNGKey(0))
+    gp = rollout(padded, policies.greedy_policy, jax.random.PRNGKey(0))
+    np.testing.assert_array_equal(gp.area[:n], g.area)
+    np.testing.assert_array_equal(gp.area[n:], -1)
+    np.testing.assert_allclose(env.total_cost(gp), env.total_cost(g), rtol=1e-6)
+
+
+def test_padded_areas_and_agents_are_never_chosen(make_batch):
+    inst = problem.pad_instance(take(make_batch(2, 5, count=1, seed=2), 0), 9, 4)
+    state = env.reset(inst)
+    np.testing.assert_array_equal(env.action_mask(state), [True] * 5 + [False] * 4)
+    final = rollout(inst, policies.random_policy, jax.random.PRNGKey(3))
+    sol = env.solution(final)
+    assert set(np.asarray(sol.area[:5]).tolist()) == set(range(5))
+    assert np.all(np.asarray(sol.agent[:5]) < 2) and np.all(np.asarray(sol.agent[5:]) == -1)
+    assert not bool(env.is_legal(state, env.Action(jnp.int32(6), jnp.int32(0), jnp.int32(0))))
+
+
+def test_state_bookkeeping(make_batch):
+    inst = take(make_batch(2, 5, count=1, seed=4), 0)
+    s = env.reset(inst)
+    assert int(s.current_agent) == 0 and not bool(s.done)
+    s = env.step(s, env.Action(jnp.int32(3), jnp.int32(1), jnp.int32(0)))
+    s = env.step(s, env.Action(jnp.int32(0), jnp.int32(2), jnp.int32(1)))
+    s = env.step(s, env.Action(jnp.int32(4), jnp.int32(0), jnp.int32(1)))
+    assert int(s.current_agent) == 1 and int(s.step) == 3
+    np.testing.assert_array_equal(s.first_area, [3, 0])
+    np.testing.assert_array_equal(s.last_area, [4, 0])
+    np.testing.assert_array_equal(s.assigned, [True, False, False, True, True])
+    np.testing.assert_array_equal(s.area, [3, 0, 4, -1, -1])
+    assert not bool(env.is_legal(s, env.Action(jnp.int32(3), jnp.int32(0), jnp.int32(0))))
+    assert not bool(env.is_legal(s, env.Action(jnp.int32(1), jnp.int32(4), jnp.int32(0))))
+    assert not bool(env.is_legal(s, env.Action(jnp.int32(1), jnp.int32(0), jnp.int32(2))))
+    assert bool(env.is_legal(s, env.Action(jnp.int32(1), jnp.int32(3), jnp.int32(1))))
+    # Agent 0's position is its last exit point.
+    c = problem.corners(inst.centers[4], inst.half_sizes[4])
+    lanes = problem.lane_count(inst.half_sizes[4], inst.swath)
+    np.testing.assert_allclose(s.position[0], c[problem.exit_corner(0, 1, lanes)])
+
+
+def test_jit_and_vmap_match_plain_calls(make_batch):
+    insts = make_batch(3, 7, count=3, seed=5)
+    keys = jax.random.split(jax.random.PRNGKey(9), 3)
+    plain = [rollout(take(insts, i), policies.random_policy, keys[i]) for i in range(3)]
+    batched = jax.jit(jax.vmap(lambda i, k: rollout(i, policies.random_policy, k)))(insts, keys)
+    for i in range(3):
+        np.testing.assert_array_equal(batched.area[i], plain[i].area)
+        np.testing.assert_allclose(batched.agent_cost[i], plain[i].agent_cost, rtol=1e-6)
+    s0 = env.reset(take(insts, 0))
+    a = env.Action(jnp.int32(2), jnp.int32(1), jnp.int32(1))
+    np.testing.assert_allclose(jax.jit(env.step)(s0, a).agent_cost, env.step(s0, a).agent_cost)
+    np.testing.assert_allclose(
+        jax.jit(jax.vmap(problem.evaluate))(insts, jax.vmap(env.solution)(jax.tree_util.tree_map(lambda *x: jnp.stack(x), *plain)))[0],
+        jnp.stack([env.total_cost(p) for p in plain]),
+        rtol=1e-5,
+    )
