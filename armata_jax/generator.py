@@ -38,7 +38,7 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
-from armata_jax.problem import DEFAULT_SWATH, Instance
+from armata_jax.problem import DEFAULT_SWATH, PAD_CENTER, PAD_HALF_SIZE, Instance
 
 MIN_HALF_SIZE = 0.01
 MAX_HALF_SIZE = 0.03
@@ -85,8 +85,12 @@ def _first_accepted(item_key: jax.Array, propose, accept):
     return value, found
 
 
-def _place_areas(key: jax.Array, num_areas: int):
-    """(centers (n, 2), half_sizes (n,), ok) placed sequentially by rejection."""
+def _place_areas(key: jax.Array, num_areas: int, num_real=None):
+    """(centers (n, 2), half_sizes (n,), ok) placed sequentially by rejection.
+
+    With ``num_real`` (traced), only the first ``num_real`` are placed; the rest
+    stay zero.
+    """
     stream = jax.random.fold_in(key, _AREA_STREAM)
     index = jnp.arange(num_areas)
 
@@ -115,11 +119,24 @@ def _place_areas(key: jax.Array, num_areas: int):
         jnp.zeros((num_areas,), _DTYPE),
         jnp.ones((), bool),
     )
-    return lax.fori_loop(0, num_areas, step, init)
+    return lax.fori_loop(0, num_areas if num_real is None else num_real, step, init)
 
 
-def _place_agents(key: jax.Array, num_agents: int, centers: jax.Array, half_sizes: jax.Array):
-    """(agents (m, 2), ok) placed sequentially by rejection, outside every square."""
+def _place_agents(
+    key: jax.Array,
+    num_agents: int,
+    centers: jax.Array,
+    half_sizes: jax.Array,
+    num_real=None,
+    real_areas=None,
+):
+    """(agents (m, 2), ok) placed sequentially by rejection, outside every square.
+
+    With ``num_real``/``real_areas`` only the first ``num_real`` agents are placed,
+    avoiding only the squares where ``real_areas`` holds.
+    """
+    if real_areas is None:
+        real_areas = jnp.ones(half_sizes.shape, bool)
     stream = jax.random.fold_in(key, _AGENT_STREAM)
     index = jnp.arange(num_agents)
     min_sq = jnp.asarray(MIN_AGENT_SEPARATION**2, _DTYPE)
@@ -131,7 +148,7 @@ def _place_agents(key: jax.Array, num_agents: int, centers: jax.Array, half_size
         agents, ok = carry
 
         def accept(p):
-            in_square = jnp.all(jnp.abs(p - centers) <= half_sizes[:, None], axis=-1)
+            in_square = jnp.all(jnp.abs(p - centers) <= half_sizes[:, None], axis=-1) & real_areas
             too_close = jnp.sum(jnp.square(p - agents), axis=-1) < min_sq
             return ~jnp.any(in_square) & ~jnp.any(too_close & (index < a))
 
@@ -139,7 +156,7 @@ def _place_agents(key: jax.Array, num_agents: int, centers: jax.Array, half_size
         return agents.at[a].set(p), ok & found
 
     init = (jnp.zeros((num_agents, 2), _DTYPE), jnp.ones((), bool))
-    return lax.fori_loop(0, num_agents, step, init)
+    return lax.fori_loop(0, num_agents if num_real is None else num_real, step, init)
 
 
 def _check_int(name: str, value, minimum: int = 1) -> int:
@@ -199,6 +216,37 @@ def generate(
     :func:`generate_batch` for that.
     """
     return generate_with_status(key, num_agents, num_areas, swath, return_to_start)[0]
+
+
+def generate_padded(
+    key: jax.Array,
+    num_agents: jax.Array,
+    num_areas: jax.Array,
+    max_agents: int,
+    max_areas: int,
+    swath=DEFAULT_SWATH,
+    return_to_start=True,
+) -> tuple[Instance, jax.Array]:
+    """A random instance of traced size ``(num_agents, num_areas)`` padded to the static
+    ``(max_agents, max_areas)``, and its success flag.
+
+    Its real part equals ``generate(key, num_agents, num_areas)``, so one compiled
+    program draws every training size. Padding follows
+    :func:`armata_jax.problem.pad_instance`.
+    """
+    centers, half_sizes, areas_ok = _place_areas(key, max_areas, num_areas)
+    area_mask = jnp.arange(max_areas) < num_areas
+    agents, agents_ok = _place_agents(key, max_agents, centers, half_sizes, num_agents, area_mask)
+    instance = Instance(
+        agents=agents,
+        centers=jnp.where(area_mask[:, None], centers, PAD_CENTER),
+        half_sizes=jnp.where(area_mask, half_sizes, PAD_HALF_SIZE),
+        swath=jnp.asarray(swath, _DTYPE),
+        return_to_start=jnp.asarray(return_to_start, bool),
+        area_mask=area_mask,
+        agent_mask=jnp.arange(max_agents) < num_agents,
+    )
+    return instance, areas_ok & agents_ok
 
 
 @functools.partial(jax.jit, static_argnames=("num_agents", "num_areas"))

@@ -30,7 +30,8 @@ Solutions
         agent], "cost": c, "makespan": c}``. Decision ``t`` is entry ``t // m``
         of agent ``t mod m``'s route. ``num_agents`` defaults to
         ``max(agent) + 1``, which is only right when ``n >= m``: pass it when
-        agents may be left without areas.
+        agents may be left without areas. Keys other than these three are
+        refused; ``cost``/``makespan`` are optional on load.
     ``solution_to_routes(solution, num_agents)`` / ``routes_to_solution(routes)``
         The conversion between decision order and routes on its own.
 
@@ -190,7 +191,10 @@ def _atomic_write(path, write: Callable[[Any], None], binary: bool) -> None:
     ``os.replace`` it into place; on any failure remove it, leave ``path`` alone."""
     path = os.fspath(path)
     directory = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(prefix="." + os.path.basename(path) + ".", suffix=".tmp", dir=directory)
+    try:
+        fd, tmp = tempfile.mkstemp(prefix="." + os.path.basename(path) + ".", suffix=".tmp", dir=directory)
+    except OSError as e:  # name the destination, not the temporary file
+        raise type(e)(e.errno, e.strerror, path) from None
     try:
         with os.fdopen(fd, "wb" if binary else "w", **({} if binary else {"encoding": "utf-8"})) as f:
             write(f)
@@ -200,11 +204,13 @@ def _atomic_write(path, write: Callable[[Any], None], binary: bool) -> None:
         os.umask(umask)
         os.chmod(tmp, 0o666 & ~umask)
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as e:
         try:
             os.unlink(tmp)
         except FileNotFoundError:
             pass
+        if isinstance(e, OSError) and e.errno is not None:
+            raise type(e)(e.errno, e.strerror, path) from e
         raise
 
 

@@ -20,6 +20,9 @@ DEFAULT_SWATH = 0.01
 # PROBLEM.md: the small tolerance keeps float32 and float64 lane counts equal
 # when s / w is a whole number.
 LANE_TOLERANCE = 1e-6
+# Padded areas: tiny squares far outside the map (never chosen: masked).
+PAD_CENTER = -10.0
+PAD_HALF_SIZE = 0.01
 
 # Corner k -> (sign_x, sign_y) of its offset from the centre, counter-clockwise
 # from bottom-left.
@@ -102,8 +105,8 @@ def pad_instance(instance: Instance, num_areas: int, num_agents: int) -> Instanc
 
     return instance.replace(
         agents=pad(instance.agents, num_agents, 2, 0.0),
-        centers=pad(instance.centers, num_areas, 2, -10.0),
-        half_sizes=pad(instance.half_sizes, num_areas, 1, 0.01),
+        centers=pad(instance.centers, num_areas, 2, PAD_CENTER),
+        half_sizes=pad(instance.half_sizes, num_areas, 1, PAD_HALF_SIZE),
         area_mask=pad(instance.area_mask, num_areas, 1, False),
         agent_mask=pad(instance.agent_mask, num_agents, 1, False),
     )

@@ -248,3 +248,17 @@ def test_make_test_set_bad_arguments():
         make_test_set("m4_n24", count=1281)
     with pytest.raises(ValueError):
         make_test_set("m4_n24", count=0)
+
+
+def test_generate_padded_real_part_equals_unpadded():
+    key = jax.random.PRNGKey(31)
+    fn = jax.jit(lambda k, m, n: generator.generate_padded(k, m, n, 10, 100))
+    for m, n in [(5, 40), (10, 100), (7, 35)]:
+        padded, ok = fn(key, m, n)
+        plain = generator.generate(key, m, n)
+        assert bool(ok)
+        np.testing.assert_array_equal(padded.centers[:n], plain.centers)
+        np.testing.assert_array_equal(padded.half_sizes[:n], plain.half_sizes)
+        np.testing.assert_array_equal(padded.agents[:m], plain.agents)
+        assert int(padded.num_areas) == n and int(padded.num_agents) == m
+        assert np.all(np.asarray(padded.centers[n:]) == -10.0)

@@ -1,0 +1,446 @@
+"""Decoding with the ARMATA model: one pure step, one ``lax.scan`` per episode,
+and the strategies wrapped around it.
+
+- :func:`decode_step` is the only place a decision is made: it scores the
+  current agent's area (Network I), then the chosen area's corner (II), then
+  the pattern (III), and either picks them (greedy / sampling) or takes the
+  given ones (teacher forcing), then applies ``env.step``.
+- :func:`rollout` encodes a batch once and scans :func:`decode_step` over the
+  N (padded) decisions; greedy, sampling, training rollouts and re-scoring
+  (:func:`score`) are all calls of it.
+- :func:`best_of` is the strategy wrapper: best of K samples and/or the 8
+  symmetries of the unit square, keeping the cheapest solution of the
+  ORIGINAL instance per instance, with costs recomputed by ``problem.evaluate``.
+
+Variables are flax's ``{"params", "batch_stats"}``. Per-instance functions
+take one instance; the batched ones vmap them. In training mode
+(``train=True``) batch norm uses the statistics of the real nodes/edges of the
+whole batch (a collective over the vmapped axis :data:`BATCH_AXIS`); in eval
+mode it uses running averages, so each instance is decoded independently of
+the rest of the batch and of its padding.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from armata_jax import env, problem
+from armata_jax.nn.model import ARMATA, Cache, ModelConfig
+from armata_jax.problem import Instance, Solution
+
+Variables = Any  # {"params": ..., "batch_stats": ...}
+BATCH_AXIS = "batch"
+NUM_SYMMETRIES = 8
+
+
+@struct.dataclass
+class RolloutResult:
+    """Outcome of a batched rollout (leading axis B everywhere).
+
+    Attributes:
+      solution: the decisions (rows ``t >= n`` of padded instances hold -1).
+      cost: (B,) total tour length (accumulated by ``env``; equals ``problem.evaluate``).
+      logp: (B,) log-probability of the whole solution under the model (T = 1).
+      entropy: (B,) sum over decisions of the entropy of area + corner + pattern
+        (for corner/pattern, of the distributions given the chosen area/corner).
+      step_logp, step_entropy: (B, N) the same per decision (0 for ``t >= n``).
+      batch_stats: updated running averages when ``update_stats``, else the input's.
+    """
+
+    solution: Solution
+    cost: jax.Array
+    logp: jax.Array
+    entropy: jax.Array
+    step_logp: jax.Array
+    step_entropy: jax.Array
+    batch_stats: Any
+
+
+@struct.dataclass
+class StepNoise:
+    """Gumbel noise for one sampled decision: (N,) areas, (4,) corners, (2,) patterns.
+
+    Sampling is Gumbel-max, ``argmax(logits / T + g)``, which draws from
+    ``softmax(logits / T)``; drawing all steps' noise before the scan keeps the
+    random-number generator out of the loop body (much faster to compile on CPU).
+    """
+
+    area: jax.Array
+    corner: jax.Array
+    pattern: jax.Array
+
+
+def episode_noise(key: jax.Array, num_areas: int) -> StepNoise:
+    """Noise for the ``num_areas`` decisions of one episode (leading axis: step)."""
+    k = problem.NUM_CORNERS
+    g = jax.random.gumbel(key, (num_areas, num_areas + k + problem.NUM_PATTERNS))
+    return StepNoise(g[:, :num_areas], g[:, num_areas:num_areas + k], g[:, num_areas + k:])
+
+
+def _choose(logits, noise, forced, temperature):
+    """Index (forced, else argmax, else Gumbel-max sample), its untempered
+    log-probability and the entropy of ``softmax(logits)``."""
+    logp_all = jax.nn.log_softmax(logits)
+    if forced is not None:
+        index = jnp.clip(jnp.asarray(forced, jnp.int32), 0, logits.shape[-1] - 1)
+    elif noise is None:
+        index = jnp.argmax(logits)
+    else:
+        index = jnp.argmax(logits / temperature + noise)
+    entropy = -jnp.sum(jnp.exp(logp_all) * logp_all)
+    return index.astype(jnp.int32), logp_all[index], entropy
+
+
+def encode(
+    variables: Variables,
+    config: ModelConfig,
+    instance: Instance,
+    *,
+    train: bool = False,
+    update_stats: bool = False,
+    axis_name: str | None = None,
+) -> tuple[Cache, Any]:
+    """Encode one instance; returns ``(cache, batch_stats)`` (updated iff ``update_stats``)."""
+    model = ARMATA(config, axis_name)
+    if update_stats:
+        if not train:
+            raise ValueError("update_stats=True needs train=True")
+        cache, mutated = model.apply(
+            variables, instance, True, True, method=ARMATA.encode, mutable=["batch_stats"]
+        )
+        return cache, mutated["batch_stats"]
+    return model.apply(variables, instance, train, method=ARMATA.encode), variables["batch_stats"]
+
+
+def decode_step(
+    variables: Variables,
+    config: ModelConfig,
+    cache: Cache,
+    state: env.State,
+    noise: StepNoise | None = None,
+    action: env.Action | None = None,
+    *,
+    temperature: float | jax.Array = 1.0,
+    train: bool = False,
+    axis_name: str | None = None,
+) -> tuple[env.State, env.Action, jax.Array, jax.Array]:
+    """One decision of one instance: ``(next_state, action, logp, entropy)``.
+
+    Mode: ``action`` given: teacher forcing (score it); else ``noise`` given: a
+    sample at ``temperature`` (see :class:`StepNoise`); else greedy (argmax of
+    area, then corner, then pattern). ``logp`` is the untempered log-probability of the
+    action (sum over area, corner, pattern); ``logp`` and ``entropy`` are 0 on a
+    finished state, which ``env.step`` leaves unchanged.
+    """
+    model = ARMATA(config, axis_name)
+    apply = lambda *args, **kw: model.apply(variables, *args, **kw)
+    forced = (None, None, None) if action is None else (action.area, action.corner, action.pattern)
+    noise = (None, None, None) if noise is None else (noise.area, noise.corner, noise.pattern)
+
+    mask = env.action_mask(state)
+    # A finished state has no legal area; score all of them there so that the
+    # softmaxes stay finite (the result is discarded).
+    safe = jnp.where(jnp.any(mask), mask, True)
+    area_logits = apply(cache, state, safe, train, method=ARMATA.area_logits)
+    area, lp_area, h_area = _choose(area_logits, noise[0], forced[0], temperature)
+
+    position = state.position[state.current_agent]
+    corners = cache.corners[area]
+    corner_logits = apply(position, corners, method=ARMATA.corner_logits)
+    corner, lp_corner, h_corner = _choose(corner_logits, noise[1], forced[1], temperature)
+
+    pattern_logits = apply(corners[corner], cache.exits[area, corner], method=ARMATA.pattern_logits)
+    pattern, lp_pattern, h_pattern = _choose(pattern_logits, noise[2], forced[2], temperature)
+
+    done = state.done
+    logp = jnp.where(done, 0.0, lp_area + lp_corner + lp_pattern)
+    entropy = jnp.where(done, 0.0, h_area + h_corner + h_pattern)
+    chosen = env.Action(area, corner, pattern)
+    return env.step(state, chosen), chosen, logp, entropy
+
+
+def decode(
+    variables: Variables,
+    config: ModelConfig,
+    cache: Cache,
+    instance: Instance,
+    key: jax.Array,
+    actions: env.Action | None = None,
+    *,
+    greedy: bool = False,
+    temperature: float | jax.Array = 1.0,
+    train: bool = False,
+    axis_name: str | None = None,
+    remat: bool = False,
+) -> tuple[env.State, jax.Array, jax.Array]:
+    """All decisions of one encoded instance as one ``lax.scan``.
+
+    ``actions``: (N,) arrays to teacher-force (rows ``t >= n`` are ignored);
+    else greedy, else sampled with noise drawn from ``key``.
+    Returns ``(final_state, step_logp (N,), step_entropy (N,))``.
+    """
+
+    def body(state, xs):
+        noise, act = xs
+        state, _, logp, entropy = decode_step(
+            variables, config, cache, state, noise, act,
+            temperature=temperature, train=train, axis_name=axis_name,
+        )
+        return state, (logp, entropy)
+
+    if remat:  # trade compute for memory when differentiating long episodes
+        body = jax.checkpoint(body)
+    sampling = actions is None and not greedy
+    noise = episode_noise(key, env.num_steps(instance)) if sampling else None
+    final, (logp, entropy) = jax.lax.scan(
+        body, env.reset(instance), (noise, actions), length=env.num_steps(instance)
+    )
+    return final, logp, entropy
+
+
+def encode_batch(
+    variables: Variables, config: ModelConfig, instances: Instance, *, train: bool = False,
+    update_stats: bool = False,
+) -> tuple[Cache, Any]:
+    """Batched :func:`encode`: ``(cache with leading B, batch_stats)``."""
+    fn = lambda inst: encode(
+        variables, config, inst, train=train, update_stats=update_stats,
+        axis_name=BATCH_AXIS if train else None,
+    )
+    return jax.vmap(fn, axis_name=BATCH_AXIS, out_axes=(0, None))(instances)
+
+
+def decode_batch(
+    variables: Variables,
+    config: ModelConfig,
+    cache: Cache,
+    instances: Instance,
+    key: jax.Array,
+    actions: Solution | None = None,
+    *,
+    greedy: bool = False,
+    temperature: float | jax.Array = 1.0,
+    train: bool = False,
+    remat: bool = False,
+    batch_stats: Any = None,
+) -> RolloutResult:
+    """Batched :func:`decode` of an encoded batch (one key per instance from ``key``)."""
+    keys = jax.random.split(key, instances.half_sizes.shape[0])
+    acts = None if actions is None else env.Action(actions.area, actions.corner, actions.pattern)
+
+    def one(c, inst, k, a):
+        final, logp, entropy = decode(
+            variables, config, c, inst, k, a, greedy=greedy, temperature=temperature,
+            train=train, axis_name=BATCH_AXIS if train else None, remat=remat,
+        )
+        return env.solution(final), env.total_cost(final), logp, entropy
+
+    solution, cost, logp, entropy = jax.vmap(one, axis_name=BATCH_AXIS)(cache, instances, keys, acts)
+    return RolloutResult(
+        solution=solution,
+        cost=cost,
+        logp=jnp.sum(logp, axis=-1),
+        entropy=jnp.sum(entropy, axis=-1),
+        step_logp=logp,
+        step_entropy=entropy,
+        batch_stats=variables["batch_stats"] if batch_stats is None else batch_stats,
+    )
+
+
+def rollout(
+    variables: Variables,
+    config: ModelConfig,
+    instances: Instance,
+    key: jax.Array | None = None,
+    *,
+    actions: Solution | None = None,
+    greedy: bool = False,
+    temperature: float | jax.Array = 1.0,
+    train: bool = False,
+    update_stats: bool = False,
+    remat: bool = False,
+) -> RolloutResult:
+    """Encode a batch (leading axis B) and decode it to the end.
+
+    ``greedy``: argmax decisions; else sampling at ``temperature`` from ``key``
+    (None: ``PRNGKey(0)``); ``actions``: teacher forcing. ``train``: batch norm
+    with batch statistics; ``update_stats``: also update the running averages,
+    from the initial encoding only (areas and start positions), see
+    :class:`RolloutResult`. Pure; jit it (config and flags static).
+    """
+    key = jax.random.PRNGKey(0) if key is None else key
+    cache, stats = encode_batch(variables, config, instances, train=train, update_stats=update_stats)
+    return decode_batch(
+        variables, config, cache, instances, key, actions, greedy=greedy,
+        temperature=temperature, train=train, remat=remat, batch_stats=stats,
+    )
+
+
+def greedy(variables: Variables, config: ModelConfig, instances: Instance) -> RolloutResult:
+    """Greedy decoding (eval mode) of a batch."""
+    return rollout(variables, config, instances, greedy=True)
+
+
+def sample(
+    variables: Variables, config: ModelConfig, instances: Instance, key: jax.Array,
+    temperature: float | jax.Array = 1.0,
+) -> RolloutResult:
+    """One sampled solution per instance (eval mode)."""
+    return rollout(variables, config, instances, key, temperature=temperature)
+
+
+def score(
+    variables: Variables, config: ModelConfig, instances: Instance, solutions: Solution, *,
+    train: bool = False,
+) -> RolloutResult:
+    """Teacher-forced re-scoring: log-probs and entropies of given ``solutions``."""
+    return rollout(variables, config, instances, actions=solutions, train=train)
+
+
+# --- The 8 symmetries of the unit square -------------------------------------
+# Symmetry t: swap x and y if bit 2 of t is set, then x -> 1-x if bit 0, then
+# y -> 1-y if bit 1. t = 0 is the identity.
+
+def _symmetry_tables() -> tuple[np.ndarray, np.ndarray]:
+    signs = np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]])
+    index = {tuple(s): k for k, s in enumerate(signs)}
+    forward = np.zeros((NUM_SYMMETRIES, 4), np.int32)
+    for t in range(NUM_SYMMETRIES):
+        for k, s in enumerate(signs):
+            s = s[::-1].copy() if t & 4 else s.copy()
+            s[0] *= -1 if t & 1 else 1
+            s[1] *= -1 if t & 2 else 1
+            forward[t, k] = index[tuple(s)]
+    back = np.argsort(forward, axis=1).astype(np.int32)  # back[t, forward[t, k]] = k
+    return forward, back
+
+
+CORNER_FORWARD, CORNER_BACK = _symmetry_tables()
+
+
+def transform_points(xy: jax.Array, t: jax.Array) -> jax.Array:
+    """Apply symmetry ``t`` (traced int, 0..7) to points (..., 2) of the unit square."""
+    x, y = xy[..., 0], xy[..., 1]
+    swap = (t & 4) > 0
+    x, y = jnp.where(swap, y, x), jnp.where(swap, x, y)
+    x = jnp.where((t & 1) > 0, 1.0 - x, x)
+    y = jnp.where((t & 2) > 0, 1.0 - y, y)
+    return jnp.stack([x, y], axis=-1)
+
+
+def transform_instance(instance: Instance, t: jax.Array) -> Instance:
+    """The instance seen through symmetry ``t`` (one instance or a batch).
+
+    Corner ``k`` of an area maps to corner ``CORNER_FORWARD[t, k]`` of its image,
+    and under a swap the horizontal and vertical patterns trade places.
+    """
+    return instance.replace(
+        agents=transform_points(instance.agents, t),
+        centers=transform_points(instance.centers, t),
+    )
+
+
+def restore_solution(solution: Solution, t: jax.Array) -> Solution:
+    """Map a solution of ``transform_instance(inst, t)`` back to one of ``inst``
+    (same cost; rows holding -1 stay -1)."""
+    back = jnp.asarray(CORNER_BACK)[t]
+    made = solution.corner >= 0
+    corner = jnp.where(made, back[jnp.clip(solution.corner, 0, 3)], solution.corner)
+    swap = ((t & 4) > 0).astype(jnp.int32)
+    pattern = jnp.where(solution.pattern >= 0, solution.pattern ^ swap, solution.pattern)
+    return solution.replace(corner=corner, pattern=pattern)
+
+
+# --- Best-of strategies -------------------------------------------------------
+
+def _best_over(fn: Callable, xs: Any, chunk: int) -> tuple[Solution, jax.Array]:
+    """Cheapest per instance of ``fn(x) -> (Solution (B, N), cost (B,))`` over the
+    leading axis of ``xs``: ``chunk`` candidates vmapped at a time, chunks
+    scanned with a running minimum (memory ~ one chunk). Ties keep the first."""
+    size = jax.tree_util.tree_leaves(xs)[0].shape[0]
+    chunk = max(1, min(chunk, size))
+    chunks = -(-size // chunk)
+    pad = chunks * chunk - size
+    # Padding repeats candidate 0, which cannot beat itself.
+    xs = jax.tree_util.tree_map(
+        lambda x: jnp.concatenate([x, jnp.repeat(x[:1], pad, axis=0)]).reshape(
+            (chunks, chunk) + x.shape[1:]
+        ),
+        xs,
+    )
+
+    def chunk_best(x):
+        sols, costs = jax.vmap(fn)(x)  # (c, B, ...), (c, B)
+        i = jnp.argmin(costs, axis=0)
+        pick = lambda a: jnp.take_along_axis(a, i.reshape((1, -1) + (1,) * (a.ndim - 2)), 0)[0]
+        return jax.tree_util.tree_map(pick, sols), pick(costs)
+
+    def body(best, x):
+        sol, cost = chunk_best(x)
+        better = cost < best[1]
+        keep = lambda new, old: jnp.where(better.reshape((-1,) + (1,) * (new.ndim - 1)), new, old)
+        return (jax.tree_util.tree_map(keep, sol, best[0]), jnp.minimum(cost, best[1])), None
+
+    shape = jax.eval_shape(chunk_best, jax.tree_util.tree_map(lambda x: x[0], xs))
+    init = (
+        jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), shape[0]),
+        jnp.full(shape[1].shape, jnp.inf, shape[1].dtype),
+    )
+    best, _ = jax.lax.scan(body, init, xs)
+    return best
+
+
+def _evaluate(instances: Instance, solutions: Solution) -> jax.Array:
+    return jax.vmap(lambda i, s: problem.evaluate(i, s)[0])(instances, solutions)
+
+
+def best_of(
+    variables: Variables,
+    config: ModelConfig,
+    instances: Instance,
+    key: jax.Array,
+    *,
+    samples: int = 0,
+    augment: int = 1,
+    temperature: float | jax.Array = 1.0,
+    max_parallel: int = 4096,
+) -> tuple[Solution, jax.Array]:
+    """Cheapest of ``augment`` symmetries x ``samples`` samples (``samples=0``:
+    one greedy decode per symmetry), per instance of the batch.
+
+    Each symmetry's transformed batch is encoded once; its solutions are mapped
+    back and costed on the ORIGINAL instances with ``problem.evaluate``. At most
+    ``max_parallel`` rollouts run at once (the rest are scanned), bounding memory.
+    Returns ``(solution, cost (B,))``.
+    """
+    if augment not in (1, NUM_SYMMETRIES):
+        raise ValueError(f"augment must be 1 or {NUM_SYMMETRIES}, got {augment}")
+    if samples < 0:
+        raise ValueError(f"samples must be >= 0, got {samples}")
+    batch = instances.half_sizes.shape[0]
+    draws = max(samples, 1)
+    per_sample = min(draws, max(1, max_parallel // batch))
+    per_symmetry = min(augment, max(1, max_parallel // (batch * per_sample)))
+
+    def one_symmetry(t, sym_keys):
+        inst_t = transform_instance(instances, t)
+        cache, _ = encode_batch(variables, config, inst_t)
+
+        def one_sample(k):
+            res = decode_batch(
+                variables, config, cache, inst_t, k, greedy=samples == 0, temperature=temperature
+            )
+            sol = restore_solution(res.solution, t)
+            return sol, _evaluate(instances, sol)
+
+        return _best_over(one_sample, sym_keys, per_sample)
+
+    keys = jax.random.split(key, augment * draws).reshape((augment, draws) + key.shape)
+    return _best_over(
+        lambda x: one_symmetry(*x), (jnp.arange(augment, dtype=jnp.int32), keys), per_symmetry
+    )

@@ -1,0 +1,204 @@
+"""Solving instances with a trained ARMATA model, and saving/loading models.
+
+Strategies (exact strings):
+
+- ``greedy``: one argmax decode;
+- ``sample:K``: K sampled solutions per instance, the cheapest kept;
+- ``augment:8``: greedy on each of the 8 symmetries of the unit square, mapped
+  back to the instance, the cheapest kept;
+- ``augment:8+sample:K``: K samples on each of the 8 symmetries (8K candidates).
+
+Every returned solution is a solution of the instance given, and its cost is
+recomputed on it with ``problem.evaluate``. Decoding runs in eval mode (batch
+norm with running averages), so an instance's result does not depend on the
+other instances of the batch or on padding.
+
+A saved model is a directory: ``model_config.json`` (the :class:`ModelConfig`
+fields) and ``variables/`` (an orbax checkpoint of ``{"params", "batch_stats"}``).
+"""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+import functools
+import json
+import os
+import re
+import shutil
+from typing import Any, Callable
+
+import jax
+import jax.numpy as jnp
+import orbax.checkpoint as ocp
+
+from armata_jax import decoding, problem
+from armata_jax.nn.model import ModelConfig, init_params
+from armata_jax.problem import Instance, Solution
+
+CONFIG_FILE = "model_config.json"
+VARIABLES_DIR = "variables"
+DEFAULT_MAX_PARALLEL = 4096
+# Incremented each time a solver is traced (tests check one trace per shape).
+TRACE_COUNTS: collections.Counter = collections.Counter()
+
+_STRATEGY = re.compile(r"^(?:(greedy)|sample:([1-9][0-9]*)|augment:8(?:\+sample:([1-9][0-9]*))?)$")
+
+
+@dataclasses.dataclass(frozen=True)
+class Strategy:
+    """A parsed strategy: ``samples`` per symmetry (0: greedy) over ``augment`` symmetries."""
+
+    samples: int
+    augment: int
+
+    @property
+    def candidates(self) -> int:
+        """Solutions decoded per instance."""
+        return self.augment * max(self.samples, 1)
+
+
+def parse_strategy(strategy: str) -> Strategy:
+    """Parse ``greedy | sample:K | augment:8 | augment:8+sample:K``; ``ValueError`` otherwise."""
+    match = _STRATEGY.match(strategy) if isinstance(strategy, str) else None
+    if match is None:
+        raise ValueError(
+            f"unknown strategy {strategy!r}; use 'greedy', 'sample:K', 'augment:8' "
+            "or 'augment:8+sample:K' (K a positive integer)"
+        )
+    if match.group(1):
+        return Strategy(samples=0, augment=1)
+    if match.group(2):
+        return Strategy(samples=int(match.group(2)), augment=1)
+    return Strategy(samples=int(match.group(3) or 0), augment=8)
+
+
+@functools.lru_cache(maxsize=64)
+def make_solver(
+    model_config: ModelConfig, strategy: str = "greedy", max_parallel: int = DEFAULT_MAX_PARALLEL
+) -> Callable[..., tuple[Solution, jax.Array]]:
+    """The jitted solver ``(variables, instances, key, temperature=1.0) -> (Solution, cost)``.
+
+    Cached per arguments, so repeated calls reuse the compiled program (one
+    compilation per input shape). Time it with ``jax.block_until_ready`` after a
+    first (compiling) call to measure seconds per batch.
+    """
+    spec = parse_strategy(strategy)
+
+    @jax.jit
+    def solver(variables, instances: Instance, key: jax.Array, temperature=1.0):
+        TRACE_COUNTS[strategy] += 1
+        if spec.candidates == 1:
+            sol = decoding.greedy(variables, model_config, instances).solution
+            return sol, decoding._evaluate(instances, sol)
+        return decoding.best_of(
+            variables, model_config, instances, key, samples=spec.samples,
+            augment=spec.augment, temperature=temperature, max_parallel=max_parallel,
+        )
+
+    return solver
+
+
+def solve(
+    instances: Instance,
+    params: Any,
+    model_config: ModelConfig,
+    strategy: str = "greedy",
+    key: jax.Array | None = None,
+    *,
+    temperature: float = 1.0,
+    max_parallel: int = DEFAULT_MAX_PARALLEL,
+) -> tuple[Solution, jax.Array]:
+    """Solve a batch of instances (leading axis B) with a model.
+
+    ``params``: the model variables ``{"params", "batch_stats"}`` (as returned
+    by :func:`init_params` / :func:`load_model`). ``key``: randomness of the
+    sampling strategies (None: ``PRNGKey(0)``). Returns ``(Solution (B, N),
+    cost (B,))``, costs from ``problem.evaluate``.
+    """
+    parse_strategy(strategy)  # refuse a bad string before anything else
+    if instances.half_sizes.ndim != 2:
+        raise ValueError(
+            "solve expects a batch of instances (leading axis B); got half_sizes of shape "
+            f"{instances.half_sizes.shape}. Add a batch axis with "
+            "jax.tree_util.tree_map(lambda x: x[None], instance)."
+        )
+    if not (isinstance(temperature, (int, float)) and temperature > 0):
+        raise ValueError(f"temperature must be a positive number, got {temperature!r}")
+    key = jax.random.PRNGKey(0) if key is None else key
+    solver = make_solver(model_config, strategy, max_parallel)
+    return solver(params, instances, key, jnp.asarray(temperature, jnp.float32))
+
+
+def _example_instance() -> Instance:
+    return problem.make_instance([[0.5, 0.5]], [[0.2, 0.2], [0.8, 0.8]], [0.02, 0.02])
+
+
+def _abstract_variables(model_config: ModelConfig):
+    return jax.eval_shape(
+        lambda k: init_params(k, model_config, _example_instance()), jax.random.PRNGKey(0)
+    )
+
+
+def save_model(
+    path: str | os.PathLike, params: Any, model_config: ModelConfig, *, overwrite: bool = False
+) -> None:
+    """Write a model directory at ``path`` (see the module docstring).
+
+    An existing ``path`` is refused unless ``overwrite`` and it holds a saved
+    model (or is empty).
+    """
+    path = os.path.abspath(os.fspath(path))
+    if os.path.exists(path):
+        saved_model = os.path.isfile(os.path.join(path, CONFIG_FILE))
+        if not os.path.isdir(path) or (os.listdir(path) and not (overwrite and saved_model)):
+            raise FileExistsError(
+                f"{path} already exists; pass overwrite=True to replace a saved model"
+            )
+        shutil.rmtree(path)
+    expected = jax.tree_util.tree_structure(_abstract_variables(model_config))
+    if jax.tree_util.tree_structure(params) != expected:
+        raise ValueError("params do not match model_config (different variable tree)")
+    os.makedirs(path)
+    ckpt = ocp.StandardCheckpointer()
+    ckpt.save(os.path.join(path, VARIABLES_DIR), params)
+    ckpt.wait_until_finished()
+    ckpt.close()
+    with open(os.path.join(path, CONFIG_FILE), "w") as f:
+        f.write(model_config.to_json() + "\n")
+
+
+def load_model(path: str | os.PathLike) -> tuple[Any, ModelConfig]:
+    """Read a model directory written by :func:`save_model`: ``(params, model_config)``.
+
+    ``FileNotFoundError`` if there is no model at ``path``; ``ValueError`` if it
+    is corrupt (bad config JSON, or variables that do not match the config).
+    """
+    path = os.path.abspath(os.fspath(path))
+    config_path = os.path.join(path, CONFIG_FILE)
+    variables_path = os.path.join(path, VARIABLES_DIR)
+    if not os.path.isdir(path):
+        raise FileNotFoundError(f"no model directory at {path}")
+    if not os.path.isfile(config_path) or not os.path.isdir(variables_path):
+        raise FileNotFoundError(
+            f"{path} is not a saved model: expected {CONFIG_FILE} and {VARIABLES_DIR}/ in it"
+        )
+    try:
+        with open(config_path) as f:
+            model_config = ModelConfig.from_dict(json.load(f))
+    except (json.JSONDecodeError, TypeError, ValueError) as err:
+        raise ValueError(f"corrupt model at {path}: bad {CONFIG_FILE}: {err}") from err
+    ckpt = ocp.StandardCheckpointer()
+    try:
+        params = ckpt.restore(variables_path, _abstract_variables(model_config))
+    except Exception as err:  # orbax raises many types for a damaged checkpoint
+        raise ValueError(f"corrupt model at {path}: cannot restore {VARIABLES_DIR}/: {err}") from err
+    finally:
+        ckpt.close()
+    return params, model_config
+
+
+__all__ = [
+    "Strategy", "parse_strategy", "make_solver", "solve", "save_model", "load_model",
+    "init_params", "ModelConfig", "TRACE_COUNTS",
+]
