@@ -133,9 +133,10 @@ def decode_step(
 
     Mode: ``action`` given: teacher forcing (score it); else ``noise`` given: a
     sample at ``temperature`` (see :class:`StepNoise`); else greedy (argmax of
-    area, then corner, then pattern). ``logp`` is the untempered log-probability of the
-    action (sum over area, corner, pattern); ``logp`` and ``entropy`` are 0 on a
-    finished state, which ``env.step`` leaves unchanged.
+    area, then corner, then pattern). ``logp`` is the untempered (T = 1)
+    log-probability of the action (sum over area, corner, pattern; about -1e9
+    for a forced illegal area); ``logp`` and ``entropy`` are 0 on a finished
+    state, which ``env.step`` leaves unchanged.
     """
     model = ARMATA(config, axis_name)
     apply = lambda *args, **kw: model.apply(variables, *args, **kw)
@@ -228,9 +229,11 @@ def decode_batch(
     train: bool = False,
     remat: bool = False,
     batch_stats: Any = None,
+    row_keys: jax.Array | None = None,
 ) -> RolloutResult:
-    """Batched :func:`decode` of an encoded batch (one key per instance from ``key``)."""
-    keys = jax.random.split(key, instances.half_sizes.shape[0])
+    """Batched :func:`decode` of an encoded batch: instance ``b`` samples with
+    ``split(key, B)[b]``, or with ``row_keys[b]`` when given (then ``key`` is unused)."""
+    keys = jax.random.split(key, instances.half_sizes.shape[0]) if row_keys is None else row_keys
     acts = None if actions is None else env.Action(actions.area, actions.corner, actions.pattern)
 
     def one(c, inst, k, a):
@@ -358,15 +361,21 @@ def restore_solution(solution: Solution, t: jax.Array) -> Solution:
 
 # --- Best-of strategies -------------------------------------------------------
 
-def _best_over(fn: Callable, xs: Any, chunk: int) -> tuple[Solution, jax.Array]:
-    """Cheapest per instance of ``fn(x) -> (Solution (B, N), cost (B,))`` over the
-    leading axis of ``xs``: ``chunk`` candidates vmapped at a time, chunks
-    scanned with a running minimum (memory ~ one chunk). Ties keep the first."""
+def _best_over(
+    fn: Callable, xs: Any, chunk: int, template: tuple[Solution, jax.Array]
+) -> tuple[Solution, jax.Array]:
+    """Cheapest per instance over all candidates ``fn`` produces.
+
+    ``fn(xs_chunk) -> (Solution (C, B, N), cost (C, B))`` takes ``chunk`` rows of
+    ``xs`` (leading axis) at once; chunks are scanned with a running minimum, so
+    memory stays that of one chunk. Ties keep the first candidate. ``template``:
+    arrays shaped like one (B, N) solution and (B,) cost.
+    """
     size = jax.tree_util.tree_leaves(xs)[0].shape[0]
     chunk = max(1, min(chunk, size))
     chunks = -(-size // chunk)
     pad = chunks * chunk - size
-    # Padding repeats candidate 0, which cannot beat itself.
+    # Padding repeats row 0, whose candidates cannot beat themselves.
     xs = jax.tree_util.tree_map(
         lambda x: jnp.concatenate([x, jnp.repeat(x[:1], pad, axis=0)]).reshape(
             (chunks, chunk) + x.shape[1:]
@@ -375,10 +384,13 @@ def _best_over(fn: Callable, xs: Any, chunk: int) -> tuple[Solution, jax.Array]:
     )
 
     def chunk_best(x):
-        sols, costs = jax.vmap(fn)(x)  # (c, B, ...), (c, B)
+        sols, costs = fn(x)  # (C, B, ...), (C, B)
         i = jnp.argmin(costs, axis=0)
         pick = lambda a: jnp.take_along_axis(a, i.reshape((1, -1) + (1,) * (a.ndim - 2)), 0)[0]
         return jax.tree_util.tree_map(pick, sols), pick(costs)
+
+    if chunks == 1:  # no loop: a smaller program
+        return chunk_best(jax.tree_util.tree_map(lambda x: x[0], xs))
 
     def body(best, x):
         sol, cost = chunk_best(x)
@@ -386,17 +398,23 @@ def _best_over(fn: Callable, xs: Any, chunk: int) -> tuple[Solution, jax.Array]:
         keep = lambda new, old: jnp.where(better.reshape((-1,) + (1,) * (new.ndim - 1)), new, old)
         return (jax.tree_util.tree_map(keep, sol, best[0]), jnp.minimum(cost, best[1])), None
 
-    shape = jax.eval_shape(chunk_best, jax.tree_util.tree_map(lambda x: x[0], xs))
-    init = (
-        jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), shape[0]),
-        jnp.full(shape[1].shape, jnp.inf, shape[1].dtype),
-    )
+    init = (jax.tree_util.tree_map(jnp.zeros_like, template[0]), jnp.full_like(template[1], jnp.inf))
     best, _ = jax.lax.scan(body, init, xs)
     return best
 
 
 def _evaluate(instances: Instance, solutions: Solution) -> jax.Array:
     return jax.vmap(lambda i, s: problem.evaluate(i, s)[0])(instances, solutions)
+
+
+def _flat(tree: Any) -> Any:
+    """Merge the two leading axes."""
+    return jax.tree_util.tree_map(lambda x: x.reshape((-1,) + x.shape[2:]), tree)
+
+
+def _unflat(tree: Any, lead: int) -> Any:
+    """Split the leading axis into ``(lead, -1)``."""
+    return jax.tree_util.tree_map(lambda x: x.reshape((lead, -1) + x.shape[1:]), tree)
 
 
 def best_of(
@@ -411,36 +429,57 @@ def best_of(
     max_parallel: int = 4096,
 ) -> tuple[Solution, jax.Array]:
     """Cheapest of ``augment`` symmetries x ``samples`` samples (``samples=0``:
-    one greedy decode per symmetry), per instance of the batch.
+    one greedy decode per symmetry), per instance of the batch (eval mode).
 
-    Each symmetry's transformed batch is encoded once; its solutions are mapped
-    back and costed on the ORIGINAL instances with ``problem.evaluate``. At most
-    ``max_parallel`` rollouts run at once (the rest are scanned), bounding memory.
-    Returns ``(solution, cost (B,))``.
+    Symmetry ``t`` of instance ``b`` is encoded once; its sample ``s`` uses
+    ``split(split(key, augment * max(samples, 1))[t * S + s], B)[b]`` (so the
+    result does not depend on ``max_parallel``). Solutions are mapped back and
+    costed on the ORIGINAL instances with ``problem.evaluate``. Candidates are
+    folded into the batch axis (one vmap level compiles much faster than nested
+    vmaps), at most ``max_parallel`` rollouts at once; further chunks are
+    scanned, bounding memory. Returns ``(solution (B, N), cost (B,))``.
     """
     if augment not in (1, NUM_SYMMETRIES):
         raise ValueError(f"augment must be 1 or {NUM_SYMMETRIES}, got {augment}")
     if samples < 0:
         raise ValueError(f"samples must be >= 0, got {samples}")
-    batch = instances.half_sizes.shape[0]
+    batch, n = instances.half_sizes.shape
     draws = max(samples, 1)
     per_sample = min(draws, max(1, max_parallel // batch))
     per_symmetry = min(augment, max(1, max_parallel // (batch * per_sample)))
+    template = (
+        Solution(*(jnp.zeros((batch, n), jnp.int32) for _ in range(4))),
+        jnp.zeros((batch,), instances.half_sizes.dtype),
+    )
+    originals = lambda c: _flat(jax.tree_util.tree_map(
+        lambda x: jnp.broadcast_to(x[None], (c,) + x.shape), instances))
 
-    def one_symmetry(t, sym_keys):
-        inst_t = transform_instance(instances, t)
-        cache, _ = encode_batch(variables, config, inst_t)
+    def symmetries(x):
+        ts, sym_keys = x  # (ca,), (ca, draws)
+        ca = ts.shape[0]
+        inst_t = _flat(jax.vmap(transform_instance, in_axes=(None, 0))(instances, ts))
+        cache, _ = encode_batch(variables, config, inst_t)  # (ca * B, ...)
 
-        def one_sample(k):
+        def draws_(k):  # k: (cs, ca) keys
+            cs = k.shape[0]
+            tile = lambda tree: _flat(jax.tree_util.tree_map(
+                lambda a: jnp.broadcast_to(a[None], (cs,) + a.shape), tree))
+            row_keys = jax.vmap(jax.vmap(lambda kk: jax.random.split(kk, batch)))(k)
             res = decode_batch(
-                variables, config, cache, inst_t, k, greedy=samples == 0, temperature=temperature
+                variables, config, tile(cache), tile(inst_t), key, greedy=samples == 0,
+                temperature=temperature, row_keys=row_keys.reshape((-1,) + row_keys.shape[3:]),
             )
-            sol = restore_solution(res.solution, t)
-            return sol, _evaluate(instances, sol)
+            # rows are (sample, symmetry, instance): map each symmetry's back
+            sol = _unflat(res.solution, cs * ca)  # (cs * ca, B, N)
+            t_rows = jnp.tile(ts, cs)
+            sol = jax.vmap(restore_solution)(sol, t_rows)
+            cost = _evaluate(originals(cs * ca), _flat(sol)).reshape(cs * ca, batch)
+            return sol, cost
 
-        return _best_over(one_sample, sym_keys, per_sample)
+        best = _best_over(draws_, jnp.swapaxes(sym_keys, 0, 1), per_sample, template)
+        return jax.tree_util.tree_map(lambda a: a[None], best)
 
     keys = jax.random.split(key, augment * draws).reshape((augment, draws) + key.shape)
     return _best_over(
-        lambda x: one_symmetry(*x), (jnp.arange(augment, dtype=jnp.int32), keys), per_symmetry
+        symmetries, (jnp.arange(augment, dtype=jnp.int32), keys), per_symmetry, template
     )

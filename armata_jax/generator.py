@@ -85,11 +85,12 @@ def _first_accepted(item_key: jax.Array, propose, accept):
     return value, found
 
 
-def _place_areas(key: jax.Array, num_areas: int, num_real=None):
+def _place_areas(key: jax.Array, num_areas: int, num_real=None, avoid=None, avoid_mask=None):
     """(centers (n, 2), half_sizes (n,), ok) placed sequentially by rejection.
 
     With ``num_real`` (traced), only the first ``num_real`` are placed; the rest
-    stay zero.
+    stay zero. With ``avoid`` (k, 2), a square must not contain (closed) any of
+    those points where ``avoid_mask`` holds.
     """
     stream = jax.random.fold_in(key, _AREA_STREAM)
     index = jnp.arange(num_areas)
@@ -109,7 +110,11 @@ def _place_areas(key: jax.Array, num_areas: int, num_real=None):
             inside_map = jnp.all(c - r >= 0.0) & jnp.all(c + r <= 1.0)
             reach = r + half_sizes
             overlap = jnp.all(jnp.abs(c - centers) <= reach[:, None], axis=-1)
-            return inside_map & ~jnp.any(overlap & (index < i))
+            ok = inside_map & ~jnp.any(overlap & (index < i))
+            if avoid is not None:
+                covers = jnp.all(jnp.abs(avoid - c) <= r, axis=-1) & avoid_mask
+                ok = ok & ~jnp.any(covers)
+            return ok
 
         (c, r), found = _first_accepted(jax.random.fold_in(stream, i), propose, accept)
         return centers.at[i].set(c), half_sizes.at[i].set(r), ok & found
@@ -226,6 +231,7 @@ def generate_padded(
     max_areas: int,
     swath=DEFAULT_SWATH,
     return_to_start=True,
+    fixed_agents: jax.Array | None = None,
 ) -> tuple[Instance, jax.Array]:
     """A random instance of traced size ``(num_agents, num_areas)`` padded to the static
     ``(max_agents, max_areas)``, and its success flag.
@@ -233,10 +239,22 @@ def generate_padded(
     Its real part equals ``generate(key, num_agents, num_areas)``, so one compiled
     program draws every training size. Padding follows
     :func:`armata_jax.problem.pad_instance`.
+
+    ``fixed_agents`` (max_agents, 2): use these start positions instead (the
+    paper's fixed-starts ablation); squares are then redrawn while they contain
+    one of them, instead of agents being redrawn.
     """
-    centers, half_sizes, areas_ok = _place_areas(key, max_areas, num_areas)
+    agent_mask = jnp.arange(max_agents) < num_agents
     area_mask = jnp.arange(max_areas) < num_areas
-    agents, agents_ok = _place_agents(key, max_agents, centers, half_sizes, num_agents, area_mask)
+    centers, half_sizes, areas_ok = _place_areas(
+        key, max_areas, num_areas, fixed_agents, agent_mask
+    )
+    if fixed_agents is None:
+        agents, agents_ok = _place_agents(
+            key, max_agents, centers, half_sizes, num_agents, area_mask
+        )
+    else:
+        agents, agents_ok = jnp.where(agent_mask[:, None], fixed_agents, 0.0), True
     instance = Instance(
         agents=agents,
         centers=jnp.where(area_mask[:, None], centers, PAD_CENTER),
@@ -244,7 +262,7 @@ def generate_padded(
         swath=jnp.asarray(swath, _DTYPE),
         return_to_start=jnp.asarray(return_to_start, bool),
         area_mask=area_mask,
-        agent_mask=jnp.arange(max_agents) < num_agents,
+        agent_mask=agent_mask,
     )
     return instance, areas_ok & agents_ok
 

@@ -31,6 +31,7 @@ from typing import Any, Callable
 import jax
 import jax.numpy as jnp
 import orbax.checkpoint as ocp
+from flax.traverse_util import flatten_dict
 
 from armata_jax import decoding, problem
 from armata_jax.nn.model import ModelConfig, init_params
@@ -140,6 +141,11 @@ def _abstract_variables(model_config: ModelConfig):
     )
 
 
+def _checkpointer():
+    # Synchronous: a model is small, and no background thread outlives the call.
+    return ocp.Checkpointer(ocp.StandardCheckpointHandler())
+
+
 def save_model(
     path: str | os.PathLike, params: Any, model_config: ModelConfig, *, overwrite: bool = False
 ) -> None:
@@ -160,10 +166,8 @@ def save_model(
     if jax.tree_util.tree_structure(params) != expected:
         raise ValueError("params do not match model_config (different variable tree)")
     os.makedirs(path)
-    ckpt = ocp.StandardCheckpointer()
-    ckpt.save(os.path.join(path, VARIABLES_DIR), params)
-    ckpt.wait_until_finished()
-    ckpt.close()
+    with _checkpointer() as ckpt:
+        ckpt.save(os.path.join(path, VARIABLES_DIR), args=ocp.args.StandardSave(params))
     with open(os.path.join(path, CONFIG_FILE), "w") as f:
         f.write(model_config.to_json() + "\n")
 
@@ -188,13 +192,28 @@ def load_model(path: str | os.PathLike) -> tuple[Any, ModelConfig]:
             model_config = ModelConfig.from_dict(json.load(f))
     except (json.JSONDecodeError, TypeError, ValueError) as err:
         raise ValueError(f"corrupt model at {path}: bad {CONFIG_FILE}: {err}") from err
-    ckpt = ocp.StandardCheckpointer()
+    target = _abstract_variables(model_config)
     try:
-        params = ckpt.restore(variables_path, _abstract_variables(model_config))
+        with _checkpointer() as ckpt:
+            # Compare shapes first: a failed restore leaves orbax's async work
+            # behind, and its error names one array at most.
+            meta = ckpt.metadata(variables_path)
+            if meta is None or getattr(meta, "item_metadata", None) is None:
+                raise ValueError("no orbax checkpoint metadata")
+            saved = flatten_dict(meta.item_metadata.tree)
+            wanted = flatten_dict(target)
+            diff = sorted(
+                "/".join(k) for k in set(saved) | set(wanted)
+                if k not in saved or k not in wanted
+                or tuple(saved[k].shape) != tuple(wanted[k].shape)
+            )
+            if diff:
+                raise ValueError(
+                    f"variables do not match {CONFIG_FILE} ({len(diff)} differ, e.g. {diff[:3]})"
+                )
+            params = ckpt.restore(variables_path, args=ocp.args.StandardRestore(target))
     except Exception as err:  # orbax raises many types for a damaged checkpoint
         raise ValueError(f"corrupt model at {path}: cannot restore {VARIABLES_DIR}/: {err}") from err
-    finally:
-        ckpt.close()
     return params, model_config
 
 

@@ -15,6 +15,7 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 from typing import Any
 
@@ -246,6 +247,12 @@ def init_params(key: jax.Array, model_config: ModelConfig, example_instance: Ins
     """
     if example_instance.half_sizes.ndim == 2:
         example_instance = jax.tree_util.tree_map(lambda x: x[0], example_instance)
+    return _init(key, model_config, example_instance)
+
+
+@functools.partial(jax.jit, static_argnums=1)
+def _init(key, model_config, example_instance):
+    # Jitted: run eagerly, init dispatches (and compiles) every op on its own.
     variables = ARMATA(model_config).init(key, example_instance)
     return {"params": variables["params"], "batch_stats": variables["batch_stats"]}
 

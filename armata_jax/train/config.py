@@ -16,23 +16,11 @@ from typing import Any
 
 import yaml
 
+from armata_jax.nn.model import ModelConfig
+
 
 class ConfigError(ValueError):
     """A config that does not fit the schema; the message names the key."""
-
-
-@dataclass(frozen=True)
-class ModelSection:
-    """Architecture; mirrors :class:`armata_jax.inference.ModelConfig`."""
-
-    embed_dim: int = 128
-    num_layers: int = 3
-    num_heads: int = 8
-    tanh_clip: float = 10.0
-    graph: str = "knn"
-    knn: int = 16
-    aggregation: str = "mean"
-    agents_encoder: bool = True
 
 
 @dataclass(frozen=True)
@@ -85,6 +73,10 @@ class TrainSection:
     epochs: int = 100
     instances_per_epoch: int = 128_000
     batch_size: int = 128
+    # Recompute decoder activations in the backward pass (less memory, ~1/3 more time).
+    remat: bool = False
+    # Progress lines per epoch (0: none).
+    progress_updates: int = 20
 
 
 @dataclass(frozen=True)
@@ -103,7 +95,7 @@ class CheckpointSection:
 @dataclass(frozen=True)
 class Config:
     seed: int = 0
-    model: ModelSection = field(default_factory=ModelSection)
+    model: ModelConfig = field(default_factory=ModelConfig)
     data: DataSection = field(default_factory=DataSection)
     optim: OptimSection = field(default_factory=OptimSection)
     train: TrainSection = field(default_factory=TrainSection)
@@ -114,15 +106,12 @@ class Config:
 
 
 _CHOICES = {
-    "model.graph": ("knn", "full"),
-    "model.aggregation": ("mean", "sum", "gated"),
     "data.return_to_start": ("true", "false", "mixed"),
     "reinforce.baseline": ("rollout", "shared", "ema"),
     "ppo.baseline": ("rollout", "shared", "ema"),
     "train.algorithm": ("reinforce", "ppo"),
 }
 _POSITIVE = {
-    "model.embed_dim", "model.num_layers", "model.num_heads", "model.knn", "model.tanh_clip",
     "data.min_agents", "data.min_areas", "data.swath",
     "optim.learning_rate", "optim.grad_clip_norm",
     "reinforce.num_samples", "reinforce.baseline_eval_size", "reinforce.significance",
@@ -145,7 +134,10 @@ def _build(cls, raw: Any, prefix: str):
     for name, value in raw.items():
         key = f"{prefix}.{name}" if prefix else name
         kwargs[name] = _coerce(hints[name], value, key)
-    return cls(**kwargs)
+    try:
+        return cls(**kwargs)
+    except ValueError as err:  # ModelConfig checks its own fields
+        raise ConfigError(f"config section {prefix!r}: {err}") from None
 
 
 def _coerce(tp, value, key: str):
@@ -160,6 +152,12 @@ def _coerce(tp, value, key: str):
             raise ConfigError(f"config key {key!r} must be an integer, got {value!r}")
         return value
     if tp is float:
+        if isinstance(value, str):
+            # YAML 1.1 reads "1e-4" (no dot) as a string; users mean the number.
+            try:
+                value = float(value)
+            except ValueError:
+                pass
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(f"config key {key!r} must be a number, got {value!r}")
         return float(value)
@@ -197,8 +195,6 @@ def validate(config: Config) -> Config:
     t = config.train
     if t.instances_per_epoch % t.batch_size:
         raise ConfigError("config key 'train.instances_per_epoch' must be a multiple of train.batch_size")
-    if config.model.embed_dim % config.model.num_heads:
-        raise ConfigError("config key 'model.embed_dim' must be a multiple of model.num_heads")
     if t.algorithm == "ppo" and t.batch_size % config.ppo.num_minibatches:
         raise ConfigError("config key 'train.batch_size' must be a multiple of ppo.num_minibatches")
     if not 0.0 <= config.reinforce.ema_decay < 1.0:

@@ -1,0 +1,145 @@
+"""Exact solver for small maps: dynamic programming over subsets of areas.
+
+For every agent ``a`` a Held-Karp recursion gives ``h_a(S)``, the cheapest tour
+of ``a`` that covers exactly the area set ``S`` (any order, any modes), for every
+``S`` of the size ``counts[a]`` that the round-robin order gives ``a``. A second
+recursion over agents then splits the ``n`` areas into such sets:
+``G_a(U) = min_{S ⊆ U, |S| = counts[a]} G_{a-1}(U \\ S) + h_a(S)``. The work is
+about ``m * 2^n * n * Q^2`` (``Q <= 8`` modes per area), so maps are limited to
+:data:`MAX_AREAS` areas.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from armata_jax.baselines.modes import ModeGraph, Routes
+
+__all__ = ["MAX_AREAS", "solve_graph", "solve"]
+
+MAX_AREAS = 10
+
+
+def _agent_tables(graph: ModeGraph, a: int, padded, arc4, size: int):
+    """Held-Karp for agent ``a`` over subsets of up to ``size`` areas.
+
+    Returns ``(best, parent)``: ``best[S, j, q]`` is the cheapest path from
+    ``a``'s start covering ``S`` and ending in mode ``q`` of area ``j``;
+    ``parent[S, j, q]`` the flat ``(i, p)`` before it (-1 for the first area).
+    """
+    n = graph.num_areas
+    q_max = padded.shape[1]
+    valid = padded >= 0
+    start = np.where(valid, graph.start[a][np.maximum(padded, 0)], np.inf)  # (n, Q)
+    best = np.full((1 << n, n, q_max), np.inf)
+    parent = np.full((1 << n, n, q_max), -1, np.int64)
+    for j in range(n):
+        best[1 << j, j] = start[j]
+    popcount = np.array([bin(s).count("1") for s in range(1 << n)])
+    for s in np.nonzero((popcount >= 2) & (popcount <= size))[0]:
+        s = int(s)
+        for j in range(n):
+            if not s >> j & 1:
+                continue
+            prev = best[s ^ (1 << j)]  # (n, Q); inf outside s ^ (1 << j)
+            total = (prev[:, :, None] + arc4[:, :, j, :]).reshape(n * q_max, q_max)
+            arg = np.argmin(total, axis=0)
+            best[s, j] = total[arg, np.arange(q_max)]
+            parent[s, j] = arg
+    return best, parent
+
+
+def solve_graph(graph: ModeGraph) -> tuple[Routes, float]:
+    """Optimal routes (per agent, mode indices) of ``graph`` and their arc-sum cost.
+
+    Raises ``ValueError`` when the map has more than :data:`MAX_AREAS` areas.
+    """
+    n, m = graph.num_areas, graph.num_agents
+    if n > MAX_AREAS:
+        raise ValueError(f"the exact solver handles at most {MAX_AREAS} areas, got n={n}")
+    groups = graph.modes_of_area()
+    q_max = max(len(g) for g in groups)
+    padded = np.full((n, q_max), -1, np.int64)
+    for j, g in enumerate(groups):
+        padded[j, : len(g)] = g
+    valid = padded >= 0
+    safe = np.maximum(padded, 0)
+    # arc4[i, p, j, q]: mode p of area i -> mode q of area j; inf for padding.
+    arc4 = graph.arc[safe[:, :, None, None], safe[None, None, :, :]]
+    arc4 = np.where(valid[:, :, None, None] & valid[None, None, :, :], arc4, np.inf)
+
+    full = (1 << n) - 1
+    popcount = np.array([bin(s).count("1") for s in range(1 << n)])
+    tours = []  # per agent: (cost (2^n,), last flat mode (2^n,), best, parent)
+    for a in range(m):
+        c = graph.counts[a]
+        if c == 0:
+            tours.append(None)
+            continue
+        best, parent = _agent_tables(graph, a, padded, arc4, c)
+        end = np.where(valid, graph.end[safe, a], np.inf)  # (n, Q)
+        closed = (best + end[None]).reshape(1 << n, n * q_max)
+        closed[popcount != c] = np.inf
+        last = np.argmin(closed, axis=1)
+        tours.append((closed[np.arange(1 << n), last], last, best, parent))
+
+    # Split the areas among agents in agent order: value[U] over sets U covered so far.
+    value = np.full(1 << n, np.inf)
+    value[0] = 0.0
+    choice = []  # per agent: the set S it took for each reachable U
+    for a in range(m):
+        new = np.full(1 << n, np.inf)
+        took = np.zeros(1 << n, np.int64)
+        if tours[a] is None:
+            new, took = value.copy(), np.zeros(1 << n, np.int64)
+        else:
+            cost_a = tours[a][0]
+            for u in np.nonzero(np.isfinite(value))[0]:
+                u = int(u)
+                rest = full ^ u
+                sub = rest
+                while sub:  # enumerate the non-empty subsets of the free areas
+                    if popcount[sub] == graph.counts[a]:
+                        total = value[u] + cost_a[sub]
+                        if total < new[u | sub]:
+                            new[u | sub] = total
+                            took[u | sub] = sub
+                    sub = (sub - 1) & rest
+        choice.append(took)
+        value = new
+    if not np.isfinite(value[full]):
+        raise RuntimeError("the exact solver found no solution (this is a bug)")
+
+    routes: Routes = [[] for _ in range(m)]
+    u = full
+    for a in reversed(range(m)):
+        if tours[a] is None:
+            continue
+        s = int(choice[a][u])
+        _, last, best, parent = tours[a]
+        flat = int(last[s])
+        path = []
+        subset = s
+        while flat >= 0:
+            j, q = divmod(flat, q_max)
+            path.append(int(padded[j, q]))
+            flat, subset = int(parent[subset, j, q]), subset ^ (1 << j)
+        routes[a] = path[::-1]
+        u ^= s
+    return routes, float(value[full])
+
+
+def solve(instance):
+    """Optimal ``problem.Solution`` of one unpadded instance and its ``problem.evaluate`` cost.
+
+    Raises ``ValueError`` when the map has more than :data:`MAX_AREAS` areas.
+    """
+    from armata_jax import problem
+    from armata_jax.baselines.modes import build_mode_graph, decisions_to_solution, routes_to_decisions
+
+    if int(np.shape(instance.half_sizes)[-1]) > MAX_AREAS:
+        raise ValueError(f"the exact solver handles at most {MAX_AREAS} areas, got n={np.shape(instance.half_sizes)[-1]}")
+    graph = build_mode_graph(instance)
+    routes, _ = solve_graph(graph)
+    solution = decisions_to_solution(routes_to_decisions(graph, routes))
+    return solution, float(problem.evaluate(instance, solution)[0])

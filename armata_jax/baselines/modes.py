@@ -1,0 +1,256 @@
+"""The mode graph of one instance: the shared input of every classical baseline.
+
+A *mode* of area ``j`` is a way to scan it: a start corner ``k`` and a pattern
+``z``. When the lane count is odd both patterns exit at the same (diagonal)
+corner, so the two modes are interchangeable and only ``z=0`` is kept; an area
+therefore has 4 modes (odd ``L``) or 8 (even ``L``).
+
+Costs fold the scan into the arc that enters a mode, so a route's cost is the
+plain sum of its arcs (PROBLEM.md "Cost"):
+
+- ``start[a, v] = |p0_a - entry(v)| + scan(area(v))``
+- ``arc[u, v]   = |exit(u) - entry(v)| + scan(area(v))``
+- ``end[u, a]   = |exit(u) - p0_a|`` if ``return_to_start`` else ``0``
+
+Every geometric quantity comes from :mod:`armata_jax.problem`
+(``mode_points``, ``exit_corner``, ``lane_count``, ``scan_length``,
+``distance``, ``areas_per_agent``), evaluated in float32 like ``evaluate``.
+Only the builders need JAX (imported lazily); a :class:`ModeGraph` holds plain
+numpy arrays, so it can be pickled to worker processes that never load JAX.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Sequence
+
+import numpy as np
+
+__all__ = [
+    "ModeGraph",
+    "build_mode_graph",
+    "build_mode_graphs",
+    "unbatch",
+    "route_cost",
+    "routes_to_decisions",
+    "decisions_to_solution",
+    "scale_costs",
+]
+
+Routes = list[list[int]]
+
+
+@dataclasses.dataclass(frozen=True)
+class ModeGraph:
+    """Modes and arc costs of one unpadded instance (float64 numpy arrays).
+
+    Attributes:
+      num_areas: ``n``.
+      num_agents: ``m``.
+      counts: (m,) areas each agent must cover, ``problem.areas_per_agent(n, m)``.
+      return_to_start: whether tours close at the agents' starts.
+      area, corner, pattern: (K,) the area and (corner, pattern) of mode ``v``.
+      start: (m, K) cost of agent ``a`` flying from its start into mode ``v``
+        and scanning it.
+      arc: (K, K) cost of flying from the exit of ``u`` into ``v`` and scanning
+        ``v``. Arcs between modes of one area are never part of a valid route.
+      end: (K, m) cost of flying from the exit of ``u`` home to agent ``a``'s
+        start (0 when ``return_to_start`` is false).
+      entry_xy: (K, 2) entry corner of each mode (for solvers that want coordinates).
+      agents_xy: (m, 2) agent starts.
+    """
+
+    num_areas: int
+    num_agents: int
+    counts: tuple[int, ...]
+    return_to_start: bool
+    area: np.ndarray
+    corner: np.ndarray
+    pattern: np.ndarray
+    start: np.ndarray
+    arc: np.ndarray
+    end: np.ndarray
+    entry_xy: np.ndarray
+    agents_xy: np.ndarray
+
+    @property
+    def num_modes(self) -> int:
+        """``K``, the number of modes of all areas together."""
+        return int(self.area.shape[0])
+
+    def modes_of_area(self) -> list[np.ndarray]:
+        """Per area, the indices of its modes (ascending)."""
+        order = np.argsort(self.area, kind="stable")
+        bounds = np.searchsorted(self.area[order], np.arange(self.num_areas + 1))
+        return [order[bounds[j] : bounds[j + 1]] for j in range(self.num_areas)]
+
+
+def unbatch(instances) -> list:
+    """The instances of a batched ``problem.Instance`` (leading dim ``B``) as a list."""
+    import jax
+
+    count = int(np.shape(instances.half_sizes)[0])
+    return [jax.tree_util.tree_map(lambda x, b=b: x[b], instances) for b in range(count)]
+
+
+_RAW = None
+
+
+def _raw_costs():
+    """The jitted, vmapped per-instance geometry over all ``8n`` (corner, pattern) pairs.
+
+    Built lazily so that importing this module does not import JAX.
+    """
+    global _RAW
+    if _RAW is None:
+        import jax
+        import jax.numpy as jnp
+
+        from armata_jax import problem
+
+        def raw(instance):
+            entry, exit_ = problem.mode_points(instance)  # (n, 4, 2, 2)
+            lanes = problem.lane_count(instance.half_sizes, instance.swath)
+            k = jnp.arange(problem.NUM_CORNERS)[:, None]
+            z = jnp.arange(problem.NUM_PATTERNS)[None, :]
+            exit_k = problem.exit_corner(k, z, lanes[:, None, None])  # (n, 4, 2)
+            entry_v, exit_v = entry.reshape(-1, 2), exit_.reshape(-1, 2)  # (8n, 2)
+            agents = instance.agents
+            return {
+                "exit_corner": exit_k,
+                "entry": entry_v,
+                "agents": agents,
+                "scan": problem.scan_length(instance.half_sizes, instance.swath),
+                "arc": problem.distance(exit_v[:, None, :], entry_v[None, :, :]),
+                "start": problem.distance(agents[:, None, :], entry_v[None, :, :]),
+                "home": problem.distance(exit_v[:, None, :], agents[None, :, :]),
+            }
+
+        _RAW = jax.jit(jax.vmap(raw))
+    return _RAW
+
+
+def build_mode_graphs(instances) -> list[ModeGraph]:
+    """The :class:`ModeGraph` of every instance of an unpadded batched ``problem.Instance``.
+
+    Raises ``ValueError`` for an unbatched or padded batch.
+    """
+    from armata_jax import problem
+
+    if np.ndim(instances.half_sizes) != 2:
+        raise ValueError(
+            f"expected a batch of instances (half_sizes of shape (B, n)), got shape {np.shape(instances.half_sizes)}"
+        )
+    if not (bool(np.all(instances.area_mask)) and bool(np.all(instances.agent_mask))):
+        raise ValueError("the baselines need unpadded instances (all area and agent masks true)")
+    batch, n = np.shape(instances.half_sizes)
+    m = int(np.shape(instances.agents)[1])
+    raw = {key: np.asarray(value, np.float64 if key != "exit_corner" else np.int64)
+           for key, value in _raw_costs()(instances).items()}
+    return_to_start = np.asarray(instances.return_to_start, bool).reshape(batch)
+    counts = tuple(problem.areas_per_agent(n, m))
+    graphs = []
+    for b in range(batch):
+        exit_k = raw["exit_corner"][b]
+        # Pattern 1 is a distinct mode only where it exits elsewhere than pattern 0.
+        keep = np.ones(exit_k.shape, bool)
+        keep[:, :, 1] = exit_k[:, :, 1] != exit_k[:, :, 0]
+        area, corner, pattern = (x.astype(np.int64) for x in np.nonzero(keep))
+        flat = np.flatnonzero(keep)  # index into the 8n (area, corner, pattern) rows
+        scan_v = raw["scan"][b][area]
+        home = raw["home"][b][flat]
+        graphs.append(
+            ModeGraph(
+                num_areas=n,
+                num_agents=m,
+                counts=counts,
+                return_to_start=bool(return_to_start[b]),
+                area=area,
+                corner=corner,
+                pattern=pattern,
+                start=raw["start"][b][:, flat] + scan_v[None, :],
+                arc=raw["arc"][b][np.ix_(flat, flat)] + scan_v[None, :],
+                end=home if return_to_start[b] else np.zeros_like(home),
+                entry_xy=raw["entry"][b][flat],
+                agents_xy=raw["agents"][b],
+            )
+        )
+    return graphs
+
+
+def build_mode_graph(instance) -> ModeGraph:
+    """The :class:`ModeGraph` of one unpadded ``problem.Instance``.
+
+    Raises ``ValueError`` for a batched or padded instance.
+    """
+    import jax
+
+    if np.ndim(instance.half_sizes) != 1:
+        raise ValueError(
+            f"expected one instance (half_sizes of shape (n,)), got shape {np.shape(instance.half_sizes)}"
+        )
+    return build_mode_graphs(jax.tree_util.tree_map(lambda x: x[None], instance))[0]
+
+
+def _check_routes(graph: ModeGraph, routes: Sequence[Sequence[int]]) -> None:
+    """Raise ``ValueError`` unless ``routes`` visit one mode of every area with the right counts."""
+    if len(routes) != graph.num_agents:
+        raise ValueError(f"expected {graph.num_agents} routes, got {len(routes)}")
+    seen = np.zeros(graph.num_areas, np.int64)
+    for a, route in enumerate(routes):
+        if len(route) != graph.counts[a]:
+            raise ValueError(
+                f"agent {a} visits {len(route)} areas, but the round-robin order gives it {graph.counts[a]}"
+            )
+        for v in route:
+            if not 0 <= int(v) < graph.num_modes:
+                raise ValueError(f"agent {a}'s route has mode {v}, not in 0..{graph.num_modes - 1}")
+            seen[graph.area[int(v)]] += 1
+    if np.any(seen != 1):
+        j = int(np.argmax(seen != 1))
+        raise ValueError(f"area {j} is visited {int(seen[j])} times, expected once")
+
+
+def route_cost(graph: ModeGraph, routes: Sequence[Sequence[int]]) -> float:
+    """Total cost of ``routes`` (per agent, mode indices in visiting order), summed over arcs."""
+    _check_routes(graph, routes)
+    total = 0.0
+    for a, route in enumerate(routes):
+        if not route:
+            continue
+        total += graph.start[a, route[0]]
+        for u, v in zip(route[:-1], route[1:]):
+            total += graph.arc[u, v]
+        total += graph.end[route[-1], a]
+    return float(total)
+
+
+def routes_to_decisions(graph: ModeGraph, routes: Sequence[Sequence[int]]) -> dict[str, np.ndarray]:
+    """Decision-order arrays ``agent, area, corner, pattern`` (n,) int32 of valid ``routes``.
+
+    Decision ``t`` is the ``(t // m)``-th mode of agent ``t mod m``'s route.
+    Raises ``ValueError`` if the routes are not a valid solution.
+    """
+    _check_routes(graph, routes)
+    n, m = graph.num_areas, graph.num_agents
+    modes = np.array([routes[t % m][t // m] for t in range(n)], np.int64)
+    return {
+        "agent": (np.arange(n) % m).astype(np.int32),
+        "area": graph.area[modes].astype(np.int32),
+        "corner": graph.corner[modes].astype(np.int32),
+        "pattern": graph.pattern[modes].astype(np.int32),
+    }
+
+
+def decisions_to_solution(decisions: dict[str, np.ndarray]):
+    """A ``problem.Solution`` (int32 ``jax`` arrays) from decision-order numpy arrays."""
+    import jax.numpy as jnp
+
+    from armata_jax import problem
+
+    return problem.Solution(**{k: jnp.asarray(decisions[k], jnp.int32) for k in ("agent", "area", "corner", "pattern")})
+
+
+def scale_costs(costs: np.ndarray, scale: float) -> np.ndarray:
+    """``round(costs * scale)`` as int64 (costs are non-negative)."""
+    return np.rint(np.asarray(costs, np.float64) * scale).astype(np.int64)

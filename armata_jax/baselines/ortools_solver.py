@@ -1,0 +1,143 @@
+"""OR-Tools routing baseline (``ortools.constraint_solver.pywrapcp``).
+
+The model, on a :class:`~armata_jax.baselines.modes.ModeGraph`:
+
+- nodes ``0..K-1`` are the modes, ``K..K+m-1`` the agents' starts, and, when
+  ``return_to_start`` is false, node ``K+m`` is one dummy end shared by all
+  vehicles, reached at zero cost from everywhere (an open tour);
+- vehicle ``a`` starts at node ``K+a`` and ends there (closed tours) or at the
+  dummy end;
+- per area a mandatory disjunction over its modes (no penalty: OR-Tools then
+  makes exactly one of them active, so every area is covered once);
+- a counting dimension (demand 1 per mode, vehicle capacity ``counts[a]``, the
+  cumul at each vehicle's end fixed to ``counts[a]``) enforces the round-robin
+  per-agent counts exactly;
+- the arc cost ``u -> v`` is ``|exit(u) - entry(v)| + scan(v)`` (plus the flight
+  home on arcs into a start node), registered with ``RegisterTransitMatrix``
+  (available in OR-Tools 9.15; it is node-indexed and evaluated in C++, so no
+  Python callback runs during search).
+
+Costs are integers: :data:`SCALE` units per unit of length (rounded). OR-Tools
+works in int64 and guided local search has no penalty cap, so a fine scale
+costs nothing: with ``10^6`` the rounding error is at most ``0.5e-6`` per arc
+and the largest tour sums stay far below int64 range.
+
+Search: guided local search until the time limit, started from
+:func:`initial_routes` (round-robin cheapest arc, always feasible). OR-Tools'
+own first-solution strategies were measured and rejected: under the exact
+per-vehicle counts ``PATH_CHEAPEST_ARC``, ``SAVINGS`` and the insertion
+strategies fail outright or use up the whole time limit on ``m8_n72`` /
+``m12_n180``-sized maps, and on maps of up to 8 areas ``PATH_CHEAPEST_ARC``
+left guided local search short of the optimum within 1 s on 3 of 12 open-tour
+maps.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from armata_jax.baselines.modes import ModeGraph, Routes, scale_costs
+
+__all__ = ["SCALE", "initial_routes", "solve_graph", "solve"]
+
+SCALE = 1_000_000
+
+
+def _node_matrix(graph: ModeGraph, scale: float) -> np.ndarray:
+    """The (nodes, nodes) int64 arc-cost matrix described in the module docstring."""
+    k, m = graph.num_modes, graph.num_agents
+    open_end = not graph.return_to_start
+    size = k + m + (1 if open_end else 0)
+    # Arcs that no route can use (into another agent's start, out of the end)
+    # keep a large cost rather than 0 so they never look attractive.
+    big = int(4 * scale * (graph.num_areas + m + 1) * 10)
+    matrix = np.full((size, size), big, np.int64)
+    matrix[:k, :k] = scale_costs(graph.arc, scale)
+    matrix[k : k + m, :k] = scale_costs(graph.start, scale)
+    if open_end:
+        matrix[:, k + m] = 0  # modes and starts -> dummy end
+    else:
+        matrix[:k, k : k + m] = scale_costs(graph.end, scale)
+    np.fill_diagonal(matrix, 0)  # start -> itself: an agent with no areas (closed tours)
+    return matrix
+
+
+def initial_routes(graph: ModeGraph) -> Routes:
+    """A feasible start: decisions in round-robin order, each the cheapest arc.
+
+    Decision ``t`` gives agent ``t mod m`` the free mode (of a not yet covered
+    area) with the cheapest arc from where the agent is, so every agent gets
+    exactly its count.
+    """
+    m = graph.num_agents
+    free = np.ones(graph.num_areas, bool)
+    routes: Routes = [[] for _ in range(m)]
+    for t in range(graph.num_areas):
+        a = t % m
+        row = graph.start[a] if not routes[a] else graph.arc[routes[a][-1]]
+        v = int(np.argmin(np.where(free[graph.area], row, np.inf)))
+        routes[a].append(v)
+        free[graph.area[v]] = False
+    return routes
+
+
+def solve_graph(graph: ModeGraph, seconds: float, scale: float = SCALE) -> Routes:
+    """Routes (per agent, mode indices in visiting order) found within ``seconds``.
+
+    Raises ``RuntimeError`` when OR-Tools returns no solution.
+    """
+    from ortools.constraint_solver import pywrapcp, routing_enums_pb2
+
+    if not seconds > 0:
+        raise ValueError(f"seconds must be positive, got {seconds!r}")
+    k, m = graph.num_modes, graph.num_agents
+    matrix = _node_matrix(graph, scale)
+    starts = [k + a for a in range(m)]
+    ends = [k + m] * m if not graph.return_to_start else starts
+    manager = pywrapcp.RoutingIndexManager(matrix.shape[0], m, starts, ends)
+    routing = pywrapcp.RoutingModel(manager)
+
+    transit = routing.RegisterTransitMatrix(matrix.tolist())
+    routing.SetArcCostEvaluatorOfAllVehicles(transit)
+
+    demand = [1] * k + [0] * (matrix.shape[0] - k)
+    count = routing.RegisterUnaryTransitVector(demand)
+    routing.AddDimensionWithVehicleCapacity(count, 0, list(graph.counts), True, "count")
+    count_dim = routing.GetDimensionOrDie("count")
+    for a in range(m):
+        count_dim.CumulVar(routing.End(a)).SetRange(graph.counts[a], graph.counts[a])
+
+    for group in graph.modes_of_area():
+        # No penalty: a mandatory disjunction, exactly one mode active.
+        routing.AddDisjunction([manager.NodeToIndex(int(v)) for v in group])
+
+    params = pywrapcp.DefaultRoutingSearchParameters()
+    params.local_search_metaheuristic = routing_enums_pb2.LocalSearchMetaheuristic.GUIDED_LOCAL_SEARCH
+    params.time_limit.FromNanoseconds(max(1, int(seconds * 1e9)))
+    routing.CloseModelWithParameters(params)
+    start = [[manager.NodeToIndex(v) for v in route] for route in initial_routes(graph)]
+    initial = routing.ReadAssignmentFromRoutes(start, True)
+    if initial is None:
+        raise RuntimeError("OR-Tools rejected the initial routes (this is a bug)")
+    solution = routing.SolveFromAssignmentWithParameters(initial, params)
+    if solution is None:
+        raise RuntimeError(f"OR-Tools found no feasible solution (status {routing.status()})")
+
+    routes: Routes = []
+    for a in range(m):
+        route, index = [], solution.Value(routing.NextVar(routing.Start(a)))
+        while not routing.IsEnd(index):
+            route.append(int(manager.IndexToNode(index)))
+            index = solution.Value(routing.NextVar(index))
+        routes.append(route)
+    return routes
+
+
+def solve(instance, seconds: float):
+    """``(problem.Solution, cost)`` of one unpadded instance; the cost is ``problem.evaluate``'s."""
+    from armata_jax import problem
+    from armata_jax.baselines.modes import build_mode_graph, decisions_to_solution, routes_to_decisions
+
+    graph = build_mode_graph(instance)
+    solution = decisions_to_solution(routes_to_decisions(graph, solve_graph(graph, seconds)))
+    return solution, float(problem.evaluate(instance, solution)[0])

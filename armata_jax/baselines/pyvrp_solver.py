@@ -1,0 +1,113 @@
+"""PyVRP baseline (PyVRP 0.14, ``pyvrp.Model``).
+
+The model, on a :class:`~armata_jax.baselines.modes.ModeGraph`:
+
+- a depot at each agent's start; with ``return_to_start`` false, one more
+  depot, a dummy end shared by all agents and reached at zero cost (open tours);
+- one vehicle type per agent (one vehicle), starting at its depot and ending
+  there or at the dummy end;
+- one client per mode (delivery 1, not required on its own) and one required
+  client group per area holding its modes: PyVRP's groups are mutually
+  exclusive, so exactly one mode of every area is visited;
+- vehicle capacity ``counts[a]``. Capacity only bounds an agent's areas from
+  above, but a feasible solution visits all ``n`` groups and
+  ``sum(counts) == n``, so every agent covers exactly ``counts[a]`` areas
+  (checked again on the result);
+- the asymmetric distance ``u -> v`` is ``|exit(u) - entry(v)| + scan(v)``
+  (plus the flight home on arcs into an agent's own depot), durations 0.
+
+The full distance matrix is set explicitly, entry by entry, as one numpy
+array on the model's ``ProblemData`` (``data.replace``): equivalent to an
+``add_edge`` per pair, without building millions of ``Edge`` objects.
+
+Scaling, :data:`SCALE` = ``10^4`` integer units per unit of length. PyVRP
+searches infeasible space with a load penalty per unit of excess load that
+starts at 50 000 and is capped at ``PenaltyParams.max_penalty`` = 100 000. The
+penalty must outweigh what putting one area too many on an agent can save, a
+few units of length at most on the unit square (an arc is at most
+``sqrt(2) + 0.42``). At ``10^4`` that saving is at most a few ``10^4`` < the
+penalty; at ``10^5`` or more the capped penalty is smaller than ordinary
+savings, the search settles on overloaded routes and no feasible solution is
+found. ``10^4`` still resolves lengths to ``0.5e-4`` per arc.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from armata_jax.baselines.modes import ModeGraph, Routes, scale_costs
+
+__all__ = ["SCALE", "solve_graph", "solve"]
+
+SCALE = 10_000
+
+
+def solve_graph(graph: ModeGraph, seconds: float, scale: float = SCALE, seed: int = 0) -> Routes:
+    """Routes (per agent, mode indices in visiting order) found within ``seconds``.
+
+    Raises ``RuntimeError`` when PyVRP's best solution is infeasible or incomplete.
+    """
+    import pyvrp
+    from pyvrp.stop import MaxRuntime
+
+    if not seconds > 0:
+        raise ValueError(f"seconds must be positive, got {seconds!r}")
+    k, m = graph.num_modes, graph.num_agents
+    open_end = not graph.return_to_start
+    model = pyvrp.Model()
+    # Location order = matrix order: agent depots, [dummy end], modes.
+    depots = [model.add_depot(model.add_location(float(x), float(y))) for x, y in graph.agents_xy]
+    end_depot = model.add_depot(model.add_location(0.0, 0.0)) if open_end else None
+    mode_locations = [model.add_location(float(x), float(y)) for x, y in graph.entry_xy]
+    groups = [model.add_client_group(required=True) for _ in range(graph.num_areas)]
+    for v in range(k):
+        # required=False: PyVRP requires that of members of a mutually exclusive group.
+        model.add_client(mode_locations[v], delivery=1, required=False, group=groups[int(graph.area[v])])
+    for a in range(m):
+        model.add_vehicle_type(
+            num_available=1,
+            capacity=int(graph.counts[a]),
+            start_depot=depots[a],
+            end_depot=end_depot if open_end else depots[a],
+        )
+
+    first = m + (1 if open_end else 0)  # location index of mode 0
+    size = first + k
+    # Arcs no route uses (between depots, into another agent's depot) get a
+    # large finite cost, well below PyVRP's MAX_VALUE.
+    big = int(100 * scale * (graph.num_areas + m + 1))
+    distance = np.full((size, size), big, np.int64)
+    distance[first:, first:] = scale_costs(graph.arc, scale)
+    distance[:m, first:] = scale_costs(graph.start, scale)
+    if open_end:
+        distance[:, m] = 0  # everything -> dummy end
+    else:
+        distance[first:, :m] = scale_costs(graph.end, scale)
+    np.fill_diagonal(distance, 0)
+    data = model.data().replace(
+        distance_matrices=[distance], duration_matrices=[np.zeros_like(distance)]
+    )
+
+    result = pyvrp.solve(data, stop=MaxRuntime(float(seconds)), seed=seed, collect_stats=False, display=False)
+    best = result.best
+    if not (best.is_feasible() and best.is_complete()):
+        raise RuntimeError(
+            f"PyVRP found no feasible solution in {seconds} s (feasible={best.is_feasible()}, "
+            f"missing groups={best.num_missing_groups()}, excess load={best.excess_load()})"
+        )
+    routes: Routes = [[] for _ in range(m)]
+    for route in best.routes():
+        a = route.vehicle_type()
+        # Client activities' idx() is the client index, i.e. the mode index.
+        routes[a] = [int(act.idx) for act in route if act.is_client()]
+    return routes
+
+
+def solve(instance, seconds: float, seed: int = 0):
+    """``(problem.Solution, cost)`` of one unpadded instance; the cost is ``problem.evaluate``'s."""
+    from armata_jax import problem
+    from armata_jax.baselines.modes import build_mode_graph, decisions_to_solution, routes_to_decisions
+
+    graph = build_mode_graph(instance)
+    solution = decisions_to_solution(routes_to_decisions(graph, solve_graph(graph, seconds, seed=seed)))
+    return solution, float(problem.evaluate(instance, solution)[0])

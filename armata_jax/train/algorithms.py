@@ -1,0 +1,237 @@
+"""REINFORCE and PPO updates for one batch, as pure functions.
+
+Both minimise the expected total tour length ``L(pi)``:
+
+- REINFORCE: ``loss = mean((L - b) * log p(pi))``, whose gradient is the policy
+  gradient of ``E[L]`` with baseline ``b`` (Williams; Kool et al.).
+- PPO: the paper's sign convention, advantage ``A = b - L`` (positive when the
+  solution beats the baseline), clipped surrogate
+  ``min(r A, clip(r, 1 - eps, 1 + eps) A)`` maximised, ``r = p / p_old`` over a
+  whole solution.
+
+Baselines ``b(s)``: ``rollout`` (greedy decode of a frozen copy of the policy,
+replaced between epochs when the policy is significantly better), ``shared``
+(POMO: the mean cost of the K solutions sampled for the same instance) and
+``ema`` (an exponential moving average of the batch mean cost).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+
+from armata_jax import decoding
+from armata_jax.nn.model import ModelConfig
+from armata_jax.problem import Instance
+from armata_jax.train.config import Config
+
+
+@struct.dataclass
+class BaselineState:
+    """``variables``: the frozen policy of the rollout baseline; ``ema``: the
+    moving average (``ema_ready`` once it has seen a batch)."""
+
+    variables: Any
+    ema: jax.Array
+    ema_ready: jax.Array
+
+
+@struct.dataclass
+class TrainState:
+    """Everything a run needs to continue exactly where it stopped."""
+
+    params: Any
+    batch_stats: Any
+    opt_state: Any
+    baseline: BaselineState
+    key: jax.Array
+    epoch: jax.Array
+    best_val: jax.Array
+
+    @property
+    def variables(self) -> dict:
+        return {"params": self.params, "batch_stats": self.batch_stats}
+
+
+def make_optimizer(config: Config) -> optax.GradientTransformation:
+    """Adam after gradient-norm clipping."""
+    return optax.chain(
+        optax.clip_by_global_norm(config.optim.grad_clip_norm),
+        optax.adam(config.optim.learning_rate),
+    )
+
+
+def _repeat(instances: Instance, k: int) -> Instance:
+    """Each instance ``k`` times in a row (samples of one instance stay adjacent)."""
+    return jax.tree_util.tree_map(lambda x: jnp.repeat(x, k, axis=0), instances)
+
+
+def _num_samples(config: Config) -> int:
+    section = config.ppo if config.train.algorithm == "ppo" else config.reinforce
+    return section.num_samples if section.baseline == "shared" else 1
+
+
+def _baseline_kind(config: Config) -> str:
+    return config.ppo.baseline if config.train.algorithm == "ppo" else config.reinforce.baseline
+
+
+def baseline_value(
+    config: Config, model: ModelConfig, ts: TrainState, instances: Instance, cost: jax.Array
+) -> jax.Array:
+    """``b(s)`` for each of the ``B * K`` sampled solutions (no gradient)."""
+    kind = _baseline_kind(config)
+    if kind == "shared":
+        k = _num_samples(config)
+        b = jnp.mean(cost.reshape(-1, k), axis=1)
+        return jnp.repeat(b, k)
+    if kind == "rollout":
+        return decoding.greedy(ts.baseline.variables, model, instances).cost
+    return jnp.where(ts.baseline.ema_ready, ts.baseline.ema, jnp.mean(cost)) * jnp.ones_like(cost)
+
+
+def _update_ema(config: Config, ts: TrainState, cost: jax.Array) -> BaselineState:
+    if _baseline_kind(config) != "ema":
+        return ts.baseline
+    d = config.reinforce.ema_decay
+    mean = jnp.mean(cost)
+    ema = jnp.where(ts.baseline.ema_ready, d * ts.baseline.ema + (1 - d) * mean, mean)
+    return ts.baseline.replace(ema=ema, ema_ready=jnp.ones((), bool))
+
+
+def reinforce_loss(cost: jax.Array, baseline: jax.Array, logp: jax.Array) -> jax.Array:
+    """``mean((L - b) * log p)`` with ``L - b`` held constant."""
+    return jnp.mean(jax.lax.stop_gradient(cost - baseline) * logp)
+
+
+def ppo_loss(logp: jax.Array, old_logp: jax.Array, advantage: jax.Array, clip_eps: float):
+    """Negative clipped surrogate (minimised) and the ratio ``p / p_old``."""
+    ratio = jnp.exp(logp - old_logp)
+    clipped = jnp.clip(ratio, 1.0 - clip_eps, 1.0 + clip_eps)
+    objective = jnp.minimum(ratio * advantage, clipped * advantage)
+    return -jnp.mean(objective), ratio
+
+
+def _finite(tree) -> jax.Array:
+    return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree_util.tree_leaves(tree)]))
+
+
+def reinforce_step(
+    config: Config,
+    model: ModelConfig,
+    optimizer: optax.GradientTransformation,
+    ts: TrainState,
+    instances: Instance,
+    key: jax.Array,
+) -> tuple[TrainState, dict, jax.Array]:
+    """One REINFORCE update on a batch: ``(state, metrics, finite)``."""
+    batch = _repeat(instances, _num_samples(config))
+
+    def loss_fn(params):
+        res = decoding.rollout(
+            {"params": params, "batch_stats": ts.batch_stats}, model, batch, key,
+            train=True, update_stats=True, remat=config.train.remat,
+        )
+        b = baseline_value(config, model, ts, batch, jax.lax.stop_gradient(res.cost))
+        return reinforce_loss(res.cost, b, res.logp), (res, b)
+
+    (loss, (res, b)), grads = jax.value_and_grad(loss_fn, has_aux=True)(ts.params)
+    updates, opt_state = optimizer.update(grads, ts.opt_state, ts.params)
+    new = ts.replace(
+        params=optax.apply_updates(ts.params, updates),
+        batch_stats=res.batch_stats,
+        opt_state=opt_state,
+        baseline=_update_ema(config, ts, res.cost),
+    )
+    metrics = {
+        "train_cost": jnp.mean(res.cost),
+        "baseline_cost": jnp.mean(b),
+        "loss": loss,
+        "entropy": jnp.mean(res.entropy),
+        "grad_norm": optax.global_norm(grads),
+    }
+    return new, metrics, _finite((loss, grads))
+
+
+def ppo_step(
+    config: Config,
+    model: ModelConfig,
+    optimizer: optax.GradientTransformation,
+    ts: TrainState,
+    instances: Instance,
+    key: jax.Array,
+) -> tuple[TrainState, dict, jax.Array]:
+    """One PPO iteration on a batch: sample, re-score, several epochs of minibatch updates.
+
+    Minibatches are fixed contiguous slices of the batch (shuffled in order each
+    epoch): batch norm in training mode normalises over the minibatch, so the old
+    log-probabilities are re-scored on exactly the minibatches the updates use,
+    and the ratio is exactly 1 before the first update.
+    """
+    pc = config.ppo
+    k_sample, k_perm = jax.random.split(key)
+    batch = _repeat(instances, _num_samples(config))
+    res = decoding.rollout(ts.variables, model, batch, k_sample, train=True, update_stats=True)
+    b = baseline_value(config, model, ts, batch, res.cost)
+    advantage = b - res.cost  # the paper's sign: positive when better than b(s)
+
+    num_mb = pc.num_minibatches
+    split = lambda x: x.reshape((num_mb, x.shape[0] // num_mb) + x.shape[1:])
+    mb_instances = jax.tree_util.tree_map(split, batch)
+    mb_actions = jax.tree_util.tree_map(split, res.solution)
+    mb_adv = split(advantage)
+
+    def rescore(params, batch_stats, inst, actions):
+        variables = {"params": params, "batch_stats": batch_stats}
+        return decoding.rollout(
+            variables, model, inst, actions=actions, train=True, remat=config.train.remat
+        )
+
+    old_logp = jax.lax.map(
+        lambda xs: rescore(ts.params, ts.batch_stats, xs[0], xs[1]).logp, (mb_instances, mb_actions)
+    )
+
+    def minibatch_update(carry, i):
+        params, opt_state, finite = carry
+        inst = jax.tree_util.tree_map(lambda x: x[i], mb_instances)
+        actions = jax.tree_util.tree_map(lambda x: x[i], mb_actions)
+
+        def loss_fn(p):
+            r = rescore(p, ts.batch_stats, inst, actions)
+            loss, ratio = ppo_loss(r.logp, old_logp[i], mb_adv[i], pc.clip_eps)
+            return loss, (ratio, r.entropy)
+
+        (loss, (ratio, entropy)), grads = jax.value_and_grad(loss_fn, has_aux=True)(params)
+        updates, new_opt = optimizer.update(grads, opt_state, params)
+        ok = _finite((loss, grads))
+        params = jax.tree_util.tree_map(
+            lambda new, old: jnp.where(ok, new, old), optax.apply_updates(params, updates), params
+        )
+        opt_state = jax.tree_util.tree_map(lambda new, old: jnp.where(ok, new, old), new_opt, opt_state)
+        stats = {"loss": loss, "grad_norm": optax.global_norm(grads), "ratio": jnp.mean(ratio),
+                 "entropy": jnp.mean(entropy)}
+        return (params, opt_state, finite & ok), stats
+
+    order = jnp.concatenate(
+        [jax.random.permutation(k, num_mb) for k in jax.random.split(k_perm, pc.update_epochs)]
+    )
+    init = (ts.params, ts.opt_state, jnp.ones((), bool))
+    (params, opt_state, finite), stats = jax.lax.scan(minibatch_update, init, order)
+    new = ts.replace(
+        params=params,
+        batch_stats=res.batch_stats,
+        opt_state=opt_state,
+        baseline=_update_ema(config, ts, res.cost),
+    )
+    metrics = {
+        "train_cost": jnp.mean(res.cost),
+        "baseline_cost": jnp.mean(b),
+        "loss": jnp.mean(stats["loss"]),
+        "entropy": jnp.mean(res.entropy),
+        "grad_norm": jnp.mean(stats["grad_norm"]),
+        "first_ratio": stats["ratio"][0],
+    }
+    return new, metrics, finite

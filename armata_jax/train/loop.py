@@ -1,0 +1,296 @@
+"""The training run: one jitted XLA program per epoch, Python between epochs.
+
+``make_train_epoch`` builds ``train_epoch(state) -> (state, metrics, finite)``:
+instance generation, rollouts, baseline, loss and optax update for all of an
+epoch's batches inside one ``lax.scan``. Between epochs Python evaluates on the
+validation set, updates the rollout baseline, logs and checkpoints.
+
+Data parallel: the batch axis of every generated batch is sharded over a 1-D
+device mesh (axis ``"data"``) and the train state is replicated; XLA inserts the
+all-reduces (gradients, batch-norm statistics). One CPU, one GPU or many devices
+run the same code. Multi-host: call ``jax.distributed.initialize()`` in every
+process before anything else; ``jax.devices()`` then spans all hosts.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import orbax.checkpoint as ocp
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+from armata_jax import decoding, inference
+from armata_jax.nn.model import init_params
+from armata_jax.problem import Instance
+from armata_jax.train import algorithms, config as config_lib, data
+from armata_jax.train.algorithms import BaselineState, TrainState
+from armata_jax.train.config import Config
+
+
+class TrainingDiverged(RuntimeError):
+    """A non-finite loss or gradient: the run stops, checkpoints stay as they were."""
+
+
+def make_mesh(devices=None) -> Mesh:
+    """A 1-D mesh over all (or the given) devices, axis ``"data"``."""
+    devices = jax.devices() if devices is None else devices
+    return Mesh(np.asarray(devices), ("data",))
+
+
+def init_train_state(config: Config, optimizer) -> TrainState:
+    """Fresh parameters, optimiser and baseline from ``config.seed``."""
+    key = jax.random.PRNGKey(config.seed)
+    k_init, k_run = jax.random.split(key)
+    example, _ = data.sample_batch(k_init, config.data, 2)
+    variables = init_params(k_init, config.model, jax.tree_util.tree_map(lambda x: x[0], example))
+    return TrainState(
+        params=variables["params"],
+        batch_stats=variables["batch_stats"],
+        opt_state=optimizer.init(variables["params"]),
+        baseline=BaselineState(
+            variables=variables, ema=jnp.zeros((), jnp.float32), ema_ready=jnp.zeros((), bool)
+        ),
+        key=k_run,
+        epoch=jnp.zeros((), jnp.int32),
+        best_val=jnp.asarray(jnp.inf, jnp.float32),
+    )
+
+
+def make_train_epoch(
+    config: Config, mesh: Mesh, progress: Callable[[int], None] | None = None
+) -> Callable[[TrainState], tuple[TrainState, dict, jax.Array]]:
+    """The jitted epoch program ``state -> (state, mean metrics, finite)``.
+
+    A non-finite loss or gradient freezes the state from that batch on (no update
+    is applied) and makes ``finite`` False.
+    """
+    optimizer = algorithms.make_optimizer(config)
+    step = algorithms.ppo_step if config.train.algorithm == "ppo" else algorithms.reinforce_step
+    num_batches = config.train.instances_per_epoch // config.train.batch_size
+    every = max(1, num_batches // config.train.progress_updates) if config.train.progress_updates else 0
+    batch_sharding = NamedSharding(mesh, PartitionSpec("data"))
+
+    def batch_step(carry, xs):
+        ts, finite = carry
+        index, key = xs
+        k_data, k_step = jax.random.split(key)
+        instances, generated = data.sample_batch(k_data, config.data, config.train.batch_size)
+        instances = jax.lax.with_sharding_constraint(instances, batch_sharding)
+        new, metrics, ok = step(config, config.model, optimizer, ts, instances, k_step)
+        ok = ok & finite
+        ts = jax.tree_util.tree_map(lambda n, o: jnp.where(ok, n, o), new, ts)
+        metrics["generation_failed"] = (~generated).astype(jnp.float32)
+        if progress is not None and every:
+            jax.lax.cond(
+                (index + 1) % every == 0,
+                lambda: jax.debug.callback(progress, index + 1),
+                lambda: None,
+            )
+        return (ts, ok), metrics
+
+    def train_epoch(ts: TrainState):
+        keys = jax.random.split(jax.random.fold_in(ts.key, ts.epoch), num_batches)
+        (ts, finite), metrics = jax.lax.scan(
+            batch_step, (ts, jnp.ones((), bool)), (jnp.arange(num_batches), keys)
+        )
+        means = {k: jnp.mean(v) for k, v in metrics.items()}
+        means["generation_failed"] = jnp.sum(metrics["generation_failed"])
+        return ts.replace(epoch=ts.epoch + 1), means, finite
+
+    replicated = NamedSharding(mesh, PartitionSpec())
+    return jax.jit(train_epoch, out_shardings=(replicated, replicated, replicated))
+
+
+@jax.jit(static_argnames="model")
+def _greedy_costs(variables, model, instances: Instance) -> jax.Array:
+    return decoding.greedy(variables, model, instances).cost
+
+
+def one_sided_paired_p(diff: np.ndarray) -> float:
+    """p-value of a paired t-test that ``mean(diff) < 0``."""
+    n = diff.size
+    std = float(np.std(diff, ddof=1))
+    if std == 0.0:
+        return 0.0 if float(np.mean(diff)) < 0 else 1.0
+    t = float(np.mean(diff)) / (std / math.sqrt(n))
+    df = n - 1
+    tail = 0.5 * float(jax.scipy.special.betainc(df / 2.0, 0.5, df / (df + t * t)))
+    return tail if t < 0 else 1.0 - tail
+
+
+def maybe_update_rollout_baseline(config: Config, ts: TrainState) -> tuple[TrainState, dict]:
+    """Replace the frozen baseline policy when the current one is significantly
+    better on a fresh held-out batch (one-sided paired t-test, Kool et al.)."""
+    rc = config.reinforce if config.train.algorithm == "reinforce" else config.ppo
+    if rc.baseline != "rollout":
+        return ts, {}
+    ev = config.eval
+    key = jax.random.fold_in(jax.random.fold_in(ts.key, 1_000_003), ts.epoch)
+    held_out = data.generator.generate_batch(
+        key, ev.val_agents, ev.val_areas, config.reinforce.baseline_eval_size, config.data.swath
+    )
+    policy = np.asarray(_greedy_costs(ts.variables, config.model, held_out), np.float64)
+    frozen = np.asarray(_greedy_costs(ts.baseline.variables, config.model, held_out), np.float64)
+    p = one_sided_paired_p(policy - frozen)
+    replaced = bool(policy.mean() < frozen.mean() and p < config.reinforce.significance)
+    if replaced:
+        ts = ts.replace(baseline=ts.baseline.replace(variables=ts.variables))
+    return ts, {"baseline_p": p, "baseline_replaced": float(replaced)}
+
+
+class Progress:
+    """A text progress bar with ETA for the batches of one epoch (host side)."""
+
+    def __init__(self, num_batches: int, stream=sys.stderr):
+        self.num_batches, self.stream = num_batches, stream
+        self.epoch, self.start = 0, time.perf_counter()
+        self.tty = hasattr(stream, "isatty") and stream.isatty()
+
+    def begin(self, epoch: int, epochs: int) -> None:
+        self.epoch, self.epochs, self.start = epoch, epochs, time.perf_counter()
+
+    def __call__(self, done) -> None:
+        done = int(done)
+        elapsed = time.perf_counter() - self.start
+        eta = elapsed / done * (self.num_batches - done)
+        filled = int(30 * done / self.num_batches)
+        line = (f"epoch {self.epoch + 1}/{self.epochs} [{'#' * filled}{'.' * (30 - filled)}] "
+                f"{done}/{self.num_batches} batches, {elapsed:5.0f} s, ETA {eta:5.0f} s")
+        self.stream.write(("\r" + line) if self.tty else line + "\n")
+        if self.tty and done == self.num_batches:
+            self.stream.write("\n")
+        self.stream.flush()
+
+
+class MetricsLog:
+    """Per-epoch metrics as JSON lines (``metrics.jsonl``) and TensorBoard events (``tb/``)."""
+
+    def __init__(self, run_dir: Path):
+        self.path = run_dir / "metrics.jsonl"
+        try:
+            from tensorboardX import SummaryWriter
+        except ImportError:  # pragma: no cover - tensorboardX is a dependency
+            self.tb = None
+        else:
+            self.tb = SummaryWriter(str(run_dir / "tb"))
+
+    def write(self, record: dict) -> None:
+        with open(self.path, "a") as f:
+            f.write(json.dumps(record) + "\n")
+        if self.tb is not None:
+            for k, v in record.items():
+                if k != "epoch" and isinstance(v, (int, float)):
+                    self.tb.add_scalar(k, v, record["epoch"])
+            self.tb.flush()
+
+    def close(self) -> None:
+        if self.tb is not None:
+            self.tb.close()
+
+
+def _checkpoint_manager(run_dir: Path, config: Config) -> ocp.CheckpointManager:
+    options = ocp.CheckpointManagerOptions(max_to_keep=config.checkpoint.keep_last, create=True)
+    return ocp.CheckpointManager(run_dir.absolute() / "checkpoints", options=options)
+
+
+def _abstract(ts: TrainState):
+    return jax.tree_util.tree_map(ocp.utils.to_shape_dtype_struct, ts)
+
+
+def train(
+    config: Config,
+    run_dir: str | os.PathLike,
+    *,
+    resume: bool = False,
+    stop_after_epochs: int | None = None,
+    log: Callable[[str], None] = print,
+) -> TrainState:
+    """Train (or continue training) into ``run_dir``; returns the final state.
+
+    ``run_dir`` gets ``config.yaml`` (the resolved config), ``checkpoints/`` (the
+    last ``checkpoint.keep_last`` epochs), ``best_model/`` (the best validation
+    greedy cost, loadable by ``armata solve --checkpoint``), ``metrics.jsonl``
+    and ``tb/``. ``stop_after_epochs`` ends the run early (as if interrupted).
+    """
+    run_dir = Path(run_dir)
+    mesh = make_mesh()
+    if config.train.batch_size % mesh.size:
+        raise config_lib.ConfigError(
+            f"train.batch_size={config.train.batch_size} must be a multiple of the "
+            f"{mesh.size} devices"
+        )
+    manager = _checkpoint_manager(run_dir, config)
+    optimizer = algorithms.make_optimizer(config)
+    ts = init_train_state(config, optimizer)
+    if resume:
+        latest = manager.latest_step()
+        if latest is None:
+            raise FileNotFoundError(f"--resume: no checkpoint in {run_dir / 'checkpoints'}")
+        saved = config_lib.load(run_dir / "config.yaml")
+        if saved != config:
+            raise config_lib.ConfigError(
+                f"--resume: the config differs from the run's saved {run_dir / 'config.yaml'}"
+            )
+        ts = manager.restore(latest, args=ocp.args.StandardRestore(_abstract(ts)))
+        log(f"resumed {run_dir} at epoch {int(ts.epoch)}")
+    elif manager.latest_step() is not None:
+        raise FileExistsError(f"{run_dir} already holds a run; pass --resume or pick a new run dir")
+    run_dir.mkdir(parents=True, exist_ok=True)
+    config_lib.save(config, run_dir / "config.yaml")
+
+    replicate = lambda tree: jax.device_put(tree, NamedSharding(mesh, PartitionSpec()))
+    ts = replicate(ts)
+    num_batches = config.train.instances_per_epoch // config.train.batch_size
+    progress = Progress(num_batches)
+    train_epoch = make_train_epoch(config, mesh, progress)
+    ev = config.eval
+    val = data.validation_set(ev.val_agents, ev.val_areas, ev.val_size, ev.val_seed, config.data.swath)
+    metrics_log = MetricsLog(run_dir)
+    last = config.train.epochs if stop_after_epochs is None else min(
+        config.train.epochs, int(ts.epoch) + stop_after_epochs)
+    try:
+        while int(ts.epoch) < last:
+            epoch = int(ts.epoch)
+            progress.begin(epoch, config.train.epochs)
+            t0 = time.perf_counter()
+            new, metrics, finite = train_epoch(ts)
+            finite = bool(finite)
+            wall = time.perf_counter() - t0
+            if not finite:
+                raise TrainingDiverged(
+                    f"non-finite loss or gradient in epoch {epoch + 1}; the run stopped and "
+                    f"its last good checkpoint (epoch {manager.latest_step() or 0}) is intact "
+                    f"in {run_dir / 'checkpoints'}"
+                )
+            ts = new
+            if metrics["generation_failed"] > 0:
+                log(f"warning: {int(metrics['generation_failed'])} batches hit the generator's try limit")
+            ts, extra = maybe_update_rollout_baseline(config, ts)
+            val_cost = float(jnp.mean(_greedy_costs(ts.variables, config.model, val)))
+            record = {"epoch": epoch + 1, **{k: float(v) for k, v in metrics.items()}, **extra,
+                      "val_greedy_cost": val_cost,
+                      "samples_per_s": config.train.instances_per_epoch / wall, "wall_s": wall}
+            if val_cost < float(ts.best_val):
+                ts = ts.replace(best_val=jnp.asarray(val_cost, jnp.float32))
+                inference.save_model(run_dir / "best_model", ts.variables, config.model, overwrite=True)
+                record["best"] = True
+            # Host-side edits above must not change the program's input shardings.
+            ts = replicate(ts)
+            metrics_log.write(record)
+            manager.save(epoch + 1, args=ocp.args.StandardSave(ts))
+            manager.wait_until_finished()
+            log(" ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in record.items()))
+    finally:
+        metrics_log.close()
+        manager.close()
+    return ts

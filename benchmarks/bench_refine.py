@@ -1,0 +1,62 @@
+"""Mode refinement and local search on greedy solutions.
+
+    python benchmarks/bench_refine.py [--count 128] [--sizes 8x72,12x180]
+
+For ``count`` random instances of each ``(m, n)`` (``generate_batch`` with
+``PRNGKey(0)``), prints the mean total cost of the greedy solutions, after
+``refine_modes`` and after ``refine`` with ``rounds=10`` and ``rounds=50``, and
+the time per instance of each, measured on a second call (after compilation;
+``rounds`` is traced, so both round counts share one compiled program).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import jax
+
+from armata_jax import generator, policies, problem, refine
+
+
+def timed(fn, *args):
+    """(result, seconds) of a call whose compilation was already done."""
+    t0 = time.perf_counter()
+    out = jax.block_until_ready(fn(*args))
+    return out, time.perf_counter() - t0
+
+
+def mean_cost(instances, solution) -> float:
+    return float(jax.vmap(problem.evaluate)(instances, solution)[0].mean())
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--count", type=int, default=128)
+    parser.add_argument("--sizes", default="8x72,12x180", help="comma-separated MxN")
+    args = parser.parse_args()
+    print(f"jax {jax.__version__} on {jax.devices()[0].platform}, {args.count} instances per size")
+    for size in args.sizes.split(","):
+        m, n = (int(v) for v in size.split("x"))
+        insts = generator.generate_batch(jax.random.PRNGKey(0), m, n, args.count)
+        greedy = policies.solve_batch(insts, "greedy", jax.random.PRNGKey(0))
+        print(f"({m},{n}) greedy              cost {mean_cost(insts, greedy):9.4f}")
+
+        t0 = time.perf_counter()
+        jax.block_until_ready(refine.refine_modes(insts, greedy))
+        compile_modes = time.perf_counter() - t0
+        modes, t = timed(refine.refine_modes, insts, greedy)
+        print(f"({m},{n}) refine_modes        cost {mean_cost(insts, modes):9.4f}  "
+              f"{t / args.count * 1e3:8.2f} ms/instance  (first call {compile_modes:.1f} s)")
+
+        t0 = time.perf_counter()
+        jax.block_until_ready(refine.refine(insts, greedy, 1))
+        compile_search = time.perf_counter() - t0
+        for rounds in (10, 50):
+            out, t = timed(refine.refine, insts, greedy, rounds)
+            print(f"({m},{n}) refine rounds={rounds:<3d}   cost {mean_cost(insts, out):9.4f}  "
+                  f"{t / args.count * 1e3:8.2f} ms/instance  (first call {compile_search:.1f} s)")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,284 @@
+"""Decoding with untrained ARMATA parameters: feasibility, log-probs, strategies,
+symmetries, padding and batch independence, compilation counts.
+
+Compiling a decoding program takes seconds on CPU, so the tests share a few
+programs: the padded batch ``P`` (greedy + sampling + re-scoring in one
+program) and the unpadded batch ``U`` (the cached ``inference`` solvers).
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from armata_jax import decoding, env, inference, problem
+from armata_jax.nn import ModelConfig, init_params
+from armata_jax.nn.model import ARMATA
+
+CONFIG = ModelConfig(d=32, layers=2, heads=4, d_corner=16, d_pattern=16, k=4)
+
+
+def random_batch(seed: int, m: int, n: int, count: int) -> problem.Instance:
+    """Random maps (overlaps allowed: the model and the rules do not care).
+    Sides 0.02..0.06 with swath 0.01 give both odd and even lane counts."""
+    rng = np.random.default_rng(seed)
+    half = rng.uniform(0.01, 0.03, (count, n))
+    centers = rng.uniform(0.05, 0.95, (count, n, 2))
+    agents = rng.uniform(0.0, 1.0, (count, m, 2))
+    return problem.make_instance(agents, centers, half)
+
+
+def take(tree, index):
+    return jax.tree_util.tree_map(lambda x: x[index], tree)
+
+
+def concat(*trees):
+    return jax.tree_util.tree_map(lambda *a: jnp.concatenate(a), *trees)
+
+
+@functools.lru_cache(maxsize=None)
+def variables():
+    return init_params(jax.random.PRNGKey(1), CONFIG, random_batch(0, 2, 3, 1))
+
+
+@jax.jit
+def evaluate(instances, solutions):
+    return jax.vmap(lambda i, s: problem.evaluate(i, s)[0])(instances, solutions)
+
+
+def check_solutions(instances, solution, cost, rtol=1e-5):
+    """Every real area exactly once, round-robin agents, modes in range, -1 rows
+    past the real decisions, and ``cost`` equal to ``problem.evaluate``."""
+    sol = jax.tree_util.tree_map(np.asarray, solution)
+    np.testing.assert_allclose(np.asarray(cost), np.asarray(evaluate(instances, solution)), rtol=rtol)
+    for b in range(sol.area.shape[0]):
+        n = int(instances.area_mask[b].sum())
+        m = int(instances.agent_mask[b].sum())
+        assert sorted(sol.area[b, :n].tolist()) == list(range(n))
+        np.testing.assert_array_equal(sol.agent[b, :n], np.arange(n) % m)
+        assert set(sol.corner[b, :n].tolist()) <= {0, 1, 2, 3}
+        assert set(sol.pattern[b, :n].tolist()) <= {0, 1}
+        for field in (sol.agent, sol.area, sol.corner, sol.pattern):
+            assert (field[b, n:] == -1).all()
+
+
+def assert_same_solution(a, b, rows):
+    for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)):
+        np.testing.assert_array_equal(np.asarray(x)[..., :rows], np.asarray(y)[..., :rows])
+
+
+def unpadded_batch():
+    """``U``: three (m=3, n=10) maps (n not a multiple of m)."""
+    return random_batch(1, 3, 10, 3)
+
+
+def padded_batch():
+    """``P``: map 1 of ``U`` and (2, 7), (4, 4), (1, 5) maps, all padded to (m=4, n=12)."""
+    parts = [take(unpadded_batch(), slice(1, 2))] + [
+        random_batch(seed, m, n, 1) for seed, (m, n) in enumerate([(2, 7), (4, 4), (1, 5)])
+    ]
+    return concat(*(problem.pad_instance(p, 12, 4) for p in parts))
+
+
+@functools.partial(jax.jit, static_argnums=1)
+def greedy_sample_and_rescore(variables, config, instances, key):
+    """Greedy and sampled rollouts, both re-scored by teacher forcing (one scan
+    over the doubled batch)."""
+    g = decoding.rollout(variables, config, instances, greedy=True)
+    s = decoding.rollout(variables, config, instances, key, temperature=0.7)
+    again = decoding.score(variables, config, concat(instances, instances), concat(g.solution, s.solution))
+    b = instances.half_sizes.shape[0]
+    return g, s, take(again, slice(0, b)), take(again, slice(b, 2 * b))
+
+
+@functools.lru_cache(maxsize=None)
+def decoded_padded(seed: int = 7):
+    return greedy_sample_and_rescore(variables(), CONFIG, padded_batch(), jax.random.PRNGKey(seed))
+
+
+def test_greedy_and_sampled_solutions_are_feasible_and_rescored_exactly():
+    instances = padded_batch()
+    g, s, g_again, s_again = decoded_padded()
+    for res, again in ((g, g_again), (s, s_again)):
+        check_solutions(instances, res.solution, res.cost)
+        assert np.isfinite(np.asarray(res.logp)).all() and (np.asarray(res.logp) < 0).all()
+        assert (np.asarray(res.entropy) >= 0).all()
+        np.testing.assert_allclose(again.logp, res.logp, rtol=1e-5, atol=1e-5)
+        np.testing.assert_allclose(again.step_logp, res.step_logp, rtol=1e-5, atol=1e-4)
+        np.testing.assert_allclose(again.cost, res.cost, rtol=1e-6)
+        n = np.asarray(instances.area_mask.sum(-1))
+        for b in range(len(n)):  # decisions after the last real one score 0
+            assert (np.asarray(res.step_logp)[b, n[b]:] == 0).all()
+    # Sampling explores: some sampled decision differs from greedy.
+    assert (np.asarray(g.solution.area) != np.asarray(s.solution.area)).any()
+
+
+def test_greedy_is_deterministic_and_ignores_the_key():
+    a, *_ = decoded_padded(7)
+    b, *_ = decoded_padded(8)
+    assert_same_solution(a.solution, b.solution, 12)
+    np.testing.assert_array_equal(a.logp, b.logp)
+
+
+def test_solve_one_compilation_per_input_shape_and_batch_independence():
+    v = variables()
+    u = unpadded_batch()
+    sol, cost = inference.solve(u, v, CONFIG, "greedy")  # compiled here or before
+    check_solutions(u, sol, cost)
+    before = inference.TRACE_COUNTS["greedy"]
+    again, _ = inference.solve(u, v, CONFIG, "greedy", jax.random.PRNGKey(5))
+    assert_same_solution(sol, again, 10)
+    inference.solve(random_batch(20, 3, 10, 3), v, CONFIG, "greedy")
+    assert inference.TRACE_COUNTS["greedy"] == before
+    # A new shape: the padded batch, whose map 0 is map 1 of U (other companions,
+    # more areas and agents): the same solution.
+    sol_p, cost_p = inference.solve(padded_batch(), v, CONFIG, "greedy")
+    inference.solve(padded_batch(), v, CONFIG, "greedy")
+    assert inference.TRACE_COUNTS["greedy"] == before + 1
+    assert_same_solution(take(sol, 1), take(sol_p, 0), 10)
+    np.testing.assert_allclose(cost_p[0], cost[1], rtol=1e-6)
+    g, *_ = decoded_padded()  # the solver and the rollout agree
+    assert_same_solution(sol_p, g.solution, 12)
+
+
+@jax.jit
+def step_logits(v, instance, solution, steps):
+    """Logits of Networks I-III at each decision in ``steps`` after forcing the
+    decisions before it (eval mode, one instance)."""
+    model = ARMATA(CONFIG)
+    cache = model.apply(v, instance, method=ARMATA.encode)
+
+    def at(t):
+        def forced(s, state):
+            act = env.Action(solution.area[s], solution.corner[s], solution.pattern[s])
+            return env.step(state, act)
+
+        state = jax.lax.fori_loop(0, t, forced, env.reset(instance))
+        area = model.apply(v, cache, state, env.action_mask(state), method=ARMATA.area_logits)
+        j, k = solution.area[t], solution.corner[t]
+        position = state.position[state.current_agent]
+        corner = model.apply(v, position, cache.corners[j], method=ARMATA.corner_logits)
+        pattern = model.apply(v, cache.corners[j, k], cache.exits[j, k], method=ARMATA.pattern_logits)
+        return area, corner, pattern
+
+    return jax.vmap(at)(steps)
+
+
+def test_padding_does_not_change_first_or_later_step_logits():
+    g, *_ = decoded_padded()
+    pad_sol = take(g.solution, 0)  # a solution of map 1 of U, padded with -1 rows
+    sol = jax.tree_util.tree_map(lambda x: x[:10], pad_sol)
+    steps = jnp.array([0, 1, 4, 9])
+    ref = step_logits(variables(), take(unpadded_batch(), 1), sol, steps)
+    got = step_logits(variables(), take(padded_batch(), 0), pad_sol, steps)
+    for x, y in zip(ref, got):
+        np.testing.assert_allclose(np.asarray(y)[:, : x.shape[1]], x, rtol=1e-4, atol=1e-4)
+
+
+def test_training_statistics_ignore_padding():
+    v = variables()
+    encode = jax.jit(lambda i: decoding.encode_batch(v, CONFIG, i, train=True, update_stats=True))
+    batch = unpadded_batch()
+    cache, stats = encode(batch)
+    cache_pad, stats_pad = encode(problem.pad_instance(batch, 13, 4))
+    leaves = jax.tree_util.tree_leaves(stats)
+    assert all(not np.allclose(s, s0) for s, s0 in zip(leaves, jax.tree_util.tree_leaves(v["batch_stats"])))
+    for s, s_pad in zip(leaves, jax.tree_util.tree_leaves(stats_pad)):
+        np.testing.assert_allclose(s_pad, s, rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(cache_pad.node_h[:, :10], cache.node_h, rtol=1e-4, atol=1e-4)
+    np.testing.assert_allclose(cache_pad.agent_start_h[:, :3], cache.agent_start_h, rtol=1e-4, atol=1e-4)
+
+
+def test_training_rollout_gradients_are_finite_on_a_padded_batch():
+    v = variables()
+    instances = padded_batch()
+
+    @jax.jit
+    def loss_and_grad(params, key):
+        def loss(p):
+            res = decoding.rollout({"params": p, "batch_stats": v["batch_stats"]}, CONFIG,
+                                   instances, key, train=True, update_stats=True)
+            return jnp.mean(res.logp * jax.lax.stop_gradient(res.cost)), res
+        return jax.value_and_grad(loss, has_aux=True)(params)
+
+    (_, res), grads = loss_and_grad(v["params"], jax.random.PRNGKey(5))
+    check_solutions(instances, res.solution, res.cost)
+    for g in jax.tree_util.tree_leaves(grads):
+        assert np.isfinite(np.asarray(g)).all()
+    # Every parameter is used (the last layer's edge update is not even built).
+    assert all(float(jnp.abs(g).max()) > 0 for g in jax.tree_util.tree_leaves(grads))
+
+
+def test_symmetry_tables_match_the_geometry():
+    inst = random_batch(4, 2, 6, 1)
+    c = problem.corners(inst.centers, inst.half_sizes)
+    for t in range(decoding.NUM_SYMMETRIES):
+        image = decoding.transform_instance(inst, t)
+        ct = problem.corners(image.centers, image.half_sizes)
+        for k in range(4):
+            np.testing.assert_allclose(
+                ct[..., decoding.CORNER_FORWARD[t, k], :],
+                decoding.transform_points(c[..., k, :], t), atol=1e-6,
+            )
+        np.testing.assert_array_equal(decoding.CORNER_BACK[t][decoding.CORNER_FORWARD[t]], np.arange(4))
+
+
+def test_each_augmented_solution_is_valid_with_the_transformed_cost():
+    instances = unpadded_batch()
+
+    @jax.jit
+    def per_symmetry(v, t):
+        image = decoding.transform_instance(instances, t)
+        res = decoding.rollout(v, CONFIG, image, greedy=True)
+        return res.cost, decoding.restore_solution(res.solution, t)
+
+    costs, sols = jax.vmap(per_symmetry, in_axes=(None, 0))(variables(), jnp.arange(8))
+    for t in range(8):
+        sol = take(sols, t)
+        restored = evaluate(instances, sol)
+        check_solutions(instances, sol, restored)
+        np.testing.assert_allclose(restored, costs[t], rtol=1e-5)
+    # The symmetries really decode differently (an untrained model is not invariant).
+    assert len({tuple(np.asarray(sols.area[t, 0])) for t in range(8)}) > 1
+    # augment:8 keeps the cheapest of exactly these.
+    _, best = inference.solve(instances, variables(), CONFIG, "augment:8", max_parallel=6)
+    np.testing.assert_allclose(best, np.min(np.asarray(costs), axis=0), rtol=1e-5)
+
+
+def test_best_over_keeps_the_first_cheapest_across_chunks():
+    table = jnp.array([[3.0, 1.0], [2.0, 5.0], [2.0, 0.5], [1.0, 4.0], [4.0, 0.5]])
+
+    def fn(x):
+        sol = problem.Solution(*(jnp.full((2, 3), x, jnp.int32) for _ in range(4)))
+        return sol, table[x]
+
+    for chunk in (1, 2, 3, 5, 8):
+        sol, cost = decoding._best_over(jax.vmap(fn), jnp.arange(5), chunk, fn(0))
+        np.testing.assert_array_equal(cost, [1.0, 0.5])
+        np.testing.assert_array_equal(sol.area[:, 0], [3, 2])
+
+
+@pytest.mark.parametrize("strategy", ["sample:5", "augment:8+sample:2"])
+def test_sampling_strategies_are_valid_on_the_original_instances(strategy):
+    instances = unpadded_batch()
+    v = variables()
+    key = jax.random.PRNGKey(3)
+    # max_parallel=6 < candidates x B: several chunks are scanned, one padded.
+    sol, cost = inference.solve(instances, v, CONFIG, strategy, key, max_parallel=6)
+    check_solutions(instances, sol, cost)
+    again = inference.solve(instances, v, CONFIG, strategy, key, max_parallel=6)
+    np.testing.assert_array_equal(again[1], cost)
+    other = inference.solve(instances, v, CONFIG, strategy, jax.random.PRNGKey(4), max_parallel=6)
+    assert not np.array_equal(np.asarray(other[0].area), np.asarray(sol.area))
+
+
+@pytest.mark.parametrize("strategy", ["", "Greedy", "sample:0", "sample:-1", "sample:x",
+                                      "augment:4", "augment:8+sample:0", "sample:2+augment:8",
+                                      "greedy ", None])
+def test_bad_strategy_is_refused(strategy):
+    with pytest.raises(ValueError, match="strategy"):
+        inference.solve(unpadded_batch(), variables(), CONFIG, strategy)

@@ -1,0 +1,219 @@
+"""The ARMATA network: configuration, parameter count, graph building, masked
+batch norm, encoder padding invariance, and model save/load."""
+
+from __future__ import annotations
+
+import functools
+import json
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from flax import linen as nn
+
+from armata_jax import decoding, inference, problem
+from armata_jax.nn import ModelConfig, init_params, param_count
+from armata_jax.nn.encoder import GraphEncoder, MaskedBatchNorm, build_graph
+
+# Same as tests/test_decoding.py, so that a session running both shares compiled solvers.
+CONFIG = ModelConfig(d=32, layers=2, heads=4, d_corner=16, d_pattern=16, k=4)
+
+
+def random_batch(seed: int, m: int, n: int, count: int) -> problem.Instance:
+    rng = np.random.default_rng(seed)
+    half = rng.uniform(0.01, 0.03, (count, n))
+    centers = rng.uniform(0.05, 0.95, (count, n, 2))
+    agents = rng.uniform(0.0, 1.0, (count, m, 2))
+    return problem.make_instance(agents, centers, half)
+
+
+def take(tree, index):
+    return jax.tree_util.tree_map(lambda x: x[index], tree)
+
+
+@functools.lru_cache(maxsize=None)
+def variables():
+    return init_params(jax.random.PRNGKey(1), CONFIG, random_batch(0, 2, 3, 1))
+
+
+@pytest.mark.parametrize("bad", [
+    dict(d=0), dict(d=30, heads=8), dict(layers=1.5), dict(heads=True), dict(k=0),
+    dict(graph="grid"), dict(aggregation="max"), dict(clip=0.0), dict(clip="10"),
+    dict(agents_encoder=1), dict(gate_norm="yes"), dict(bn_momentum=1.0), dict(bn_eps=0.0),
+])
+def test_bad_config_is_refused(bad):
+    with pytest.raises(ValueError, match="ModelConfig"):
+        ModelConfig(**bad)
+
+
+def test_config_json_round_trip():
+    cfg = ModelConfig(d=64, graph="full", aggregation="mean", gate_norm=False, agents_encoder=False)
+    assert ModelConfig.from_dict(json.loads(cfg.to_json())) == cfg
+    with pytest.raises(ValueError, match="unknown ModelConfig fields"):
+        ModelConfig.from_dict({**cfg.to_dict(), "dropout": 0.1})
+
+
+def _count(cfg: ModelConfig):
+    shapes = jax.eval_shape(lambda k: init_params(k, cfg, random_batch(0, 2, 3, 1)), jax.random.PRNGKey(0))
+    per_module = {k: param_count(v) for k, v in shapes["params"].items()}
+    return param_count(shapes), per_module
+
+
+def test_parameter_count_at_the_paper_configuration():
+    total, per_module = _count(ModelConfig())
+    assert per_module == {
+        "nodes_encoder": 199_296,
+        "agents_encoder": 198_528,
+        "network_1": 196_992,
+        "network_2": 34_304,
+        "network_3": 34_304,
+    }
+    assert total == 663_424
+    # The ablation replaces the agents encoder by one 2 -> d linear layer.
+    assert _count(ModelConfig(agents_encoder=False))[0] == 663_424 - 198_528 + 384
+    # The graph kind and the aggregation change no parameter.
+    assert _count(ModelConfig(graph="full", aggregation="mean"))[0] == total
+
+
+def test_init_accepts_a_batch_or_one_instance():
+    batch = random_batch(0, 2, 3, 2)
+    a = init_params(jax.random.PRNGKey(1), CONFIG, batch)
+    b = init_params(jax.random.PRNGKey(1), CONFIG, take(batch, 0))
+    for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)):
+        np.testing.assert_array_equal(x, y)
+
+
+@pytest.mark.parametrize("k", [2, 3, 20])
+def test_knn_graph_is_the_nearest_real_other_areas(k):
+    rng = np.random.default_rng(0)
+    pos = rng.uniform(0, 1, (6, 2)).astype(np.float32)
+    mask = np.array([True] * 4 + [False] * 2)
+    nbr, valid, length = map(np.asarray, build_graph(jnp.asarray(pos), jnp.asarray(mask), "knn", k))
+    assert nbr.shape == (6, min(k, 5))
+    for i in range(4):
+        d = np.linalg.norm(pos[:4] - pos[i], axis=1)
+        d[i] = np.inf
+        expected = np.argsort(d)[: min(k, 3)]
+        got = nbr[i][valid[i]]
+        np.testing.assert_array_equal(got, expected)
+        np.testing.assert_allclose(length[i][valid[i]], d[expected], rtol=1e-6)
+        assert (length[i][~valid[i]] == 0).all()
+    assert not valid[4:].any()
+    _, full_mask, _ = build_graph(jnp.asarray(pos), jnp.asarray(mask), "full", k)
+    expected_full = np.outer(mask, mask) & ~np.eye(6, dtype=bool)
+    np.testing.assert_array_equal(np.asarray(full_mask), expected_full)
+
+
+def test_masked_batch_norm_uses_real_entries_and_running_averages():
+    bn = MaskedBatchNorm(momentum=0.75, epsilon=1e-5)
+    x = jnp.asarray(np.random.default_rng(1).normal(size=(5, 3)), jnp.float32)
+    mask = jnp.array([True, True, False, True, False])
+    variables = bn.init(jax.random.PRNGKey(0), x, mask, train=False)
+    y, mutated = bn.apply(variables, x, mask, train=True, update_stats=True, mutable=["batch_stats"])
+    real = np.asarray(x)[np.asarray(mask)]
+    mean, var = real.mean(0), real.var(0)
+    np.testing.assert_allclose(np.asarray(y)[np.asarray(mask)], (real - mean) / np.sqrt(var + 1e-5), rtol=1e-4, atol=1e-5)
+    stats = mutated["batch_stats"]
+    np.testing.assert_allclose(stats["mean"], 0.25 * mean, rtol=1e-5)
+    np.testing.assert_allclose(stats["var"], 0.75 + 0.25 * var, rtol=1e-5)
+    # Eval mode: the running averages, whatever the batch.
+    y_eval = bn.apply({**variables, "batch_stats": stats}, x, mask, train=False)
+    np.testing.assert_allclose(y_eval, (x - stats["mean"]) / jnp.sqrt(stats["var"] + 1e-5), rtol=1e-5)
+    # Under vmap with an axis name the statistics cover the whole batch.
+    bn_b = MaskedBatchNorm(momentum=0.75, axis_name="b")
+    xs = jnp.stack([x, 2.0 * x + 1.0])
+    ys = jax.vmap(lambda a: bn_b.apply(variables, a, mask, train=True), axis_name="b")(xs)
+    both = np.concatenate([real, 2.0 * real + 1.0])
+    np.testing.assert_allclose(
+        np.asarray(ys)[:, np.asarray(mask)].reshape(-1, 3),
+        (both - both.mean(0)) / np.sqrt(both.var(0) + 1e-5), rtol=1e-4, atol=1e-5,
+    )
+
+
+@pytest.mark.parametrize("graph,aggregation,gate_norm", [
+    ("knn", "sum", True), ("full", "mean", False), ("knn", "sum", False),
+])
+def test_encoder_ignores_padded_nodes(graph, aggregation, gate_norm):
+    enc = GraphEncoder(d=16, layers=2, graph=graph, k=3, aggregation=aggregation, gate_norm=gate_norm)
+    inst = take(random_batch(3, 2, 7, 1), 0)
+    padded = problem.pad_instance(inst, 10, 2)
+    feats = lambda i: problem.area_features(i)
+    variables = jax.jit(lambda k: enc.init(k, feats(inst), inst.centers, inst.area_mask, train=False))(
+        jax.random.PRNGKey(0)
+    )
+    # Non-trivial running statistics, as after training.
+    variables = {**variables, "batch_stats": jax.tree_util.tree_map(
+        lambda s: s + 0.3, variables["batch_stats"])}
+
+    @jax.jit
+    def run(i):
+        f = lambda train: enc.apply(variables, feats(i), i.centers, i.area_mask, train=train)
+        return f(False), f(True)
+
+    for a, b in zip(run(inst), run(padded)):
+        np.testing.assert_allclose(np.asarray(b)[:7], a, rtol=1e-4, atol=1e-5)
+        assert np.isfinite(np.asarray(b)).all()
+
+
+def test_agents_encoder_can_be_switched_off():
+    cfg = ModelConfig(d=16, layers=2, heads=2, d_corner=8, d_pattern=8, k=3, agents_encoder=False)
+    inst = random_batch(2, 3, 7, 2)
+    v = init_params(jax.random.PRNGKey(0), cfg, inst)
+    assert "agents_encoder" not in v["params"] and "agents_embed" in v["params"]
+    res = jax.jit(lambda v, i: decoding.greedy(v, cfg, i))(v, inst)
+    cost = jax.vmap(lambda i, s: problem.evaluate(i, s)[0])(inst, res.solution)
+    np.testing.assert_allclose(res.cost, cost, rtol=1e-5)
+    for b in range(2):
+        assert sorted(np.asarray(res.solution.area[b]).tolist()) == list(range(7))
+
+
+def test_save_and_load_round_trip(tmp_path):
+    v = variables()
+    path = tmp_path / "model"
+    inference.save_model(path, v, CONFIG)
+    assert sorted(os.listdir(path)) == ["model_config.json", "variables"]
+    loaded, cfg = inference.load_model(str(path))
+    assert cfg == CONFIG
+    for x, y in zip(jax.tree_util.tree_leaves(v), jax.tree_util.tree_leaves(loaded)):
+        np.testing.assert_array_equal(x, y)
+    assert jax.tree_util.tree_structure(v) == jax.tree_util.tree_structure(loaded)
+    batch = random_batch(1, 3, 10, 3)  # the shape test_decoding compiles
+    sol_a, cost_a = inference.solve(batch, v, CONFIG)
+    sol_b, cost_b = inference.solve(batch, loaded, cfg)
+    np.testing.assert_array_equal(cost_a, cost_b)
+    np.testing.assert_array_equal(sol_a.area, sol_b.area)
+    # Replacing needs overwrite=True.
+    with pytest.raises(FileExistsError):
+        inference.save_model(path, v, CONFIG)
+    inference.save_model(path, loaded, cfg, overwrite=True)
+    assert inference.load_model(path)[1] == CONFIG
+
+
+def test_load_errors_are_clear(tmp_path):
+    with pytest.raises(FileNotFoundError, match="no model"):
+        inference.load_model(tmp_path / "missing")
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(FileNotFoundError, match="not a saved model"):
+        inference.load_model(tmp_path / "empty")
+    (tmp_path / "other").mkdir()
+    (tmp_path / "other" / "notes.txt").write_text("mine")
+    with pytest.raises(FileExistsError):
+        inference.save_model(tmp_path / "other", variables(), CONFIG, overwrite=True)
+    path = tmp_path / "model"
+    inference.save_model(path, variables(), CONFIG)
+    (path / "model_config.json").write_text("{not json")
+    with pytest.raises(ValueError, match="corrupt model.*model_config.json"):
+        inference.load_model(path)
+    (path / "model_config.json").write_text(json.dumps({**CONFIG.to_dict(), "d": 64}))
+    with pytest.raises(ValueError, match="corrupt model.*variables"):
+        inference.load_model(path)
+    (path / "model_config.json").write_text(CONFIG.to_json())
+    for item in (path / "variables").iterdir():  # damaged checkpoint
+        if item.is_file():
+            item.unlink()
+    with pytest.raises(ValueError, match="corrupt model.*variables"):
+        inference.load_model(path)
+    with pytest.raises(ValueError, match="do not match"):
+        inference.save_model(tmp_path / "wrong", variables(), ModelConfig(d=32, layers=3, heads=4))

@@ -1,0 +1,167 @@
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from armata_jax import inference
+from armata_jax.train import algorithms, config as config_lib, loop
+
+TINY = {
+    "seed": 3,
+    "model": {"d": 16, "layers": 1, "heads": 2, "d_corner": 16, "d_pattern": 16, "k": 4},
+    "data": {"min_agents": 2, "max_agents": 2, "min_areas": 6, "max_areas": 6},
+    "train": {"epochs": 3, "instances_per_epoch": 64, "batch_size": 16, "progress_updates": 0},
+    "reinforce": {"baseline": "shared", "num_samples": 4},
+    "optim": {"learning_rate": 3e-3},
+    "eval": {"val_size": 32, "val_agents": 2, "val_areas": 6},
+}
+
+
+def tiny(**overrides):
+    raw = config_lib.apply_overrides(TINY, [f"{k}={v}" for k, v in overrides.items()])
+    return config_lib.from_dict(raw)
+
+
+def leaves_equal(a, b):
+    return all(
+        np.array_equal(np.asarray(x), np.asarray(y))
+        for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b))
+    )
+
+
+def read_metrics(run):
+    return [json.loads(line) for line in (Path(run) / "metrics.jsonl").read_text().splitlines()]
+
+
+def test_short_run_lowers_validation_cost_and_resume_matches(tmp_path):
+    cfg = tiny()
+    full = loop.train(cfg, tmp_path / "full", log=lambda s: None)
+    rows = read_metrics(tmp_path / "full")
+    assert len(rows) == 3
+    init = loop.init_train_state(cfg, algorithms.make_optimizer(cfg))
+    ev = cfg.eval
+    val = loop.data.validation_set(ev.val_agents, ev.val_areas, ev.val_size, ev.val_seed, 0.01)
+    before = float(jnp.mean(loop._greedy_costs(init.variables, cfg.model, val)))
+    assert rows[-1]["val_greedy_cost"] < before - 0.05
+    for key in ("train_cost", "baseline_cost", "loss", "entropy", "grad_norm", "samples_per_s", "wall_s"):
+        assert np.isfinite(rows[-1][key])
+    # Interrupted after epoch 1, resumed: the same parameters as uninterrupted.
+    loop.train(cfg, tmp_path / "cut", stop_after_epochs=1, log=lambda s: None)
+    resumed = loop.train(cfg, tmp_path / "cut", resume=True, log=lambda s: None)
+    assert int(resumed.epoch) == 3
+    assert leaves_equal(resumed.params, full.params)
+    assert leaves_equal(resumed.opt_state, full.opt_state)
+    # The best model loads for inference.
+    params, model_cfg = inference.load_model(tmp_path / "full" / "best_model")
+    assert model_cfg == cfg.model
+    assert config_lib.load(tmp_path / "full" / "config.yaml") == cfg
+
+
+def test_non_finite_loss_stops_and_keeps_last_checkpoint(tmp_path, monkeypatch):
+    cfg = tiny(**{"train.epochs": 2})
+    loop.train(cfg, tmp_path / "run", stop_after_epochs=1, log=lambda s: None)
+    manager = loop._checkpoint_manager(tmp_path / "run", cfg)
+    assert manager.latest_step() == 1
+    manager.close()
+    monkeypatch.setattr(algorithms, "reinforce_loss", lambda cost, b, logp: jnp.mean(logp) * jnp.nan)
+    with pytest.raises(loop.TrainingDiverged, match="non-finite loss or gradient in epoch 2"):
+        loop.train(cfg, tmp_path / "run", resume=True, log=lambda s: None)
+    manager = loop._checkpoint_manager(tmp_path / "run", cfg)
+    assert manager.all_steps() == [1]
+    manager.close()
+
+
+def test_losses_have_the_right_sign():
+    cost = jnp.array([3.0, 1.0])
+    b = jnp.array([2.0, 2.0])
+    grad = jax.grad(lambda lp: algorithms.reinforce_loss(cost, b, lp))(jnp.zeros(2))
+    # Worse than the baseline: lower its log-probability (positive gradient, descent).
+    assert grad[0] > 0 and grad[1] < 0
+    adv = b - cost  # the paper's PPO sign: positive when better than the baseline
+    g = jax.grad(lambda lp: algorithms.ppo_loss(lp, jnp.zeros(2), adv, 0.2)[0])(jnp.zeros(2))
+    assert g[0] > 0 and g[1] < 0
+    loss, ratio = algorithms.ppo_loss(jnp.log(jnp.array([2.0, 2.0])), jnp.zeros(2), jnp.array([1.0, -1.0]), 0.2)
+    # Clipped on the better sample (1.2 * 1), unclipped on the worse one (2 * -1).
+    np.testing.assert_allclose(loss, -np.mean([1.2, -2.0]), rtol=1e-6)
+
+
+def test_ppo_ratio_is_one_before_the_first_update():
+    cfg = tiny(**{"train.algorithm": "ppo", "ppo.num_minibatches": 2, "ppo.baseline": "shared"})
+    optimizer = algorithms.make_optimizer(cfg)
+    ts = loop.init_train_state(cfg, optimizer)
+    insts, _ = loop.data.sample_batch(jax.random.PRNGKey(0), cfg.data, 8)
+    new, metrics, finite = jax.jit(
+        lambda ts, i, k: algorithms.ppo_step(cfg, cfg.model, optimizer, ts, i, k)
+    )(ts, insts, jax.random.PRNGKey(1))
+    assert bool(finite)
+    assert float(metrics["first_ratio"]) == 1.0
+    assert not leaves_equal(new.params, ts.params)
+
+
+@pytest.mark.parametrize(
+    "raw,match",
+    [
+        ({"train": {"epoch": 3}}, "unknown config key 'train.epoch'"),
+        ({"trian": {}}, "unknown config key 'trian'"),
+        ({"train": {"epochs": "3"}}, "'train.epochs' must be an integer"),
+        ({"train": {"algorithm": "a2c"}}, "'train.algorithm' must be one of"),
+        ({"model": {"heads": 3}}, "heads=3 must divide"),
+        ({"data": {"min_agents": 7, "max_agents": 7, "min_areas": 8, "max_areas": 13}}, "no multiple of m=7"),
+    ],
+)
+def test_bad_configs_are_refused(raw, match):
+    with pytest.raises(config_lib.ConfigError, match=match):
+        config_lib.from_dict(raw)
+
+
+def test_shipped_configs_load():
+    root = Path(__file__).resolve().parents[1] / "configs"
+    for name in ("paper", "cpu", "smoke"):
+        cfg = config_lib.load(root / f"{name}.yaml")
+        assert cfg.train.instances_per_epoch % cfg.train.batch_size == 0
+    paper = config_lib.load(root / "paper.yaml")
+    assert (paper.train.epochs, paper.train.instances_per_epoch, paper.train.batch_size) == (100, 128_000, 128)
+    assert (paper.model.layers, paper.model.d, paper.model.heads) == (3, 128, 8)
+    assert paper.optim.learning_rate == 1e-4
+    assert (paper.data.min_agents, paper.data.max_agents, paper.data.min_areas, paper.data.max_areas) == (5, 10, 35, 100)
+
+
+_TWO_DEVICE_SCRIPT = """
+import sys, json, numpy as np, jax
+sys.path.insert(0, {root!r})
+from tests.test_train import tiny
+from armata_jax.train import loop
+# Small steps: Adam normalises updates, so over many large steps rounding
+# differences of near-zero gradients grow to the size of a step.
+cfg = tiny(**{{"train.epochs": 1, "train.instances_per_epoch": 32, "optim.learning_rate": 1e-5}})
+ts = loop.train(cfg, sys.argv[1], log=lambda s: None)
+metrics = json.loads(open(sys.argv[1] + "/metrics.jsonl").readline())
+print(json.dumps({{"devices": jax.device_count(), "metrics": metrics,
+                  "leaves": [np.asarray(x).ravel().tolist() for x in jax.tree_util.tree_leaves(ts.params)]}}))
+"""
+
+
+def _run_devices(tmp_path, count):
+    env = dict(os.environ, XLA_FLAGS=f"--xla_force_host_platform_device_count={count}", JAX_PLATFORMS="cpu")
+    root = str(Path(__file__).resolve().parents[1])
+    out = subprocess.run(
+        [sys.executable, "-c", _TWO_DEVICE_SCRIPT.format(root=root), str(tmp_path / f"run{count}")],
+        capture_output=True, text=True, env=env, check=True,
+    )
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def test_two_host_devices_match_one(tmp_path):
+    one, two = _run_devices(tmp_path, 1), _run_devices(tmp_path, 2)
+    assert one["devices"] == 1 and two["devices"] == 2
+    for key in ("train_cost", "loss", "grad_norm", "val_greedy_cost"):
+        np.testing.assert_allclose(one["metrics"][key], two["metrics"][key], rtol=1e-4)
+    for a, b in zip(one["leaves"], two["leaves"]):
+        # Two steps of ~1e-5 each: an error in the sharded reductions shows at that scale.
+        np.testing.assert_allclose(a, b, atol=5e-7)
