@@ -5,7 +5,8 @@ Subcommands::
     armata generate --m M --n N --count B --seed S --out FILE.npz [--swath W] [--open]
     armata testsets --out DIR [--only NAME ...]
     armata score INSTANCES.npz SOLUTIONS.npz [--json]
-    armata solve INSTANCES.npz --policy greedy|random --out SOLUTIONS.npz [--seed S]
+    armata solve INSTANCES.npz --out SOLUTIONS.npz [--checkpoint DIR] [--strategy S]
+                 [--policy model|greedy|random] [--seed S]
 
 User errors (missing files, invalid input, bad arguments) print one line
 starting with ``armata: error:`` on stderr and return a non-zero status: 2 for
@@ -54,6 +55,8 @@ def _policy_solver(name: str) -> Callable:
 
     return solve
 
+
+MODEL = "model"
 
 SOLVERS: dict[str, Callable[[], Callable]] = {
     "greedy": lambda: _policy_solver("greedy"),
@@ -135,15 +138,29 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
     p.set_defaults(func=cmd_score)
 
-    p = sub.add_parser("solve", help="solve a batch of instances with a policy",
+    p = sub.add_parser("solve", help="solve a batch of instances with the model or a heuristic",
                        description="Solve every instance and save the solutions with their costs "
                        "and per-instance seconds (the batch's wall time after compilation divided "
-                       "by B; compilation is timed and reported separately).")
+                       "by B; compilation is timed and reported separately). By default the "
+                       "shipped trained model decodes greedily.")
     p.add_argument("instances", metavar="INSTANCES.npz")
-    p.add_argument("--policy", required=True, choices=sorted(SOLVERS), help="which solver")
     p.add_argument("--out", required=True, metavar="SOLUTIONS.npz", help="output solutions file")
+    p.add_argument("--policy", default=MODEL, choices=[MODEL] + sorted(SOLVERS),
+                   help="'model' (default): a learned model; or a heuristic")
+    p.add_argument("--checkpoint", default=None, metavar="DIR",
+                   help="model directory (a run's best_model/; default: the shipped model)")
+    p.add_argument("--strategy", default=None,
+                   help="decoding of the model: greedy (default), sample:K, augment:8, augment:8+sample:K")
     p.add_argument("--seed", type=_nonnegative_int, default=0, help="PRNG seed for stochastic policies (default 0)")
+    p.add_argument("--plot", default=None, metavar="FILE.png", help="also draw one solved map")
+    p.add_argument("--plot-index", type=_nonnegative_int, default=0, help="which instance --plot draws (default 0)")
     p.set_defaults(func=cmd_solve)
+
+    p = sub.add_parser("plot-run", help="plot a training run's learning curves",
+                       description="Draw the per-epoch metrics of a training run (RUN_DIR/metrics.jsonl).")
+    p.add_argument("run_dir", metavar="RUN_DIR")
+    p.add_argument("--out", required=True, metavar="FILE.png")
+    p.set_defaults(func=cmd_plot_run)
     return parser
 
 
@@ -248,32 +265,85 @@ def cmd_score(args) -> int:
     return 0
 
 
+def _model_solver(args):
+    """``(fn, variables, label)`` for ``--policy model``; checks arguments before any work."""
+    from armata_jax import inference
+
+    strategy = args.strategy or "greedy"
+    try:
+        inference.parse_strategy(strategy)
+    except ValueError as e:
+        raise CLIError(str(e), EXIT_INVALID) from None
+    path = args.checkpoint or inference.SHIPPED_MODEL
+    try:
+        variables, model_config = inference.load_model(path)
+    except FileNotFoundError as e:
+        raise CLIError(f"--checkpoint: {e}", EXIT_INVALID) from None
+    except ValueError as e:
+        raise CLIError(f"--checkpoint: {e}", EXIT_INVALID) from None
+    fn = inference.make_solver(model_config, strategy)
+    name = "the shipped model" if args.checkpoint is None else args.checkpoint
+    return fn, variables, f"{name} ({strategy})"
+
+
 def cmd_solve(args) -> int:
     import jax
 
     from armata_jax import io
 
+    if args.policy != MODEL and (args.checkpoint or args.strategy):
+        raise CLIError(f"--checkpoint and --strategy apply to --policy model, not {args.policy}",
+                       EXIT_INVALID)
+    if args.policy == MODEL:
+        fn, variables, label = _model_solver(args)
+        solver = lambda instances, key: fn(variables, instances, key, 1.0)[0]
+    else:
+        solver, label = SOLVERS[args.policy](), args.policy
     instances = io.load_instances(args.instances)
     count = int(instances.half_sizes.shape[0])
-    solver = SOLVERS[args.policy]()
+    if args.plot is not None and args.plot_index >= count:
+        raise CLIError(f"--plot-index {args.plot_index} is out of range for {count} instances", EXIT_INVALID)
     key = jax.random.PRNGKey(args.seed)
     started = time.perf_counter()
-    compiled = jax.jit(solver).lower(instances, key).compile()
+    if args.policy == MODEL:
+        compiled = fn.lower(variables, instances, key, 1.0).compile()
+        run = lambda: compiled(variables, instances, key, 1.0)[0]
+    else:
+        compiled = jax.jit(solver).lower(instances, key).compile()
+        run = lambda: compiled(instances, key)
     compile_seconds = time.perf_counter() - started
     started = time.perf_counter()
-    solution = jax.block_until_ready(compiled(instances, key))
+    solution = jax.block_until_ready(run())
     solve_seconds = time.perf_counter() - started
     cost, _ = _evaluate(instances, solution)
     seconds = np.full((count,), solve_seconds / count)
     try:
         io.save_solutions(args.out, solution, cost, seconds, instances=instances)
     except io.InvalidInputError as e:
-        raise CLIError(f"policy {args.policy} produced an invalid solution: {e}") from None
+        raise CLIError(f"{label} produced an invalid solution: {e}") from None
     print(
-        f"solved {count} instances with {args.policy}: mean cost {cost.mean():.6f}; "
+        f"solved {count} instances with {label}: mean cost {cost.mean():.6f}; "
         f"{solve_seconds:.3f} s ({solve_seconds / count:.3g} s per instance) after {compile_seconds:.2f} s "
         f"compilation; wrote {args.out}"
     )
+    if args.plot is not None:
+        from armata_jax import plot
+
+        pick = lambda tree: jax.tree_util.tree_map(lambda x: x[args.plot_index], tree)
+        plot.plot_solution(pick(instances), pick(solution), args.plot,
+                           title=f"instance {args.plot_index}, {label}: cost {float(cost[args.plot_index]):.3f}")
+        print(f"drew instance {args.plot_index} to {args.plot}")
+    return 0
+
+
+def cmd_plot_run(args) -> int:
+    from armata_jax import plot
+
+    try:
+        plot.plot_learning_curves(args.run_dir, args.out)
+    except ValueError as e:
+        raise CLIError(str(e)) from None
+    print(f"wrote {args.out}")
     return 0
 
 

@@ -128,6 +128,11 @@ def _vecmat(v: jax.Array, mat: jax.Array) -> jax.Array:
     return jnp.min(v[..., :, None] + mat, axis=-2)
 
 
+def _matvec(mat: jax.Array, v: jax.Array) -> jax.Array:
+    """Min-plus matrix times column vector over the last two axes: (..., k, k) x (..., k)."""
+    return jnp.min(mat + v[..., None, :], axis=-1)
+
+
 def _matmat(a: jax.Array, b: jax.Array) -> jax.Array:
     """Min-plus matrix product over the last two axes."""
     return jnp.min(a[..., :, :, None] + b[..., None, :, :], axis=-2)
@@ -321,12 +326,66 @@ def _intra_costs(tab: _Tables, mv: _Moves, length: jax.Array) -> jax.Array:
     return jnp.where(mv.need <= length, cost, jnp.inf)
 
 
-def _replaced_cost(tabs: _Tables, geom: _Geometry, route, node, area) -> jax.Array:
-    """Flight cost of ``route`` with its ``node`` replaced by ``area`` (batched tables; (C,) indices)."""
-    into = _flights(tabs.points[route, node - 1], geom.corners[area], jnp.zeros((), bool))
-    out = _flights(geom.corners[area], tabs.points[route, node + 1], tabs.free[route, node + 1])
-    v = _vecmat(_vecmat(_vecmat(tabs.prefix[route, node - 1], into), geom.reach[area]), out)
-    return jnp.min(v + tabs.suffix[route, node + 1], axis=-1)
+class _Insertions(NamedTuple):
+    """Per round, for every route ``r`` (M), area ``y`` (N), node ``u`` and gap
+    ``g`` (between nodes ``g`` and ``g+1``, ``0..K``), vectors over 4 corners:
+
+    - ``into[r, y, g]``: start, nodes ``..g``, ``y``: cost to leave ``y`` (``g`` in ``0..K+2``);
+    - ``after[r, y, g]``: from leaving ``y``, nodes ``g..``, home (``g`` in ``0..K+2``);
+    - ``via[r, y, g]``: from leaving node ``g``, ``y``, nodes ``g+1..``, home;
+    - ``upto[r, y, g]``: start, nodes ``..g``, ``y``: cost to enter node ``g+1``;
+    - ``skip_to[r, u-1, g]``: start, nodes ``..u-1, u+1..g``: cost to leave node ``g``;
+    - ``skip_from[r, u-1, g]``: from entering node ``g+1``, nodes ``..u-1, u+1..``, home.
+    """
+
+    into: jax.Array
+    after: jax.Array
+    via: jax.Array
+    upto: jax.Array
+    skip_to: jax.Array
+    skip_from: jax.Array
+
+
+def _skips(tab: _Tables) -> tuple[jax.Array, jax.Array]:
+    """One route's (K, K+1, 4) ``skip_to`` and ``skip_from`` (see :class:`_Insertions`)."""
+    k = tab.points.shape[0] - 3
+    u = jnp.arange(1, k + 1)
+    skip = tab.flights[u - 1, u + 1]  # (K, 4, 4) node u-1 straight to u+1
+    skip_to = _vecmat(_vecmat(tab.prefix[u - 1], skip)[:, None], tab.pieces[2 : k + 2, : k + 1])
+    rest = _matvec(skip, tab.suffix[u + 1])  # (K, 4) from leaving u-1, skipping u
+    skip_from = _matvec(jnp.swapaxes(tab.pieces[1 : k + 2, :k], 0, 1), rest[:, None])
+    return skip_to, skip_from
+
+
+def _insertions(tabs: _Tables, geom: _Geometry) -> _Insertions:
+    k = tabs.points.shape[1] - 3
+    d = problem.distance(tabs.points[:, None, :, :, None, :], geom.corners[None, :, None, None, :, :])
+    fly_out = jnp.where(tabs.free[:, None, :, None, None], 0.0, jnp.swapaxes(d, -1, -2))
+    reach = geom.reach[None, :, None]
+    into = _vecmat(_vecmat(tabs.prefix[:, None], d), reach)
+    after = _matvec(fly_out, tabs.suffix[:, None])
+    via = _matvec(d[:, :, : k + 1], _matvec(reach, after[:, :, 1 : k + 2]))
+    upto = _vecmat(into[:, :, : k + 1], fly_out[:, :, 1 : k + 2])
+    skip_to, skip_from = jax.vmap(_skips)(tabs)
+    return _Insertions(into, after, via, upto, skip_to, skip_from)
+
+
+def _exchange_costs(ins: _Insertions, route, node, area, length) -> tuple[jax.Array, jax.Array]:
+    """Flight cost of ``route`` with ``node`` removed and ``area`` put in the best gap,
+    and that gap (``node - 1``: in the node's place). All (C,) arrays."""
+    gaps = jnp.arange(ins.via.shape[2])
+    g, u = gaps[None, :], node[:, None]
+    in_place = jnp.min(ins.into[route, area, node - 1] + ins.after[route, area, node + 1], axis=-1)
+    # Later gap: ..u-1, u+1..g, area, g+1..; earlier gap: ..g, area, g+1..u-1, u+1..
+    later = jnp.min(ins.skip_to[route, node - 1] + ins.via[route, area], axis=-1)
+    earlier = jnp.min(ins.upto[route, area] + ins.skip_from[route, node - 1], axis=-1)
+    cost = jnp.where(
+        g == u - 1,
+        in_place[:, None],
+        jnp.where((g > u) & (g <= length[:, None]), later, jnp.where(g < u - 1, earlier, jnp.inf)),
+    )
+    best = jnp.argmin(cost, axis=-1)
+    return jnp.take_along_axis(cost, best[:, None], -1)[:, 0], best.astype(jnp.int32)
 
 
 def _moved_order(row: jax.Array, u, e, g, r) -> jax.Array:
@@ -379,9 +438,11 @@ def _search_round(geom, inst, routes, lengths, near, moves):
     ok = (sx >= 0) & (sy >= 0) & (rx != ry)
     rx, ry = jnp.where(ok, rx, 0), jnp.where(ok, ry, 0)
 
-    new = _replaced_cost(tabs, geom, rx, ux, y) + _replaced_cost(tabs, geom, ry, uy, x)
+    ins = _insertions(tabs, geom)
+    new_x, gap_x = _exchange_costs(ins, rx, ux, y, lengths[rx])
+    new_y, gap_y = _exchange_costs(ins, ry, uy, x, lengths[ry])
     # Scans move with their areas: their sum over the two routes is unchanged.
-    swap_gain = jnp.where(ok, tabs.cost[rx] + tabs.cost[ry] - new, -jnp.inf)
+    swap_gain = jnp.where(ok, tabs.cost[rx] + tabs.cost[ry] - new_x - new_y, -jnp.inf)
 
     # Greedy set of moves on pairwise different routes, by decreasing gain (all
     # exchanges compete, so the set does not depend on padded agents).
@@ -402,17 +463,28 @@ def _search_round(geom, inst, routes, lengths, near, moves):
     init = (jnp.zeros(gain.shape, bool), jnp.zeros((num_agents,), bool))
     chosen, _ = lax.fori_loop(0, num_agents, pick, init)
 
+    # Per route: optionally put a new area in one slot, then move nodes u..e to
+    # the gap after g (u = e = 1, g = 0 is the identity).
     take_intra = chosen[:num_agents]
     u, e, g, r = (jnp.where(take_intra, jnp.asarray(a)[best], d) for a, d in
                   ((moves.U, 1), (moves.E, 1), (moves.G, 0), (moves.R, 0)))
-    # Untaken: moving node 1 to the gap after node 0 is the identity.
-    new_routes = jax.vmap(_moved_order)(routes, u, e, g, r)
+    slot = jnp.full((num_agents,), route_len, jnp.int32)
+    put = jnp.zeros((num_agents,), routes.dtype)
     take_swap = chosen[num_agents:]
-    flat = new_routes.reshape(-1)
-    drop = num_agents * route_len
-    flat = flat.at[jnp.where(take_swap, sx, drop)].set(y, mode="drop")
-    flat = flat.at[jnp.where(take_swap, sy, drop)].set(x, mode="drop")
-    return flat.reshape(num_agents, route_len), jnp.any(chosen)
+    for rt, node, gap, area in ((rx, ux, gap_x, y), (ry, uy, gap_y, x)):
+        target = jnp.where(take_swap, rt, num_agents)  # each route is the target of one move at most
+        slot = slot.at[target].set(node - 1, mode="drop")
+        put = put.at[target].set(area, mode="drop")
+        u = u.at[target].set(node, mode="drop")
+        e = e.at[target].set(node, mode="drop")
+        g = g.at[target].set(gap, mode="drop")
+        r = r.at[target].set(0, mode="drop")
+
+    def apply(row, slot, put, u, e, g, r):
+        return _moved_order(row.at[slot].set(put, mode="drop"), u, e, g, r)
+
+    flat = jax.vmap(apply)(routes, slot, put, u, e, g, r)
+    return flat, jnp.any(chosen)
 
 
 def _refine_one(
@@ -504,7 +576,7 @@ def refine(
     *,
     route_len: int | None = None,
     window: int = 16,
-    neighbours: int = 8,
+    neighbours: int = 16,
     chunk: int = 8,
 ) -> Solution:
     """Local search (2-opt, or-opt, exchanges) at mode-optimal cost, then :func:`refine_modes` (batched).

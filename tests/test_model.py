@@ -160,13 +160,29 @@ def test_encoder_ignores_padded_nodes(graph, aggregation, gate_norm):
 def test_agents_encoder_can_be_switched_off():
     cfg = ModelConfig(d=16, layers=2, heads=2, d_corner=8, d_pattern=8, k=3, agents_encoder=False)
     inst = random_batch(2, 3, 7, 2)
-    v = init_params(jax.random.PRNGKey(0), cfg, inst)
+    # Random values in init_params' tree (compiling init costs seconds per config).
+    abstract = jax.eval_shape(lambda k: init_params(k, cfg, inst), jax.random.PRNGKey(0))
+    rng = np.random.default_rng(0)
+    v = {
+        "params": jax.tree_util.tree_map(
+            lambda a: jnp.asarray(rng.normal(0, 0.3, a.shape), a.dtype), abstract["params"]),
+        "batch_stats": jax.tree_util.tree_map(lambda a: jnp.ones(a.shape, a.dtype), abstract["batch_stats"]),
+    }
     assert "agents_encoder" not in v["params"] and "agents_embed" in v["params"]
-    res = jax.jit(lambda v, i: decoding.greedy(v, cfg, i))(v, inst)
-    cost = jax.vmap(lambda i, s: problem.evaluate(i, s)[0])(inst, res.solution)
-    np.testing.assert_allclose(res.cost, cost, rtol=1e-5)
-    for b in range(2):
-        assert sorted(np.asarray(res.solution.area[b]).tolist()) == list(range(7))
+
+    @jax.jit
+    def first_decisions(v, instances):  # encode, then two decisions (no full rollout: compile time)
+        cache, _ = decoding.encode_batch(v, cfg, instances)
+        state = jax.vmap(decoding.env.reset)(instances)
+        out = []
+        for _ in range(2):
+            state, action, logp, _ = jax.vmap(lambda c, s: decoding.decode_step(v, cfg, c, s))(cache, state)
+            out.append((action, logp))
+        return out
+
+    (a0, lp0), (a1, lp1) = first_decisions(v, inst)
+    assert np.isfinite(np.asarray(lp0)).all() and np.isfinite(np.asarray(lp1)).all()
+    assert (np.asarray(a0.area) != np.asarray(a1.area)).all()
 
 
 def test_save_and_load_round_trip(tmp_path):

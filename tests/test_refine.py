@@ -157,12 +157,23 @@ def _pricing(inst, row, length):
     rows = jax.vmap(refine._moved_order, (None, 0, 0, 0, 0))(row, moves.U, moves.E, moves.G, moves.R)
     intra = (refine._intra_costs(tab, moves, length), jax.vmap(flights)(rows), rows)
 
+    # Exchange half-moves: node u leaves, area y enters at the best gap g.
     node = jnp.repeat(jnp.arange(1, k + 1), n)
     area = jnp.tile(jnp.arange(n), k)
     tabs = jax.tree.map(lambda x: x[None], tab)
-    replaced = refine._replaced_cost(tabs, geom, jnp.zeros_like(node), node, area)
-    exact = jax.vmap(lambda u, a: flights(row.at[u - 1].set(a)))(node, area)
-    return intra, (replaced, exact, node, area), (tab.cost, flights(row))
+    ins = refine._insertions(tabs, geom)
+    zeros = jnp.zeros_like(node)
+    priced_x, gap = refine._exchange_costs(ins, zeros, node, area, jnp.full_like(node, length))
+
+    def exchanged(u, a, g):
+        return flights(refine._moved_order(row.at[u - 1].set(a), u, u, g, 0))
+
+    gaps = jnp.arange(k + 1)
+    every = jax.vmap(lambda u, a: jax.vmap(lambda g: exchanged(u, a, g))(gaps))(node, area)  # (k n, k+1)
+    possible = (gaps[None, :] <= length) & (gaps[None, :] != node[:, None])
+    exact_x = jnp.min(jnp.where(possible, every, jnp.inf), axis=-1)
+    at_gap = jax.vmap(exchanged)(node, area, gap)
+    return intra, (priced_x, exact_x, at_gap, node, area), (tab.cost, flights(row))
 
 
 @pytest.mark.parametrize("rts", [True, False])
@@ -170,7 +181,7 @@ def _pricing(inst, row, length):
 def test_moves_are_priced_exactly(rts, length):
     inst = take(_padded_batch([(1, 10)], seed=3), 0).replace(return_to_start=jnp.asarray(rts))
     row = jnp.array([4, 9, 1, 7, 0, 5, 2], jnp.int32)
-    (priced, exact, rows), (rep, rep_exact, node, area), (cost, cost_exact) = _pricing(
+    (priced, exact, rows), (rep, rep_exact, at_gap, node, area), (cost, cost_exact) = _pricing(
         inst, row, jnp.asarray(length)
     )
     np.testing.assert_allclose(float(cost), float(cost_exact), rtol=1e-5, atol=1e-6)
@@ -184,6 +195,7 @@ def test_moves_are_priced_exactly(rts, length):
         assert len({tuple(r) for r in rows}) >= 7 * 6 // 2 + 6 * 6
     outside = ~np.isin(np.asarray(area), np.asarray(row)[:length]) & (np.asarray(node) <= length)
     np.testing.assert_allclose(np.asarray(rep)[outside], np.asarray(rep_exact)[outside], rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(at_gap)[outside], np.asarray(rep)[outside], rtol=1e-5, atol=1e-6)
 
 
 # --------------------------------------------------------------------------

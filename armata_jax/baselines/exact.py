@@ -134,12 +134,11 @@ def solve(instance):
 
     Raises ``ValueError`` when the map has more than :data:`MAX_AREAS` areas.
     """
-    from armata_jax import problem
-    from armata_jax.baselines.modes import build_mode_graph, decisions_to_solution, routes_to_decisions
+    from armata_jax.baselines.modes import build_mode_graph, decisions_to_solution, evaluate_cost, routes_to_decisions
 
     if int(np.shape(instance.half_sizes)[-1]) > MAX_AREAS:
         raise ValueError(f"the exact solver handles at most {MAX_AREAS} areas, got n={np.shape(instance.half_sizes)[-1]}")
     graph = build_mode_graph(instance)
     routes, _ = solve_graph(graph)
     solution = decisions_to_solution(routes_to_decisions(graph, routes))
-    return solution, float(problem.evaluate(instance, solution)[0])
+    return solution, float(evaluate_cost(instance, solution))

@@ -22,6 +22,7 @@ numpy arrays, so it can be pickled to worker processes that never load JAX.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import Sequence
 
 import numpy as np
@@ -34,6 +35,7 @@ __all__ = [
     "route_cost",
     "routes_to_decisions",
     "decisions_to_solution",
+    "evaluate_cost",
     "scale_costs",
 ]
 
@@ -249,6 +251,21 @@ def decisions_to_solution(decisions: dict[str, np.ndarray]):
     from armata_jax import problem
 
     return problem.Solution(**{k: jnp.asarray(decisions[k], jnp.int32) for k in ("agent", "area", "corner", "pattern")})
+
+
+@functools.lru_cache(maxsize=None)
+def _jitted_evaluate(batched: bool):
+    import jax
+
+    from armata_jax import problem
+
+    return jax.jit(jax.vmap(problem.evaluate) if batched else problem.evaluate)
+
+
+def evaluate_cost(instances, solution) -> np.ndarray:
+    """``problem.evaluate``'s total cost (jitted) as float64: () for one instance, (B,) for a batch."""
+    batched = np.ndim(instances.half_sizes) == 2
+    return np.asarray(_jitted_evaluate(batched)(instances, solution)[0], np.float64)
 
 
 def scale_costs(costs: np.ndarray, scale: float) -> np.ndarray:

@@ -34,6 +34,8 @@ maps.
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 
 from armata_jax.baselines.modes import ModeGraph, Routes, scale_costs
@@ -41,6 +43,7 @@ from armata_jax.baselines.modes import ModeGraph, Routes, scale_costs
 __all__ = ["SCALE", "initial_routes", "solve_graph", "solve"]
 
 SCALE = 1_000_000
+FIRST_SOLUTION = "LOCAL_CHEAPEST_INSERTION"
 
 
 def _node_matrix(graph: ModeGraph, scale: float) -> np.ndarray:
@@ -81,13 +84,14 @@ def initial_routes(graph: ModeGraph) -> Routes:
     return routes
 
 
-def solve_graph(graph: ModeGraph, seconds: float, scale: float = SCALE) -> Routes:
+def solve_graph(graph: ModeGraph, seconds: float, scale: float = SCALE, first_solution: str = FIRST_SOLUTION) -> Routes:
     """Routes (per agent, mode indices in visiting order) found within ``seconds``.
 
     Raises ``RuntimeError`` when OR-Tools returns no solution.
     """
     from ortools.constraint_solver import pywrapcp, routing_enums_pb2
 
+    began = time.perf_counter()
     if not seconds > 0:
         raise ValueError(f"seconds must be positive, got {seconds!r}")
     k, m = graph.num_modes, graph.num_agents
@@ -112,14 +116,21 @@ def solve_graph(graph: ModeGraph, seconds: float, scale: float = SCALE) -> Route
         routing.AddDisjunction([manager.NodeToIndex(int(v)) for v in group])
 
     params = pywrapcp.DefaultRoutingSearchParameters()
+    params.first_solution_strategy = getattr(routing_enums_pb2.FirstSolutionStrategy, first_solution)
     params.local_search_metaheuristic = routing_enums_pb2.LocalSearchMetaheuristic.GUIDED_LOCAL_SEARCH
     params.time_limit.FromNanoseconds(max(1, int(seconds * 1e9)))
-    routing.CloseModelWithParameters(params)
-    start = [[manager.NodeToIndex(v) for v in route] for route in initial_routes(graph)]
-    initial = routing.ReadAssignmentFromRoutes(start, True)
-    if initial is None:
-        raise RuntimeError("OR-Tools rejected the initial routes (this is a bug)")
-    solution = routing.SolveFromAssignmentWithParameters(initial, params)
+    solution = None
+    if first_solution != "NONE":
+        solution = routing.SolveWithParameters(params)
+    if solution is None:
+        remaining = seconds - (time.perf_counter() - began)
+        params.time_limit.FromNanoseconds(max(1, int(remaining * 1e9)))
+        start = [[manager.NodeToIndex(v) for v in route] for route in initial_routes(graph)]
+        routing.CloseModelWithParameters(params)
+        initial = routing.ReadAssignmentFromRoutes(start, True)
+        if initial is None:
+            raise RuntimeError("OR-Tools rejected the initial routes (this is a bug)")
+        solution = routing.SolveFromAssignmentWithParameters(initial, params)
     if solution is None:
         raise RuntimeError(f"OR-Tools found no feasible solution (status {routing.status()})")
 
@@ -135,9 +146,8 @@ def solve_graph(graph: ModeGraph, seconds: float, scale: float = SCALE) -> Route
 
 def solve(instance, seconds: float):
     """``(problem.Solution, cost)`` of one unpadded instance; the cost is ``problem.evaluate``'s."""
-    from armata_jax import problem
-    from armata_jax.baselines.modes import build_mode_graph, decisions_to_solution, routes_to_decisions
+    from armata_jax.baselines.modes import build_mode_graph, decisions_to_solution, evaluate_cost, routes_to_decisions
 
     graph = build_mode_graph(instance)
     solution = decisions_to_solution(routes_to_decisions(graph, solve_graph(graph, seconds)))
-    return solution, float(problem.evaluate(instance, solution)[0])
+    return solution, float(evaluate_cost(instance, solution))

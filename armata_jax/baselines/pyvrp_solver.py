@@ -105,9 +105,8 @@ def solve_graph(graph: ModeGraph, seconds: float, scale: float = SCALE, seed: in
 
 def solve(instance, seconds: float, seed: int = 0):
     """``(problem.Solution, cost)`` of one unpadded instance; the cost is ``problem.evaluate``'s."""
-    from armata_jax import problem
-    from armata_jax.baselines.modes import build_mode_graph, decisions_to_solution, routes_to_decisions
+    from armata_jax.baselines.modes import build_mode_graph, decisions_to_solution, evaluate_cost, routes_to_decisions
 
     graph = build_mode_graph(instance)
     solution = decisions_to_solution(routes_to_decisions(graph, solve_graph(graph, seconds, seed=seed)))
-    return solution, float(problem.evaluate(instance, solution)[0])
+    return solution, float(evaluate_cost(instance, solution))

@@ -83,12 +83,11 @@ def solve_instances(instances, method: str, seconds: float, workers: int):
     Raises ``ValueError`` on bad arguments and ``RuntimeError`` (naming the
     instance) when a solver finds no feasible solution.
     """
-    import jax
     import jax.numpy as jnp
 
     from armata_jax import io, problem
     from armata_jax.baselines import exact
-    from armata_jax.baselines.modes import build_mode_graphs, routes_to_decisions
+    from armata_jax.baselines.modes import build_mode_graphs, evaluate_cost, routes_to_decisions
 
     seconds, workers = _check_arguments(method, seconds, workers)
     n = int(np.shape(instances.half_sizes)[-1])
@@ -127,6 +126,6 @@ def solve_instances(instances, method: str, seconds: float, workers: int):
         **{key: jnp.asarray(np.stack([d[key] for d in decisions]), jnp.int32) for key in ("agent", "area", "corner", "pattern")}
     )
     io.validate_solutions(instances, solution)
-    cost = np.asarray(jax.vmap(problem.evaluate)(instances, solution)[0], np.float64)
+    cost = evaluate_cost(instances, solution)
     wall = np.array([s for _, s in results], np.float64) + build_share
     return solution, cost, wall

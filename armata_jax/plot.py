@@ -1,0 +1,143 @@
+"""Pictures: a solved map and a run's learning curves (matplotlib, the ``eval`` extra)."""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+
+from armata_jax import problem
+from armata_jax.problem import Instance, Solution
+
+
+def _pyplot():
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError as e:  # pragma: no cover - matplotlib is in the eval extra
+        raise RuntimeError("plotting needs matplotlib: pip install 'armata-jax[eval]'") from e
+    return plt
+
+
+def _save(fig, path: str | os.PathLike) -> None:
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    try:
+        fig.savefig(tmp, format=path.suffix.lstrip(".") or "png", dpi=120, bbox_inches="tight")
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def sweep_path(center, half_size, swath, corner: int, pattern: int) -> np.ndarray:
+    """(2L, 2) waypoints of the lawnmower sweep of one area from ``corner`` with ``pattern``."""
+    c = np.asarray(problem.corners(np.asarray(center), np.asarray(half_size)), np.float64)
+    lanes = int(problem.lane_count(np.asarray(half_size), np.asarray(swath)))
+    start = c[corner]
+    side = 2.0 * float(half_size)
+    along = np.array([1.0, 0.0]) if pattern == 0 else np.array([0.0, 1.0])
+    across = np.array([0.0, 1.0]) if pattern == 0 else np.array([1.0, 0.0])
+    to_centre = np.asarray(center, np.float64) - start
+    along *= np.sign(to_centre @ along)
+    across *= np.sign(to_centre @ across)
+    points, p = [], start.copy()
+    for lane in range(lanes):
+        points.append(p.copy())
+        p = p + side * along
+        points.append(p.copy())
+        along = -along
+        if lane < lanes - 1:
+            p = p + side / (lanes - 1) * across
+    return np.array(points)
+
+
+def plot_solution(instance: Instance, solution: Solution, path: str | os.PathLike, title: str | None = None) -> None:
+    """Draw one solved map: areas with their sweeps, each agent's path in its own
+    colour, start positions as stars. ``instance``/``solution``: one, unpadded."""
+    plt = _pyplot()
+    agents = np.asarray(instance.agents)
+    centers = np.asarray(instance.centers)
+    half = np.asarray(instance.half_sizes)
+    swath = float(instance.swath)
+    rts = bool(instance.return_to_start)
+    m, n = agents.shape[0], centers.shape[0]
+    area, corner, pattern = (np.asarray(x)[:n] for x in (solution.area, solution.corner, solution.pattern))
+    _, exits = problem.mode_points(instance)
+    exits = np.asarray(exits)
+    cost, span = problem.evaluate(instance, solution)
+    colours = plt.get_cmap("tab10" if m <= 10 else "tab20")
+    fig, ax = plt.subplots(figsize=(7, 7))
+    for i in range(n):
+        ax.add_patch(plt.Rectangle(centers[i] - half[i], 2 * half[i], 2 * half[i],
+                                   fill=False, lw=0.6, ec="0.6"))
+    for a in range(m):
+        col = colours(a % colours.N)
+        pos = agents[a]
+        for t in range(a, n, m):
+            j, k, z = int(area[t]), int(corner[t]), int(pattern[t])
+            sweep = sweep_path(centers[j], half[j], swath, k, z)
+            ax.plot([pos[0], sweep[0, 0]], [pos[1], sweep[0, 1]], color=col, lw=1.2)
+            ax.plot(sweep[:, 0], sweep[:, 1], color=col, lw=0.5)
+            pos = exits[j, k, z]
+        if rts and n > a:
+            ax.plot([pos[0], agents[a, 0]], [pos[1], agents[a, 1]], color=col, lw=1.2, ls="--")
+        ax.plot(*agents[a], marker="*", ms=14, color=col, mec="k", mew=0.6, ls="none")
+    ax.set_xlim(0, 1)
+    ax.set_ylim(0, 1)
+    ax.set_aspect("equal")
+    ax.set_title(title or f"m={m}, n={n}: total cost {float(cost):.3f}, makespan {float(span):.3f}")
+    _save(fig, path)
+    plt.close(fig)
+
+
+def plot_learning_curves(run_dir: str | os.PathLike, path: str | os.PathLike) -> None:
+    """Training and validation cost, loss, entropy and gradient norm per epoch of a run."""
+    plt = _pyplot()
+    metrics = Path(run_dir) / "metrics.jsonl"
+    if not metrics.is_file():
+        raise FileNotFoundError(f"no metrics.jsonl in {run_dir}")
+    rows = [json.loads(line) for line in metrics.read_text().splitlines() if line.strip()]
+    if not rows:
+        raise ValueError(f"{metrics} holds no epochs yet")
+    epoch = [r["epoch"] for r in rows]
+    fig, axes = plt.subplots(2, 2, figsize=(10, 7))
+    panels = [
+        (axes[0, 0], [("train_cost", "train (sampled)"), ("baseline_cost", "baseline"),
+                      ("val_greedy_cost", "validation (greedy)")], "total cost"),
+        (axes[0, 1], [("loss", "loss")], "loss"),
+        (axes[1, 0], [("entropy", "entropy")], "entropy per solution"),
+        (axes[1, 1], [("grad_norm", "gradient norm")], "gradient norm (before clipping)"),
+    ]
+    for ax, series, label in panels:
+        for key, name in series:
+            if key in rows[0]:
+                ax.plot(epoch, [r[key] for r in rows], label=name, marker=".")
+        ax.set_xlabel("epoch")
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+        if len(series) > 1:
+            ax.legend()
+    fig.suptitle(f"learning curves: {Path(run_dir).name}")
+    _save(fig, path)
+    plt.close(fig)
+
+
+def plot_gap_histograms(gaps: dict[str, np.ndarray], path: str | os.PathLike, title: str) -> None:
+    """Histogram of each method's per-instance gap to the best (percent)."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(8, 5))
+    top = max((float(np.max(g)) for g in gaps.values() if len(g)), default=1.0)
+    bins = np.linspace(0.0, max(top, 1e-3), 40)
+    for name, g in gaps.items():
+        ax.hist(g, bins=bins, alpha=0.5, label=name)
+    ax.set_xlabel("gap to the best solution found (%)")
+    ax.set_ylabel("instances")
+    ax.set_title(title)
+    ax.legend()
+    _save(fig, path)
+    plt.close(fig)

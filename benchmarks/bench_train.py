@@ -1,0 +1,112 @@
+"""Training speed on this machine: samples/s of the epoch program.
+
+    python benchmarks/bench_train.py [--sizes 5x40,10x100] [--batches 2]
+
+For each size, the paper's setup (d = 128, 3 layers, 8 heads, agents encoder,
+REINFORCE with the greedy-rollout baseline, batch 128, Adam 1e-4) with every
+batch of that one size; then the shipped ``configs/cpu.yaml``; then one (5, 40)
+batch unpadded and padded to the paper's largest size (10, 100): the cost of
+training all sizes in one program. Prints compile time, training samples/s, and
+achieved GFLOP/s against a 4096 x 4096 float32 matmul measured in the same run.
+
+FLOPs: XLA's cost analysis counts a loop body once, so a training sample is
+estimated as ``encode + n * decode_step`` (one forward, counted as in
+``bench_model.py``) times 4: the sampled rollout, its backward pass (about 2x
+the forward) and the baseline's greedy rollout. For the shared baseline (no
+greedy rollout) the factor is 3 per sampled solution.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import sys
+import time
+from pathlib import Path
+
+import jax
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_model import matmul_gflops, per_instance_flops  # noqa: E402
+
+from armata_jax import generator  # noqa: E402
+from armata_jax.problem import pad_instance  # noqa: E402
+from armata_jax.train import algorithms, config as config_lib, loop  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def measure(cfg: config_lib.Config, label: str, peak: float, flop_m: int, flop_n: int) -> None:
+    mesh = loop.make_mesh()
+    ts = loop.init_train_state(cfg, algorithms.make_optimizer(cfg))
+    epoch = loop.make_train_epoch(cfg, mesh)
+    start = time.perf_counter()
+    compiled = epoch.lower(ts).compile()
+    compile_s = time.perf_counter() - start
+    ts, _, _ = compiled(ts)  # warm-up
+    jax.block_until_ready(ts)
+    start = time.perf_counter()
+    ts, _, finite = compiled(ts)
+    jax.block_until_ready(ts)
+    seconds = time.perf_counter() - start
+    instances = cfg.train.instances_per_epoch
+    shared = cfg.reinforce.baseline == "shared"
+    k = cfg.reinforce.num_samples if shared else 1
+    probe = generator.generate_batch(jax.random.PRNGKey(0), flop_m, flop_n, 4)
+    fwd = per_instance_flops(ts.variables, cfg.model, probe)
+    flops_per_instance = fwd * (3 * k if shared else 4)
+    gflops = flops_per_instance * instances / seconds / 1e9
+    print(f"| {label} | {compile_s:.1f} | {instances / seconds:.1f} | {instances * k / seconds:.1f} | "
+          f"{flops_per_instance / 1e9:.2f} | {gflops:.1f} | {100 * gflops / peak:.0f}% |", flush=True)
+    assert bool(finite)
+
+
+def padding_cost(m: int, n: int, max_m: int, max_n: int) -> None:
+    """Seconds per training batch of (m, n) instances, unpadded and padded."""
+    cfg = paper(m, n, 1)
+    optimizer = algorithms.make_optimizer(cfg)
+    ts = loop.init_train_state(cfg, optimizer)
+    batch = generator.generate_batch(jax.random.PRNGKey(0), m, n, cfg.train.batch_size)
+    step = jax.jit(lambda ts, i, k: algorithms.reinforce_step(cfg, cfg.model, optimizer, ts, i, k)[1])
+    for label, insts in (("unpadded", batch), (f"padded to ({max_m}, {max_n})", pad_instance(batch, max_n, max_m))):
+        jax.block_until_ready(step(ts, insts, jax.random.PRNGKey(1)))
+        start = time.perf_counter()
+        jax.block_until_ready(step(ts, insts, jax.random.PRNGKey(2)))
+        print(f"| paper, one batch of ({m}, {n}), {label} | {time.perf_counter() - start:.1f} s |", flush=True)
+
+
+def paper(m: int, n: int, batches: int) -> config_lib.Config:
+    cfg = config_lib.load(ROOT / "configs" / "paper.yaml")
+    data = dataclasses.replace(cfg.data, min_agents=m, max_agents=m, min_areas=n, max_areas=n)
+    train = dataclasses.replace(cfg.train, instances_per_epoch=batches * cfg.train.batch_size, progress_updates=0)
+    return dataclasses.replace(cfg, data=data, train=train)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--sizes", default="5x40,10x100")
+    parser.add_argument("--batches", type=int, default=2, help="batches per timed epoch")
+    args = parser.parse_args()
+    print(f"# jax {jax.__version__}, {jax.devices()[0].platform}, {os.cpu_count()} CPUs, "
+          f"load avg {os.getloadavg()[0]:.2f}")
+    peak = matmul_gflops()
+    print(f"# float32 4096x4096 matmul: {peak:.1f} GFLOP/s")
+    print()
+    print("| setup | compile (s) | instances / s | solutions / s | GFLOP / instance | GFLOP/s | % of matmul |")
+    print("|---|---:|---:|---:|---:|---:|---:|")
+    for size in args.sizes.split(","):
+        m, n = (int(x) for x in size.split("x"))
+        measure(paper(m, n, args.batches), f"paper, ({m}, {n})", peak, m, n)
+    cpu = config_lib.load(ROOT / "configs" / "cpu.yaml")
+    cpu = dataclasses.replace(cpu, train=dataclasses.replace(
+        cpu.train, instances_per_epoch=args.batches * cpu.train.batch_size, progress_updates=0))
+    measure(cpu, "configs/cpu.yaml (mixed sizes, padded to (8, 64))", peak, 8, 64)
+    print()
+    print("| padding cost | time |")
+    print("|---|---:|")
+    padding_cost(5, 40, 10, 100)
+
+
+if __name__ == "__main__":
+    main()
