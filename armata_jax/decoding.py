@@ -243,7 +243,9 @@ def decode_batch(
         )
         return env.solution(final), env.total_cost(final), logp, entropy
 
-    solution, cost, logp, entropy = jax.vmap(one, axis_name=BATCH_AXIS)(cache, instances, keys, acts)
+    solution, cost, logp, entropy = jax.vmap(one, axis_name=BATCH_AXIS)(
+        cache, instances, keys, acts
+    )
     return RolloutResult(
         solution=solution,
         cost=cost,
@@ -277,7 +279,9 @@ def rollout(
     :class:`RolloutResult`. Pure; jit it (config and flags static).
     """
     key = jax.random.PRNGKey(0) if key is None else key
-    cache, stats = encode_batch(variables, config, instances, train=train, update_stats=update_stats)
+    cache, stats = encode_batch(
+        variables, config, instances, train=train, update_stats=update_stats
+    )
     return decode_batch(
         variables, config, cache, instances, key, actions, greedy=greedy,
         temperature=temperature, train=train, remat=remat, batch_stats=stats,
@@ -299,10 +303,11 @@ def sample(
 
 def score(
     variables: Variables, config: ModelConfig, instances: Instance, solutions: Solution, *,
-    train: bool = False,
+    train: bool = False, remat: bool = False,
 ) -> RolloutResult:
-    """Teacher-forced re-scoring: log-probs and entropies of given ``solutions``."""
-    return rollout(variables, config, instances, actions=solutions, train=train)
+    """Teacher-forced re-scoring: log-probs and entropies of given ``solutions``
+    (batch norm as in :func:`rollout`; running averages are not updated)."""
+    return rollout(variables, config, instances, actions=solutions, train=train, remat=remat)
 
 
 # --- The 8 symmetries of the unit square -------------------------------------
@@ -398,12 +403,16 @@ def _best_over(
         keep = lambda new, old: jnp.where(better.reshape((-1,) + (1,) * (new.ndim - 1)), new, old)
         return (jax.tree_util.tree_map(keep, sol, best[0]), jnp.minimum(cost, best[1])), None
 
-    init = (jax.tree_util.tree_map(jnp.zeros_like, template[0]), jnp.full_like(template[1], jnp.inf))
+    init = (
+        jax.tree_util.tree_map(jnp.zeros_like, template[0]),
+        jnp.full_like(template[1], jnp.inf),
+    )
     best, _ = jax.lax.scan(body, init, xs)
     return best
 
 
-def _evaluate(instances: Instance, solutions: Solution) -> jax.Array:
+def evaluate_batch(instances: Instance, solutions: Solution) -> jax.Array:
+    """(B,) total cost of each solution by ``problem.evaluate``."""
     return jax.vmap(lambda i, s: problem.evaluate(i, s)[0])(instances, solutions)
 
 
@@ -473,7 +482,7 @@ def best_of(
             sol = _unflat(res.solution, cs * ca)  # (cs * ca, B, N)
             t_rows = jnp.tile(ts, cs)
             sol = jax.vmap(restore_solution)(sol, t_rows)
-            cost = _evaluate(originals(cs * ca), _flat(sol)).reshape(cs * ca, batch)
+            cost = evaluate_batch(originals(cs * ca), _flat(sol)).reshape(cs * ca, batch)
             return sol, cost
 
         best = _best_over(draws_, jnp.swapaxes(sym_keys, 0, 1), per_sample, template)

@@ -29,7 +29,6 @@ import shutil
 from typing import Any, Callable
 
 import jax
-import jax.numpy as jnp
 import orbax.checkpoint as ocp
 from flax.traverse_util import flatten_dict
 
@@ -39,6 +38,9 @@ from armata_jax.problem import Instance, Solution
 
 CONFIG_FILE = "model_config.json"
 VARIABLES_DIR = "variables"
+# The model shipped with the package (trained with configs/cpu.yaml), the
+# default of ``armata solve`` and ``evaluate.py``.
+SHIPPED_MODEL = os.path.join(os.path.dirname(os.path.abspath(__file__)), "models", "armata_cpu")
 DEFAULT_MAX_PARALLEL = 4096
 # Incremented each time a solver is traced (tests check one trace per shape).
 TRACE_COUNTS: collections.Counter = collections.Counter()
@@ -74,24 +76,32 @@ def parse_strategy(strategy: str) -> Strategy:
     return Strategy(samples=int(match.group(3) or 0), augment=8)
 
 
-@functools.lru_cache(maxsize=64)
 def make_solver(
     model_config: ModelConfig, strategy: str = "greedy", max_parallel: int = DEFAULT_MAX_PARALLEL
 ) -> Callable[..., tuple[Solution, jax.Array]]:
-    """The jitted solver ``(variables, instances, key, temperature=1.0) -> (Solution, cost)``.
+    """The jitted solver ``(variables, instances, key, temperature) -> (Solution, cost)``.
 
+    ``temperature`` is a float (traced: changing it does not recompile).
     Cached per arguments, so repeated calls reuse the compiled program (one
     compilation per input shape). Time it with ``jax.block_until_ready`` after a
-    first (compiling) call to measure seconds per batch.
+    first (compiling) call to measure seconds per batch, or take
+    ``solver.lower(...).compile()``.
     """
+    spec = parse_strategy(strategy)
+    # One cache key per distinct program (greedy ignores max_parallel).
+    return _make_solver(model_config, strategy, 0 if spec.candidates == 1 else max_parallel)
+
+
+@functools.lru_cache(maxsize=64)
+def _make_solver(model_config: ModelConfig, strategy: str, max_parallel: int):
     spec = parse_strategy(strategy)
 
     @jax.jit
-    def solver(variables, instances: Instance, key: jax.Array, temperature=1.0):
+    def solver(variables, instances: Instance, key: jax.Array, temperature):
         TRACE_COUNTS[strategy] += 1
         if spec.candidates == 1:
             sol = decoding.greedy(variables, model_config, instances).solution
-            return sol, decoding._evaluate(instances, sol)
+            return sol, decoding.evaluate_batch(instances, sol)
         return decoding.best_of(
             variables, model_config, instances, key, samples=spec.samples,
             augment=spec.augment, temperature=temperature, max_parallel=max_parallel,
@@ -126,9 +136,11 @@ def solve(
         )
     if not (isinstance(temperature, (int, float)) and temperature > 0):
         raise ValueError(f"temperature must be a positive number, got {temperature!r}")
+    if isinstance(max_parallel, bool) or not isinstance(max_parallel, int) or max_parallel < 1:
+        raise ValueError(f"max_parallel must be a positive int, got {max_parallel!r}")
     key = jax.random.PRNGKey(0) if key is None else key
     solver = make_solver(model_config, strategy, max_parallel)
-    return solver(params, instances, key, jnp.asarray(temperature, jnp.float32))
+    return solver(params, instances, key, float(temperature))
 
 
 def _example_instance() -> Instance:
@@ -213,7 +225,9 @@ def load_model(path: str | os.PathLike) -> tuple[Any, ModelConfig]:
                 )
             params = ckpt.restore(variables_path, args=ocp.args.StandardRestore(target))
     except Exception as err:  # orbax raises many types for a damaged checkpoint
-        raise ValueError(f"corrupt model at {path}: cannot restore {VARIABLES_DIR}/: {err}") from err
+        raise ValueError(
+            f"corrupt model at {path}: cannot restore {VARIABLES_DIR}/: {err}"
+        ) from err
     return params, model_config
 
 

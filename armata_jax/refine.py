@@ -39,21 +39,26 @@ O(K^2) per route. A piece walked backwards costs ``W`` transposed: the same
 points in the opposite order, as ``A`` is symmetric (a sweep's exit corner map is
 an involution). Scans are constant per area and drop out of every comparison.
 
-Candidates per round (all priced in parallel; their number is bounded by
-``window`` and ``neighbours``, not by ``n``):
+Candidates per round, all priced in parallel (``window``, ``neighbours`` and
+``pool`` keep their number linear in ``n``):
 
 - 2-opt: reverse route nodes ``u..v``, ``v - u <= window``;
 - or-opt: move nodes ``u..u+l-1`` (``l = 1..3``), forwards or reversed, to a gap
   at most ``window`` nodes away;
-- exchange: swap area ``x`` with one of its ``neighbours`` nearest areas (by
-  centre distance) that is on another agent's route (both routes priced exactly
-  with the replaced node; the agents' counts do not change).
+- exchange: swap area ``x`` with one of its ``neighbours`` nearest areas ``y``
+  (by centre distance) on another agent's route; each goes in the other's place
+  or, where it is among the ``pool`` areas nearest to its new route, in the best
+  gap of that route (SWAP*-like; every agent keeps its count). Priced exactly
+  from per-round tables of every pool area next to every node of every route.
 
-Each round takes every route's best 2-opt/or-opt move and every exchange, and
-applies greedily, by decreasing gain, those that gain more than a float-rounding
-tolerance and touch routes no move taken before touches: the routes' costs are
-independent, so the gains add up exactly. Rounds stop at ``rounds`` or once
-nothing improves. The final orders get their modes from :func:`refine_modes`.
+That is about ``5 K min(K, 2 window)`` intra-route candidates per route and
+``N neighbours`` exchanges (each over ``K + 1`` gaps), after tables of
+``O(M K^2 + M pool K)`` 4 x 4 products. Each round takes every route's best 2-opt/or-opt move and
+every exchange, and applies greedily, by decreasing gain, those that gain more
+than a float-rounding tolerance and touch routes no move taken before touches:
+the routes' costs are independent, so the gains add up exactly. Rounds stop at
+``rounds`` or once nothing improves. The final orders get their modes from
+:func:`refine_modes`.
 """
 
 from __future__ import annotations
@@ -327,7 +332,7 @@ def _intra_costs(tab: _Tables, mv: _Moves, length: jax.Array) -> jax.Array:
 
 
 class _Insertions(NamedTuple):
-    """Per round, for every route ``r`` (M), area ``y`` (N), node ``u`` and gap
+    """Per round, for every route ``r`` (M), area ``y`` of its pool (T), node ``u`` and gap
     ``g`` (between nodes ``g`` and ``g+1``, ``0..K``), vectors over 4 corners:
 
     - ``into[r, y, g]``: start, nodes ``..g``, ``y``: cost to leave ``y`` (``g`` in ``0..K+2``);
@@ -357,11 +362,13 @@ def _skips(tab: _Tables) -> tuple[jax.Array, jax.Array]:
     return skip_to, skip_from
 
 
-def _insertions(tabs: _Tables, geom: _Geometry) -> _Insertions:
+def _insertions(tabs: _Tables, geom: _Geometry, pool: jax.Array) -> _Insertions:
+    """The tables of :class:`_Insertions` for the (M, T) areas ``pool`` of each route."""
     k = tabs.points.shape[1] - 3
-    d = problem.distance(tabs.points[:, None, :, :, None, :], geom.corners[None, :, None, None, :, :])
+    corners = geom.corners[pool][:, :, None, None, :, :]  # (M, T, 1, 1, 4, 2)
+    d = problem.distance(tabs.points[:, None, :, :, None, :], corners)
     fly_out = jnp.where(tabs.free[:, None, :, None, None], 0.0, jnp.swapaxes(d, -1, -2))
-    reach = geom.reach[None, :, None]
+    reach = geom.reach[pool][:, :, None]
     into = _vecmat(_vecmat(tabs.prefix[:, None], d), reach)
     after = _matvec(fly_out, tabs.suffix[:, None])
     via = _matvec(d[:, :, : k + 1], _matvec(reach, after[:, :, 1 : k + 2]))
@@ -370,20 +377,29 @@ def _insertions(tabs: _Tables, geom: _Geometry) -> _Insertions:
     return _Insertions(into, after, via, upto, skip_to, skip_from)
 
 
-def _exchange_costs(ins: _Insertions, route, node, area, length) -> tuple[jax.Array, jax.Array]:
+def _replaced_cost(tabs: _Tables, geom: _Geometry, route, node, area) -> jax.Array:
+    """Flight cost of ``route`` with its ``node`` replaced by ``area`` (batched tables; (C,) indices)."""
+    into = _flights(tabs.points[route, node - 1], geom.corners[area], jnp.zeros((), bool))
+    out = _flights(geom.corners[area], tabs.points[route, node + 1], tabs.free[route, node + 1])
+    v = _vecmat(_vecmat(_vecmat(tabs.prefix[route, node - 1], into), geom.reach[area]), out)
+    return jnp.min(v + tabs.suffix[route, node + 1], axis=-1)
+
+
+def _exchange_costs(
+    tabs: _Tables, geom: _Geometry, ins: _Insertions, route, node, area, pooled, length
+) -> tuple[jax.Array, jax.Array]:
     """Flight cost of ``route`` with ``node`` removed and ``area`` put in the best gap,
-    and that gap (``node - 1``: in the node's place). All (C,) arrays."""
+    and that gap (``node - 1``: in the node's place). All (C,) arrays; ``pooled`` is
+    the area's index in the route's pool, or -1: then only in place."""
     gaps = jnp.arange(ins.via.shape[2])
     g, u = gaps[None, :], node[:, None]
-    in_place = jnp.min(ins.into[route, area, node - 1] + ins.after[route, area, node + 1], axis=-1)
+    in_place = _replaced_cost(tabs, geom, route, node, area)
+    p = jnp.maximum(pooled, 0)
     # Later gap: ..u-1, u+1..g, area, g+1..; earlier gap: ..g, area, g+1..u-1, u+1..
-    later = jnp.min(ins.skip_to[route, node - 1] + ins.via[route, area], axis=-1)
-    earlier = jnp.min(ins.upto[route, area] + ins.skip_from[route, node - 1], axis=-1)
-    cost = jnp.where(
-        g == u - 1,
-        in_place[:, None],
-        jnp.where((g > u) & (g <= length[:, None]), later, jnp.where(g < u - 1, earlier, jnp.inf)),
-    )
+    later = jnp.min(ins.skip_to[route, node - 1] + ins.via[route, p], axis=-1)
+    earlier = jnp.min(ins.upto[route, p] + ins.skip_from[route, node - 1], axis=-1)
+    moved = jnp.where((g > u) & (g <= length[:, None]), later, jnp.where(g < u - 1, earlier, jnp.inf))
+    cost = jnp.where(g == u - 1, in_place[:, None], jnp.where(pooled[:, None] >= 0, moved, jnp.inf))
     best = jnp.argmin(cost, axis=-1)
     return jnp.take_along_axis(cost, best[:, None], -1)[:, 0], best.astype(jnp.int32)
 
@@ -405,51 +421,69 @@ def _moved_order(row: jax.Array, u, e, g, r) -> jax.Array:
     return row[jnp.where(g > e, forward, backward) - 1]
 
 
-def _nearest_areas(inst: Instance, count: int) -> jax.Array:
-    """(N, count) nearest other real areas by centre distance."""
-    d = problem.distance(inst.centers[:, None, :], inst.centers[None, :, :])
+def _nearest_areas(inst: Instance, d: jax.Array, count: int) -> jax.Array:
+    """(N, count) nearest other real areas by centre distance ``d`` (N, N)."""
     n = d.shape[0]
     mask = inst.area_mask[None, :] & ~jnp.eye(n, dtype=bool)
     return lax.top_k(jnp.where(mask, -d, -jnp.inf), count)[1].astype(jnp.int32)
 
 
-def _search_round(geom, inst, routes, lengths, near, moves):
-    """One round: (new routes, whether any move was applied)."""
+class _Exchanges(NamedTuple):
+    """Exchange candidates (C = N * neighbours): area ``x`` at node ``ux`` of route
+    ``rx`` goes to route ``ry`` at gap ``gy``, area ``y`` at node ``uy`` of ``ry``
+    to ``rx`` at gap ``gx`` (gap ``node - 1``: in place)."""
+
+    gain: jax.Array
+    x: jax.Array
+    rx: jax.Array
+    ux: jax.Array
+    gx: jax.Array
+    y: jax.Array
+    ry: jax.Array
+    uy: jax.Array
+    gy: jax.Array
+
+
+def _exchanges(geom, tabs, routes, lengths, centre_d, near, pool_size) -> _Exchanges:
     num_agents, route_len = routes.shape
     n = geom.scan.shape[0]
-    tabs = jax.vmap(_route_tables, (None, 0, None, 0, 0))(
-        geom, inst.agents, inst.return_to_start, routes, lengths
-    )
-
-    # Intra-route: each route's best 2-opt / or-opt candidate.
-    costs = jax.vmap(lambda tab, length: _intra_costs(tab, moves, length))(tabs, lengths)  # (M, C)
-    best = jnp.argmin(costs, axis=-1)
-    intra_gain = tabs.cost - jnp.take_along_axis(costs, best[:, None], -1)[:, 0]
-
-    # Exchanges: area x with each of its nearest areas y on another route.
     real = jnp.arange(route_len)[None, :] < lengths[:, None]
     slot_ids = jnp.arange(num_agents * route_len).reshape(num_agents, route_len)
     slot_of = jnp.full((n,), -1, jnp.int32).at[jnp.where(real, routes, n)].set(slot_ids, mode="drop")
+    route_of = jnp.where(slot_of >= 0, slot_of // route_len, -1)
+
+    # Reinsertion tables cover, per route, only the pool_size areas of other
+    # routes nearest to it (by centre distance): they cost O(M T K) per round.
+    to_route = jnp.min(jnp.where(real[:, :, None], centre_d[routes], jnp.inf), axis=1)  # (M, N)
+    outside = (route_of[None, :] != jnp.arange(num_agents)[:, None]) & (route_of[None, :] >= 0)
+    to_route = jnp.where(outside, to_route, jnp.inf)
+    pool = lax.top_k(-to_route, pool_size)[1]
+    in_pool = jnp.isfinite(jnp.take_along_axis(to_route, pool, -1))
+    pool_slot = jnp.full((num_agents, n), -1, jnp.int32).at[
+        jnp.arange(num_agents)[:, None], jnp.where(in_pool, pool, n)
+    ].set(jnp.broadcast_to(jnp.arange(pool_size, dtype=jnp.int32), pool.shape), mode="drop")
+    ins = _insertions(tabs, geom, pool)
+
     x = jnp.broadcast_to(jnp.arange(n)[:, None], near.shape).reshape(-1)
     y = near.reshape(-1)
     sx, sy = slot_of[x], slot_of[y]
+    ok = (sx >= 0) & (sy >= 0) & (route_of[x] != route_of[y])
+    sx, sy = jnp.where(ok, sx, 0), jnp.where(ok, sy, 0)
     rx, ry = sx // route_len, sy // route_len
     ux, uy = sx % route_len + 1, sy % route_len + 1
-    ok = (sx >= 0) & (sy >= 0) & (rx != ry)
-    rx, ry = jnp.where(ok, rx, 0), jnp.where(ok, ry, 0)
-
-    ins = _insertions(tabs, geom)
-    new_x, gap_x = _exchange_costs(ins, rx, ux, y, lengths[rx])
-    new_y, gap_y = _exchange_costs(ins, ry, uy, x, lengths[ry])
+    # A half whose area is not in the other route's pool may only swap in place.
+    new_x, gx = _exchange_costs(tabs, geom, ins, rx, ux, y, pool_slot[rx, y], lengths[rx])
+    new_y, gy = _exchange_costs(tabs, geom, ins, ry, uy, x, pool_slot[ry, x], lengths[ry])
     # Scans move with their areas: their sum over the two routes is unchanged.
-    swap_gain = jnp.where(ok, tabs.cost[rx] + tabs.cost[ry] - new_x - new_y, -jnp.inf)
+    gain = jnp.where(ok, tabs.cost[rx] + tabs.cost[ry] - new_x - new_y, -jnp.inf)
+    return _Exchanges(gain, x, rx, ux, gx, y, ry, uy, gy)
 
-    # Greedy set of moves on pairwise different routes, by decreasing gain (all
-    # exchanges compete, so the set does not depend on padded agents).
-    gain = jnp.concatenate([intra_gain, swap_gain])
-    r1 = jnp.concatenate([jnp.arange(num_agents), rx])
-    r2 = jnp.concatenate([jnp.arange(num_agents), ry])
-    scale = 1.0 + tabs.cost[r1] + jnp.where(r1 != r2, tabs.cost[r2], 0.0)
+
+def _pick(gain: jax.Array, r1: jax.Array, r2: jax.Array, cost: jax.Array) -> jax.Array:
+    """(C,) bool: greedily by decreasing gain, the worthwhile moves (touching routes
+    ``r1``, ``r2``) whose routes no move picked before touches."""
+    num_agents = cost.shape[0]
+    scale = 1.0 + cost[r1] + jnp.where(r1 != r2, cost[r2], 0.0)
     worth = gain > _TOLERANCE_ULPS * jnp.finfo(scale.dtype).eps * scale
 
     def pick(_, carry):
@@ -460,42 +494,62 @@ def _search_round(geom, inst, routes, lengths, near, moves):
         used = used.at[r1[i]].set(used[r1[i]] | take).at[r2[i]].set(used[r2[i]] | take)
         return chosen.at[i].set(chosen[i] | take), used
 
+    # Each pick takes a route, so num_agents picks exhaust them.
     init = (jnp.zeros(gain.shape, bool), jnp.zeros((num_agents,), bool))
-    chosen, _ = lax.fori_loop(0, num_agents, pick, init)
+    return lax.fori_loop(0, num_agents, pick, init)[0]
+
+
+def _search_round(geom, inst, routes, lengths, centre_d, near, moves, pool_size):
+    """One round: (new routes, whether any move was applied)."""
+    num_agents, route_len = routes.shape
+    tabs = jax.vmap(_route_tables, (None, 0, None, 0, 0))(
+        geom, inst.agents, inst.return_to_start, routes, lengths
+    )
+    costs = jax.vmap(lambda tab, length: _intra_costs(tab, moves, length))(tabs, lengths)  # (M, C)
+    best = jnp.argmin(costs, axis=-1)
+    intra_gain = tabs.cost - jnp.take_along_axis(costs, best[:, None], -1)[:, 0]
+    ex = _exchanges(geom, tabs, routes, lengths, centre_d, near, pool_size)
+
+    # All exchanges compete (no top-k), so the picked set does not depend on padded agents.
+    own = jnp.arange(num_agents)
+    chosen = _pick(
+        jnp.concatenate([intra_gain, ex.gain]),
+        jnp.concatenate([own, ex.rx]),
+        jnp.concatenate([own, ex.ry]),
+        tabs.cost,
+    )
 
     # Per route: optionally put a new area in one slot, then move nodes u..e to
-    # the gap after g (u = e = 1, g = 0 is the identity).
-    take_intra = chosen[:num_agents]
+    # the gap after g (u = e = 1, g = 0: the identity). Each route gets one move at most.
+    take_intra, take_swap = chosen[:num_agents], chosen[num_agents:]
     u, e, g, r = (jnp.where(take_intra, jnp.asarray(a)[best], d) for a, d in
                   ((moves.U, 1), (moves.E, 1), (moves.G, 0), (moves.R, 0)))
     slot = jnp.full((num_agents,), route_len, jnp.int32)
     put = jnp.zeros((num_agents,), routes.dtype)
-    take_swap = chosen[num_agents:]
-    for rt, node, gap, area in ((rx, ux, gap_x, y), (ry, uy, gap_y, x)):
-        target = jnp.where(take_swap, rt, num_agents)  # each route is the target of one move at most
+    for route, node, gap, area in ((ex.rx, ex.ux, ex.gx, ex.y), (ex.ry, ex.uy, ex.gy, ex.x)):
+        target = jnp.where(take_swap, route, num_agents)
         slot = slot.at[target].set(node - 1, mode="drop")
         put = put.at[target].set(area, mode="drop")
-        u = u.at[target].set(node, mode="drop")
-        e = e.at[target].set(node, mode="drop")
-        g = g.at[target].set(gap, mode="drop")
-        r = r.at[target].set(0, mode="drop")
+        u, e = u.at[target].set(node, mode="drop"), e.at[target].set(node, mode="drop")
+        g, r = g.at[target].set(gap, mode="drop"), r.at[target].set(0, mode="drop")
 
     def apply(row, slot, put, u, e, g, r):
         return _moved_order(row.at[slot].set(put, mode="drop"), u, e, g, r)
 
-    flat = jax.vmap(apply)(routes, slot, put, u, e, g, r)
-    return flat, jnp.any(chosen)
+    return jax.vmap(apply)(routes, slot, put, u, e, g, r), jnp.any(chosen)
 
 
 def _refine_one(
-    inst: Instance, sol: Solution, rounds: jax.Array, route_len: int, window: int, neighbours: int
+    inst: Instance, sol: Solution, rounds: jax.Array, route_len: int, window: int, neighbours: int, pool: int
 ) -> Solution:
     geom = _geometry(inst)
     t, real = _slots(inst, route_len)
     routes = _to_routes(sol.area, t, real)
     lengths = jnp.sum(real.astype(jnp.int32), axis=-1)
     n = sol.area.shape[-1]
-    near = _nearest_areas(inst, max(1, min(neighbours, n - 1)))
+    centre_d = problem.distance(inst.centers[:, None, :], inst.centers[None, :, :])
+    near = _nearest_areas(inst, centre_d, max(1, min(neighbours, n - 1)))
+    pool = max(1, min(pool, n))
     moves = _move_table(route_len, window)
 
     def cond(state):
@@ -504,7 +558,7 @@ def _refine_one(
 
     def body(state):
         routes, done, _ = state
-        routes, improved = _search_round(geom, inst, routes, lengths, near, moves)
+        routes, improved = _search_round(geom, inst, routes, lengths, centre_d, near, moves, pool)
         return routes, done + 1, improved
 
     routes, _, _ = lax.while_loop(cond, body, (routes, jnp.zeros((), jnp.int32), jnp.ones((), bool)))
@@ -548,13 +602,13 @@ def _refine_modes_batch(instances: Instance, solution: Solution, route_len: int)
     return jax.vmap(lambda i, s: _refine_modes_one(i, s, route_len))(instances, solution)
 
 
-@functools.partial(jax.jit, static_argnames=("route_len", "window", "neighbours", "chunk"))
-def _refine_batch(instances, solution, rounds, route_len, window, neighbours, chunk):
+@functools.partial(jax.jit, static_argnames=("route_len", "window", "neighbours", "pool", "chunk"))
+def _refine_batch(instances, solution, rounds, route_len, window, neighbours, pool, chunk):
     def one(args):
         inst, sol = args
-        return _refine_one(inst, sol, rounds, route_len, window, neighbours)
+        return _refine_one(inst, sol, rounds, route_len, window, neighbours, pool)
 
-    # Chunks of instances bound the memory of the vmapped candidate tables.
+    # Chunks bound the memory of the vmapped candidate tables.
     return lax.map(one, (instances, solution), batch_size=chunk)
 
 
@@ -577,15 +631,21 @@ def refine(
     route_len: int | None = None,
     window: int = 16,
     neighbours: int = 16,
-    chunk: int = 8,
+    pool: int = 32,
+    chunk: int | None = None,
 ) -> Solution:
     """Local search (2-opt, or-opt, exchanges) at mode-optimal cost, then :func:`refine_modes` (batched).
 
     At most ``rounds`` rounds (traced: no recompilation), stopping early when
-    no move improves. ``window`` bounds the reach of 2-opt and or-opt moves,
-    ``neighbours`` the exchange partners of each area, ``chunk`` the instances
-    searched at once. Returns the input where the result would cost more.
+    no move improves. Static knobs: ``window`` bounds the reach of 2-opt and
+    or-opt moves, ``neighbours`` the exchange partners of each area, ``pool``
+    the areas each route may take into any gap (others only in place),
+    ``chunk`` the instances searched at once, vmapped (default: 1 on CPU,
+    where a vmapped while-loop only waits for its slowest instance, else 64).
+    Returns the input where the result would cost more.
     """
     k = max_route_length(instances) if route_len is None else route_len
+    if chunk is None:
+        chunk = 1 if jax.default_backend() == "cpu" else 64
     rounds = jnp.asarray(rounds, jnp.int32)
-    return _refine_batch(instances, solution, rounds, k, window, neighbours, chunk)
+    return _refine_batch(instances, solution, rounds, k, window, neighbours, pool, chunk)

@@ -1,6 +1,6 @@
 """Mode refinement and local search on greedy solutions.
 
-    python benchmarks/bench_refine.py [--count 128] [--sizes 8x72,12x180]
+    python benchmarks/bench_refine.py [--count 128] [--sizes 8x72,12x180] [--chunk C]
 
 For ``count`` random instances of each ``(m, n)`` (``generate_batch`` with
 ``PRNGKey(0)``), prints the mean total cost of the greedy solutions, after
@@ -12,6 +12,7 @@ the time per instance of each, measured on a second call (after compilation;
 from __future__ import annotations
 
 import argparse
+import functools
 import time
 
 import jax
@@ -34,6 +35,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--count", type=int, default=128)
     parser.add_argument("--sizes", default="8x72,12x180", help="comma-separated MxN")
+    parser.add_argument("--chunk", type=int, default=None, help="instances searched at once (refine's default)")
     args = parser.parse_args()
     print(f"jax {jax.__version__} on {jax.devices()[0].platform}, {args.count} instances per size")
     for size in args.sizes.split(","):
@@ -49,11 +51,12 @@ def main() -> None:
         print(f"({m},{n}) refine_modes        cost {mean_cost(insts, modes):9.4f}  "
               f"{t / args.count * 1e3:8.2f} ms/instance  (first call {compile_modes:.1f} s)")
 
+        search = functools.partial(refine.refine, chunk=args.chunk)
         t0 = time.perf_counter()
-        jax.block_until_ready(refine.refine(insts, greedy, 1))
+        jax.block_until_ready(search(insts, greedy, 1))
         compile_search = time.perf_counter() - t0
         for rounds in (10, 50):
-            out, t = timed(refine.refine, insts, greedy, rounds)
+            out, t = timed(search, insts, greedy, rounds)
             print(f"({m},{n}) refine rounds={rounds:<3d}   cost {mean_cost(insts, out):9.4f}  "
                   f"{t / args.count * 1e3:8.2f} ms/instance  (first call {compile_search:.1f} s)")
 

@@ -84,65 +84,79 @@ def padded_batch():
     return concat(*(problem.pad_instance(p, 12, 4) for p in parts))
 
 
+def solve_greedy(instances):
+    """Greedy through the cached inference solver (one program per shape)."""
+    return inference.solve(instances, variables(), CONFIG, "greedy")
+
+
 @functools.partial(jax.jit, static_argnums=1)
-def greedy_sample_and_rescore(variables, config, instances, key):
-    """Greedy and sampled rollouts, both re-scored by teacher forcing (one scan
-    over the doubled batch)."""
-    g = decoding.rollout(variables, config, instances, greedy=True)
+def sample_and_rescore(variables, config, instances, greedy_solution, key):
+    """A sampled rollout, then the greedy and sampled solutions re-scored by
+    teacher forcing (one scan over the doubled batch)."""
     s = decoding.rollout(variables, config, instances, key, temperature=0.7)
-    again = decoding.score(variables, config, concat(instances, instances), concat(g.solution, s.solution))
+    both = decoding.score(
+        variables, config, concat(instances, instances), concat(greedy_solution, s.solution)
+    )
     b = instances.half_sizes.shape[0]
-    return g, s, take(again, slice(0, b)), take(again, slice(b, 2 * b))
+    return s, take(both, slice(0, b)), take(both, slice(b, 2 * b))
 
 
 @functools.lru_cache(maxsize=None)
 def decoded_padded(seed: int = 7):
-    return greedy_sample_and_rescore(variables(), CONFIG, padded_batch(), jax.random.PRNGKey(seed))
+    """``(greedy solution, greedy cost, sampled, greedy re-scored, sampled re-scored)`` on ``P``."""
+    instances = padded_batch()
+    g_sol, g_cost = solve_greedy(instances)
+    s, g_again, s_again = sample_and_rescore(
+        variables(), CONFIG, instances, g_sol, jax.random.PRNGKey(seed)
+    )
+    return g_sol, g_cost, s, g_again, s_again
+
+
+def test_solve_one_compilation_per_input_shape_and_batch_independence():
+    u = unpadded_batch()
+    sol, cost = solve_greedy(u)  # compiled here or before
+    check_solutions(u, sol, cost)
+    before = inference.TRACE_COUNTS["greedy"]
+    solve_greedy(random_batch(20, 3, 10, 3))
+    solve_greedy(u)
+    assert inference.TRACE_COUNTS["greedy"] == before
+    # A new shape (this test runs first in the file): one more trace. Map 0 of P
+    # is map 1 of U (other companions, more areas and agents): the same solution.
+    sol_p, cost_p = solve_greedy(padded_batch())
+    solve_greedy(padded_batch())
+    assert inference.TRACE_COUNTS["greedy"] == before + 1
+    assert_same_solution(take(sol, 1), take(sol_p, 0), 10)
+    np.testing.assert_allclose(cost_p[0], cost[1], rtol=1e-6)
 
 
 def test_greedy_and_sampled_solutions_are_feasible_and_rescored_exactly():
     instances = padded_batch()
-    g, s, g_again, s_again = decoded_padded()
-    for res, again in ((g, g_again), (s, s_again)):
-        check_solutions(instances, res.solution, res.cost)
+    g_sol, g_cost, s, g_again, s_again = decoded_padded()
+    check_solutions(instances, g_sol, g_cost)
+    check_solutions(instances, s.solution, s.cost)
+    check_solutions(instances, g_again.solution, g_again.cost)  # forcing reproduces them
+    assert_same_solution(g_again.solution, g_sol, 12)
+    assert_same_solution(s_again.solution, s.solution, 12)
+    np.testing.assert_allclose(s_again.logp, s.logp, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(s_again.step_logp, s.step_logp, rtol=1e-5, atol=1e-4)
+    n = np.asarray(instances.area_mask.sum(-1))
+    for res in (s, g_again, s_again):
         assert np.isfinite(np.asarray(res.logp)).all() and (np.asarray(res.logp) < 0).all()
         assert (np.asarray(res.entropy) >= 0).all()
-        np.testing.assert_allclose(again.logp, res.logp, rtol=1e-5, atol=1e-5)
-        np.testing.assert_allclose(again.step_logp, res.step_logp, rtol=1e-5, atol=1e-4)
-        np.testing.assert_allclose(again.cost, res.cost, rtol=1e-6)
-        n = np.asarray(instances.area_mask.sum(-1))
         for b in range(len(n)):  # decisions after the last real one score 0
             assert (np.asarray(res.step_logp)[b, n[b]:] == 0).all()
-    # Sampling explores: some sampled decision differs from greedy.
-    assert (np.asarray(g.solution.area) != np.asarray(s.solution.area)).any()
+    assert (np.asarray(g_sol.area) != np.asarray(s.solution.area)).any()  # sampling explores
 
 
 def test_greedy_is_deterministic_and_ignores_the_key():
-    a, *_ = decoded_padded(7)
-    b, *_ = decoded_padded(8)
-    assert_same_solution(a.solution, b.solution, 12)
-    np.testing.assert_array_equal(a.logp, b.logp)
-
-
-def test_solve_one_compilation_per_input_shape_and_batch_independence():
-    v = variables()
-    u = unpadded_batch()
-    sol, cost = inference.solve(u, v, CONFIG, "greedy")  # compiled here or before
-    check_solutions(u, sol, cost)
-    before = inference.TRACE_COUNTS["greedy"]
-    again, _ = inference.solve(u, v, CONFIG, "greedy", jax.random.PRNGKey(5))
-    assert_same_solution(sol, again, 10)
-    inference.solve(random_batch(20, 3, 10, 3), v, CONFIG, "greedy")
-    assert inference.TRACE_COUNTS["greedy"] == before
-    # A new shape: the padded batch, whose map 0 is map 1 of U (other companions,
-    # more areas and agents): the same solution.
-    sol_p, cost_p = inference.solve(padded_batch(), v, CONFIG, "greedy")
-    inference.solve(padded_batch(), v, CONFIG, "greedy")
-    assert inference.TRACE_COUNTS["greedy"] == before + 1
-    assert_same_solution(take(sol, 1), take(sol_p, 0), 10)
-    np.testing.assert_allclose(cost_p[0], cost[1], rtol=1e-6)
-    g, *_ = decoded_padded()  # the solver and the rollout agree
-    assert_same_solution(sol_p, g.solution, 12)
+    instances = padded_batch()
+    a, cost_a = solve_greedy(instances)
+    b, cost_b = inference.solve(instances, variables(), CONFIG, "greedy", jax.random.PRNGKey(9))
+    assert_same_solution(a, b, 12)
+    np.testing.assert_array_equal(cost_a, cost_b)
+    _, _, _, g_again, _ = decoded_padded(7)
+    _, _, _, g_other, _ = decoded_padded(8)  # another sampling key: same greedy scores
+    np.testing.assert_array_equal(g_again.logp, g_other.logp)
 
 
 @jax.jit
@@ -169,12 +183,12 @@ def step_logits(v, instance, solution, steps):
 
 
 def test_padding_does_not_change_first_or_later_step_logits():
-    g, *_ = decoded_padded()
-    pad_sol = take(g.solution, 0)  # a solution of map 1 of U, padded with -1 rows
+    g_sol, *_ = decoded_padded()
+    pad_sol = take(g_sol, 0)  # a solution of map 1 of U, padded with -1 rows
     sol = jax.tree_util.tree_map(lambda x: x[:10], pad_sol)
     steps = jnp.array([0, 1, 4, 9])
-    ref = step_logits(variables(), take(unpadded_batch(), 1), sol, steps)
-    got = step_logits(variables(), take(padded_batch(), 0), pad_sol, steps)
+    both = jax.jit(lambda v, a, b: (step_logits(v, a, sol, steps), step_logits(v, b, pad_sol, steps)))
+    ref, got = both(variables(), take(unpadded_batch(), 1), take(padded_batch(), 0))
     for x, y in zip(ref, got):
         np.testing.assert_allclose(np.asarray(y)[:, : x.shape[1]], x, rtol=1e-4, atol=1e-4)
 
@@ -194,6 +208,8 @@ def test_training_statistics_ignore_padding():
 
 
 def test_training_rollout_gradients_are_finite_on_a_padded_batch():
+    """REINFORCE-style loss through a whole training rollout (batch statistics,
+    running averages updated), including finished steps of padded instances."""
     v = variables()
     instances = padded_batch()
 
@@ -211,6 +227,7 @@ def test_training_rollout_gradients_are_finite_on_a_padded_batch():
         assert np.isfinite(np.asarray(g)).all()
     # Every parameter is used (the last layer's edge update is not even built).
     assert all(float(jnp.abs(g).max()) > 0 for g in jax.tree_util.tree_leaves(grads))
+    assert all(np.isfinite(np.asarray(x)).all() for x in jax.tree_util.tree_leaves(res.batch_stats))
 
 
 def test_symmetry_tables_match_the_geometry():
@@ -230,13 +247,17 @@ def test_symmetry_tables_match_the_geometry():
 def test_each_augmented_solution_is_valid_with_the_transformed_cost():
     instances = unpadded_batch()
 
-    @jax.jit
     def per_symmetry(v, t):
         image = decoding.transform_instance(instances, t)
         res = decoding.rollout(v, CONFIG, image, greedy=True)
         return res.cost, decoding.restore_solution(res.solution, t)
 
-    costs, sols = jax.vmap(per_symmetry, in_axes=(None, 0))(variables(), jnp.arange(8))
+    @jax.jit
+    def run(v):  # one program: every symmetry's solution, and what augment:8 keeps
+        every = jax.vmap(per_symmetry, in_axes=(None, 0))(v, jnp.arange(8))
+        return every, decoding.best_of(v, CONFIG, instances, jax.random.PRNGKey(0), augment=8)
+
+    (costs, sols), (best_sol, best) = run(variables())
     for t in range(8):
         sol = take(sols, t)
         restored = evaluate(instances, sol)
@@ -245,7 +266,7 @@ def test_each_augmented_solution_is_valid_with_the_transformed_cost():
     # The symmetries really decode differently (an untrained model is not invariant).
     assert len({tuple(np.asarray(sols.area[t, 0])) for t in range(8)}) > 1
     # augment:8 keeps the cheapest of exactly these.
-    _, best = inference.solve(instances, variables(), CONFIG, "augment:8", max_parallel=6)
+    check_solutions(instances, best_sol, best)
     np.testing.assert_allclose(best, np.min(np.asarray(costs), axis=0), rtol=1e-5)
 
 
@@ -274,6 +295,15 @@ def test_sampling_strategies_are_valid_on_the_original_instances(strategy):
     np.testing.assert_array_equal(again[1], cost)
     other = inference.solve(instances, v, CONFIG, strategy, jax.random.PRNGKey(4), max_parallel=6)
     assert not np.array_equal(np.asarray(other[0].area), np.asarray(sol.area))
+
+
+def test_strategy_strings():
+    parse = inference.parse_strategy
+    assert parse("greedy") == inference.Strategy(samples=0, augment=1)
+    assert parse("sample:12") == inference.Strategy(samples=12, augment=1)
+    assert parse("augment:8") == inference.Strategy(samples=0, augment=8)
+    assert parse("augment:8+sample:3") == inference.Strategy(samples=3, augment=8)
+    assert parse("augment:8+sample:3").candidates == 24
 
 
 @pytest.mark.parametrize("strategy", ["", "Greedy", "sample:0", "sample:-1", "sample:x",

@@ -11,7 +11,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from flax import linen as nn
 
 from armata_jax import decoding, inference, problem
 from armata_jax.nn import ModelConfig, init_params, param_count

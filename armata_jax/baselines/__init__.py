@@ -6,12 +6,20 @@
   :mod:`~armata_jax.baselines.exact`: ``solve_graph(graph, ...) -> routes``
   (numpy only) and ``solve(instance, ...) -> (Solution, cost)``.
 - :mod:`~armata_jax.baselines.run`: ``solve_instances(instances, method, seconds,
-  workers) -> (Solution, cost, seconds)`` for a batch, over a process pool.
+  workers) -> (Solution, cost, seconds)`` for a batch, over a process pool;
+  also ``python -m armata_jax.baselines.run``.
 
-Importing this package does not import JAX (worker processes stay light);
-the functions that need it import it themselves.
+Importing this package imports neither JAX nor a solver library (worker
+processes stay light); the functions that need them import them themselves.
 """
 
-from armata_jax.baselines.run import METHODS, solve_instances
-
 __all__ = ["METHODS", "solve_instances"]
+
+
+def __getattr__(name):
+    # Lazy, so that `python -m armata_jax.baselines.run` does not import run twice.
+    if name in __all__:
+        from armata_jax.baselines import run
+
+        return getattr(run, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

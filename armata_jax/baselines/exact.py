@@ -5,8 +5,9 @@ of ``a`` that covers exactly the area set ``S`` (any order, any modes), for ever
 ``S`` of the size ``counts[a]`` that the round-robin order gives ``a``. A second
 recursion over agents then splits the ``n`` areas into such sets:
 ``G_a(U) = min_{S ⊆ U, |S| = counts[a]} G_{a-1}(U \\ S) + h_a(S)``. The work is
-about ``m * 2^n * n * Q^2`` (``Q <= 8`` modes per area), so maps are limited to
-:data:`MAX_AREAS` areas.
+about ``m * 2^n * n`` small numpy steps of ``n * Q^2`` (``Q <= 8`` modes per
+area) plus up to ``3^n`` Python steps for the split, so maps are limited to
+:data:`MAX_AREAS` areas (well under a second there on one core).
 """
 
 from __future__ import annotations
@@ -88,11 +89,11 @@ def solve_graph(graph: ModeGraph) -> tuple[Routes, float]:
     value[0] = 0.0
     choice = []  # per agent: the set S it took for each reachable U
     for a in range(m):
-        new = np.full(1 << n, np.inf)
         took = np.zeros(1 << n, np.int64)
-        if tours[a] is None:
-            new, took = value.copy(), np.zeros(1 << n, np.int64)
+        if tours[a] is None:  # no areas: nothing changes
+            new = value.copy()
         else:
+            new = np.full(1 << n, np.inf)
             cost_a = tours[a][0]
             for u in np.nonzero(np.isfinite(value))[0]:
                 u = int(u)

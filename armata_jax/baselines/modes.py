@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-from typing import Sequence
+from typing import Iterator, Sequence
 
 import numpy as np
 
@@ -31,6 +31,7 @@ __all__ = [
     "ModeGraph",
     "build_mode_graph",
     "build_mode_graphs",
+    "iter_mode_graphs",
     "unbatch",
     "route_cost",
     "routes_to_decisions",
@@ -99,7 +100,10 @@ _RAW = None
 
 
 def _raw_costs():
-    """The jitted, vmapped per-instance geometry over all ``8n`` (corner, pattern) pairs.
+    """The jitted geometry of one instance over all ``8n`` (corner, pattern) pairs.
+
+    Per instance rather than vmapped, so one compilation per ``(m, n)`` serves
+    every batch size.
 
     Built lazily so that importing this module does not import JAX.
     """
@@ -128,8 +132,66 @@ def _raw_costs():
                 "home": problem.distance(exit_v[:, None, :], agents[None, :, :]),
             }
 
-        _RAW = jax.jit(jax.vmap(raw))
+        _RAW = jax.jit(raw)
     return _RAW
+
+
+def _check_batch(instances) -> None:
+    if np.ndim(instances.half_sizes) != 2:
+        raise ValueError(
+            f"expected a batch of instances (half_sizes of shape (B, n)), got shape {np.shape(instances.half_sizes)}"
+        )
+    if not (bool(np.all(instances.area_mask)) and bool(np.all(instances.agent_mask))):
+        raise ValueError("the baselines need unpadded instances (all area and agent masks true)")
+
+
+def iter_mode_graphs(instances) -> Iterator[ModeGraph]:
+    """The :class:`ModeGraph` of each instance of an unpadded batched ``problem.Instance``, one at a time.
+
+    Lazy, so that only the graphs in use are in memory (one ``m12_n180`` graph
+    is about 10 MB). Raises ``ValueError`` for an unbatched or padded batch
+    (when called, not when iterated).
+    """
+    _check_batch(instances)
+    return _graphs(instances)
+
+
+def _graphs(instances) -> Iterator[ModeGraph]:
+    import jax
+
+    from armata_jax import problem
+
+    batch, n = np.shape(instances.half_sizes)
+    m = int(np.shape(instances.agents)[1])
+    counts = tuple(problem.areas_per_agent(n, m))
+    compute = _raw_costs()
+    host = jax.tree_util.tree_map(np.asarray, instances)  # slicing numpy is free
+    for b in range(batch):
+        raw = compute(jax.tree_util.tree_map(lambda x: x[b], host))
+        raw = {key: np.asarray(value, np.int64 if key == "exit_corner" else np.float64) for key, value in raw.items()}
+        exit_k = raw["exit_corner"]
+        # Pattern 1 is a distinct mode only where it exits elsewhere than pattern 0.
+        keep = np.ones(exit_k.shape, bool)
+        keep[:, :, 1] = exit_k[:, :, 1] != exit_k[:, :, 0]
+        area, corner, pattern = (x.astype(np.int64) for x in np.nonzero(keep))
+        flat = np.flatnonzero(keep)  # index into the 8n (area, corner, pattern) rows
+        scan_v = raw["scan"][area]
+        home = raw["home"][flat]
+        return_to_start = bool(np.broadcast_to(host.return_to_start, (batch,))[b])
+        yield ModeGraph(
+            num_areas=n,
+            num_agents=m,
+            counts=counts,
+            return_to_start=return_to_start,
+            area=area,
+            corner=corner,
+            pattern=pattern,
+            start=raw["start"][:, flat] + scan_v[None, :],
+            arc=raw["arc"][np.ix_(flat, flat)] + scan_v[None, :],
+            end=home if return_to_start else np.zeros_like(home),
+            entry_xy=raw["entry"][flat],
+            agents_xy=raw["agents"],
+        )
 
 
 def build_mode_graphs(instances) -> list[ModeGraph]:
@@ -137,47 +199,7 @@ def build_mode_graphs(instances) -> list[ModeGraph]:
 
     Raises ``ValueError`` for an unbatched or padded batch.
     """
-    from armata_jax import problem
-
-    if np.ndim(instances.half_sizes) != 2:
-        raise ValueError(
-            f"expected a batch of instances (half_sizes of shape (B, n)), got shape {np.shape(instances.half_sizes)}"
-        )
-    if not (bool(np.all(instances.area_mask)) and bool(np.all(instances.agent_mask))):
-        raise ValueError("the baselines need unpadded instances (all area and agent masks true)")
-    batch, n = np.shape(instances.half_sizes)
-    m = int(np.shape(instances.agents)[1])
-    raw = {key: np.asarray(value, np.float64 if key != "exit_corner" else np.int64)
-           for key, value in _raw_costs()(instances).items()}
-    return_to_start = np.asarray(instances.return_to_start, bool).reshape(batch)
-    counts = tuple(problem.areas_per_agent(n, m))
-    graphs = []
-    for b in range(batch):
-        exit_k = raw["exit_corner"][b]
-        # Pattern 1 is a distinct mode only where it exits elsewhere than pattern 0.
-        keep = np.ones(exit_k.shape, bool)
-        keep[:, :, 1] = exit_k[:, :, 1] != exit_k[:, :, 0]
-        area, corner, pattern = (x.astype(np.int64) for x in np.nonzero(keep))
-        flat = np.flatnonzero(keep)  # index into the 8n (area, corner, pattern) rows
-        scan_v = raw["scan"][b][area]
-        home = raw["home"][b][flat]
-        graphs.append(
-            ModeGraph(
-                num_areas=n,
-                num_agents=m,
-                counts=counts,
-                return_to_start=bool(return_to_start[b]),
-                area=area,
-                corner=corner,
-                pattern=pattern,
-                start=raw["start"][b][:, flat] + scan_v[None, :],
-                arc=raw["arc"][b][np.ix_(flat, flat)] + scan_v[None, :],
-                end=home if return_to_start[b] else np.zeros_like(home),
-                entry_xy=raw["entry"][b][flat],
-                agents_xy=raw["agents"][b],
-            )
-        )
-    return graphs
+    return list(iter_mode_graphs(instances))
 
 
 def build_mode_graph(instance) -> ModeGraph:

@@ -24,12 +24,16 @@ and the largest tour sums stay far below int64 range.
 
 Search: guided local search until the time limit, started from
 :func:`initial_routes` (round-robin cheapest arc, always feasible). OR-Tools'
-own first-solution strategies were measured and rejected: under the exact
-per-vehicle counts ``PATH_CHEAPEST_ARC``, ``SAVINGS`` and the insertion
-strategies fail outright or use up the whole time limit on ``m8_n72`` /
-``m12_n180``-sized maps, and on maps of up to 8 areas ``PATH_CHEAPEST_ARC``
-left guided local search short of the optimum within 1 s on 3 of 12 open-tour
-maps.
+own first-solution strategies fail under the exact per-vehicle counts on
+larger maps (measured: ``LOCAL_CHEAPEST_INSERTION``,
+``PARALLEL_CHEAPEST_INSERTION`` and ``SAVINGS`` find none on ``m8_n72`` /
+``m12_n180``; ``PATH_CHEAPEST_ARC`` spends the whole 2 s without one on
+``m12_n180``); where ``PATH_CHEAPEST_ARC`` works its results were no better
+(mean of 8 maps at 2 s: 15.20 vs 15.31 on ``m5_n40``, 25.28 vs 24.75 on
+``m8_n72``). One can still be tried first through ``first_solution``.
+Guided local search is slow to settle on this model: on 8-area maps with 2-3
+agents about 1 in 10 was still above the optimum after 0.3 s, a few after
+1 s, all after 3 s (2 shared cores).
 """
 
 from __future__ import annotations
@@ -43,7 +47,7 @@ from armata_jax.baselines.modes import ModeGraph, Routes, scale_costs
 __all__ = ["SCALE", "initial_routes", "solve_graph", "solve"]
 
 SCALE = 1_000_000
-FIRST_SOLUTION = "LOCAL_CHEAPEST_INSERTION"
+FIRST_SOLUTION = None
 
 
 def _node_matrix(graph: ModeGraph, scale: float) -> np.ndarray:
@@ -84,10 +88,14 @@ def initial_routes(graph: ModeGraph) -> Routes:
     return routes
 
 
-def solve_graph(graph: ModeGraph, seconds: float, scale: float = SCALE, first_solution: str = FIRST_SOLUTION) -> Routes:
-    """Routes (per agent, mode indices in visiting order) found within ``seconds``.
+def solve_graph(graph: ModeGraph, seconds: float, scale: float = SCALE, first_solution: str | None = FIRST_SOLUTION) -> Routes:
+    """Routes (per agent, mode indices in visiting order) found within ``seconds``
+    (model building included).
 
-    Raises ``RuntimeError`` when OR-Tools returns no solution.
+    ``first_solution`` names an OR-Tools ``FirstSolutionStrategy`` to try
+    first; when it is ``None`` (default) or fails, the search starts from
+    :func:`initial_routes` with the time left. Raises ``RuntimeError`` when
+    OR-Tools returns no solution.
     """
     from ortools.constraint_solver import pywrapcp, routing_enums_pb2
 
@@ -116,11 +124,12 @@ def solve_graph(graph: ModeGraph, seconds: float, scale: float = SCALE, first_so
         routing.AddDisjunction([manager.NodeToIndex(int(v)) for v in group])
 
     params = pywrapcp.DefaultRoutingSearchParameters()
-    params.first_solution_strategy = getattr(routing_enums_pb2.FirstSolutionStrategy, first_solution)
+    if first_solution is not None:
+        params.first_solution_strategy = getattr(routing_enums_pb2.FirstSolutionStrategy, first_solution)
     params.local_search_metaheuristic = routing_enums_pb2.LocalSearchMetaheuristic.GUIDED_LOCAL_SEARCH
     params.time_limit.FromNanoseconds(max(1, int(seconds * 1e9)))
     solution = None
-    if first_solution != "NONE":
+    if first_solution is not None:
         solution = routing.SolveWithParameters(params)
     if solution is None:
         remaining = seconds - (time.perf_counter() - began)

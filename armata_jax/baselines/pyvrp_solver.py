@@ -21,17 +21,22 @@ array on the model's ``ProblemData`` (``data.replace``): equivalent to an
 ``add_edge`` per pair, without building millions of ``Edge`` objects.
 
 Scaling, :data:`SCALE` = ``10^4`` integer units per unit of length. PyVRP
-searches infeasible space with a load penalty per unit of excess load that
-starts at 50 000 and is capped at ``PenaltyParams.max_penalty`` = 100 000. The
-penalty must outweigh what putting one area too many on an agent can save, a
-few units of length at most on the unit square (an arc is at most
-``sqrt(2) + 0.42``). At ``10^4`` that saving is at most a few ``10^4`` < the
-penalty; at ``10^5`` or more the capped penalty is smaller than ordinary
-savings, the search settles on overloaded routes and no feasible solution is
-found. ``10^4`` still resolves lengths to ``0.5e-4`` per arc.
+searches infeasible space with a penalty per unit of excess load that starts
+at 50 000 and is capped at ``PenaltyParams.max_penalty`` = 100 000 (in
+distance units). At scale ``S`` one area too many on an agent therefore costs
+at most ``10^5 / S`` units of length, and that must outweigh what the
+overload can save (up to a few length units: an arc is at most
+``sqrt(2) + 0.42``). At ``10^4`` the penalty is 5-10 length units, safely
+above any saving. Measured on the first two ``m12_n180`` maps with 1-2 s:
+``10^3 .. 10^5`` always feasible, ``10^6`` still feasible but PyVRP warns that
+the penalty hit its cap, ``10^7 .. 10^9`` never feasible (excess load 50-90).
+``10^4`` rounds each arc by at most ``0.5e-4``, i.e. at most ``(n + m) * 0.5e-4``
+per solution (about 0.01 on ``m12_n180``, whose costs are about 46).
 """
 
 from __future__ import annotations
+
+import time
 
 import numpy as np
 
@@ -43,13 +48,15 @@ SCALE = 10_000
 
 
 def solve_graph(graph: ModeGraph, seconds: float, scale: float = SCALE, seed: int = 0) -> Routes:
-    """Routes (per agent, mode indices in visiting order) found within ``seconds``.
+    """Routes (per agent, mode indices in visiting order) found within ``seconds``
+    (model building included), with PyVRP's random seed ``seed``.
 
     Raises ``RuntimeError`` when PyVRP's best solution is infeasible or incomplete.
     """
     import pyvrp
     from pyvrp.stop import MaxRuntime
 
+    began = time.perf_counter()
     if not seconds > 0:
         raise ValueError(f"seconds must be positive, got {seconds!r}")
     k, m = graph.num_modes, graph.num_agents
@@ -88,7 +95,9 @@ def solve_graph(graph: ModeGraph, seconds: float, scale: float = SCALE, seed: in
         distance_matrices=[distance], duration_matrices=[np.zeros_like(distance)]
     )
 
-    result = pyvrp.solve(data, stop=MaxRuntime(float(seconds)), seed=seed, collect_stats=False, display=False)
+    # The limit covers building the model too, as for OR-Tools.
+    remaining = max(1e-3, seconds - (time.perf_counter() - began))
+    result = pyvrp.solve(data, stop=MaxRuntime(remaining), seed=seed, collect_stats=False, display=False)
     best = result.best
     if not (best.is_feasible() and best.is_complete()):
         raise RuntimeError(

@@ -1,16 +1,21 @@
 """Solve a batch of instances with one classical method over a process pool.
 
-The parent process builds every instance's :class:`~armata_jax.baselines.modes.ModeGraph`
-with JAX (one batched, jitted call into :mod:`armata_jax.problem`) and sends
-the plain numpy graphs to ``spawn`` workers (``fork`` is unsafe once JAX has
-started its threads). Workers import only numpy and the solver library, never
+The parent process builds each instance's :class:`~armata_jax.baselines.modes.ModeGraph`
+with JAX (a jitted call into :mod:`armata_jax.problem`), lazily, and sends the
+plain numpy graphs to ``spawn`` workers (``fork`` is unsafe once JAX has
+started its threads), at most two per worker in flight so that memory stays
+bounded on big maps. Workers import only numpy and the solver library, never
 JAX. Back in the parent, routes become a decision-order ``problem.Solution``
 that is validated (``io.validate_solutions``) and scored with
 ``problem.evaluate``, so reported costs never come from a solver's objective.
+
+As with any ``spawn`` pool, a script that calls :func:`solve_instances` with
+``workers > 1`` must guard its entry point with ``if __name__ == "__main__":``.
 """
 
 from __future__ import annotations
 
+import collections
 import concurrent.futures
 import math
 import multiprocessing
@@ -29,23 +34,26 @@ METHODS = ("ortools", "pyvrp", "exact")
 def solve_graph(method: str, graph: ModeGraph, seconds: float) -> tuple[Routes, float]:
     """``(routes, wall seconds)`` of one graph with ``method`` (numpy only; runs in workers).
 
-    ``seconds`` is the search time limit; the exact solver ignores it.
+    ``seconds`` is the search time limit; the exact solver ignores it. The wall
+    time starts after the solver library is imported (a once-per-process cost).
     """
-    start = time.perf_counter()
+    # Import first, so that the first instance of each worker is not charged for it.
     if method == "ortools":
         from armata_jax.baselines import ortools_solver
 
-        routes = ortools_solver.solve_graph(graph, seconds)
+        solve = lambda: ortools_solver.solve_graph(graph, seconds)  # noqa: E731
     elif method == "pyvrp":
         from armata_jax.baselines import pyvrp_solver
 
-        routes = pyvrp_solver.solve_graph(graph, seconds)
+        solve = lambda: pyvrp_solver.solve_graph(graph, seconds)  # noqa: E731
     elif method == "exact":
         from armata_jax.baselines import exact
 
-        routes, _ = exact.solve_graph(graph)
+        solve = lambda: exact.solve_graph(graph)[0]  # noqa: E731
     else:
         raise ValueError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
+    start = time.perf_counter()
+    routes = solve()
     return routes, time.perf_counter() - start
 
 
@@ -77,55 +85,106 @@ def solve_instances(instances, method: str, seconds: float, workers: int):
       ``(solution, cost, seconds)``: a batched ``problem.Solution`` (int32,
       ``(B, n)``, decision order), ``cost (B,)`` from ``problem.evaluate``
       (float64 of its float32 value) and ``seconds (B,)``, each instance's
-      solver wall time (model building, search and route extraction) plus an
-      equal share of the batched mode-graph construction.
+      solver wall time (model building, search and route extraction, not
+      process start-up or library imports) plus the construction of its mode
+      graph (not the one-off JIT compilation).
 
     Raises ``ValueError`` on bad arguments and ``RuntimeError`` (naming the
     instance) when a solver finds no feasible solution.
     """
+    import jax
     import jax.numpy as jnp
 
     from armata_jax import io, problem
     from armata_jax.baselines import exact
-    from armata_jax.baselines.modes import build_mode_graphs, evaluate_cost, routes_to_decisions
+    from armata_jax.baselines.modes import evaluate_cost, iter_mode_graphs, routes_to_decisions
 
     seconds, workers = _check_arguments(method, seconds, workers)
     n = int(np.shape(instances.half_sizes)[-1])
     if method == "exact" and n > exact.MAX_AREAS:
         raise ValueError(f"the exact solver handles at most {exact.MAX_AREAS} areas, got n={n}")
 
-    build_start = time.perf_counter()
-    graphs = build_mode_graphs(instances)
-    build_share = (time.perf_counter() - build_start) / len(graphs)
+    # Compile the graph builder on one instance first: a one-off per (m, n)
+    # that no instance's time should carry.
+    next(iter_mode_graphs(jax.tree_util.tree_map(lambda x: x[:1], instances)))
+    graphs = iter_mode_graphs(instances)  # lazy: big graphs are built as needed
+    count = int(np.shape(instances.half_sizes)[0])
+    decisions: list = [None] * count
+    wall = np.zeros(count, np.float64)
 
-    results: list = [None] * len(graphs)
+    def next_graph(b):
+        began = time.perf_counter()
+        graph = next(graphs)
+        wall[b] += time.perf_counter() - began
+        return graph
 
-    def collect(b, get):
+    def finish(b, graph, get):
         try:
-            results[b] = get()
+            routes, seconds_b = get()
+            decisions[b] = routes_to_decisions(graph, routes)
         except Exception as e:  # name the instance, keep the solver's message
             raise RuntimeError(f"{method} failed on instance {b}: {e}") from e
+        wall[b] += seconds_b
 
-    if workers == 1 or len(graphs) == 1:
-        for b, graph in enumerate(graphs):
-            collect(b, lambda graph=graph: solve_graph(method, graph, seconds))
+    if workers == 1 or count == 1:
+        for b in range(count):
+            graph = next_graph(b)
+            finish(b, graph, lambda: solve_graph(method, graph, seconds))
     else:
         context = multiprocessing.get_context("spawn")
-        with concurrent.futures.ProcessPoolExecutor(min(workers, len(graphs)), mp_context=context) as pool:
-            futures = [pool.submit(solve_graph, method, graph, seconds) for graph in graphs]
+        with concurrent.futures.ProcessPoolExecutor(min(workers, count), mp_context=context) as pool:
+            # At most 2 tasks per worker in flight, so that at most that many graphs are in memory.
+            pending: collections.deque = collections.deque()
             try:
-                for b, future in enumerate(futures):
-                    collect(b, future.result)
+                for b in range(count):
+                    graph = next_graph(b)
+                    pending.append((b, graph, pool.submit(solve_graph, method, graph, seconds)))
+                    while len(pending) >= 2 * workers or (b == count - 1 and pending):
+                        done_b, done_graph, future = pending.popleft()
+                        finish(done_b, done_graph, future.result)
             except BaseException:
                 # Do not spend the remaining time limits on a batch that failed.
                 pool.shutdown(wait=True, cancel_futures=True)
                 raise
 
-    decisions = [routes_to_decisions(graph, routes) for graph, (routes, _) in zip(graphs, results)]
     solution = problem.Solution(
         **{key: jnp.asarray(np.stack([d[key] for d in decisions]), jnp.int32) for key in ("agent", "area", "corner", "pattern")}
     )
     io.validate_solutions(instances, solution)
     cost = evaluate_cost(instances, solution)
-    wall = np.array([s for _, s in results], np.float64) + build_share
     return solution, cost, wall
+
+
+def main(argv=None) -> int:
+    """``python -m armata_jax.baselines.run``: solve a test set or an ``.npz`` batch, print the means."""
+    import argparse
+
+    parser = argparse.ArgumentParser(prog="python -m armata_jax.baselines.run", description=main.__doc__)
+    source = parser.add_mutually_exclusive_group(required=True)
+    source.add_argument("--instances", help="instances .npz (io.load_instances)")
+    source.add_argument("--test-set", help="a generator.TEST_SETS name, e.g. m5_n40")
+    parser.add_argument("--count", type=int, default=None, help="first COUNT instances of the test set")
+    parser.add_argument("--method", required=True, choices=METHODS)
+    parser.add_argument("--seconds", type=float, default=2.0, help="time limit per instance")
+    parser.add_argument("--workers", type=int, default=1)
+    parser.add_argument("--out", help="write the solutions .npz here (io.save_solutions)")
+    args = parser.parse_args(argv)
+
+    from armata_jax import generator, io
+
+    try:
+        if args.instances:
+            instances = io.load_instances(args.instances)
+        else:
+            instances = generator.make_test_set(args.test_set, count=args.count)
+        solution, cost, seconds = solve_instances(instances, args.method, args.seconds, args.workers)
+        if args.out:
+            io.save_solutions(args.out, solution, cost, seconds, instances=instances)
+    except (ValueError, RuntimeError, OSError) as e:
+        parser.exit(2, f"{parser.prog}: error: {e}\n")
+    print(f"{args.method}: B={cost.shape[0]} mean cost {cost.mean():.4f}, mean seconds {seconds.mean():.3f}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

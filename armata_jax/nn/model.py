@@ -250,11 +250,8 @@ def init_params(key: jax.Array, model_config: ModelConfig, example_instance: Ins
     return _init(key, model_config, example_instance)
 
 
-# Jitted: run eagerly, init dispatches (and compiles) every op on its own. It
-# runs once, so XLA's backend optimisations are skipped (a third less compile time).
-@functools.partial(
-    jax.jit, static_argnums=1, compiler_options={"xla_backend_optimization_level": 0}
-)
+# Jitted: run eagerly, init dispatches (and compiles) every op on its own.
+@functools.partial(jax.jit, static_argnums=1)
 def _init(key, model_config, example_instance):
     variables = ARMATA(model_config).init(key, example_instance)
     return {"params": variables["params"], "batch_stats": variables["batch_stats"]}

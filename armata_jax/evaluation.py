@@ -1,0 +1,222 @@
+"""Compare methods on the test sets: the learned model, heuristics and classical solvers.
+
+Method names (``+refine`` or ``+refine:R`` may follow any of them: local search
+and mode DP with ``R`` rounds, default 10, see :mod:`armata_jax.refine`):
+
+- ``greedy``, ``sample:K``, ``augment:8``, ``augment:8+sample:K``: the learned model;
+- ``heuristic:greedy``, ``heuristic:random``: the simple policies;
+- ``ortools:SECONDS``, ``pyvrp:SECONDS``: classical solvers with a time limit
+  per instance; ``exact``: the exact solver (small maps only).
+
+Every method's solutions are validated and scored by the same code
+(``io.validate_solutions``, ``problem.evaluate``). The gap of a method on an
+instance is ``100 * (cost / best - 1)``, ``best`` the cheapest solution any
+method found for that instance; mean gaps are over the instances that every
+method solved (the classical solvers may run on fewer, ``solver_count``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import re
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from armata_jax import generator, io, problem
+from armata_jax.problem import Instance, Solution
+
+MODEL_STRATEGY = re.compile(r"^(greedy|sample:[1-9][0-9]*|augment:8(\+sample:[1-9][0-9]*)?)$")
+SOLVER = re.compile(r"^(ortools|pyvrp):([0-9]*\.?[0-9]+)$")
+REFINE = re.compile(r"^(.*?)\+refine(?::([1-9][0-9]*))?$")
+DEFAULT_REFINE_ROUNDS = 10
+
+
+@dataclasses.dataclass(frozen=True)
+class Method:
+    """A parsed method name."""
+
+    name: str
+    kind: str  # "model", "heuristic", "solver", "exact"
+    arg: str  # strategy, policy name or solver name
+    seconds: float = 0.0
+    refine_rounds: int = 0
+
+    @property
+    def file_stem(self) -> str:
+        return re.sub(r"[^A-Za-z0-9_.-]+", "_", self.name)
+
+
+def parse_method(name: str) -> Method:
+    """Parse a method name (module docstring); ``ValueError`` naming it otherwise."""
+    base, rounds = name, 0
+    m = REFINE.match(name)
+    if m:
+        base, rounds = m.group(1), int(m.group(2) or DEFAULT_REFINE_ROUNDS)
+    if MODEL_STRATEGY.match(base):
+        return Method(name, "model", base, refine_rounds=rounds)
+    if base in ("heuristic:greedy", "heuristic:random"):
+        return Method(name, "heuristic", base.split(":")[1], refine_rounds=rounds)
+    s = SOLVER.match(base)
+    if s and float(s.group(2)) > 0:
+        return Method(name, "solver", s.group(1), float(s.group(2)), rounds)
+    if base == "exact":
+        return Method(name, "exact", "exact", refine_rounds=rounds)
+    raise ValueError(
+        f"unknown method {name!r}; use greedy, sample:K, augment:8, augment:8+sample:K, "
+        "heuristic:greedy, heuristic:random, ortools:SECONDS, pyvrp:SECONDS or exact, "
+        "optionally followed by +refine or +refine:ROUNDS"
+    )
+
+
+def parse_sets(names: list[str]) -> list[str]:
+    for name in names:
+        if name not in generator.TEST_SETS:
+            raise ValueError(f"unknown test set {name!r}; valid names: {', '.join(generator.TEST_SETS)}")
+    return names
+
+
+def _take(tree, count: int):
+    return jax.tree_util.tree_map(lambda x: x[:count], tree)
+
+
+def solve_with(method: Method, instances: Instance, model=None, workers: int = 1, seed: int = 0):
+    """``(solution, seconds per instance (B,))`` of one method on a batch."""
+    count = int(instances.half_sizes.shape[0])
+    key = jax.random.PRNGKey(seed)
+    if method.kind == "model":
+        from armata_jax import inference
+
+        variables, model_config = model
+        fn = inference.make_solver(model_config, method.arg)
+        compiled = fn.lower(variables, instances, key, 1.0).compile()
+        start = time.perf_counter()
+        solution = jax.block_until_ready(compiled(variables, instances, key, 1.0)[0])
+        seconds = np.full(count, (time.perf_counter() - start) / count)
+    elif method.kind == "heuristic":
+        from armata_jax import policies
+
+        policy = policies.get_policy(method.arg)
+        fn = jax.jit(lambda i, k: policies._solve(i, policy, k))
+        compiled = fn.lower(instances, key).compile()
+        start = time.perf_counter()
+        solution = jax.block_until_ready(compiled(instances, key))
+        seconds = np.full(count, (time.perf_counter() - start) / count)
+    else:
+        from armata_jax.baselines import run
+
+        solution, _, seconds = run.solve_instances(
+            instances, method.arg if method.kind == "solver" else "exact",
+            method.seconds or 1.0, workers,
+        )
+        seconds = np.asarray(seconds, np.float64)
+    if method.refine_rounds:
+        from armata_jax import refine
+
+        fn = jax.jit(lambda i, s: refine.refine(i, s, method.refine_rounds))
+        compiled = fn.lower(instances, solution).compile()
+        start = time.perf_counter()
+        solution = jax.block_until_ready(compiled(instances, solution))
+        seconds = seconds + (time.perf_counter() - start) / count
+    return solution, seconds
+
+
+def evaluate(
+    sets: list[str],
+    methods: list[str],
+    out_dir: str | Path,
+    *,
+    count: int = 1280,
+    solver_count: int | None = None,
+    workers: int = 1,
+    checkpoint: str | None = None,
+    seed: int = 0,
+    log=print,
+) -> dict:
+    """Run every method on every set; write solutions, ``results.json``,
+    ``results.md`` and gap histograms into ``out_dir``; return the results.
+
+    ``solver_count`` limits the classical solvers to the first instances of each
+    set (they are slow); gaps are computed on the instances a method solved.
+    """
+    parsed = [parse_method(m) for m in methods]
+    parse_sets(sets)
+    if not 1 <= count <= 1280:
+        raise ValueError(f"count must be in 1..1280, got {count}")
+    solver_count = count if solver_count is None else solver_count
+    if not 1 <= solver_count <= count:
+        raise ValueError(f"solver count must be in 1..{count}, got {solver_count}")
+    if workers < 1:
+        raise ValueError(f"workers must be >= 1, got {workers}")
+    model = None
+    if any(p.kind == "model" for p in parsed):
+        from armata_jax import inference
+
+        model = inference.load_model(checkpoint or inference.SHIPPED_MODEL)
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+
+    results: dict = {"count": count, "solver_count": solver_count, "checkpoint": checkpoint, "sets": {}}
+    for set_name in sets:
+        instances = generator.make_test_set(set_name, count)
+        costs: dict[str, np.ndarray] = {}
+        rows: dict[str, dict] = {}
+        for method in parsed:
+            b = solver_count if method.kind in ("solver", "exact") else count
+            part = _take(instances, b)
+            solution, seconds = solve_with(method, part, model, workers, seed)
+            io.validate_solutions(part, solution)
+            cost, span = jax.vmap(problem.evaluate)(part, solution)
+            cost, span = np.asarray(cost, np.float64), np.asarray(span, np.float64)
+            io.save_solutions(out_dir / f"{set_name}__{method.file_stem}.npz", solution, cost, seconds,
+                              instances=part)
+            costs[method.name] = cost
+            rows[method.name] = {"instances": b, "mean_cost": float(cost.mean()),
+                                 "mean_makespan": float(span.mean()), "mean_seconds": float(seconds.mean())}
+            log(f"{set_name} {method.name}: {b} instances, mean cost {cost.mean():.4f}, "
+                f"{seconds.mean():.4g} s per instance")
+        # Gaps on the instances every method solved, so that they are comparable.
+        common = min(c.size for c in costs.values())
+        best = np.min(np.stack([c[:common] for c in costs.values()]), axis=0)
+        gaps = {}
+        for name, c in costs.items():
+            gaps[name] = 100.0 * (c[:common] / best - 1.0)
+            rows[name]["mean_gap_pct"] = float(gaps[name].mean())
+            rows[name]["gap_instances"] = common
+        results["sets"][set_name] = rows
+        try:
+            from armata_jax import plot
+
+            plot.plot_gap_histograms(gaps, out_dir / f"gaps_{set_name}.png",
+                                     f"{set_name}: gap to the best solution found")
+        except RuntimeError as e:  # matplotlib missing
+            log(f"no histogram: {e}")
+    (out_dir / "results.json").write_text(json.dumps(results, indent=2) + "\n")
+    (out_dir / "results.md").write_text(markdown_table(results))
+    return results
+
+
+def markdown_table(results: dict) -> str:
+    """The paper's layout: a row per method, per set mean cost, gap, makespan and seconds."""
+    sets = list(results["sets"])
+    methods: list[str] = []
+    for rows in results["sets"].values():
+        methods += [m for m in rows if m not in methods]
+    head = "| method | " + " | ".join(f"{s} cost | {s} gap % | {s} makespan | {s} s/inst" for s in sets) + " |"
+    sep = "|---|" + "---:|" * (4 * len(sets))
+    lines = [head, sep]
+    for m in methods:
+        cells = []
+        for s in sets:
+            r = results["sets"][s].get(m)
+            if r is None:
+                cells += ["", "", "", ""]
+            else:
+                n = "" if r["instances"] == results["count"] else f" ({r['instances']})"
+                cells += [f"{r['mean_cost']:.3f}{n}", f"{r['mean_gap_pct']:.2f}", f"{r['mean_makespan']:.3f}",
+                          f"{r['mean_seconds']:.3g}"]
+        lines.append(f"| {m} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,86 @@
+import json
+
+import jax
+import numpy as np
+import pytest
+
+from armata_jax import evaluation, inference, io, generator, problem
+from armata_jax.cli import main as armata_main
+from armata_jax.nn.model import ModelConfig, init_params
+
+
+@pytest.fixture(scope="module")
+def random_model(tmp_path_factory):
+    path = tmp_path_factory.mktemp("model") / "random"
+    cfg = ModelConfig(d=16, layers=1, heads=2, d_corner=16, d_pattern=16, k=4)
+    variables = init_params(jax.random.PRNGKey(0), cfg, generator.make_test_set("m4_n24", 1))
+    inference.save_model(path, variables, cfg)
+    return str(path)
+
+
+def test_evaluate_writes_consistent_results(tmp_path, random_model):
+    methods = ["greedy", "augment:8", "heuristic:greedy", "heuristic:random+refine:2", "ortools:0.3", "pyvrp:0.3"]
+    res = evaluation.evaluate(["m4_n24"], methods, tmp_path, count=6, solver_count=3,
+                              checkpoint=random_model, log=lambda s: None)
+    rows = res["sets"]["m4_n24"]
+    assert json.loads((tmp_path / "results.json").read_text()) == res
+    table = (tmp_path / "results.md").read_text()
+    instances = generator.make_test_set("m4_n24", 6)
+    for m in methods:
+        method = evaluation.parse_method(m)
+        path = tmp_path / f"m4_n24__{method.file_stem}.npz"
+        n = 3 if method.kind == "solver" else 6
+        part = jax.tree_util.tree_map(lambda x: x[:n], instances)
+        assert armata_main(["score", str(_save(tmp_path, part)), str(path)]) == 0
+        sol, cost, seconds = io.load_solutions(path, instances=part)
+        np.testing.assert_allclose(cost.mean(), rows[m]["mean_cost"], rtol=1e-9)
+        np.testing.assert_allclose(jax.vmap(problem.evaluate)(part, sol)[0], cost, rtol=1e-6)
+        assert f"| {m} | {rows[m]['mean_cost']:.3f}" in table
+        assert rows[m]["mean_gap_pct"] >= 0.0 and rows[m]["gap_instances"] == 3
+    assert (tmp_path / "gaps_m4_n24.png").is_file()
+
+
+def _save(tmp_path, instances):
+    path = tmp_path / f"inst_{instances.half_sizes.shape[0]}.npz"
+    if not path.exists():
+        io.save_instances(path, instances)
+    return path
+
+
+@pytest.mark.parametrize(
+    "kwargs,match",
+    [
+        ({"methods": ["gredy"]}, "unknown method 'gredy'"),
+        ({"methods": ["ortools:0"]}, "unknown method 'ortools:0'"),
+        ({"sets": ["m9_n99"]}, "unknown test set 'm9_n99'"),
+        ({"count": 0}, "count must be in"),
+    ],
+)
+def test_bad_arguments_fail_before_work(tmp_path, kwargs, match):
+    args = {"sets": ["m4_n24"], "methods": ["heuristic:greedy"], **kwargs}
+    with pytest.raises(ValueError, match=match):
+        evaluation.evaluate(args["sets"], args["methods"], tmp_path / "out", count=kwargs.get("count", 4),
+                            log=lambda s: None)
+    assert not (tmp_path / "out").exists()
+
+
+def test_missing_checkpoint_fails_before_work(tmp_path):
+    with pytest.raises(FileNotFoundError, match="no model directory"):
+        evaluation.evaluate(["m4_n24"], ["greedy"], tmp_path / "out", count=2,
+                            checkpoint=str(tmp_path / "nope"), log=lambda s: None)
+    assert not (tmp_path / "out").exists()
+
+
+def test_cli_solves_with_the_shipped_model_by_default(tmp_path, capsys):
+    inst = _save(tmp_path, generator.make_test_set("m4_n24", 3))
+    out = tmp_path / "sol.npz"
+    assert armata_main(["solve", str(inst), "--out", str(out), "--plot", str(tmp_path / "r.png")]) == 0
+    assert "shipped model" in capsys.readouterr().out
+    assert armata_main(["score", str(inst), str(out)]) == 0
+    assert (tmp_path / "r.png").stat().st_size > 1000
+    # return_to_start false and another size work too.
+    open_inst = generator.generate_batch(jax.random.PRNGKey(2), 3, 11, 2, return_to_start=False)
+    path = tmp_path / "open.npz"
+    io.save_instances(path, open_inst)
+    assert armata_main(["solve", str(path), "--out", str(tmp_path / "o.npz"), "--strategy", "augment:8"]) == 0
+    assert armata_main(["score", str(path), str(tmp_path / "o.npz")]) == 0
