@@ -17,7 +17,7 @@ MIXED = [(1, 7), (3, 2), (4, 10), (5, 13), (3, 12), (2, 9), (5, 5), (4, 3), (1, 
 BRUTE = [(1, 1), (1, 2), (1, 3), (1, 4), (2, 7), (3, 5), (3, 7), (2, 8), (4, 13)]
 MAX_N, MAX_M, ROUTE_LEN = 16, 6, 7
 ROUNDS = 20
-CHUNK = 4  # the fixture's refine vmaps chunks of 4 instances (and a remainder of 2)
+CHUNK = 4  # vmapped chunks of 4 instances (and a remainder of 2) in the consistency test
 FIELDS = ("agent", "area", "corner", "pattern")
 
 
@@ -235,7 +235,7 @@ def mixed():
     modes = _concat([refine.refine_modes(insts, s) for s in sols])
     # Both policies in one refine call: one compiled program for the fixture's shapes.
     insts2, both = _concat([insts, insts]), _concat(sols)
-    searched = refine.refine(insts2, both, ROUNDS, chunk=CHUNK)
+    searched = refine.refine(insts2, both, ROUNDS, chunk=1)
     return dict(insts=insts2, input=both, modes=modes, searched=searched)
 
 
@@ -274,7 +274,7 @@ def test_identity_when_nothing_improves(mixed):
                      for s in (slice(0, half), slice(half, None))])
     _assert_same(again, mixed["modes"])
     # rounds = 0 is refine_modes with the input as the fallback.
-    _assert_same(refine.refine(insts, mixed["input"], 0, chunk=CHUNK), mixed["modes"])
+    _assert_same(refine.refine(insts, mixed["input"], 0, chunk=1), mixed["modes"])
 
 
 def test_padded_equals_unpadded(mixed):
@@ -291,9 +291,11 @@ def test_padded_equals_unpadded(mixed):
 
 def test_batching_and_jit_consistency(mixed):
     insts, sol = mixed["insts"], mixed["input"]
-    # Shuffled and one instance at a time (chunk 1: no vmap) as in vmapped chunks of 4.
+    # Shuffled, in vmapped chunks, as one instance at a time (chunk 1: no vmap).
     perm = np.random.default_rng(0).permutation(insts.half_sizes.shape[0])
-    shuffled = refine.refine(jax.tree.map(lambda x: x[perm], insts), jax.tree.map(lambda x: x[perm], sol), ROUNDS, chunk=1)
+    shuffled = refine.refine(
+        jax.tree.map(lambda x: x[perm], insts), jax.tree.map(lambda x: x[perm], sol), ROUNDS, chunk=CHUNK
+    )
     _assert_same(shuffled, jax.tree.map(lambda x: np.asarray(x)[perm], mixed["searched"]))
     # Under an outer jit the route length falls back to N: longer padded routes, same result.
     half = slice(0, len(MIXED))

@@ -61,6 +61,9 @@ def test_short_run_lowers_validation_cost_and_resume_matches(tmp_path):
     params, model_cfg = inference.load_model(tmp_path / "full" / "best_model")
     assert model_cfg == cfg.model
     assert config_lib.load(tmp_path / "full" / "config.yaml") == cfg
+    # A resumed run may be extended, but not changed otherwise.
+    with pytest.raises(config_lib.ConfigError, match="differs from the run's saved"):
+        loop.train(tiny(**{"optim.learning_rate": 1e-2}), tmp_path / "cut", resume=True, log=lambda s: None)
 
 
 def test_non_finite_loss_stops_and_keeps_last_checkpoint(tmp_path, monkeypatch):

@@ -24,7 +24,7 @@ import jax.numpy as jnp
 from flax import linen as nn
 from flax import struct
 
-from armata_jax import problem
+from armata_jax import env, problem
 from armata_jax.env import State
 from armata_jax.nn.decoder import AreaDecoder, AreaKeys, PointDecoder
 from armata_jax.nn.encoder import GraphEncoder
@@ -102,6 +102,7 @@ class ModelConfig:
         return dataclasses.asdict(self)
 
     def to_json(self) -> str:
+        """The fields as indented, key-sorted JSON."""
         return json.dumps(self.to_dict(), indent=2, sort_keys=True)
 
     @classmethod
@@ -229,8 +230,6 @@ class ARMATA(nn.Module):
 
     def __call__(self, instance: Instance, train: bool = False):
         """Touch every sub-network once (used by ``init``)."""
-        from armata_jax import env
-
         cache = self.encode(instance, train)
         state = env.reset(instance)
         area = self.area_logits(cache, state, env.action_mask(state), train)
@@ -239,7 +238,9 @@ class ARMATA(nn.Module):
         return area, corner, pattern
 
 
-def init_params(key: jax.Array, model_config: ModelConfig, example_instance: Instance):
+def init_params(
+    key: jax.Array, model_config: ModelConfig, example_instance: Instance
+) -> dict[str, Any]:
     """Fresh variables ``{"params", "batch_stats"}`` (running mean 0, var 1).
 
     ``example_instance`` may be one instance or a batch (the first is used);

@@ -207,6 +207,11 @@ def _abstract(ts: TrainState):
     return jax.tree_util.tree_map(ocp.utils.to_shape_dtype_struct, ts)
 
 
+def _resumable(config: Config) -> Config:
+    """What must match to resume: everything but the epoch count and the progress display."""
+    return dataclasses.replace(config, train=dataclasses.replace(config.train, epochs=0, progress_updates=0))
+
+
 def train(
     config: Config,
     run_dir: str | os.PathLike,
@@ -237,9 +242,10 @@ def train(
         if latest is None:
             raise FileNotFoundError(f"--resume: no checkpoint in {run_dir / 'checkpoints'}")
         saved = config_lib.load(run_dir / "config.yaml")
-        if saved != config:
+        if _resumable(saved) != _resumable(config):
             raise config_lib.ConfigError(
-                f"--resume: the config differs from the run's saved {run_dir / 'config.yaml'}"
+                f"--resume: the config differs from the run's saved {run_dir / 'config.yaml'} "
+                "(only train.epochs and train.progress_updates may change)"
             )
         ts = manager.restore(latest, args=ocp.args.StandardRestore(_abstract(ts)))
         log(f"resumed {run_dir} at epoch {int(ts.epoch)}")
