@@ -152,6 +152,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--strategy", default=None,
                    help="decoding of the model: greedy (default), sample:K, augment:8, augment:8+sample:K")
     p.add_argument("--seed", type=_nonnegative_int, default=0, help="PRNG seed for stochastic policies (default 0)")
+    p.add_argument("--refine", action="store_true",
+                   help="improve the solutions: local search (2-opt, or-opt, exchanges) with optimal "
+                   "corners/patterns by dynamic programming (armata_jax.refine)")
+    p.add_argument("--rounds", type=_positive_int, default=10, help="local-search rounds for --refine (default 10)")
     p.add_argument("--plot", default=None, metavar="FILE.png", help="also draw one solved map")
     p.add_argument("--plot-index", type=_nonnegative_int, default=0, help="which instance --plot draws (default 0)")
     p.set_defaults(func=cmd_solve)
@@ -315,6 +319,16 @@ def cmd_solve(args) -> int:
     started = time.perf_counter()
     solution = jax.block_until_ready(run())
     solve_seconds = time.perf_counter() - started
+    if args.refine:
+        from armata_jax import refine
+
+        started = time.perf_counter()
+        improve = jax.jit(lambda i, s: refine.refine(i, s, args.rounds)).lower(instances, solution).compile()
+        compile_seconds += time.perf_counter() - started
+        started = time.perf_counter()
+        solution = jax.block_until_ready(improve(instances, solution))
+        solve_seconds += time.perf_counter() - started
+        label += f" + refine ({args.rounds} rounds)"
     cost, _ = _evaluate(instances, solution)
     seconds = np.full((count,), solve_seconds / count)
     try:

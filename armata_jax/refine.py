@@ -448,7 +448,7 @@ def _exchanges(geom, tabs, routes, lengths, centre_d, near, pool_size) -> _Excha
     num_agents, route_len = routes.shape
     n = geom.scan.shape[0]
     real = jnp.arange(route_len)[None, :] < lengths[:, None]
-    slot_ids = jnp.arange(num_agents * route_len).reshape(num_agents, route_len)
+    slot_ids = jnp.arange(num_agents * route_len, dtype=jnp.int32).reshape(num_agents, route_len)
     slot_of = jnp.full((n,), -1, jnp.int32).at[jnp.where(real, routes, n)].set(slot_ids, mode="drop")
     route_of = jnp.where(slot_of >= 0, slot_of // route_len, -1)
 
@@ -464,7 +464,7 @@ def _exchanges(geom, tabs, routes, lengths, centre_d, near, pool_size) -> _Excha
     ].set(jnp.broadcast_to(jnp.arange(pool_size, dtype=jnp.int32), pool.shape), mode="drop")
     ins = _insertions(tabs, geom, pool)
 
-    x = jnp.broadcast_to(jnp.arange(n)[:, None], near.shape).reshape(-1)
+    x = jnp.broadcast_to(jnp.arange(n, dtype=jnp.int32)[:, None], near.shape).reshape(-1)
     y = near.reshape(-1)
     sx, sy = slot_of[x], slot_of[y]
     ok = (sx >= 0) & (sy >= 0) & (route_of[x] != route_of[y])

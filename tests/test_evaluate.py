@@ -84,3 +84,19 @@ def test_cli_solves_with_the_shipped_model_by_default(tmp_path, capsys):
     io.save_instances(path, open_inst)
     assert armata_main(["solve", str(path), "--out", str(tmp_path / "o.npz"), "--strategy", "augment:8"]) == 0
     assert armata_main(["score", str(path), str(tmp_path / "o.npz")]) == 0
+    _, plain, _ = io.load_solutions(tmp_path / "o.npz")
+    assert armata_main(["solve", str(path), "--out", str(tmp_path / "r.npz"), "--strategy", "augment:8",
+                        "--refine", "--rounds", "2"]) == 0
+    assert armata_main(["score", str(path), str(tmp_path / "r.npz")]) == 0
+    _, refined, _ = io.load_solutions(tmp_path / "r.npz")
+    assert np.all(refined <= plain + 1e-5)
+
+
+def test_cli_refuses_model_options_for_heuristics(tmp_path, capsys):
+    inst = _save(tmp_path, generator.make_test_set("m4_n24", 2))
+    code = armata_main(["solve", str(inst), "--out", str(tmp_path / "s.npz"), "--policy", "greedy",
+                        "--strategy", "augment:8"])
+    assert code == 2 and "apply to --policy model" in capsys.readouterr().err
+    code = armata_main(["solve", str(inst), "--out", str(tmp_path / "s.npz"), "--checkpoint", str(tmp_path / "none")])
+    assert code == 2 and "no model directory" in capsys.readouterr().err
+    assert not (tmp_path / "s.npz").exists()
