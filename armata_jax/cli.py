@@ -323,10 +323,12 @@ def cmd_solve(args) -> int:
         from armata_jax import refine
 
         started = time.perf_counter()
-        improve = jax.jit(lambda i, s: refine.refine(i, s, args.rounds)).lower(instances, solution).compile()
+        # refine is jitted inside; it needs the concrete route length.
+        route_len = refine.max_route_length(instances)
+        jax.block_until_ready(refine.refine(instances, solution, args.rounds, route_len=route_len))
         compile_seconds += time.perf_counter() - started
         started = time.perf_counter()
-        solution = jax.block_until_ready(improve(instances, solution))
+        solution = jax.block_until_ready(refine.refine(instances, solution, args.rounds, route_len=route_len))
         solve_seconds += time.perf_counter() - started
         label += f" + refine ({args.rounds} rounds)"
     cost, _ = _evaluate(instances, solution)

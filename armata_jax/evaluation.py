@@ -116,10 +116,11 @@ def solve_with(method: Method, instances: Instance, model=None, workers: int = 1
     if method.refine_rounds:
         from armata_jax import refine
 
-        fn = jax.jit(lambda i, s: refine.refine(i, s, method.refine_rounds))
-        compiled = fn.lower(instances, solution).compile()
+        route_len = refine.max_route_length(instances)
+        run = lambda: refine.refine(instances, solution, method.refine_rounds, route_len=route_len)
+        jax.block_until_ready(run())  # compile outside the timing
         start = time.perf_counter()
-        solution = jax.block_until_ready(compiled(instances, solution))
+        solution = jax.block_until_ready(run())
         seconds = seconds + (time.perf_counter() - start) / count
     return solution, seconds
 

@@ -64,6 +64,7 @@ the routes' costs are independent, so the gains add up exactly. Rounds stop at
 from __future__ import annotations
 
 import functools
+import warnings
 from typing import NamedTuple
 
 import jax
@@ -287,6 +288,7 @@ class _Tables(NamedTuple):
 def _route_tables(
     geom: _Geometry, start: jax.Array, rts: jax.Array, areas: jax.Array, length: jax.Array
 ) -> _Tables:
+    """Pricing tables of one route: ``areas`` (K,) of which the first ``length`` are real."""
     route_len = areas.shape[0]
     nodes = jnp.arange(route_len + 3)
     is_area = (nodes >= 1) & (nodes <= length)
@@ -587,14 +589,21 @@ def _refine_one(
 # --------------------------------------------------------------------------
 
 
-def max_route_length(instances: Instance) -> int:
-    """Static route length ``K`` for a batch: ``max ceil(n / m)``, or ``N`` when traced."""
+def _concrete_route_length(instances: Instance) -> int | None:
+    """``max ceil(n / m)`` over a batch, or None when the masks are traced."""
     try:
         n = np.asarray(instances.num_areas).reshape(-1)
         m = np.maximum(np.asarray(instances.num_agents).reshape(-1), 1)
     except jax.errors.TracerArrayConversionError:
-        return int(instances.half_sizes.shape[-1])
+        return None
     return max(1, int(np.max(-(-n // m))))
+
+
+def max_route_length(instances: Instance) -> int:
+    """Static route length ``K`` for a batch: ``max ceil(n / m)``, or ``N`` when traced
+    (any ``m >= 1`` is then possible)."""
+    k = _concrete_route_length(instances)
+    return int(instances.half_sizes.shape[-1]) if k is None else k
 
 
 @functools.partial(jax.jit, static_argnames="route_len")
@@ -642,9 +651,20 @@ def refine(
     the areas each route may take into any gap (others only in place),
     ``chunk`` the instances searched at once, vmapped (default: 1 on CPU,
     where a vmapped while-loop only waits for its slowest instance, else 64).
+    ``route_len`` (static) overrides :func:`max_route_length`; under an outer
+    ``jit`` pass it, computed outside, or routes get ``N`` slots (with a warning).
     Returns the input where the result would cost more.
     """
-    k = max_route_length(instances) if route_len is None else route_len
+    k = route_len
+    if k is None:
+        k = _concrete_route_length(instances)
+        if k is None:
+            warnings.warn(
+                "refine traced under an outer jit cannot read n and m, so routes get N slots "
+                "(correct but slower); pass route_len=max_route_length(instances) from outside",
+                stacklevel=2,
+            )
+            k = int(instances.half_sizes.shape[-1])
     if chunk is None:
         chunk = 1 if jax.default_backend() == "cpu" else 64
     rounds = jnp.asarray(rounds, jnp.int32)
