@@ -218,7 +218,6 @@ def test_exact_batch_is_valid(exact_results, m, n, rts):
 @pytest.mark.parametrize("m, n, rts", HEURISTIC_CASES)
 def test_heuristics_reach_exact_optimum(exact_results, method, scale, m, n, rts):
     # One worker: solved in this process, one at a time (no pool start-up).
-    pytest.importorskip(method)
     batch, optimum = rows_of(exact_results[m, n, rts], ROWS[method])
     solution, cost, seconds = run.solve_instances(batch, method, 1.0, 1)
     check_batch(batch, solution, cost)
@@ -229,7 +228,6 @@ def test_heuristics_reach_exact_optimum(exact_results, method, scale, m, n, rts)
 
 @pytest.mark.parametrize("method, scale", [("ortools", ortools_solver.SCALE), ("pyvrp", pyvrp_solver.SCALE)])
 def test_process_pool(exact_results, method, scale):
-    pytest.importorskip(method)
     batch, optimum = rows_of(exact_results[3, 7, False], ROWS[method])
     solution, cost, seconds = run.solve_instances(batch, method, 1.0, 2)
     check_batch(batch, solution, cost)
@@ -258,7 +256,6 @@ def test_solver_failure_names_the_instance(base_batch, monkeypatch):
 
 
 def test_ortools_first_solution_strategy(exact_results):
-    pytest.importorskip("ortools")
     batch, optimum = rows_of(exact_results[4, 6, False], ROWS["ortools"])
     graph = modes.build_mode_graph(one(batch, 0))
     routes = ortools_solver.solve_graph(graph, 0.5, first_solution="PATH_CHEAPEST_ARC")
@@ -308,7 +305,6 @@ def big_graph():
 
 
 def test_pyvrp_scale_finds_feasible_on_largest_map(big_graph):
-    pytest.importorskip("pyvrp")
     inst, graph = big_graph
     routes = pyvrp_solver.solve_graph(graph, 1.0)
     solution = modes.decisions_to_solution(modes.routes_to_decisions(graph, routes))
@@ -320,14 +316,12 @@ def test_pyvrp_scale_finds_feasible_on_largest_map(big_graph):
 def test_pyvrp_too_large_scale_is_reported(big_graph):
     # At 10^7 units per length PyVRP's capped load penalty is worth 0.01 length
     # units: it settles on overloaded routes, which must raise, not be returned.
-    pytest.importorskip("pyvrp")
     _, graph = big_graph
     with pytest.raises(RuntimeError, match="no feasible solution"):
         pyvrp_solver.solve_graph(graph, 1.0, scale=1e7)
 
 
 def test_ortools_finds_feasible_on_largest_map(big_graph):
-    pytest.importorskip("ortools")
     inst, graph = big_graph
     routes = ortools_solver.solve_graph(graph, 2.0)
     solution = modes.decisions_to_solution(modes.routes_to_decisions(graph, routes))
