@@ -2,7 +2,7 @@ import jax
 import numpy as np
 import pytest
 
-from armata_jax import generator
+from armata_jax import generator, problem
 
 
 @pytest.fixture(scope="session")
@@ -21,9 +21,19 @@ def make_batch():
     return make
 
 
-def take(instances, i):
-    """Instance ``i`` of a batch."""
-    return jax.tree_util.tree_map(lambda x: x[i], instances)
+def take(tree, i):
+    """Element ``i`` of a batched pytree."""
+    return jax.tree_util.tree_map(lambda x: x[i], tree)
+
+
+def random_batch(seed: int, m: int, n: int, count: int) -> problem.Instance:
+    """Random maps (overlaps allowed: the model and the rules do not care).
+    Sides 0.02..0.06 with swath 0.01 give both odd and even lane counts."""
+    rng = np.random.default_rng(seed)
+    half = rng.uniform(0.01, 0.03, (count, n))
+    centers = rng.uniform(0.05, 0.95, (count, n, 2))
+    agents = rng.uniform(0.0, 1.0, (count, m, 2))
+    return problem.make_instance(agents, centers, half)
 
 
 def assert_valid_solution(solution, m, n):

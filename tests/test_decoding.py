@@ -17,23 +17,10 @@ import pytest
 
 from armata_jax import decoding, env, inference, problem
 from armata_jax.nn import ModelConfig, init_params
+from tests.conftest import random_batch, take
 from armata_jax.nn.model import ARMATA
 
 CONFIG = ModelConfig(d=32, layers=2, heads=4, d_corner=16, d_pattern=16, k=4)
-
-
-def random_batch(seed: int, m: int, n: int, count: int) -> problem.Instance:
-    """Random maps (overlaps allowed: the model and the rules do not care).
-    Sides 0.02..0.06 with swath 0.01 give both odd and even lane counts."""
-    rng = np.random.default_rng(seed)
-    half = rng.uniform(0.01, 0.03, (count, n))
-    centers = rng.uniform(0.05, 0.95, (count, n, 2))
-    agents = rng.uniform(0.0, 1.0, (count, m, 2))
-    return problem.make_instance(agents, centers, half)
-
-
-def take(tree, index):
-    return jax.tree_util.tree_map(lambda x: x[index], tree)
 
 
 def concat(*trees):

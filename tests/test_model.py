@@ -15,21 +15,10 @@ import pytest
 from armata_jax import decoding, inference, problem
 from armata_jax.nn import ModelConfig, init_params, param_count
 from armata_jax.nn.encoder import GraphEncoder, MaskedBatchNorm, build_graph
+from tests.conftest import random_batch, take
 
 # Same as tests/test_decoding.py, so that a session running both shares compiled solvers.
 CONFIG = ModelConfig(d=32, layers=2, heads=4, d_corner=16, d_pattern=16, k=4)
-
-
-def random_batch(seed: int, m: int, n: int, count: int) -> problem.Instance:
-    rng = np.random.default_rng(seed)
-    half = rng.uniform(0.01, 0.03, (count, n))
-    centers = rng.uniform(0.05, 0.95, (count, n, 2))
-    agents = rng.uniform(0.0, 1.0, (count, m, 2))
-    return problem.make_instance(agents, centers, half)
-
-
-def take(tree, index):
-    return jax.tree_util.tree_map(lambda x: x[index], tree)
 
 
 @functools.lru_cache(maxsize=None)
