@@ -67,24 +67,23 @@ SOLVERS: dict[str, Callable[[], Callable]] = {
 # --------------------------------------------------------------------- arguments
 
 
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
-    return value
+def _int_at_least(minimum: int, what: str) -> Callable[[str], int]:
+    """An argparse type: an integer >= ``minimum``, described as ``what``."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"expected {what}, got {value}")
+        return value
+
+    return parse
 
 
-def _nonnegative_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {value}")
-    return value
+_positive_int = _int_at_least(1, "a positive integer")
+_nonnegative_int = _int_at_least(0, "a non-negative integer")
 
 
 def _positive_float(text: str) -> float:
@@ -281,9 +280,7 @@ def _model_solver(args):
     path = args.checkpoint or inference.SHIPPED_MODEL
     try:
         variables, model_config = inference.load_model(path)
-    except FileNotFoundError as e:
-        raise CLIError(f"--checkpoint: {e}", EXIT_INVALID) from None
-    except ValueError as e:
+    except (FileNotFoundError, ValueError) as e:  # missing or corrupt model
         raise CLIError(f"--checkpoint: {e}", EXIT_INVALID) from None
     fn = inference.make_solver(model_config, strategy)
     name = "the shipped model" if args.checkpoint is None else args.checkpoint

@@ -75,7 +75,8 @@ def _num_samples(config: Config) -> int:
     return section.num_samples if section.baseline == "shared" else 1
 
 
-def _baseline_kind(config: Config) -> str:
+def baseline_kind(config: Config) -> str:
+    """The configured ``b(s)``: ``rollout``, ``shared`` or ``ema``."""
     return config.ppo.baseline if config.train.algorithm == "ppo" else config.reinforce.baseline
 
 
@@ -83,7 +84,7 @@ def baseline_value(
     config: Config, model: ModelConfig, ts: TrainState, instances: Instance, cost: jax.Array
 ) -> jax.Array:
     """``b(s)`` for each of the ``B * K`` sampled solutions (no gradient)."""
-    kind = _baseline_kind(config)
+    kind = baseline_kind(config)
     if kind == "shared":
         k = _num_samples(config)
         b = jnp.mean(cost.reshape(-1, k), axis=1)
@@ -94,7 +95,7 @@ def baseline_value(
 
 
 def _update_ema(config: Config, ts: TrainState, cost: jax.Array) -> BaselineState:
-    if _baseline_kind(config) != "ema":
+    if baseline_kind(config) != "ema":
         return ts.baseline
     d = config.reinforce.ema_decay
     mean = jnp.mean(cost)

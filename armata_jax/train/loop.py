@@ -131,8 +131,7 @@ def one_sided_paired_p(diff: np.ndarray) -> float:
 def maybe_update_rollout_baseline(config: Config, ts: TrainState) -> tuple[TrainState, dict]:
     """Replace the frozen baseline policy when the current one is significantly
     better on a fresh held-out batch (one-sided paired t-test, Kool et al.)."""
-    rc = config.reinforce if config.train.algorithm == "reinforce" else config.ppo
-    if rc.baseline != "rollout":
+    if algorithms.baseline_kind(config) != "rollout":
         return ts, {}
     ev = config.eval
     key = jax.random.fold_in(jax.random.fold_in(ts.key, 1_000_003), ts.epoch)
