@@ -125,7 +125,7 @@ def test_bad_configs_are_refused(raw, match):
 
 def test_shipped_configs_load():
     root = Path(__file__).resolve().parents[1] / "configs"
-    for name in ("paper", "cpu", "smoke"):
+    for name in ("paper", "cpu", "cpu_wide", "smoke"):
         cfg = config_lib.load(root / f"{name}.yaml")
         assert cfg.train.instances_per_epoch % cfg.train.batch_size == 0
     paper = config_lib.load(root / "paper.yaml")
@@ -168,3 +168,66 @@ def test_two_host_devices_match_one(tmp_path):
     for a, b in zip(one["leaves"], two["leaves"]):
         # Two steps of ~1e-5 each: an error in the sharded reductions shows at that scale.
         np.testing.assert_allclose(a, b, atol=5e-7)
+
+
+def test_size_buckets_partition_the_distribution_and_pad_to_their_own_sizes():
+    cfg = config_lib.from_dict({
+        "data": {"min_agents": 3, "max_agents": 6, "min_areas": 12, "max_areas": 60, "size_buckets": 3},
+        "train": {"instances_per_epoch": 96, "batch_size": 32},
+    })
+    sizes, probs = loop.data.size_table(cfg.data)
+    np.testing.assert_allclose(probs.sum(), 1.0)
+    assert all(n % m == 0 and 12 <= n <= 60 and 3 <= m <= 6 for m, n in sizes)
+    buckets = loop.data.size_buckets(cfg.data)
+    assert len(buckets) == 3
+    # Disjoint, ordered by n, together the whole table with its probabilities.
+    assert sum(len(b.sizes) for b in buckets) == len(sizes)
+    assert [b.sizes[:, 1].max() < c.sizes[:, 1].min() for b, c in zip(buckets, buckets[1:])] == [True, True]
+    np.testing.assert_allclose(sum(b.mass for b in buckets), 1.0)
+    for b in buckets:
+        np.testing.assert_allclose(b.probs.sum(), 1.0)
+        assert abs(b.mass - 1 / 3) < 0.1
+    # A batch of a bucket: padded to the bucket's largest size, with a real size from it.
+    seen = set()
+    for i in range(40):
+        insts, ok = loop.data.sample_batch(jax.random.PRNGKey(i), cfg.data, 2, buckets[0])
+        assert bool(ok)
+        assert insts.centers.shape == (2, buckets[0].max_areas, 2)
+        assert insts.agents.shape == (2, buckets[0].max_agents, 2)
+        seen.add((int(insts.agent_mask[0].sum()), int(insts.area_mask[0].sum())))
+    assert seen <= {tuple(s) for s in buckets[0].sizes.tolist()} and len(seen) > 3
+    with pytest.raises(config_lib.ConfigError, match="size_buckets=.*leaves bucket"):
+        config_lib.from_dict({"data": {"min_agents": 2, "max_agents": 2, "min_areas": 6, "max_areas": 8,
+                                       "size_buckets": 3}, "train": {"instances_per_epoch": 96, "batch_size": 16}})
+    with pytest.raises(config_lib.ConfigError, match="'data.size_buckets' must divide"):
+        config_lib.from_dict({"data": {"size_buckets": 3}, "train": {"instances_per_epoch": 64, "batch_size": 16}})
+
+
+def test_bucketed_cosine_run_from_a_saved_model(tmp_path):
+    cfg = tiny(**{"data.max_areas": 10, "data.size_buckets": 2, "train.epochs": 2,
+                  "optim.schedule": "cosine", "optim.final_lr_fraction": 0.5})
+    schedule = algorithms.learning_rate(cfg)
+    updates = 2 * 64 // 16
+    np.testing.assert_allclose([schedule(0), schedule(updates)], [3e-3, 1.5e-3], rtol=1e-6)
+    first = loop.train(cfg, tmp_path / "a", log=lambda s: None)
+    rows = read_metrics(tmp_path / "a")
+    assert len(rows) == 2 and all(np.isfinite(r["loss"]) for r in rows)
+    # A run started from that model starts from exactly its parameters.
+    warm = tiny(**{"data.max_areas": 10, "train.init_from": str(tmp_path / "a" / "best_model")})
+    ts = loop.init_train_state(warm, algorithms.make_optimizer(warm))
+    saved, _ = inference.load_model(tmp_path / "a" / "best_model")
+    assert leaves_equal(ts.params, saved["params"]) and leaves_equal(ts.batch_stats, saved["batch_stats"])
+    assert not leaves_equal(ts.params, loop.init_train_state(tiny(), algorithms.make_optimizer(cfg)).params)
+    with pytest.raises(config_lib.ConfigError, match=r"differs from this config's model section in \['d'"):
+        bad = tiny(**{"model.d": 8, "train.init_from": str(tmp_path / "a" / "best_model")})
+        loop.init_train_state(bad, algorithms.make_optimizer(bad))
+    # The cosine schedule spans train.epochs, so a resume may not change it.
+    with pytest.raises(config_lib.ConfigError, match="differs from the run's saved"):
+        loop.train(dataclasses_replace_epochs(cfg, 4), tmp_path / "a", resume=True, log=lambda s: None)
+    assert int(first.epoch) == 2
+
+
+def dataclasses_replace_epochs(cfg, epochs):
+    import dataclasses
+
+    return dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, epochs=epochs))

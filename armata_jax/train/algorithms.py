@@ -57,11 +57,23 @@ class TrainState:
         return {"params": self.params, "batch_stats": self.batch_stats}
 
 
+def learning_rate(config: Config) -> optax.Schedule | float:
+    """The configured learning rate: a constant, or a cosine decay over all the
+    run's updates to ``final_lr_fraction`` of it."""
+    o, t = config.optim, config.train
+    if o.schedule == "constant":
+        return o.learning_rate
+    updates = t.epochs * (t.instances_per_epoch // t.batch_size)
+    if t.algorithm == "ppo":
+        updates *= config.ppo.update_epochs * config.ppo.num_minibatches
+    return optax.cosine_decay_schedule(o.learning_rate, updates, alpha=o.final_lr_fraction)
+
+
 def make_optimizer(config: Config) -> optax.GradientTransformation:
     """Adam after gradient-norm clipping."""
     return optax.chain(
         optax.clip_by_global_norm(config.optim.grad_clip_norm),
-        optax.adam(config.optim.learning_rate),
+        optax.adam(learning_rate(config)),
     )
 
 

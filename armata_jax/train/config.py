@@ -38,12 +38,18 @@ class DataSection:
     swath: float = 0.01
     # "true", "false" or "mixed" (each instance draws it).
     return_to_start: str = "true"
+    # Split the sizes by n into this many groups of about equal probability, each
+    # padded only to its own largest size (1: pad every batch to the largest).
+    size_buckets: int = 1
 
 
 @dataclass(frozen=True)
 class OptimSection:
     learning_rate: float = 1e-4
     grad_clip_norm: float = 1.0
+    # "constant", or "cosine": decay to final_lr_fraction * learning_rate over the run.
+    schedule: str = "constant"
+    final_lr_fraction: float = 0.1
 
 
 @dataclass(frozen=True)
@@ -77,6 +83,9 @@ class TrainSection:
     remat: bool = False
     # Progress lines per epoch (0: none).
     progress_updates: int = 20
+    # Start from this saved model (a best_model/ or models/ directory) instead of
+    # fresh parameters; its model config must equal this one's. "": fresh.
+    init_from: str = ""
 
 
 @dataclass(frozen=True)
@@ -110,9 +119,10 @@ _CHOICES = {
     "reinforce.baseline": ("rollout", "shared", "ema"),
     "ppo.baseline": ("rollout", "shared", "ema"),
     "train.algorithm": ("reinforce", "ppo"),
+    "optim.schedule": ("constant", "cosine"),
 }
 _POSITIVE = {
-    "data.min_agents", "data.min_areas", "data.swath",
+    "data.min_agents", "data.min_areas", "data.swath", "data.size_buckets",
     "optim.learning_rate", "optim.grad_clip_norm",
     "reinforce.num_samples", "reinforce.baseline_eval_size", "reinforce.significance",
     "ppo.clip_eps", "ppo.update_epochs", "ppo.num_minibatches", "ppo.num_samples",
@@ -195,6 +205,20 @@ def validate(config: Config) -> Config:
     t = config.train
     if t.instances_per_epoch % t.batch_size:
         raise ConfigError("config key 'train.instances_per_epoch' must be a multiple of train.batch_size")
+    if (t.instances_per_epoch // t.batch_size) % d.size_buckets:
+        raise ConfigError(
+            "config key 'data.size_buckets' must divide the batches per epoch "
+            "(train.instances_per_epoch / train.batch_size)"
+        )
+    if d.size_buckets > 1:
+        from armata_jax.train import data as data_lib  # data imports this module
+
+        try:
+            data_lib.size_buckets(d)
+        except ValueError as err:
+            raise ConfigError(f"config key 'data.size_buckets': {err}") from None
+    if not 0.0 <= config.optim.final_lr_fraction <= 1.0:
+        raise ConfigError("config key 'optim.final_lr_fraction' must be in [0, 1]")
     if t.algorithm == "ppo" and t.batch_size % config.ppo.num_minibatches:
         raise ConfigError("config key 'train.batch_size' must be a multiple of ppo.num_minibatches")
     if not 0.0 <= config.reinforce.ema_decay < 1.0:

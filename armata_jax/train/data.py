@@ -1,10 +1,19 @@
-"""Training batches drawn inside the jitted epoch: one ``(m, n)`` per batch,
-padded to the config's largest size so every batch runs in one program."""
+"""Training batches drawn inside the jitted epoch: one ``(m, n)`` per batch.
+
+With ``data.size_buckets = 1`` every batch is padded to the config's largest
+size, so the whole epoch is one scan body. With ``B > 1`` buckets the allowed
+sizes are split by ``n`` into ``B`` groups of about equal probability; each
+group pads only to its own largest size, and an epoch runs rounds of one batch
+per bucket (still one XLA program, ``B`` scan-body copies).
+"""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from armata_jax import generator
 from armata_jax.problem import Instance
@@ -25,21 +34,85 @@ def sample_size(key: jax.Array, data: DataSection) -> tuple[jax.Array, jax.Array
     return m, n
 
 
-def sample_batch(key: jax.Array, data: DataSection, batch_size: int) -> tuple[Instance, jax.Array]:
-    """A batch of one random size padded to ``(max_agents, max_areas)``, and a
-    () bool that is False if generation ran out of tries anywhere."""
+def size_table(data: DataSection) -> tuple[np.ndarray, np.ndarray]:
+    """Every allowed ``(m, n)`` (rows of an int array) and its probability under
+    :func:`sample_size`'s distribution."""
+    agents = range(data.min_agents, data.max_agents + 1)
+    sizes, probs = [], []
+    for m in agents:
+        ns = [n for n in range(data.min_areas, data.max_areas + 1)
+              if n % m == 0 or not data.areas_multiple_of_agents]
+        for n in ns:
+            sizes.append((m, n))
+            probs.append(1.0 / (len(agents) * len(ns)))
+    return np.asarray(sizes, np.int32), np.asarray(probs, np.float64)
+
+
+@dataclass(frozen=True)
+class SizeBucket:
+    """A group of sizes padded to ``(max_agents, max_areas)``; ``probs`` is the
+    distribution within the group, ``mass`` the group's share of the full one."""
+
+    sizes: np.ndarray
+    probs: np.ndarray
+    mass: float
+
+    @property
+    def max_agents(self) -> int:
+        return int(self.sizes[:, 0].max())
+
+    @property
+    def max_areas(self) -> int:
+        return int(self.sizes[:, 1].max())
+
+
+def size_buckets(data: DataSection) -> list[SizeBucket]:
+    """``data.size_buckets`` groups of consecutive ``n``, split where the
+    cumulative probability crosses ``b / B``; a ``ValueError`` if one is empty."""
+    sizes, probs = size_table(data)
+    count = data.size_buckets
+    areas = np.unique(sizes[:, 1])
+    mass = np.array([probs[sizes[:, 1] == n].sum() for n in areas])
+    before = np.cumsum(mass) - mass
+    # Each n goes to the bucket holding the midpoint of its probability interval.
+    which = np.minimum(count - 1, ((before + mass / 2) * count).astype(int))
+    buckets = []
+    for b in range(count):
+        rows = np.isin(sizes[:, 1], areas[which == b])
+        if not rows.any():
+            raise ValueError(
+                f"data.size_buckets={count} leaves bucket {b} empty: "
+                f"only {areas.size} distinct n, split by probability"
+            )
+        p = probs[rows]
+        buckets.append(SizeBucket(sizes=sizes[rows], probs=p / p.sum(), mass=float(p.sum())))
+    return buckets
+
+
+def sample_batch(
+    key: jax.Array, data: DataSection, batch_size: int, bucket: SizeBucket | None = None
+) -> tuple[Instance, jax.Array]:
+    """A batch of one random size, padded to ``(max_agents, max_areas)`` of the
+    config (no bucket) or of ``bucket``, and a () bool that is False if
+    generation ran out of tries anywhere."""
     k_size, k_starts, k_rts, k_inst = jax.random.split(key, 4)
-    m, n = sample_size(k_size, data)
+    if bucket is None:
+        m, n = sample_size(k_size, data)
+        pad_m, pad_n = data.max_agents, data.max_areas
+    else:
+        row = jax.random.choice(k_size, len(bucket.probs), p=jnp.asarray(bucket.probs, jnp.float32))
+        m, n = jnp.asarray(bucket.sizes)[row]
+        pad_m, pad_n = bucket.max_agents, bucket.max_areas
     fixed = None
     if data.fixed_agent_starts:
-        fixed = jax.random.uniform(k_starts, (data.max_agents, 2))
+        fixed = jax.random.uniform(k_starts, (pad_m, 2))
     if data.return_to_start == "mixed":
         rts = jax.random.bernoulli(k_rts, 0.5, (batch_size,))
     else:
         rts = jnp.full((batch_size,), data.return_to_start == "true")
     keys = jax.random.split(k_inst, batch_size)
     draw = lambda k, r: generator.generate_padded(
-        k, m, n, data.max_agents, data.max_areas, data.swath, r, fixed_agents=fixed
+        k, m, n, pad_m, pad_n, data.swath, r, fixed_agents=fixed
     )
     instances, ok = jax.vmap(draw)(keys, rts)
     return instances, jnp.all(ok)

@@ -48,11 +48,20 @@ def make_mesh(devices=None) -> Mesh:
 
 
 def init_train_state(config: Config, optimizer) -> TrainState:
-    """Fresh parameters, optimiser and baseline from ``config.seed``."""
+    """Fresh parameters (or ``train.init_from``'s), optimiser and baseline from ``config.seed``."""
     key = jax.random.PRNGKey(config.seed)
     k_init, k_run = jax.random.split(key)
-    example, _ = data.sample_batch(k_init, config.data, 2)
-    variables = init_params(k_init, config.model, jax.tree_util.tree_map(lambda x: x[0], example))
+    if config.train.init_from:
+        variables, model_config = inference.load_model(config.train.init_from)
+        if model_config != config.model:
+            diff = sorted(k for k, v in model_config.to_dict().items() if getattr(config.model, k) != v)
+            raise config_lib.ConfigError(
+                f"train.init_from={config.train.init_from!r} holds a model whose config differs "
+                f"from this config's model section in {diff}"
+            )
+    else:
+        example, _ = data.sample_batch(k_init, config.data, 2)
+        variables = init_params(k_init, config.model, jax.tree_util.tree_map(lambda x: x[0], example))
     return TrainState(
         params=variables["params"],
         batch_stats=variables["batch_stats"],
@@ -77,31 +86,44 @@ def make_train_epoch(
     optimizer = algorithms.make_optimizer(config)
     step = algorithms.ppo_step if config.train.algorithm == "ppo" else algorithms.reinforce_step
     num_batches = config.train.instances_per_epoch // config.train.batch_size
-    every = max(1, num_batches // config.train.progress_updates) if config.train.progress_updates else 0
+    buckets = data.size_buckets(config.data) if config.data.size_buckets > 1 else [None]
+    num_rounds = num_batches // len(buckets)
+    every = max(1, num_rounds // config.train.progress_updates) if config.train.progress_updates else 0
     batch_sharding = NamedSharding(mesh, PartitionSpec("data"))
 
-    def batch_step(carry, xs):
-        ts, finite = carry
-        index, key = xs
+    def one_batch(ts, finite, key, bucket):
         k_data, k_step = jax.random.split(key)
-        instances, generated = data.sample_batch(k_data, config.data, config.train.batch_size)
+        instances, generated = data.sample_batch(k_data, config.data, config.train.batch_size, bucket)
         instances = jax.lax.with_sharding_constraint(instances, batch_sharding)
         new, metrics, ok = step(config, config.model, optimizer, ts, instances, k_step)
         ok = ok & finite
         ts = jax.tree_util.tree_map(lambda n, o: jnp.where(ok, n, o), new, ts)
         metrics["generation_failed"] = (~generated).astype(jnp.float32)
+        return ts, ok, metrics
+
+    def round_step(carry, xs):
+        # One batch per size bucket; each bucket's batch has its own padded shapes.
+        ts, finite = carry
+        index, key = xs
+        keys = [key] if len(buckets) == 1 else list(jax.random.split(key, len(buckets)))
+        per_bucket = []
+        for bucket, k in zip(buckets, keys):
+            ts, finite, metrics = one_batch(ts, finite, k, bucket)
+            per_bucket.append(metrics)
+        metrics = {k: jnp.mean(jnp.stack([m[k] for m in per_bucket])) for k in per_bucket[0]}
+        metrics["generation_failed"] = sum(m["generation_failed"] for m in per_bucket)
         if progress is not None and every:
             jax.lax.cond(
                 (index + 1) % every == 0,
-                lambda: jax.debug.callback(progress, index + 1),
+                lambda: jax.debug.callback(progress, (index + 1) * len(buckets)),
                 lambda: None,
             )
-        return (ts, ok), metrics
+        return (ts, finite), metrics
 
     def train_epoch(ts: TrainState):
-        keys = jax.random.split(jax.random.fold_in(ts.key, ts.epoch), num_batches)
+        keys = jax.random.split(jax.random.fold_in(ts.key, ts.epoch), num_rounds)
         (ts, finite), metrics = jax.lax.scan(
-            batch_step, (ts, jnp.ones((), bool)), (jnp.arange(num_batches), keys)
+            round_step, (ts, jnp.ones((), bool)), (jnp.arange(num_rounds), keys)
         )
         means = {k: jnp.mean(v) for k, v in metrics.items()}
         means["generation_failed"] = jnp.sum(metrics["generation_failed"])
@@ -207,8 +229,11 @@ def _abstract(ts: TrainState):
 
 
 def _resumable(config: Config) -> Config:
-    """What must match to resume: everything but the epoch count and the progress display."""
-    return dataclasses.replace(config, train=dataclasses.replace(config.train, epochs=0, progress_updates=0))
+    """What must match to resume: everything but the epoch count (unless the
+    learning rate is scheduled over it), the progress display and the init."""
+    epochs = config.train.epochs if config.optim.schedule != "constant" else 0
+    return dataclasses.replace(config, train=dataclasses.replace(
+        config.train, epochs=epochs, progress_updates=0, init_from=""))
 
 
 def train(
@@ -235,7 +260,9 @@ def train(
         )
     manager = _checkpoint_manager(run_dir, config)
     optimizer = algorithms.make_optimizer(config)
-    ts = init_train_state(config, optimizer)
+    # On resume the checkpoint replaces the start, so train.init_from is not read.
+    start = dataclasses.replace(config, train=dataclasses.replace(config.train, init_from="")) if resume else config
+    ts = init_train_state(start, optimizer)
     if resume:
         latest = manager.latest_step()
         if latest is None:
@@ -244,7 +271,8 @@ def train(
         if _resumable(saved) != _resumable(config):
             raise config_lib.ConfigError(
                 f"--resume: the config differs from the run's saved {run_dir / 'config.yaml'} "
-                "(only train.epochs and train.progress_updates may change)"
+                "(only train.progress_updates, train.init_from and, with a constant learning "
+                "rate, train.epochs may change)"
             )
         ts = manager.restore(latest, args=ocp.args.StandardRestore(_abstract(ts)))
         log(f"resumed {run_dir} at epoch {int(ts.epoch)}")
