@@ -1,12 +1,14 @@
 """Training speed on this machine: samples/s of the epoch program.
 
-    python benchmarks/bench_train.py [--sizes 5x40,10x100] [--batches 2]
+    python benchmarks/bench_train.py [--sizes 5x40,10x100] [--batches 2] [--parts speed,padding,buckets]
 
 For each size, the paper's setup (d = 128, 3 layers, 8 heads, agents encoder,
 REINFORCE with the greedy-rollout baseline, batch 128, Adam 1e-4) with every
 batch of that one size; then the shipped ``configs/cpu.yaml``; then one (5, 40)
 batch unpadded and padded to the paper's largest size (10, 100): the cost of
-training all sizes in one program. Prints compile time, training samples/s, and
+training all sizes in one program; then ``configs/cpu_wide.yaml``'s epoch
+program with its 4 size buckets against the same with every batch padded to
+(12, 150) (``data.size_buckets: 1``), on the same number of batches. Prints compile time, training samples/s, and
 achieved GFLOP/s against a 4096 x 4096 float32 matmul measured in the same run.
 
 FLOPs: XLA's cost analysis counts a loop body once, so a training sample is
@@ -76,6 +78,30 @@ def padding_cost(m: int, n: int, max_m: int, max_n: int) -> None:
         print(f"| paper, one batch of ({m}, {n}), {label} | {time.perf_counter() - start:.1f} s |", flush=True)
 
 
+def bucket_cost(batches: int) -> None:
+    """Instances/s of cpu_wide.yaml's epoch, bucketed and padded to the largest size."""
+    wide = config_lib.load(ROOT / "configs" / "cpu_wide.yaml")
+    mesh = loop.make_mesh()
+    for buckets in (wide.data.size_buckets, 1):
+        cfg = dataclasses.replace(
+            wide,
+            data=dataclasses.replace(wide.data, size_buckets=buckets),
+            train=dataclasses.replace(wide.train, init_from="", progress_updates=0,
+                                      instances_per_epoch=batches * wide.train.batch_size),
+        )
+        ts = loop.init_train_state(cfg, algorithms.make_optimizer(cfg))
+        start = time.perf_counter()
+        compiled = loop.make_train_epoch(cfg, mesh).lower(ts).compile()
+        compile_s = time.perf_counter() - start
+        jax.block_until_ready(compiled(ts))  # warm-up
+        start = time.perf_counter()
+        jax.block_until_ready(compiled(ts))
+        seconds = time.perf_counter() - start
+        label = f"{buckets} size buckets" if buckets > 1 else f"padded to ({wide.data.max_agents}, {wide.data.max_areas})"
+        print(f"| configs/cpu_wide.yaml, {label} | {compile_s:.1f} | "
+              f"{cfg.train.instances_per_epoch / seconds:.1f} |", flush=True)
+
+
 def paper(m: int, n: int, batches: int) -> config_lib.Config:
     cfg = config_lib.load(ROOT / "configs" / "paper.yaml")
     data = dataclasses.replace(cfg.data, min_agents=m, max_agents=m, min_areas=n, max_areas=n)
@@ -87,25 +113,34 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sizes", default="5x40,10x100")
     parser.add_argument("--batches", type=int, default=2, help="batches per timed epoch")
+    parser.add_argument("--parts", default="speed,padding,buckets", help="which tables to print")
     args = parser.parse_args()
+    parts = set(args.parts.split(","))
     print(f"# jax {jax.__version__}, {jax.devices()[0].platform}, {os.cpu_count()} CPUs, "
           f"load avg {os.getloadavg()[0]:.2f}")
     peak = matmul_gflops()
     print(f"# float32 4096x4096 matmul: {peak:.1f} GFLOP/s")
-    print()
-    print("| setup | compile (s) | instances / s | solutions / s | GFLOP / instance | GFLOP/s | % of matmul |")
-    print("|---|---:|---:|---:|---:|---:|---:|")
-    for size in args.sizes.split(","):
-        m, n = (int(x) for x in size.split("x"))
-        measure(paper(m, n, args.batches), f"paper, ({m}, {n})", peak, m, n)
-    cpu = config_lib.load(ROOT / "configs" / "cpu.yaml")
-    cpu = dataclasses.replace(cpu, train=dataclasses.replace(
-        cpu.train, instances_per_epoch=args.batches * cpu.train.batch_size, progress_updates=0))
-    measure(cpu, "configs/cpu.yaml (mixed sizes, padded to (8, 64))", peak, 8, 64)
-    print()
-    print("| padding cost | time |")
-    print("|---|---:|")
-    padding_cost(5, 40, 10, 100)
+    if "speed" in parts:
+        print()
+        print("| setup | compile (s) | instances / s | solutions / s | GFLOP / instance | GFLOP/s | % of matmul |")
+        print("|---|---:|---:|---:|---:|---:|---:|")
+        for size in args.sizes.split(","):
+            m, n = (int(x) for x in size.split("x"))
+            measure(paper(m, n, args.batches), f"paper, ({m}, {n})", peak, m, n)
+        cpu = config_lib.load(ROOT / "configs" / "cpu.yaml")
+        cpu = dataclasses.replace(cpu, train=dataclasses.replace(
+            cpu.train, instances_per_epoch=args.batches * cpu.train.batch_size, progress_updates=0))
+        measure(cpu, "configs/cpu.yaml (mixed sizes, padded to (8, 64))", peak, 8, 64)
+    if "padding" in parts:
+        print()
+        print("| padding cost | time |")
+        print("|---|---:|")
+        padding_cost(5, 40, 10, 100)
+    if "buckets" in parts:
+        print()
+        print("| mixed sizes, 8 batches of 32 | compile (s) | instances / s |")
+        print("|---|---:|---:|")
+        bucket_cost(8)
 
 
 if __name__ == "__main__":
