@@ -147,15 +147,16 @@ def decode_step(
     # A finished state has no legal area; score all of them there so that the
     # softmaxes stay finite (the result is discarded).
     safe = jnp.where(jnp.any(mask), mask, True)
-    area_logits = apply(cache, state, safe, train, method=ARMATA.area_logits)
+    area_logits, glimpse = apply(cache, state, safe, train, True, method=ARMATA.area_logits)
     area, lp_area, h_area = _choose(area_logits, noise[0], forced[0], temperature)
+    context = apply(cache, glimpse, area, method=ARMATA.mode_context)
 
     position = state.position[state.current_agent]
     corners = cache.corners[area]
-    corner_logits = apply(position, corners, method=ARMATA.corner_logits)
+    corner_logits = apply(position, corners, context, method=ARMATA.corner_logits)
     corner, lp_corner, h_corner = _choose(corner_logits, noise[1], forced[1], temperature)
 
-    pattern_logits = apply(corners[corner], cache.exits[area, corner], method=ARMATA.pattern_logits)
+    pattern_logits = apply(corners[corner], cache.exits[area, corner], context, method=ARMATA.pattern_logits)
     pattern, lp_pattern, h_pattern = _choose(pattern_logits, noise[2], forced[2], temperature)
 
     done = state.done

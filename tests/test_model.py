@@ -221,3 +221,32 @@ def test_load_errors_are_clear(tmp_path):
         inference.load_model(path)
     with pytest.raises(ValueError, match="do not match"):
         inference.save_model(tmp_path / "wrong", variables(), ModelConfig(d=32, layers=3, heads=4))
+
+
+def test_mode_context_feeds_networks_2_and_3_and_starts_as_a_no_op():
+    base = ModelConfig(d=16, layers=1, heads=2, d_corner=8, d_pattern=8, k=3, agents_encoder=False)
+    cfg = ModelConfig(**{**base.to_dict(), "mode_context": True})
+    inst = random_batch(4, 3, 7, 2)
+    v = init_params(jax.random.PRNGKey(0), cfg, inst)
+    for net in ("network_2", "network_3"):
+        assert v["params"][net]["W_X"]["kernel"].shape == (36, 8)
+        assert not np.asarray(v["params"][net]["W_X"]["kernel"]).any()
+    plain = {"params": {k: ({kk: vv for kk, vv in p.items() if kk != "W_X"} if k.startswith("network_") else p)
+                        for k, p in v["params"].items()}, "batch_stats": v["batch_stats"]}
+
+    @functools.partial(jax.jit, static_argnums=1)
+    def decide(variables, config):
+        cache, _ = decoding.encode_batch(variables, config, inst)
+        state = jax.vmap(decoding.env.reset)(inst)
+        return jax.vmap(lambda c, s: decoding.decode_step(variables, config, c, s))(cache, state)[1:3]
+
+    # Zero W_X: exactly the model without the context.
+    (a, lp), (b, lp_plain) = decide(v, cfg), decide(plain, base)
+    np.testing.assert_array_equal(a.corner, b.corner)
+    np.testing.assert_allclose(lp, lp_plain, rtol=1e-6)
+    # A non-zero W_X changes the corner and pattern log-probabilities.
+    rng = np.random.default_rng(0)
+    bumped = jax.tree_util.tree_map_with_path(
+        lambda p, x: x + rng.normal(0, 1.0, x.shape) if "W_X" in jax.tree_util.keystr(p) else x, v)
+    _, lp_bumped = decide(bumped, cfg)
+    assert np.abs(np.asarray(lp_bumped) - np.asarray(lp)).max() > 1e-3

@@ -218,9 +218,17 @@ def test_bucketed_cosine_run_from_a_saved_model(tmp_path):
     saved, _ = inference.load_model(tmp_path / "a" / "best_model")
     assert leaves_equal(ts.params, saved["params"]) and leaves_equal(ts.batch_stats, saved["batch_stats"])
     assert not leaves_equal(ts.params, loop.init_train_state(tiny(), algorithms.make_optimizer(cfg)).params)
-    with pytest.raises(config_lib.ConfigError, match=r"differs from this config's model section in \['d'"):
+    with pytest.raises(config_lib.ConfigError, match=r"its variable .* of shape \(16,\) has shape \(8,\)"):
         bad = tiny(**{"model.d": 8, "train.init_from": str(tmp_path / "a" / "best_model")})
         loop.init_train_state(bad, algorithms.make_optimizer(bad))
+    # A model that adds variables (mode_context) keeps the saved ones and starts
+    # with the new ones at zero: the same decisions as the saved model.
+    more = tiny(**{"data.max_areas": 10, "model.mode_context": True,
+                   "train.init_from": str(tmp_path / "a" / "best_model")})
+    ts2 = loop.init_train_state(more, algorithms.make_optimizer(more))
+    val = loop.data.validation_set(2, 8, 8, 0, 0.01)
+    np.testing.assert_allclose(loop._greedy_costs(ts2.variables, more.model, val),
+                               loop._greedy_costs(saved, warm.model, val), rtol=1e-6)
     # The cosine schedule spans train.epochs, so a resume may not change it.
     with pytest.raises(config_lib.ConfigError, match="differs from the run's saved"):
         loop.train(dataclasses_replace_epochs(cfg, 4), tmp_path / "a", resume=True, log=lambda s: None)

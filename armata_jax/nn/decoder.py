@@ -6,7 +6,9 @@
   compatibility with every area.
 - :class:`PointDecoder` (Networks II and III): a query point against a few
   candidate points (an area's 4 corners, or the exit points of its 2 patterns),
-  one attention head, ``C * tanh`` logits over the candidates.
+  one attention head, ``C * tanh`` logits over the candidates; optionally
+  (``ModelConfig.mode_context``) the query also sees Network I's glimpse and
+  the chosen area's embedding.
 
 Logits of masked candidates are :data:`MASKED_LOGIT` (finite, so softmax,
 entropy and their gradients stay NaN-free).
@@ -85,8 +87,8 @@ class AreaDecoder(nn.Module):
         has_current_area: jax.Array,
         glimpse_mask: jax.Array,
         logit_mask: jax.Array,
-    ) -> jax.Array:
-        """(N,) area logits. ``first``/``last``/``current_area`` are (d,) area
+    ) -> tuple[jax.Array, jax.Array]:
+        """(N,) area logits and the (d,) glimpse. ``first``/``last``/``current_area`` are (d,) area
         embeddings, replaced by the placeholders where ``has_*`` is False
         (``last`` exists exactly when ``first`` does)."""
         first = jnp.where(has_first, first, self.first_placeholder)
@@ -102,7 +104,7 @@ class AreaDecoder(nn.Module):
         attn = jax.nn.softmax(scores, axis=-1)
         glimpse = self.w_o(jnp.einsum("hn,nhc->hc", attn, keys.glimpse_v).reshape(self.d))
         compat = keys.logit_k @ self.w_logit_q(glimpse) / jnp.sqrt(self.d)
-        return jnp.where(logit_mask, self.clip * jnp.tanh(compat), MASKED_LOGIT)
+        return jnp.where(logit_mask, self.clip * jnp.tanh(compat), MASKED_LOGIT), glimpse
 
 
 class PointDecoder(nn.Module):
@@ -111,19 +113,27 @@ class PointDecoder(nn.Module):
     As in the paper, the query, keys, values and compatibility keys are affine
     maps of the raw coordinates (``W_C``, ``W_1``, ``W_2``, ``W_K`` in R^{d x 2});
     the single-head attention output goes through ``W_O`` and ``W_Q`` (d x d).
+    ``context`` (optional, not in the paper): a decision-context vector that,
+    with the query point and the candidates' mean, is mapped by ``W_X`` and added
+    to the compatibility query. In the paper's form the query point acts only
+    through attention over a few nearly coincident candidates, so the logits
+    hardly depend on it; ``W_X`` makes them bilinear in (candidate, query).
+    ``W_X`` starts at zero, so adding it to a trained model changes nothing.
     """
 
     d: int = 128
     clip: float = 10.0
 
     @nn.compact
-    def __call__(self, query: jax.Array, points: jax.Array) -> jax.Array:
+    def __call__(self, query: jax.Array, points: jax.Array, context: jax.Array | None = None) -> jax.Array:
         q = nn.Dense(self.d, name="W_C")(query)
         k = nn.Dense(self.d, name="W_1")(points)
         v = nn.Dense(self.d, name="W_2")(points)
         attn = jax.nn.softmax(k @ q / jnp.sqrt(self.d))
-        context = nn.Dense(self.d, use_bias=False, name="W_O")(attn @ v)
-        compat = nn.Dense(self.d, name="W_K")(points) @ nn.Dense(
-            self.d, use_bias=False, name="W_Q"
-        )(context)
+        glimpse = nn.Dense(self.d, use_bias=False, name="W_O")(attn @ v)
+        u = nn.Dense(self.d, use_bias=False, name="W_Q")(glimpse)
+        if context is not None:
+            extra = jnp.concatenate([context, query, jnp.mean(points, axis=0)])
+            u = u + nn.Dense(self.d, use_bias=False, kernel_init=nn.initializers.zeros, name="W_X")(extra)
+        compat = nn.Dense(self.d, name="W_K")(points) @ u
         return self.clip * jnp.tanh(compat / jnp.sqrt(self.d))

@@ -54,6 +54,9 @@ class ModelConfig:
         embedding of each agent's position only (the paper's ablation).
       bn_momentum: running-average momentum of batch norm (PyTorch's 0.1 = 0.9 here).
       bn_eps: batch-norm epsilon.
+      mode_context: Networks II/III's queries also get Network I's glimpse and
+        the chosen area's embedding (not in the paper, whose Networks II/III see
+        coordinates only and so cannot tell where the agent goes next).
     """
 
     d: int = 128
@@ -69,6 +72,7 @@ class ModelConfig:
     agents_encoder: bool = True
     bn_momentum: float = 0.9
     bn_eps: float = 1e-5
+    mode_context: bool = False
 
     def __post_init__(self):
         def positive_int(name):
@@ -80,7 +84,7 @@ class ModelConfig:
             positive_int(name)
         if self.d % self.heads:
             raise ValueError(f"ModelConfig.heads={self.heads} must divide d={self.d}")
-        for name in ("gate_norm", "agents_encoder"):
+        for name in ("gate_norm", "agents_encoder", "mode_context"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"ModelConfig.{name} must be a bool, got {getattr(self, name)!r}")
         if self.graph not in GRAPHS:
@@ -191,10 +195,12 @@ class ARMATA(nn.Module):
         )
 
     def area_logits(
-        self, cache: Cache, state: State, mask: jax.Array, train: bool = False
-    ) -> jax.Array:
+        self, cache: Cache, state: State, mask: jax.Array, train: bool = False,
+        with_glimpse: bool = False,
+    ) -> jax.Array | tuple[jax.Array, jax.Array]:
         """Network I: (N,) logits of the current agent's next area; ``mask`` (N,)
         the areas it may take (used for both the glimpse and the logits).
+        ``with_glimpse``: also return the (d,) glimpse (for ``mode_context``).
 
         Context: ``h_first``/``h_last`` are the first and latest area of the
         global partial tour (decisions 0 and t-1, the paper's pi'_1, pi'_{t-1});
@@ -206,7 +212,7 @@ class ARMATA(nn.Module):
         current_h = self.embed_agents(state.position, state.instance.agent_mask, train)[a]
         node = lambda i: cache.node_h[jnp.clip(i, 0, n - 1)]
         own = state.last_area[a]
-        return self.network_1(
+        logits, glimpse = self.network_1(
             cache.area_keys,
             first=node(state.area[0]),
             last=node(state.area[jnp.maximum(t - 1, 0)]),
@@ -218,23 +224,35 @@ class ARMATA(nn.Module):
             glimpse_mask=mask,
             logit_mask=mask,
         )
+        return (logits, glimpse) if with_glimpse else logits
 
-    def corner_logits(self, position: jax.Array, corners: jax.Array) -> jax.Array:
+    def mode_context(self, cache: Cache, glimpse: jax.Array, area: jax.Array) -> jax.Array | None:
+        """The (2d,) context of Networks II/III (None unless ``mode_context``)."""
+        if not self.config.mode_context:
+            return None
+        return jnp.concatenate([glimpse, cache.node_h[area]])
+
+    def corner_logits(
+        self, position: jax.Array, corners: jax.Array, context: jax.Array | None = None
+    ) -> jax.Array:
         """Network II: (4,) logits of the start corner, agent at ``position`` (2,)."""
-        return self.network_2(position, corners)
+        return self.network_2(position, corners, context)
 
-    def pattern_logits(self, corner: jax.Array, exits: jax.Array) -> jax.Array:
+    def pattern_logits(
+        self, corner: jax.Array, exits: jax.Array, context: jax.Array | None = None
+    ) -> jax.Array:
         """Network III: (2,) logits of the pattern, entering at ``corner`` (2,)
         with pattern exits ``exits`` (2, 2)."""
-        return self.network_3(corner, exits)
+        return self.network_3(corner, exits, context)
 
     def __call__(self, instance: Instance, train: bool = False):
         """Touch every sub-network once (used by ``init``)."""
         cache = self.encode(instance, train)
         state = env.reset(instance)
-        area = self.area_logits(cache, state, env.action_mask(state), train)
-        corner = self.corner_logits(state.position[0], cache.corners[0])
-        pattern = self.pattern_logits(cache.corners[0, 0], cache.exits[0, 0])
+        area, glimpse = self.area_logits(cache, state, env.action_mask(state), train, with_glimpse=True)
+        context = self.mode_context(cache, glimpse, jnp.zeros((), jnp.int32))
+        corner = self.corner_logits(state.position[0], cache.corners[0], context)
+        pattern = self.pattern_logits(cache.corners[0, 0], cache.exits[0, 0], context)
         return area, corner, pattern
 
 

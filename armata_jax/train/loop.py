@@ -51,17 +51,10 @@ def init_train_state(config: Config, optimizer) -> TrainState:
     """Fresh parameters (or ``train.init_from``'s), optimiser and baseline from ``config.seed``."""
     key = jax.random.PRNGKey(config.seed)
     k_init, k_run = jax.random.split(key)
+    example, _ = data.sample_batch(k_init, config.data, 2)
+    variables = init_params(k_init, config.model, jax.tree_util.tree_map(lambda x: x[0], example))
     if config.train.init_from:
-        variables, model_config = inference.load_model(config.train.init_from)
-        if model_config != config.model:
-            diff = sorted(k for k, v in model_config.to_dict().items() if getattr(config.model, k) != v)
-            raise config_lib.ConfigError(
-                f"train.init_from={config.train.init_from!r} holds a model whose config differs "
-                f"from this config's model section in {diff}"
-            )
-    else:
-        example, _ = data.sample_batch(k_init, config.data, 2)
-        variables = init_params(k_init, config.model, jax.tree_util.tree_map(lambda x: x[0], example))
+        variables = merge_saved_variables(variables, config.train.init_from)
     return TrainState(
         params=variables["params"],
         batch_stats=variables["batch_stats"],
@@ -73,6 +66,28 @@ def init_train_state(config: Config, optimizer) -> TrainState:
         epoch=jnp.zeros((), jnp.int32),
         best_val=jnp.asarray(jnp.inf, jnp.float32),
     )
+
+
+def merge_saved_variables(fresh, path: str):
+    """``fresh`` with every variable of the saved model at ``path`` put in its place.
+
+    The saved variables must all exist in ``fresh`` with the same shapes (a
+    ``ConfigError`` names the first that does not); variables only ``fresh`` has
+    (say, those added by ``model.mode_context``) keep their initial values.
+    """
+    saved, _ = inference.load_model(path)
+    flat_fresh = dict(jax.tree_util.tree_flatten_with_path(fresh)[0])
+    flat_saved = dict(jax.tree_util.tree_flatten_with_path(saved)[0])
+    for where, value in flat_saved.items():
+        if where not in flat_fresh or flat_fresh[where].shape != value.shape:
+            name = jax.tree_util.keystr(where)
+            got = "is missing" if where not in flat_fresh else f"has shape {flat_fresh[where].shape}"
+            raise config_lib.ConfigError(
+                f"train.init_from={path!r}: its variable {name} of shape {value.shape} "
+                f"{got} in this config's model"
+            )
+    merged = [flat_saved.get(where, leaf) for where, leaf in flat_fresh.items()]
+    return jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(fresh), merged)
 
 
 def make_train_epoch(
@@ -263,6 +278,10 @@ def train(
     # On resume the checkpoint replaces the start, so train.init_from is not read.
     start = dataclasses.replace(config, train=dataclasses.replace(config.train, init_from="")) if resume else config
     ts = init_train_state(start, optimizer)
+    if start.train.init_from:
+        _, saved_model = inference.load_model(start.train.init_from)
+        changed = sorted(k for k, v in saved_model.to_dict().items() if getattr(config.model, k) != v)
+        log(f"starting from {start.train.init_from}" + (f" (model config differs in {changed})" if changed else ""))
     if resume:
         latest = manager.latest_step()
         if latest is None:
