@@ -149,7 +149,7 @@ def decode_step(
     safe = jnp.where(jnp.any(mask), mask, True)
     area_logits, glimpse = apply(cache, state, safe, train, True, method=ARMATA.area_logits)
     area, lp_area, h_area = _choose(area_logits, noise[0], forced[0], temperature)
-    context = apply(cache, glimpse, area, method=ARMATA.mode_context)
+    context = apply(cache, state, safe, glimpse, area, method=ARMATA.mode_context)
 
     position = state.position[state.current_agent]
     corners = cache.corners[area]

@@ -229,7 +229,7 @@ def test_mode_context_feeds_networks_2_and_3_and_starts_as_a_no_op():
     inst = random_batch(4, 3, 7, 2)
     v = init_params(jax.random.PRNGKey(0), cfg, inst)
     for net in ("network_2", "network_3"):
-        assert v["params"][net]["W_X"]["kernel"].shape == (36, 8)
+        assert v["params"][net]["W_X"]["kernel"].shape == (16 + 16 + 2 + 2 + 1 + 2, 8)
         assert not np.asarray(v["params"][net]["W_X"]["kernel"]).any()
     plain = {"params": {k: ({kk: vv for kk, vv in p.items() if kk != "W_X"} if k.startswith("network_") else p)
                         for k, p in v["params"].items()}, "batch_stats": v["batch_stats"]}

@@ -107,18 +107,26 @@ class AreaDecoder(nn.Module):
         return jnp.where(logit_mask, self.clip * jnp.tanh(compat), MASKED_LOGIT), glimpse
 
 
+def unit(v: jax.Array) -> jax.Array:
+    """``v / |v|`` (zero stays zero)."""
+    return v / (jnp.linalg.norm(v) + 1e-9)
+
+
 class PointDecoder(nn.Module):
     """Networks II/III: logits of ``points`` (P, 2) given a ``query`` point (2,).
 
     As in the paper, the query, keys, values and compatibility keys are affine
     maps of the raw coordinates (``W_C``, ``W_1``, ``W_2``, ``W_K`` in R^{d x 2});
     the single-head attention output goes through ``W_O`` and ``W_Q`` (d x d).
-    ``context`` (optional, not in the paper): a decision-context vector that,
-    with the query point and the candidates' mean, is mapped by ``W_X`` and added
-    to the compatibility query. In the paper's form the query point acts only
-    through attention over a few nearly coincident candidates, so the logits
-    hardly depend on it; ``W_X`` makes them bilinear in (candidate, query).
-    ``W_X`` starts at zero, so adding it to a trained model changes nothing.
+    ``context`` (optional, not in the paper): a decision-context vector. In the
+    paper's form the logits are affine in the raw candidate coordinates, which
+    differ by only an area's size, and the query acts only through attention over
+    those nearly coincident candidates, so the choice hardly depends on where the
+    agent is or goes. With a context, a bilinear term
+    ``W_R(rel_i) . W_X([context, dir_q])`` is added to each logit's argument:
+    ``rel_i`` the candidate's offset from the candidates' mean (scaled to unit
+    size), ``dir_q`` the unit direction from that mean to the query. ``W_X``
+    starts at zero, so adding it to a trained model changes nothing.
     """
 
     d: int = 128
@@ -131,9 +139,12 @@ class PointDecoder(nn.Module):
         v = nn.Dense(self.d, name="W_2")(points)
         attn = jax.nn.softmax(k @ q / jnp.sqrt(self.d))
         glimpse = nn.Dense(self.d, use_bias=False, name="W_O")(attn @ v)
-        u = nn.Dense(self.d, use_bias=False, name="W_Q")(glimpse)
+        compat = nn.Dense(self.d, name="W_K")(points) @ nn.Dense(self.d, use_bias=False, name="W_Q")(glimpse)
         if context is not None:
-            extra = jnp.concatenate([context, query, jnp.mean(points, axis=0)])
-            u = u + nn.Dense(self.d, use_bias=False, kernel_init=nn.initializers.zeros, name="W_X")(extra)
-        compat = nn.Dense(self.d, name="W_K")(points) @ u
+            centre = jnp.mean(points, axis=0)
+            rel = points - centre
+            rel = rel / (jnp.max(jnp.linalg.norm(rel, axis=-1)) + 1e-9)
+            extra = jnp.concatenate([context, unit(query - centre)])
+            u = nn.Dense(self.d, use_bias=False, kernel_init=nn.initializers.zeros, name="W_X")(extra)
+            compat = compat + nn.Dense(self.d, use_bias=False, name="W_R")(rel) @ u
         return self.clip * jnp.tanh(compat / jnp.sqrt(self.d))

@@ -26,7 +26,7 @@ from flax import struct
 
 from armata_jax import env, problem
 from armata_jax.env import State
-from armata_jax.nn.decoder import AreaDecoder, AreaKeys, PointDecoder
+from armata_jax.nn.decoder import AreaDecoder, AreaKeys, PointDecoder, unit
 from armata_jax.nn.encoder import GraphEncoder
 from armata_jax.problem import Instance
 
@@ -54,9 +54,10 @@ class ModelConfig:
         embedding of each agent's position only (the paper's ablation).
       bn_momentum: running-average momentum of batch norm (PyTorch's 0.1 = 0.9 here).
       bn_eps: batch-norm epsilon.
-      mode_context: Networks II/III's queries also get Network I's glimpse and
-        the chosen area's embedding (not in the paper, whose Networks II/III see
-        coordinates only and so cannot tell where the agent goes next).
+      mode_context: Networks II/III also get a decision context (Network I's
+        glimpse, the chosen area, where the agent's start and the free areas
+        lie) through a bilinear term (not in the paper, whose Networks II/III see
+        raw coordinates only; see ``PointDecoder``).
     """
 
     d: int = 128
@@ -226,11 +227,24 @@ class ARMATA(nn.Module):
         )
         return (logits, glimpse) if with_glimpse else logits
 
-    def mode_context(self, cache: Cache, glimpse: jax.Array, area: jax.Array) -> jax.Array | None:
-        """The (2d,) context of Networks II/III (None unless ``mode_context``)."""
+    def mode_context(
+        self, cache: Cache, state: State, mask: jax.Array, glimpse: jax.Array, area: jax.Array
+    ) -> jax.Array | None:
+        """Networks II/III's context (None unless ``mode_context``): Network I's
+        glimpse, the chosen area's embedding, the unit directions from the area to
+        the agent's start and to the centroid of the other free areas, and the
+        fraction of areas still free."""
         if not self.config.mode_context:
             return None
-        return jnp.concatenate([glimpse, cache.node_h[area]])
+        centre = jnp.mean(cache.corners[area], axis=0)
+        others = (mask & (jnp.arange(mask.shape[0]) != area)).astype(centre.dtype)
+        centroid = others @ state.instance.centers / jnp.maximum(others.sum(), 1.0)
+        home = state.instance.agents[state.current_agent]
+        real = jnp.maximum(state.instance.area_mask.sum(), 1).astype(centre.dtype)
+        return jnp.concatenate([
+            glimpse, cache.node_h[area], unit(home - centre),
+            jnp.where(others.sum() > 0, unit(centroid - centre), 0.0), (others.sum() / real)[None],
+        ])
 
     def corner_logits(
         self, position: jax.Array, corners: jax.Array, context: jax.Array | None = None
@@ -250,7 +264,7 @@ class ARMATA(nn.Module):
         cache = self.encode(instance, train)
         state = env.reset(instance)
         area, glimpse = self.area_logits(cache, state, env.action_mask(state), train, with_glimpse=True)
-        context = self.mode_context(cache, glimpse, jnp.zeros((), jnp.int32))
+        context = self.mode_context(cache, state, env.action_mask(state), glimpse, jnp.zeros((), jnp.int32))
         corner = self.corner_logits(state.position[0], cache.corners[0], context)
         pattern = self.pattern_logits(cache.corners[0, 0], cache.exits[0, 0], context)
         return area, corner, pattern
