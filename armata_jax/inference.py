@@ -184,26 +184,35 @@ def save_model(
         f.write(model_config.to_json() + "\n")
 
 
+def load_model_config(path: str | os.PathLike) -> ModelConfig:
+    """The model config of the model directory at ``path`` (variables not read).
+
+    Errors as :func:`load_model` for a missing model or a bad config file.
+    """
+    path = os.path.abspath(os.fspath(path))
+    config_path = os.path.join(path, CONFIG_FILE)
+    if not os.path.isdir(path):
+        raise FileNotFoundError(f"no model directory at {path}")
+    if not os.path.isfile(config_path) or not os.path.isdir(os.path.join(path, VARIABLES_DIR)):
+        raise FileNotFoundError(
+            f"{path} is not a saved model: expected {CONFIG_FILE} and {VARIABLES_DIR}/ in it"
+        )
+    try:
+        with open(config_path) as f:
+            return ModelConfig.from_dict(json.load(f))
+    except (json.JSONDecodeError, TypeError, ValueError) as err:
+        raise ValueError(f"corrupt model at {path}: bad {CONFIG_FILE}: {err}") from err
+
+
 def load_model(path: str | os.PathLike) -> tuple[Any, ModelConfig]:
     """Read a model directory written by :func:`save_model`: ``(params, model_config)``.
 
     ``FileNotFoundError`` if there is no model at ``path``; ``ValueError`` if it
     is corrupt (bad config JSON, or variables that do not match the config).
     """
+    model_config = load_model_config(path)
     path = os.path.abspath(os.fspath(path))
-    config_path = os.path.join(path, CONFIG_FILE)
     variables_path = os.path.join(path, VARIABLES_DIR)
-    if not os.path.isdir(path):
-        raise FileNotFoundError(f"no model directory at {path}")
-    if not os.path.isfile(config_path) or not os.path.isdir(variables_path):
-        raise FileNotFoundError(
-            f"{path} is not a saved model: expected {CONFIG_FILE} and {VARIABLES_DIR}/ in it"
-        )
-    try:
-        with open(config_path) as f:
-            model_config = ModelConfig.from_dict(json.load(f))
-    except (json.JSONDecodeError, TypeError, ValueError) as err:
-        raise ValueError(f"corrupt model at {path}: bad {CONFIG_FILE}: {err}") from err
     target = _abstract_variables(model_config)
     try:
         with _checkpointer() as ckpt:
@@ -232,6 +241,6 @@ def load_model(path: str | os.PathLike) -> tuple[Any, ModelConfig]:
 
 
 __all__ = [
-    "Strategy", "parse_strategy", "make_solver", "solve", "save_model", "load_model",
+    "Strategy", "parse_strategy", "make_solver", "solve", "save_model", "load_model", "load_model_config",
     "init_params", "ModelConfig", "TRACE_COUNTS",
 ]

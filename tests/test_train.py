@@ -204,8 +204,9 @@ def test_size_buckets_partition_the_distribution_and_pad_to_their_own_sizes():
 
 
 def test_bucketed_cosine_run_from_a_saved_model(tmp_path):
-    cfg = tiny(**{"data.max_areas": 10, "data.size_buckets": 2, "train.epochs": 2,
-                  "optim.schedule": "cosine", "optim.final_lr_fraction": 0.5})
+    bucketed_cosine = {"data.max_areas": 10, "data.size_buckets": 2,
+                       "optim.schedule": "cosine", "optim.final_lr_fraction": 0.5}
+    cfg = tiny(**bucketed_cosine, **{"train.epochs": 2})
     schedule = algorithms.learning_rate(cfg)
     updates = 2 * 64 // 16
     np.testing.assert_allclose([schedule(0), schedule(updates)], [3e-3, 1.5e-3], rtol=1e-6)
@@ -231,11 +232,5 @@ def test_bucketed_cosine_run_from_a_saved_model(tmp_path):
                                loop._greedy_costs(saved, warm.model, val), rtol=1e-6)
     # The cosine schedule spans train.epochs, so a resume may not change it.
     with pytest.raises(config_lib.ConfigError, match="differs from the run's saved"):
-        loop.train(dataclasses_replace_epochs(cfg, 4), tmp_path / "a", resume=True, log=lambda s: None)
+        loop.train(tiny(**bucketed_cosine, **{"train.epochs": 4}), tmp_path / "a", resume=True, log=lambda s: None)
     assert int(first.epoch) == 2
-
-
-def dataclasses_replace_epochs(cfg, epochs):
-    import dataclasses
-
-    return dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, epochs=epochs))

@@ -7,8 +7,8 @@
 - :class:`PointDecoder` (Networks II and III): a query point against a few
   candidate points (an area's 4 corners, or the exit points of its 2 patterns),
   one attention head, ``C * tanh`` logits over the candidates; optionally
-  (``ModelConfig.mode_context``) the query also sees Network I's glimpse and
-  the chosen area's embedding.
+  (``ModelConfig.mode_context``) plus a bilinear term in the candidates' offsets
+  and a decision context (see :class:`PointDecoder`).
 
 Logits of masked candidates are :data:`MASKED_LOGIT` (finite, so softmax,
 entropy and their gradients stay NaN-free).

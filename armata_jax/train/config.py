@@ -84,7 +84,8 @@ class TrainSection:
     # Progress lines per epoch (0: none).
     progress_updates: int = 20
     # Start from this saved model (a best_model/ or models/ directory) instead of
-    # fresh parameters; its model config must equal this one's. "": fresh.
+    # fresh parameters: its variables must exist in this config's model with the
+    # same shapes; variables it lacks (e.g. model.mode_context's) start fresh. "": fresh.
     init_from: str = ""
 
 

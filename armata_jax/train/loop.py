@@ -279,7 +279,7 @@ def train(
     start = dataclasses.replace(config, train=dataclasses.replace(config.train, init_from="")) if resume else config
     ts = init_train_state(start, optimizer)
     if start.train.init_from:
-        _, saved_model = inference.load_model(start.train.init_from)
+        saved_model = inference.load_model_config(start.train.init_from)
         changed = sorted(k for k, v in saved_model.to_dict().items() if getattr(config.model, k) != v)
         log(f"starting from {start.train.init_from}" + (f" (model config differs in {changed})" if changed else ""))
     if resume:
