@@ -99,12 +99,7 @@ def solve_with(method: Method, instances: Instance, model=None, workers: int = 1
     elif method.kind == "heuristic":
         from armata_jax import policies
 
-        policy = policies.get_policy(method.arg)
-        fn = jax.jit(lambda i, k: policies._solve(i, policy, k))
-        compiled = fn.lower(instances, key).compile()
-        start = time.perf_counter()
-        solution = jax.block_until_ready(compiled(instances, key))
-        seconds = np.full(count, (time.perf_counter() - start) / count)
+        solution, seconds = _timed(lambda: policies.solve_batch(instances, method.arg, key), count)
     else:
         from armata_jax.baselines import run
 
@@ -117,12 +112,19 @@ def solve_with(method: Method, instances: Instance, model=None, workers: int = 1
         from armata_jax import refine
 
         route_len = refine.max_route_length(instances)
-        run = lambda: refine.refine(instances, solution, method.refine_rounds, route_len=route_len)
-        jax.block_until_ready(run())  # compile outside the timing
-        start = time.perf_counter()
-        solution = jax.block_until_ready(run())
-        seconds = seconds + (time.perf_counter() - start) / count
+        solution, extra = _timed(
+            lambda: refine.refine(instances, solution, method.refine_rounds, route_len=route_len), count
+        )
+        seconds = seconds + extra
     return solution, seconds
+
+
+def _timed(run, count: int):
+    """``run()`` once to compile, then timed: ``(result, seconds per instance (count,))``."""
+    jax.block_until_ready(run())
+    start = time.perf_counter()
+    result = jax.block_until_ready(run())
+    return result, np.full(count, (time.perf_counter() - start) / count)
 
 
 def evaluate(
