@@ -30,7 +30,9 @@ import numpy as np
 from flax import struct
 
 from armata_jax import env, problem
-from armata_jax.nn.model import ARMATA, Cache, ModelConfig
+from armata_jax.nn import decoder
+from armata_jax.nn.decoder import unit
+from armata_jax.nn.model import ARMATA, Cache, Fold, ModelConfig
 from armata_jax.problem import Instance, Solution
 
 Variables = Any  # {"params": ..., "batch_stats": ...}
@@ -96,10 +98,17 @@ def _choose(logits, noise, forced, temperature):
     return index.astype(jnp.int32), logp_all[index], entropy
 
 
+def fold(variables: Variables, config: ModelConfig) -> Fold:
+    """The decoder's parameter chains multiplied out (:meth:`ARMATA.fold`);
+    computed once per call and shared by every instance and decision."""
+    return ARMATA(config).apply(variables, method=ARMATA.fold)
+
+
 def encode(
     variables: Variables,
     config: ModelConfig,
     instance: Instance,
+    folded: Fold | None = None,
     *,
     train: bool = False,
     update_stats: bool = False,
@@ -107,19 +116,89 @@ def encode(
 ) -> tuple[Cache, Any]:
     """Encode one instance; returns ``(cache, batch_stats)`` (updated iff ``update_stats``)."""
     model = ARMATA(config, axis_name)
+    folded = fold(variables, config) if folded is None else folded
     if update_stats:
         if not train:
             raise ValueError("update_stats=True needs train=True")
         cache, mutated = model.apply(
-            variables, instance, True, True, method=ARMATA.encode, mutable=["batch_stats"]
+            variables, instance, folded, True, True, method=ARMATA.encode, mutable=["batch_stats"]
         )
         return cache, mutated["batch_stats"]
-    return model.apply(variables, instance, train, method=ARMATA.encode), variables["batch_stats"]
+    return model.apply(variables, instance, folded, train, method=ARMATA.encode), variables["batch_stats"]
+
+
+def _mode_context(folded: Fold, cache: Cache, obs: env.Observation, mask, raw, area):
+    """Networks II and III's context terms (2,) each, or ``(None, None)``
+    (``ModelConfig.mode_context``): from Network I's raw attention output, the
+    chosen area's embedding, the unit directions from the area to the agent's
+    start and to the centroid of the other free areas, and the fraction of
+    areas still free."""
+    if folded.context_raw is None:
+        return None, None
+    centre = jnp.mean(cache.corners[area], axis=0)
+    others = (mask & (jnp.arange(mask.shape[0]) != area)).astype(centre.dtype)
+    count = others.sum()
+    centroid = others @ cache.centers / jnp.maximum(count, 1.0)
+    home = cache.agents[obs.agent]
+    real = jnp.maximum(cache.area_mask.sum(), 1).astype(centre.dtype)
+    extra = jnp.concatenate([
+        unit(home - centre), jnp.where(count > 0, unit(centroid - centre), 0.0), (count / real)[None],
+    ])
+    both = raw @ folded.context_raw + cache.context_node[area] + extra @ folded.context_extra
+    return both[:2], both[2:]
+
+
+def decide(
+    variables: Variables,
+    config: ModelConfig,
+    folded: Fold,
+    cache: Cache,
+    obs: env.Observation,
+    noise: StepNoise | None = None,
+    action: env.Action | None = None,
+    *,
+    temperature: float | jax.Array = 1.0,
+    train: bool = False,
+    axis_name: str | None = None,
+) -> tuple[env.Action, jax.Array, jax.Array]:
+    """One decision of one instance from its observation: ``(action, logp, entropy)``.
+
+    Mode: ``action`` given: teacher forcing (score it); else ``noise`` given: a
+    sample at ``temperature`` (see :class:`StepNoise`); else greedy (argmax of
+    area, then corner, then pattern). ``logp`` is the untempered (T = 1)
+    log-probability of the action (sum over area, corner, pattern; about -1e9
+    for a forced illegal area); ``logp`` and ``entropy`` are 0 on a finished
+    state.
+    """
+    forced = (None, None, None) if action is None else (action.area, action.corner, action.pattern)
+    noise = (None, None, None) if noise is None else (noise.area, noise.corner, noise.pattern)
+    # A finished state has no legal area; score all of them there so that the
+    # softmaxes stay finite (the result is discarded).
+    safe = jnp.where(jnp.any(obs.mask), obs.mask, True)
+    query = ARMATA(config, axis_name).apply(variables, folded, cache, obs, train, method=ARMATA.query)
+    area_logits, raw = decoder.area_logits(cache.area, query, safe, config.clip)
+    area, lp_area, h_area = _choose(area_logits, noise[0], forced[0], temperature)
+    ctx_corner, ctx_pattern = _mode_context(folded, cache, obs, safe, raw, area)
+
+    corners = cache.corners[area]
+    corner_logits = decoder.point_logits(
+        folded.corner, obs.position[obs.agent], corners, config.d_corner, config.clip, ctx_corner)
+    corner, lp_corner, h_corner = _choose(corner_logits, noise[1], forced[1], temperature)
+
+    pattern_logits = decoder.point_logits(
+        folded.pattern, corners[corner], cache.exits[area, corner], config.d_pattern, config.clip,
+        ctx_pattern)
+    pattern, lp_pattern, h_pattern = _choose(pattern_logits, noise[2], forced[2], temperature)
+
+    logp = jnp.where(obs.done, 0.0, lp_area + lp_corner + lp_pattern)
+    entropy = jnp.where(obs.done, 0.0, h_area + h_corner + h_pattern)
+    return env.Action(area, corner, pattern), logp, entropy
 
 
 def decode_step(
     variables: Variables,
     config: ModelConfig,
+    folded: Fold,
     cache: Cache,
     state: env.State,
     noise: StepNoise | None = None,
@@ -129,46 +208,20 @@ def decode_step(
     train: bool = False,
     axis_name: str | None = None,
 ) -> tuple[env.State, env.Action, jax.Array, jax.Array]:
-    """One decision of one instance: ``(next_state, action, logp, entropy)``.
-
-    Mode: ``action`` given: teacher forcing (score it); else ``noise`` given: a
-    sample at ``temperature`` (see :class:`StepNoise`); else greedy (argmax of
-    area, then corner, then pattern). ``logp`` is the untempered (T = 1)
-    log-probability of the action (sum over area, corner, pattern; about -1e9
-    for a forced illegal area); ``logp`` and ``entropy`` are 0 on a finished
-    state, which ``env.step`` leaves unchanged.
-    """
-    model = ARMATA(config, axis_name)
-    apply = lambda *args, **kw: model.apply(variables, *args, **kw)
-    forced = (None, None, None) if action is None else (action.area, action.corner, action.pattern)
-    noise = (None, None, None) if noise is None else (noise.area, noise.corner, noise.pattern)
-
-    mask = env.action_mask(state)
-    # A finished state has no legal area; score all of them there so that the
-    # softmaxes stay finite (the result is discarded).
-    safe = jnp.where(jnp.any(mask), mask, True)
-    area_logits, glimpse = apply(cache, state, safe, train, True, method=ARMATA.area_logits)
-    area, lp_area, h_area = _choose(area_logits, noise[0], forced[0], temperature)
-    context = apply(cache, state, safe, glimpse, area, method=ARMATA.mode_context)
-
-    position = state.position[state.current_agent]
-    corners = cache.corners[area]
-    corner_logits = apply(position, corners, context, method=ARMATA.corner_logits)
-    corner, lp_corner, h_corner = _choose(corner_logits, noise[1], forced[1], temperature)
-
-    pattern_logits = apply(corners[corner], cache.exits[area, corner], context, method=ARMATA.pattern_logits)
-    pattern, lp_pattern, h_pattern = _choose(pattern_logits, noise[2], forced[2], temperature)
-
-    done = state.done
-    logp = jnp.where(done, 0.0, lp_area + lp_corner + lp_pattern)
-    entropy = jnp.where(done, 0.0, h_area + h_corner + h_pattern)
-    chosen = env.Action(area, corner, pattern)
+    """:func:`decide` on ``env.observation(state)``, then ``env.step``:
+    ``(next_state, action, logp, entropy)``; ``env.step`` leaves a finished
+    state unchanged."""
+    chosen, logp, entropy = decide(
+        variables, config, folded, cache, env.observation(state), noise, action,
+        temperature=temperature, train=train, axis_name=axis_name,
+    )
     return env.step(state, chosen), chosen, logp, entropy
 
 
 def decode(
     variables: Variables,
     config: ModelConfig,
+    folded: Fold,
     cache: Cache,
     instance: Instance,
     key: jax.Array,
@@ -187,34 +240,41 @@ def decode(
     Returns ``(final_state, step_logp (N,), step_entropy (N,))``.
     """
 
-    def body(state, xs):
+    # The instance is loop-invariant: it stays out of the scan's carry.
+    def body(carry, xs):
         noise, act = xs
         state, _, logp, entropy = decode_step(
-            variables, config, cache, state, noise, act,
+            variables, config, folded, cache, carry.replace(instance=instance), noise, act,
             temperature=temperature, train=train, axis_name=axis_name,
         )
-        return state, (logp, entropy)
+        return state.replace(instance=None), (logp, entropy)
 
     if remat:  # trade compute for memory when differentiating long episodes
         body = jax.checkpoint(body)
     sampling = actions is None and not greedy
     noise = episode_noise(key, env.num_steps(instance)) if sampling else None
-    final, (logp, entropy) = jax.lax.scan(
-        body, env.reset(instance), (noise, actions), length=env.num_steps(instance)
-    )
-    return final, logp, entropy
+    init = env.reset(instance).replace(instance=None)
+    final, (logp, entropy) = jax.lax.scan(body, init, (noise, actions), length=env.num_steps(instance))
+    return final.replace(instance=instance), logp, entropy
 
 
 def encode_batch(
     variables: Variables, config: ModelConfig, instances: Instance, *, train: bool = False,
-    update_stats: bool = False,
+    update_stats: bool = False, folded: Fold | None = None,
 ) -> tuple[Cache, Any]:
     """Batched :func:`encode`: ``(cache with leading B, batch_stats)``."""
+    folded = fold(variables, config) if folded is None else folded
     fn = lambda inst: encode(
-        variables, config, inst, train=train, update_stats=update_stats,
+        variables, config, inst, folded, train=train, update_stats=update_stats,
         axis_name=BATCH_AXIS if train else None,
     )
     return jax.vmap(fn, axis_name=BATCH_AXIS, out_axes=(0, None))(instances)
+
+
+def repeat(tree: Any, k: int) -> Any:
+    """Each row of a batched pytree ``k`` times in a row (samples of one
+    instance stay adjacent)."""
+    return tree if k == 1 else jax.tree_util.tree_map(lambda x: jnp.repeat(x, k, axis=0), tree)
 
 
 def decode_batch(
@@ -231,15 +291,17 @@ def decode_batch(
     remat: bool = False,
     batch_stats: Any = None,
     row_keys: jax.Array | None = None,
+    folded: Fold | None = None,
 ) -> RolloutResult:
     """Batched :func:`decode` of an encoded batch: instance ``b`` samples with
     ``split(key, B)[b]``, or with ``row_keys[b]`` when given (then ``key`` is unused)."""
+    folded = fold(variables, config) if folded is None else folded
     keys = jax.random.split(key, instances.half_sizes.shape[0]) if row_keys is None else row_keys
     acts = None if actions is None else env.Action(actions.area, actions.corner, actions.pattern)
 
     def one(c, inst, k, a):
         final, logp, entropy = decode(
-            variables, config, c, inst, k, a, greedy=greedy, temperature=temperature,
+            variables, config, folded, c, inst, k, a, greedy=greedy, temperature=temperature,
             train=train, axis_name=BATCH_AXIS if train else None, remat=remat,
         )
         return env.solution(final), env.total_cost(final), logp, entropy
@@ -270,22 +332,30 @@ def rollout(
     train: bool = False,
     update_stats: bool = False,
     remat: bool = False,
+    samples: int = 1,
 ) -> RolloutResult:
     """Encode a batch (leading axis B) and decode it to the end.
 
     ``greedy``: argmax decisions; else sampling at ``temperature`` from ``key``
-    (None: ``PRNGKey(0)``); ``actions``: teacher forcing. ``train``: batch norm
-    with batch statistics; ``update_stats``: also update the running averages,
-    from the initial encoding only (areas and start positions), see
+    (None: ``PRNGKey(0)``); ``actions``: teacher forcing. ``samples``: decode
+    each instance that many times in a row (rows ``b * samples + s``; sample
+    ``s`` of instance ``b`` uses ``split(key, B * samples)[b * samples + s]``)
+    from ONE encoding of it: the same as repeating the instances, without the
+    repeated encoder work (training-mode batch statistics are those of the
+    repeated batch too). ``actions`` then has ``B * samples`` rows. ``train``:
+    batch norm with batch statistics; ``update_stats``: also update the running
+    averages, from the initial encoding only (areas and start positions), see
     :class:`RolloutResult`. Pure; jit it (config and flags static).
     """
     key = jax.random.PRNGKey(0) if key is None else key
+    folded = fold(variables, config)
     cache, stats = encode_batch(
-        variables, config, instances, train=train, update_stats=update_stats
+        variables, config, instances, train=train, update_stats=update_stats, folded=folded
     )
     return decode_batch(
-        variables, config, cache, instances, key, actions, greedy=greedy,
-        temperature=temperature, train=train, remat=remat, batch_stats=stats,
+        variables, config, repeat(cache, samples), repeat(instances, samples), key, actions,
+        greedy=greedy, temperature=temperature, train=train, remat=remat, batch_stats=stats,
+        folded=folded,
     )
 
 
@@ -296,19 +366,58 @@ def greedy(variables: Variables, config: ModelConfig, instances: Instance) -> Ro
 
 def sample(
     variables: Variables, config: ModelConfig, instances: Instance, key: jax.Array,
-    temperature: float | jax.Array = 1.0,
+    temperature: float | jax.Array = 1.0, samples: int = 1,
 ) -> RolloutResult:
-    """One sampled solution per instance (eval mode)."""
-    return rollout(variables, config, instances, key, temperature=temperature)
+    """``samples`` sampled solutions per instance (eval mode; rows as in :func:`rollout`)."""
+    return rollout(variables, config, instances, key, temperature=temperature, samples=samples)
 
 
 def score(
     variables: Variables, config: ModelConfig, instances: Instance, solutions: Solution, *,
-    train: bool = False, remat: bool = False,
+    train: bool = False, remat: bool = False, samples: int = 1,
 ) -> RolloutResult:
-    """Teacher-forced re-scoring: log-probs and entropies of given ``solutions``
-    (batch norm as in :func:`rollout`; running averages are not updated)."""
-    return rollout(variables, config, instances, actions=solutions, train=train, remat=remat)
+    """Teacher-forced re-scoring of given ``solutions``, all decisions at once.
+
+    Returns what a teacher-forced :func:`rollout` returns (same log-probs,
+    entropies, costs; batch norm as there, running averages not updated), but
+    without the sequential scan: the observations before every decision come
+    from ``env.trajectory``, and the decisions are scored in parallel, so the
+    attention over the areas is a matrix product over all steps and the
+    gradient needs no backward pass through a loop. ``samples``: ``solutions``
+    has ``B * samples`` rows, ``samples`` per instance in a row (one encoding
+    per instance). ``remat``: recompute the per-decision activations in the
+    backward pass instead of storing them.
+    """
+    folded = fold(variables, config)
+    cache, stats = encode_batch(variables, config, instances, train=train, folded=folded)
+    cache, instances = repeat(cache, samples), repeat(instances, samples)
+    acts = env.Action(solutions.area, solutions.corner, solutions.pattern)
+    axis = BATCH_AXIS if train else None
+
+    def one(c, inst, a):
+        obs = env.trajectory(inst, a)
+        step = lambda o, act: decide(variables, config, folded, c, o, None, act, train=train, axis_name=axis)
+        if remat:
+            step = jax.checkpoint(step)
+        _, logp, entropy = jax.vmap(step)(obs, a)
+        return logp, entropy
+
+    logp, entropy = jax.vmap(one, axis_name=BATCH_AXIS)(cache, instances, acts)
+    t = jnp.arange(solutions.area.shape[-1])[None]
+    real = t < instances.num_areas[:, None]
+    sol = solutions.replace(
+        agent=jnp.where(real, problem.agent_of_step(t, instances.num_agents[:, None]), -1),
+        area=jnp.where(real, solutions.area, -1),
+        corner=jnp.where(real, solutions.corner, -1), pattern=jnp.where(real, solutions.pattern, -1))
+    return RolloutResult(
+        solution=sol,
+        cost=evaluate_batch(instances, sol),
+        logp=jnp.sum(logp, axis=-1),
+        entropy=jnp.sum(entropy, axis=-1),
+        step_logp=logp,
+        step_entropy=entropy,
+        batch_stats=stats,
+    )
 
 
 # --- The 8 symmetries of the unit square -------------------------------------

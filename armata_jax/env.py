@@ -67,6 +67,96 @@ class State:
         return self.step >= self.instance.num_areas
 
 
+@struct.dataclass
+class Observation:
+    """What a policy reads of a state (one state; a leading axis for many).
+
+    Attributes:
+      mask: (N,) bool, the areas the agent to move may take (none once done).
+      step: () int32, decisions made so far.
+      agent: () int32, the agent to move (``step mod m``).
+      first, last: () int32, the tour's first and latest area (decisions 0 and
+        ``step - 1``), -1 before the first decision.
+      own: () int32, the moving agent's own latest area, -1 if none.
+      position: (M, 2) each agent's current position.
+      done: () bool, every real area assigned.
+    """
+
+    mask: jax.Array
+    step: jax.Array
+    agent: jax.Array
+    first: jax.Array
+    last: jax.Array
+    own: jax.Array
+    position: jax.Array
+    done: jax.Array
+
+
+def observation(state: State) -> Observation:
+    """The :class:`Observation` of ``state``."""
+    t = state.step
+    a = state.current_agent
+    started = t > 0
+    return Observation(
+        mask=action_mask(state),
+        step=t,
+        agent=a,
+        first=jnp.where(started, state.area[0], -1),
+        last=jnp.where(started, state.area[jnp.maximum(t - 1, 0)], -1),
+        own=state.last_area[a],
+        position=state.position,
+        done=state.done,
+    )
+
+
+def trajectory(instance: Instance, action: Action) -> Observation:
+    """The observations before each of the N (padded) decisions of ``action``
+    (arrays (N,) in decision order), computed for all steps at once: the same as
+    ``observation`` of the states an ``env.step`` scan visits (tested), with no
+    sequential loop. Rows ``t >= n`` are the finished state's; ``action`` must
+    be a legal sequence (rows ``t >= n`` are ignored).
+    """
+    n_pad = num_steps(instance)
+    n, m = instance.num_areas, instance.num_agents
+    t = jnp.arange(n_pad)
+    real = t < n
+    area = jnp.where(real, action.area, -1)
+    steps = jnp.minimum(t, n)  # decisions made before step t (frozen once done)
+    # Area i is free before step t iff it is taken at step >= t (or never).
+    taken_at = jnp.full((n_pad,), n_pad, jnp.int32).at[jnp.where(real, area, n_pad)].set(
+        t.astype(jnp.int32), mode="drop")
+    done = steps >= n
+    mask = instance.area_mask[None] & (taken_at[None] >= steps[:, None]) & ~done[:, None]
+    agent = problem.agent_of_step(steps, m)
+    at = lambda x, i: jnp.where(i >= 0, x[jnp.clip(i, 0, n_pad - 1)], -1)
+    started = steps > 0
+    own = at(area, problem.previous_of_agent(steps, m))
+    # Each agent's position before step t: the exit of its latest decision < t.
+    corner = jnp.clip(action.corner, 0, problem.NUM_CORNERS - 1)
+    pattern = jnp.clip(action.pattern, 0, problem.NUM_PATTERNS - 1)
+    safe = jnp.clip(area, 0, n_pad - 1)
+    c = problem.corners(instance.centers[safe], instance.half_sizes[safe])  # (N, 4, 2)
+    lanes = problem.lane_count(instance.half_sizes[safe], instance.swath)
+    exit_xy = jnp.take_along_axis(
+        c, problem.exit_corner(corner, pattern, lanes)[:, None, None], axis=1)[:, 0]  # (N, 2)
+    agents = jnp.arange(instance.agents.shape[-2])
+    mm = jnp.maximum(m, 1)
+    # Latest decision of agent b before step s: s - 1 - ((s - 1 - b) mod m).
+    latest = steps[:, None] - 1 - jnp.mod(steps[:, None] - 1 - agents[None], mm)  # (N, M)
+    moved = (latest >= 0) & (agents[None] < m)
+    position = jnp.where(moved[..., None], exit_xy[jnp.clip(latest, 0, n_pad - 1)], instance.agents[None])
+    return Observation(
+        mask=mask,
+        step=steps.astype(jnp.int32),
+        agent=agent.astype(jnp.int32),
+        first=jnp.where(started, area[0], -1),
+        last=jnp.where(started, at(area, steps - 1), -1),
+        own=own.astype(jnp.int32),
+        position=position,
+        done=done,
+    )
+
+
 def reset(instance: Instance) -> State:
     """The state before the first decision."""
     n = instance.half_sizes.shape[-1]

@@ -194,8 +194,8 @@ def decision_costs(
     entry = c[area, corner]
     exit_ = c[area, exit_corner(corner, pattern, lanes[area])]
     start = instance.agents[agent]
-    prev = jnp.clip(t - m, 0, steps - 1)
-    origin = jnp.where((t >= m)[:, None], exit_[prev], start)
+    prev = previous_of_agent(t, m)
+    origin = jnp.where((prev >= 0)[:, None], exit_[jnp.clip(prev, 0, steps - 1)], start)
     home = jnp.where(instance.return_to_start & (t + m >= n), distance(exit_, start), 0.0)
     cost = distance(origin, entry) + scan_length(instance.half_sizes, instance.swath)[area] + home
     return jnp.where(real, cost, 0.0)
@@ -224,6 +224,12 @@ def makespan(instance: Instance, area, corner, pattern) -> jax.Array:
 def agent_of_step(t: jax.Array, num_agents: jax.Array) -> jax.Array:
     """Round-robin order: decision ``t`` belongs to agent ``t mod m``."""
     return t % jnp.maximum(num_agents, 1)
+
+
+def previous_of_agent(t: jax.Array, num_agents: jax.Array) -> jax.Array:
+    """The agent's decision before decision ``t``: ``t - m`` (negative: none,
+    decision ``t`` is the agent's first)."""
+    return t - jnp.maximum(num_agents, 1)
 
 
 def areas_per_agent(num_areas: int, num_agents: int) -> list[int]:

@@ -1,4 +1,4 @@
-"""ARMATA's decoder networks for one decision of one instance.
+"""ARMATA's decoder networks, folded for a fast decision step.
 
 - :class:`AreaDecoder` (Network I): context ``W_F[h_G, h_first, h_last,
   h_agent_start, h_agent_current, h_current_area]``, refined by multi-head
@@ -9,6 +9,23 @@
   one attention head, ``C * tanh`` logits over the candidates; optionally
   (``ModelConfig.mode_context``) plus a bilinear term in the candidates' offsets
   and a decision context (see :class:`PointDecoder`).
+
+The parameters are those of the networks as written (``nn.Dense`` names,
+shapes and initialisers), but a decision never multiplies by them one after
+another. Every chain of linear maps is multiplied out once per call
+(:meth:`AreaDecoder.fold`, :meth:`PointDecoder.fold`), and everything that
+depends only on the instance is tabulated once per instance
+(:meth:`AreaDecoder.tables`). Then:
+
+- Network I's query is a sum of table rows, and a decision reads each of its
+  three key tables once, in the layout the step reads contiguously
+  (``(heads, d/heads, N)`` for the attention);
+- Networks II and III reduce to 2 x 2 matrices on the raw coordinates (their
+  inputs are points in the plane), so they cost almost nothing.
+
+This is the same function as the unfolded networks; only the float rounding
+differs (``tests/test_decode_reference.py`` checks decisions and
+log-probabilities against the unfolded code).
 
 Logits of masked candidates are :data:`MASKED_LOGIT` (finite, so softmax,
 entropy and their gradients stay NaN-free).
@@ -21,95 +38,152 @@ import jax.numpy as jnp
 from flax import linen as nn
 from flax import struct
 
+from armata_jax.nn.weights import Weights
+
 MASKED_LOGIT = -1e9
+CONTEXT_EXTRA = 5  # unit(home - centre), unit(free centroid - centre), free fraction
 
 
 @struct.dataclass
-class AreaKeys:
-    """What Network I needs from the area embeddings, computed once per instance.
+class AreaFold:
+    """Network I's parameter chains, multiplied out (shared by all instances).
 
-    Attributes:
-      graph: (d,) ``h_G``, mean embedding over real areas.
-      glimpse_k, glimpse_v: (N, H, d/H) attention keys and values.
-      logit_k: (N, d) compatibility keys.
+    ``q_blocks`` (6, d, d): block ``b`` of ``W_F`` times ``W_C1``, so the
+    glimpse query is ``sum_b x_b @ q_blocks[b]`` over the six context inputs;
+    ``out_logit`` (d, d): ``W_O1 W_Q1 W_K1^T`` applied to the area embeddings
+    gives the compatibility keys of the raw attention output; ``out``: ``W_O1``.
     """
 
-    graph: jax.Array
+    q_blocks: jax.Array
+    out: jax.Array
+    out_logit: jax.Array
+    placeholders: jax.Array  # (3, d): first, last, current area
+
+
+@struct.dataclass
+class AreaTables:
+    """Network I's per-instance tables (one instance; vmapped for a batch).
+
+    Attributes:
+      q_const: (d,) the query part from ``h_G`` (plus any constant term).
+      q_first, q_last, q_own: (N + 1, d) the query part of each area as the
+        tour's first, latest, or the agent's own latest area; row N: none yet
+        (the placeholder).
+      q_start: (M, d) the query part of each agent's start embedding.
+      glimpse_k, glimpse_v: (H, d/H, N) attention keys (scaled by
+        ``1/sqrt(d/H)``) and values.
+      logit_k: (N, d) compatibility keys of the raw attention output (scaled by
+        ``1/sqrt(d)``).
+    """
+
+    q_const: jax.Array
+    q_first: jax.Array
+    q_last: jax.Array
+    q_own: jax.Array
+    q_start: jax.Array
     glimpse_k: jax.Array
     glimpse_v: jax.Array
     logit_k: jax.Array
 
 
 class AreaDecoder(nn.Module):
-    """Network I. ``precompute`` once per instance, ``__call__`` once per decision."""
+    """Network I. ``fold`` once per call, ``tables`` once per instance,
+    :func:`area_logits` once per decision."""
 
     d: int
     heads: int = 8
     clip: float = 10.0
 
     def setup(self):
-        dense = lambda name: nn.Dense(self.d, use_bias=False, name=name)
-        self.w_f = dense("W_F")  # context fusion, 6d -> d
-        self.w_q = dense("W_C1")  # glimpse query
-        self.w_k = dense("W_A1")  # glimpse keys
-        self.w_v = dense("W_A2")  # glimpse values
-        self.w_o = dense("W_O1")  # multi-head output projection
-        self.w_logit_q = dense("W_Q1")
-        self.w_logit_k = dense("W_K1")
+        w = lambda name: Weights(self.d, use_bias=False, name=name)
+        self.w_f = w("W_F")  # context fusion, 6d -> d
+        self.w_q = w("W_C1")  # glimpse query
+        self.w_k = w("W_A1")  # glimpse keys
+        self.w_v = w("W_A2")  # glimpse values
+        self.w_o = w("W_O1")  # multi-head output projection
+        self.w_logit_q = w("W_Q1")
+        self.w_logit_k = w("W_K1")
         init = nn.initializers.normal(1.0)
         # Stand-ins for parts of the context that do not exist yet.
         self.first_placeholder = self.param("first_placeholder", init, (self.d,))
         self.last_placeholder = self.param("last_placeholder", init, (self.d,))
         self.area_placeholder = self.param("current_area_placeholder", init, (self.d,))
 
-    def precompute(self, node_h: jax.Array, area_mask: jax.Array) -> AreaKeys:
-        """Keys/values and ``h_G`` from the area embeddings (N, d) of one instance."""
-        n = node_h.shape[0]
+    def fold(self) -> AreaFold:
+        d = self.d
+        q_blocks = (self.w_f(6 * d)[0] @ self.w_q(d)[0]).reshape(6, d, d)
+        out = self.w_o(d)[0]
+        out_logit = out @ self.w_logit_q(d)[0] @ self.w_logit_k(d)[0].T
+        placeholders = jnp.stack([self.first_placeholder, self.last_placeholder, self.area_placeholder])
+        return AreaFold(q_blocks=q_blocks, out=out, out_logit=out_logit, placeholders=placeholders)
+
+    def tables(
+        self, fold: AreaFold, node_h: jax.Array, area_mask: jax.Array, agent_start_h: jax.Array
+    ) -> AreaTables:
+        """Tables of one instance: area embeddings (N, d), start embeddings (M, d)."""
+        n, d, heads = node_h.shape[0], self.d, self.heads
         w = area_mask.astype(node_h.dtype)
         graph = (w @ node_h) / jnp.maximum(jnp.sum(w), 1.0)
-        split = lambda x: x.reshape(n, self.heads, self.d // self.heads)
-        return AreaKeys(
-            graph=graph,
-            glimpse_k=split(self.w_k(node_h)),
-            glimpse_v=split(self.w_v(node_h)),
-            logit_k=self.w_logit_k(node_h),
+        row = lambda b, placeholder: jnp.concatenate([node_h, placeholder[None]]) @ fold.q_blocks[b]
+        # (N, d) -> (H, d/H, N): the step reduces over d/H with N contiguous.
+        heads_major = lambda x: x.reshape(n, heads, d // heads).transpose(1, 2, 0)
+        return AreaTables(
+            q_const=graph @ fold.q_blocks[0],
+            q_first=row(1, fold.placeholders[0]),
+            q_last=row(2, fold.placeholders[1]),
+            q_own=row(5, fold.placeholders[2]),
+            q_start=agent_start_h @ fold.q_blocks[3],
+            glimpse_k=heads_major(node_h @ self.w_k(d)[0]) / jnp.sqrt(d // heads),
+            glimpse_v=heads_major(node_h @ self.w_v(d)[0]),
+            logit_k=(node_h @ fold.out_logit.T) / jnp.sqrt(d),
         )
 
-    def __call__(
-        self,
-        keys: AreaKeys,
-        first: jax.Array | None,
-        last: jax.Array | None,
-        agent_start: jax.Array,
-        agent_current: jax.Array,
-        current_area: jax.Array | None,
-        has_first: jax.Array,
-        has_current_area: jax.Array,
-        glimpse_mask: jax.Array,
-        logit_mask: jax.Array,
-    ) -> tuple[jax.Array, jax.Array]:
-        """(N,) area logits and the (d,) glimpse. ``first``/``last``/``current_area`` are (d,) area
-        embeddings, replaced by the placeholders where ``has_*`` is False
-        (``last`` exists exactly when ``first`` does)."""
-        first = jnp.where(has_first, first, self.first_placeholder)
-        last = jnp.where(has_first, last, self.last_placeholder)
-        current_area = jnp.where(has_current_area, current_area, self.area_placeholder)
-        context = self.w_f(
-            jnp.concatenate([keys.graph, first, last, agent_start, agent_current, current_area])
-        )
-        dh = self.d // self.heads
-        q = self.w_q(context).reshape(self.heads, dh)
-        scores = jnp.einsum("hc,nhc->hn", q, keys.glimpse_k) / jnp.sqrt(dh)
-        scores = jnp.where(glimpse_mask[None], scores, MASKED_LOGIT)
-        attn = jax.nn.softmax(scores, axis=-1)
-        glimpse = self.w_o(jnp.einsum("hn,nhc->hc", attn, keys.glimpse_v).reshape(self.d))
-        compat = keys.logit_k @ self.w_logit_q(glimpse) / jnp.sqrt(self.d)
-        return jnp.where(logit_mask, self.clip * jnp.tanh(compat), MASKED_LOGIT), glimpse
+    def __call__(self):
+        """Touch every parameter (init)."""
+        return self.fold()
+
+
+def area_logits(
+    tables: AreaTables, query: jax.Array, mask: jax.Array, clip: float
+) -> tuple[jax.Array, jax.Array]:
+    """Network I for one decision: ``(logits (N,), raw attention output (d,))``.
+
+    ``query`` (d,): the glimpse query (sum of table rows and the current agent's
+    part); ``mask`` (N,): the areas it may take (for both attention and logits).
+    The glimpse of the paper is ``raw @ AreaFold.out``.
+    """
+    heads, dh, _ = tables.glimpse_k.shape
+    q = query.reshape(heads, dh)
+    scores = jnp.einsum("hc,hcn->hn", q, tables.glimpse_k)
+    scores = jnp.where(mask[None], scores, MASKED_LOGIT)
+    attn = jax.nn.softmax(scores, axis=-1)
+    raw = jnp.einsum("hn,hcn->hc", attn, tables.glimpse_v).reshape(heads * dh)
+    compat = tables.logit_k @ raw
+    return jnp.where(mask, clip * jnp.tanh(compat), MASKED_LOGIT), raw
 
 
 def unit(v: jax.Array) -> jax.Array:
     """``v / |v|`` (zero stays zero)."""
-    return v / (jnp.linalg.norm(v) + 1e-9)
+    return v / (jnp.linalg.norm(v, axis=-1, keepdims=True) + 1e-9)
+
+
+@struct.dataclass
+class PointFold:
+    """Networks II/III multiplied out: the logits of candidates ``P`` (p, 2)
+    for a query point ``x`` (2,) are ``clip tanh(s (P C pbar + P c + delta.pbar +
+    eps + ctx))``, ``pbar = softmax(s (P A x + P a)) @ P``, ``s = 1/sqrt(d)``.
+
+    ``context`` (E + 2, 2), when the network has a context: ``W_X W_R^T``; the
+    bilinear term is ``rel_i . ([context, dir_q] @ context)``.
+    """
+
+    A: jax.Array
+    a: jax.Array
+    C: jax.Array
+    c: jax.Array
+    delta: jax.Array
+    eps: jax.Array
+    context: jax.Array | None
 
 
 class PointDecoder(nn.Module):
@@ -118,33 +192,73 @@ class PointDecoder(nn.Module):
     As in the paper, the query, keys, values and compatibility keys are affine
     maps of the raw coordinates (``W_C``, ``W_1``, ``W_2``, ``W_K`` in R^{d x 2});
     the single-head attention output goes through ``W_O`` and ``W_Q`` (d x d).
-    ``context`` (optional, not in the paper): a decision-context vector. In the
-    paper's form the logits are affine in the raw candidate coordinates, which
-    differ by only an area's size, and the query acts only through attention over
-    those nearly coincident candidates, so the choice hardly depends on where the
-    agent is or goes. With a context, a bilinear term
-    ``W_R(rel_i) . W_X([context, dir_q])`` is added to each logit's argument:
-    ``rel_i`` the candidate's offset from the candidates' mean (scaled to unit
-    size), ``dir_q`` the unit direction from that mean to the query. ``W_X``
-    starts at zero, so adding it to a trained model changes nothing.
+    Because the inputs are points in the plane, the whole network is a few
+    2 x 2 matrices once multiplied out (:class:`PointFold`).
+
+    ``context_size`` > 0 (``ModelConfig.mode_context``, not in the paper): a
+    decision-context vector of that size. In the paper's form the logits are
+    affine in the raw candidate coordinates, which differ by only an area's
+    size, and the query acts only through attention over those nearly coincident
+    candidates, so the choice hardly depends on where the agent is or goes. With
+    a context, a bilinear term ``W_R(rel_i) . W_X([context, dir_q])`` is added to
+    each logit's argument: ``rel_i`` the candidate's offset from the candidates'
+    mean (scaled to unit size), ``dir_q`` the unit direction from that mean to
+    the query. ``W_X`` starts at zero, so adding it to a trained model changes
+    nothing.
     """
 
     d: int = 128
     clip: float = 10.0
+    context_size: int = 0
 
-    @nn.compact
-    def __call__(self, query: jax.Array, points: jax.Array, context: jax.Array | None = None) -> jax.Array:
-        q = nn.Dense(self.d, name="W_C")(query)
-        k = nn.Dense(self.d, name="W_1")(points)
-        v = nn.Dense(self.d, name="W_2")(points)
-        attn = jax.nn.softmax(k @ q / jnp.sqrt(self.d))
-        glimpse = nn.Dense(self.d, use_bias=False, name="W_O")(attn @ v)
-        compat = nn.Dense(self.d, name="W_K")(points) @ nn.Dense(self.d, use_bias=False, name="W_Q")(glimpse)
-        if context is not None:
-            centre = jnp.mean(points, axis=0)
-            rel = points - centre
-            rel = rel / (jnp.max(jnp.linalg.norm(rel, axis=-1)) + 1e-9)
-            extra = jnp.concatenate([context, unit(query - centre)])
-            u = nn.Dense(self.d, use_bias=False, kernel_init=nn.initializers.zeros, name="W_X")(extra)
-            compat = compat + nn.Dense(self.d, use_bias=False, name="W_R")(rel) @ u
-        return self.clip * jnp.tanh(compat / jnp.sqrt(self.d))
+    def setup(self):
+        w = lambda name, bias=True, **kw: Weights(self.d, use_bias=bias, name=name, **kw)
+        self.w_c, self.w_1, self.w_2 = w("W_C"), w("W_1"), w("W_2")
+        self.w_o = w("W_O", False)
+        self.w_k, self.w_q = w("W_K"), w("W_Q", False)
+        if self.context_size:
+            self.w_x = w("W_X", False, kernel_init=nn.initializers.zeros)
+            self.w_r = w("W_R", False)
+
+    def fold(self) -> PointFold:
+        d = self.d
+        (kc, bc), (k1, b1), (k2, b2) = self.w_c(2), self.w_1(2), self.w_2(2)
+        ko, _ = self.w_o(d)
+        (kk, bk), (kq, _) = self.w_k(2), self.w_q(d)
+        g = k2 @ ko @ kq  # (2, d): attention-weighted point -> W_Q glimpse
+        g0 = b2 @ ko @ kq
+        context = None
+        if self.context_size:
+            context = self.w_x(self.context_size + 2)[0] @ self.w_r(2)[0].T
+        # The attention scores' terms that do not depend on the candidate
+        # (b_1 . q) cancel in the softmax.
+        return PointFold(
+            A=k1 @ kc.T, a=k1 @ bc, C=kk @ g.T, c=kk @ g0, delta=g @ bk, eps=bk @ g0, context=context,
+        )
+
+    def __call__(self):
+        """Touch every parameter (init)."""
+        return self.fold()
+
+
+def point_logits(
+    fold: PointFold, query: jax.Array, points: jax.Array, d: int, clip: float,
+    context_part: jax.Array | None = None,
+) -> jax.Array:
+    """Logits (P,) of ``points`` (P, 2) for ``query`` (2,).
+
+    ``context_part`` (2,): the context vector times ``fold.context`` without the
+    query direction's rows (they are added here); None: no context term.
+    """
+    s = 1.0 / jnp.sqrt(d)
+    attn = jax.nn.softmax(s * (points @ (fold.A @ query) + points @ fold.a))
+    pbar = attn @ points
+    compat = points @ (fold.C @ pbar) + points @ fold.c + fold.delta @ pbar + fold.eps
+    if context_part is not None:
+        centre = jnp.mean(points, axis=0)
+        rel = points - centre
+        rel = rel / (jnp.max(jnp.linalg.norm(rel, axis=-1)) + 1e-9)
+        direction = unit(query - centre) @ fold.context[-2:]
+        compat = compat + rel @ (context_part + direction)
+    return clip * jnp.tanh(s * compat)
+

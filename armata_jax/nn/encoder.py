@@ -18,6 +18,8 @@ import jax
 import jax.numpy as jnp
 from flax import linen as nn
 
+from armata_jax.nn.weights import Weights
+
 # Gate-normalised aggregation divides by sum(sigmoid(e)); a node with no real
 # neighbour (n = 1, or a padded node) then gets 0 instead of 0/0.
 GATE_EPS = 1e-6
@@ -97,7 +99,14 @@ def _gather(x: jax.Array, neighbours: jax.Array | None) -> jax.Array:
 
 class GatedGCNLayer(nn.Module):
     """One residual gated GCN layer; ``update_edges=False`` skips the edge update
-    (the last layer: no output depends on it, so its A, B, C are not created)."""
+    (the last layer: no output depends on it, so its A, B, C are not created).
+
+    ``e`` is the (.., K, d) edge features, or, for the first layer, the pair
+    ``(length, (w, b))`` of edge lengths (.., K) and the edge embedding: then
+    ``e = length w + b`` and ``A e = length (w A) + b A`` are outer products, not
+    a (.., K, d) x (d, d) product (the same function; the largest product of
+    the layer is gone).
+    """
 
     d: int
     aggregation: str = "sum"
@@ -111,23 +120,29 @@ class GatedGCNLayer(nn.Module):
     def __call__(self, h, e, neighbours, edge_mask, node_mask, *, train, update_stats):
         # No biases: every linear map here is followed by batch norm, whose shift
         # absorbs them.
-        dense = lambda name: nn.Dense(self.d, use_bias=False, name=name)
+        weight = lambda name: Weights(self.d, use_bias=False, name=name)(self.d)[0]
         bn = lambda name: MaskedBatchNorm(
             self.bn_momentum, self.bn_eps, self.axis_name, name=name
         )
+        affine = isinstance(e, tuple)
+        if affine:
+            length, (w_e, b_e) = e
+            e = length[..., None] * w_e + b_e
         m = edge_mask[..., None]
         gate = jax.nn.sigmoid(e)
-        messages = jnp.sum(jnp.where(m, gate * _gather(dense("V")(h), neighbours), 0.0), axis=1)
+        messages = jnp.sum(jnp.where(m, gate * _gather(h @ weight("V"), neighbours), 0.0), axis=1)
         if self.gate_norm:
             messages = messages / (jnp.sum(jnp.where(m, gate, 0.0), axis=1) + GATE_EPS)
         elif self.aggregation == "mean":
             count = jnp.sum(edge_mask.astype(h.dtype), axis=1, keepdims=True)
             messages = messages / jnp.maximum(count, 1.0)
-        h_pre = dense("U")(h) + messages
+        h_pre = h @ weight("U") + messages
         h_new = h + nn.relu(bn("bn_h")(h_pre, node_mask, train=train, update_stats=update_stats))
         if not self.update_edges:
             return h_new, e
-        e_pre = dense("A")(e) + dense("B")(h)[:, None] + _gather(dense("C")(h), neighbours)
+        a = weight("A")
+        a_e = length[..., None] * (w_e @ a) + b_e @ a if affine else e @ a
+        e_pre = a_e + (h @ weight("B"))[:, None] + _gather(h @ weight("C"), neighbours)
         e_new = e + nn.relu(bn("bn_e")(e_pre, edge_mask, train=train, update_stats=update_stats))
         return h_new, e_new
 
@@ -154,7 +169,8 @@ class GraphEncoder(nn.Module):
     def __call__(self, features, positions, node_mask, *, train: bool, update_stats: bool = False):
         neighbours, edge_mask, length = build_graph(positions, node_mask, self.graph, self.k)
         h = nn.Dense(self.d, name="node_embed")(features)
-        e = nn.Dense(self.d, name="edge_embed")(length[..., None])
+        w_e, b_e = Weights(self.d, name="edge_embed")(1)
+        e = (length, (w_e[0], b_e))
         for layer in range(self.layers):
             h, e = GatedGCNLayer(
                 self.d,

@@ -4,12 +4,15 @@
 ``armata_jax.decoding``). Its variables are the usual flax dict
 ``{"params": ..., "batch_stats": ...}``. Methods (call through ``apply``):
 
+- :meth:`ARMATA.fold` -> :class:`Fold`, the decoder's parameter chains
+  multiplied out (once per call, shared by a batch);
 - :meth:`ARMATA.encode` -> :class:`Cache`, everything that stays fixed while
-  decoding (area embeddings, Network I keys/values, ``h_G``, the agents' start
-  embeddings, corner and exit coordinates);
-- :meth:`ARMATA.area_logits` (Network I, re-encodes the agents' current
-  positions), :meth:`ARMATA.corner_logits` (Network II),
-  :meth:`ARMATA.pattern_logits` (Network III).
+  decoding (area embeddings, Network I's tables, corner and exit coordinates);
+- :meth:`ARMATA.query`: Network I's glimpse query for one decision (re-encodes
+  the agents' current positions when the agents encoder is on).
+
+The rest of a decision (Network I's attention and logits, Networks II/III) is
+parameter-free given the fold and the cache: ``armata_jax.decoding``.
 """
 
 from __future__ import annotations
@@ -25,9 +28,12 @@ from flax import linen as nn
 from flax import struct
 
 from armata_jax import env, problem
-from armata_jax.env import State
-from armata_jax.nn.decoder import AreaDecoder, AreaKeys, PointDecoder, unit
+from armata_jax.env import Observation
+from armata_jax.nn.decoder import (
+    CONTEXT_EXTRA, AreaDecoder, AreaFold, AreaTables, PointDecoder, PointFold,
+)
 from armata_jax.nn.encoder import GraphEncoder
+from armata_jax.nn.weights import Weights
 from armata_jax.problem import Instance
 
 GRAPHS = ("knn", "full")
@@ -123,22 +129,51 @@ class ModelConfig:
 
 
 @struct.dataclass
+class Fold:
+    """The parameter chains of Networks I-III multiplied out (per call, shared
+    by every instance; see ``armata_jax.nn.decoder``).
+
+    ``current``: (2, d) and (d,) mapping the moving agent's position to its
+    part of the glimpse query, when the agents encoder is off (its embedding is
+    then linear); None with the agents encoder. ``context_raw`` (d, 4),
+    ``context_node`` (d, 4), ``context_extra`` (5, 4): Networks II (columns 0-1)
+    and III (2-3)'s context term from Network I's raw attention output, the
+    chosen area's embedding and the five geometric inputs (None without
+    ``mode_context``).
+    """
+
+    area: AreaFold
+    corner: PointFold
+    pattern: PointFold
+    current: tuple[jax.Array, jax.Array] | None
+    context_raw: jax.Array | None
+    context_node: jax.Array | None
+    context_extra: jax.Array | None
+
+
+@struct.dataclass
 class Cache:
     """Per-instance quantities fixed during decoding (output of :meth:`ARMATA.encode`).
 
     Attributes:
       node_h: (N, d) area embeddings ``h^L``.
-      area_keys: Network I keys/values and ``h_G``.
-      agent_start_h: (M, d) embeddings of the agents' start positions.
+      area: Network I's tables (:class:`~armata_jax.nn.decoder.AreaTables`).
       corners: (N, 4, 2) corner coordinates.
       exits: (N, 4, 2, 2) exit point of each (corner, pattern), ``problem.mode_points``.
+      context_node: (N, 4) each area's embedding times ``Fold.context_node``
+        (None without ``mode_context``).
+      centers, agents, area_mask, agent_mask: the instance's, read by the step.
     """
 
     node_h: jax.Array
-    area_keys: AreaKeys
-    agent_start_h: jax.Array
+    area: AreaTables
     corners: jax.Array
     exits: jax.Array
+    context_node: jax.Array | None
+    centers: jax.Array
+    agents: jax.Array
+    area_mask: jax.Array
+    agent_mask: jax.Array
 
 
 class ARMATA(nn.Module):
@@ -162,10 +197,11 @@ class ARMATA(nn.Module):
             # Agents are few (m <= ~12): fully connected.
             self.agents_encoder = graph_encoder("full", "agents_encoder")
         else:
-            self.agents_embed = nn.Dense(c.d, name="agents_embed")
+            self.agents_embed = Weights(c.d, name="agents_embed")
+        context = 2 * c.d + CONTEXT_EXTRA if c.mode_context else 0
         self.network_1 = AreaDecoder(c.d, c.heads, c.clip, name="network_1")
-        self.network_2 = PointDecoder(c.d_corner, c.clip, name="network_2")
-        self.network_3 = PointDecoder(c.d_pattern, c.clip, name="network_3")
+        self.network_2 = PointDecoder(c.d_corner, c.clip, context, name="network_2")
+        self.network_3 = PointDecoder(c.d_pattern, c.clip, context, name="network_3")
 
     def embed_agents(
         self, positions: jax.Array, agent_mask: jax.Array, train: bool = False,
@@ -176,98 +212,75 @@ class ARMATA(nn.Module):
             return self.agents_encoder(
                 positions, positions, agent_mask, train=train, update_stats=update_stats
             )
-        return self.agents_embed(positions)
+        kernel, bias = self.agents_embed(2)
+        return positions @ kernel + bias
 
-    def encode(self, instance: Instance, train: bool = False, update_stats: bool = False) -> Cache:
+    def fold(self) -> Fold:
+        """Multiply out the decoder's parameter chains (once per call, outside any vmap)."""
+        c = self.config
+        area = self.network_1.fold()
+        current = None
+        if not c.agents_encoder:
+            kernel, bias = self.agents_embed(2)
+            current = (kernel @ area.q_blocks[4], bias @ area.q_blocks[4])
+        corner, pattern = self.network_2.fold(), self.network_3.fold()
+        raw = node = extra = None
+        if c.mode_context:
+            d = c.d
+            both = jnp.concatenate([corner.context, pattern.context], axis=1)  # (E + 2, 4)
+            raw, node, extra = area.out @ both[:d], both[d:2 * d], both[2 * d:2 * d + CONTEXT_EXTRA]
+        return Fold(area, corner, pattern, current, raw, node, extra)
+
+    def encode(
+        self, instance: Instance, fold: Fold, train: bool = False, update_stats: bool = False
+    ) -> Cache:
         """Encode areas and agents' start positions of one instance."""
         features = problem.area_features(instance)
         node_h = self.nodes_encoder(
             features, instance.centers, instance.area_mask, train=train, update_stats=update_stats
         )
+        start_h = self.embed_agents(instance.agents, instance.agent_mask, train, update_stats)
         _, exits = problem.mode_points(instance)
         return Cache(
             node_h=node_h,
-            area_keys=self.network_1.precompute(node_h, instance.area_mask),
-            agent_start_h=self.embed_agents(
-                instance.agents, instance.agent_mask, train, update_stats
-            ),
+            area=self.network_1.tables(fold.area, node_h, instance.area_mask, start_h),
             corners=problem.corners(instance.centers, instance.half_sizes),
             exits=exits,
+            context_node=None if fold.context_node is None else node_h @ fold.context_node,
+            centers=instance.centers,
+            agents=instance.agents,
+            area_mask=instance.area_mask,
+            agent_mask=instance.agent_mask,
         )
 
-    def area_logits(
-        self, cache: Cache, state: State, mask: jax.Array, train: bool = False,
-        with_glimpse: bool = False,
-    ) -> jax.Array | tuple[jax.Array, jax.Array]:
-        """Network I: (N,) logits of the current agent's next area; ``mask`` (N,)
-        the areas it may take (used for both the glimpse and the logits).
-        ``with_glimpse``: also return the (d,) glimpse (for ``mode_context``).
+    def query(self, fold: Fold, cache: Cache, obs: Observation, train: bool = False) -> jax.Array:
+        """Network I's (d,) glimpse query for a decision: the context
+        ``W_F[h_G, h_first, h_last, h_agent_start, h_agent_current,
+        h_current_area]`` times ``W_C1``, as a sum of table rows.
 
-        Context: ``h_first``/``h_last`` are the first and latest area of the
-        global partial tour (decisions 0 and t-1, the paper's pi'_1, pi'_{t-1});
-        ``h_current_area`` is the current agent's own latest area.
+        ``h_first``/``h_last`` are the first and latest area of the global
+        partial tour (the paper's pi'_1, pi'_{t-1}); ``h_current_area`` is the
+        moving agent's own latest area; placeholders where they do not exist.
         """
-        n = cache.node_h.shape[0]
-        a = state.current_agent
-        t = state.step
-        current_h = self.embed_agents(state.position, state.instance.agent_mask, train)[a]
-        node = lambda i: cache.node_h[jnp.clip(i, 0, n - 1)]
-        own = state.last_area[a]
-        logits, glimpse = self.network_1(
-            cache.area_keys,
-            first=node(state.area[0]),
-            last=node(state.area[jnp.maximum(t - 1, 0)]),
-            agent_start=cache.agent_start_h[a],
-            agent_current=current_h,
-            current_area=node(own),
-            has_first=t > 0,
-            has_current_area=own >= 0,
-            glimpse_mask=mask,
-            logit_mask=mask,
-        )
-        return (logits, glimpse) if with_glimpse else logits
-
-    def mode_context(
-        self, cache: Cache, state: State, mask: jax.Array, glimpse: jax.Array, area: jax.Array
-    ) -> jax.Array | None:
-        """Networks II/III's context (None unless ``mode_context``): Network I's
-        glimpse, the chosen area's embedding, the unit directions from the area to
-        the agent's start and to the centroid of the other free areas, and the
-        fraction of areas still free."""
-        if not self.config.mode_context:
-            return None
-        centre = jnp.mean(cache.corners[area], axis=0)
-        others = (mask & (jnp.arange(mask.shape[0]) != area)).astype(centre.dtype)
-        centroid = others @ state.instance.centers / jnp.maximum(others.sum(), 1.0)
-        home = state.instance.agents[state.current_agent]
-        real = jnp.maximum(state.instance.area_mask.sum(), 1).astype(centre.dtype)
-        return jnp.concatenate([
-            glimpse, cache.node_h[area], unit(home - centre),
-            jnp.where(others.sum() > 0, unit(centroid - centre), 0.0), (others.sum() / real)[None],
-        ])
-
-    def corner_logits(
-        self, position: jax.Array, corners: jax.Array, context: jax.Array | None = None
-    ) -> jax.Array:
-        """Network II: (4,) logits of the start corner, agent at ``position`` (2,)."""
-        return self.network_2(position, corners, context)
-
-    def pattern_logits(
-        self, corner: jax.Array, exits: jax.Array, context: jax.Array | None = None
-    ) -> jax.Array:
-        """Network III: (2,) logits of the pattern, entering at ``corner`` (2,)
-        with pattern exits ``exits`` (2, 2)."""
-        return self.network_3(corner, exits, context)
+        t = cache.area
+        n = t.q_first.shape[0] - 1
+        row = lambda table, i: table[jnp.where(i >= 0, jnp.minimum(i, n - 1), n)]
+        a = obs.agent
+        if fold.current is None:
+            current = self.embed_agents(obs.position, cache.agent_mask, train)[a] @ fold.area.q_blocks[4]
+        else:
+            current = obs.position[a] @ fold.current[0] + fold.current[1]
+        # h_last exists exactly when h_first does.
+        last = jnp.where(obs.first >= 0, obs.last, -1)
+        return (t.q_const + row(t.q_first, obs.first) + row(t.q_last, last) + t.q_start[a]
+                + current + row(t.q_own, obs.own))
 
     def __call__(self, instance: Instance, train: bool = False):
         """Touch every sub-network once (used by ``init``)."""
-        cache = self.encode(instance, train)
-        state = env.reset(instance)
-        area, glimpse = self.area_logits(cache, state, env.action_mask(state), train, with_glimpse=True)
-        context = self.mode_context(cache, state, env.action_mask(state), glimpse, jnp.zeros((), jnp.int32))
-        corner = self.corner_logits(state.position[0], cache.corners[0], context)
-        pattern = self.pattern_logits(cache.corners[0, 0], cache.exits[0, 0], context)
-        return area, corner, pattern
+        fold = self.fold()
+        cache = self.encode(instance, fold, train)
+        obs = env.observation(env.reset(instance))
+        return self.query(fold, cache, obs, train)
 
 
 def init_params(

@@ -79,7 +79,7 @@ def make_optimizer(config: Config) -> optax.GradientTransformation:
 
 def _repeat(instances: Instance, k: int) -> Instance:
     """Each instance ``k`` times in a row (samples of one instance stay adjacent)."""
-    return jax.tree_util.tree_map(lambda x: jnp.repeat(x, k, axis=0), instances)
+    return decoding.repeat(instances, k)
 
 
 def _num_samples(config: Config) -> int:
@@ -140,16 +140,23 @@ def reinforce_step(
     instances: Instance,
     key: jax.Array,
 ) -> tuple[TrainState, dict, jax.Array]:
-    """One REINFORCE update on a batch: ``(state, metrics, finite)``."""
-    batch = _repeat(instances, _num_samples(config))
+    """One REINFORCE update on a batch: ``(state, metrics, finite)``.
+
+    The solutions are sampled without a gradient (the fast sequential decode),
+    then their log-probabilities are recomputed with one in parallel over all
+    decisions (``decoding.score``): the same gradient as differentiating the
+    sampling scan, without a backward pass through it.
+    """
+    k = _num_samples(config)
+    res = decoding.rollout(ts.variables, model, instances, key, train=True, update_stats=True, samples=k)
+    b = baseline_value(config, model, ts, _repeat(instances, k), res.cost)
 
     def loss_fn(params):
-        res = decoding.rollout(
-            {"params": params, "batch_stats": ts.batch_stats}, model, batch, key,
-            train=True, update_stats=True, remat=config.train.remat,
+        scored = decoding.score(
+            {"params": params, "batch_stats": ts.batch_stats}, model, instances, res.solution,
+            train=True, remat=config.train.remat, samples=k,
         )
-        b = baseline_value(config, model, ts, batch, jax.lax.stop_gradient(res.cost))
-        return reinforce_loss(res.cost, b, res.logp), (res, b)
+        return reinforce_loss(res.cost, b, scored.logp), (res, b)
 
     (loss, (res, b)), grads = jax.value_and_grad(loss_fn, has_aux=True)(ts.params)
     updates, opt_state = optimizer.update(grads, ts.opt_state, ts.params)
@@ -186,8 +193,9 @@ def ppo_step(
     """
     pc = config.ppo
     k_sample, k_perm = jax.random.split(key)
-    batch = _repeat(instances, _num_samples(config))
-    res = decoding.rollout(ts.variables, model, batch, k_sample, train=True, update_stats=True)
+    k = _num_samples(config)
+    batch = _repeat(instances, k)
+    res = decoding.rollout(ts.variables, model, instances, k_sample, train=True, update_stats=True, samples=k)
     b = baseline_value(config, model, ts, batch, res.cost)
     advantage = b - res.cost  # the paper's sign: positive when better than b(s)
 
@@ -199,9 +207,7 @@ def ppo_step(
 
     def rescore(params, batch_stats, inst, actions):
         variables = {"params": params, "batch_stats": batch_stats}
-        return decoding.rollout(
-            variables, model, inst, actions=actions, train=True, remat=config.train.remat
-        )
+        return decoding.score(variables, model, inst, actions, train=True, remat=config.train.remat)
 
     old_logp = jax.lax.map(
         lambda xs: rescore(ts.params, ts.batch_stats, xs[0], xs[1]).logp, (mb_instances, mb_actions)

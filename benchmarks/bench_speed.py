@@ -1,0 +1,189 @@
+"""The decode-step figures: sampling, greedy and a REINFORCE step, and how far
+they are from this machine's matmul rate.
+
+    python benchmarks/bench_speed.py [--repeats 3] [--parts sample,greedy,train,paper_train]
+
+Figures (all on the ``m8_n72`` test set's first maps unless said otherwise):
+
+- ``sample``: one sampled solution (eval mode) for each of 256 (8, 72) maps with
+  the shipped model;
+- ``greedy``: greedy decoding of ONE (8, 72) map with the paper-size model
+  (d = 128, 3 layers, 8 heads, agents encoder, fresh parameters);
+- ``train``: one REINFORCE update of the shipped model's recipe
+  (``configs/cpu_wide.yaml``: shared baseline over 8 samples) on 32 maps x 8
+  samples = 256 (8, 72) solutions;
+- ``paper_train``: one REINFORCE update of the paper-size model with the
+  shared baseline (8 samples, as rl4co's POMO-style baselines) on 16 x 8 = 128
+  (5, 40) solutions: training samples/s.
+
+The script imports ``armata_jax`` from ``sys.path``, so the same file measures
+another checkout in the same window:
+``git worktree add /tmp/base <ref> && PYTHONPATH=/tmp/base python benchmarks/bench_speed.py``
+(``benchmarks/compare_speed.sh <ref>`` does both).
+
+"% of matmul" divides the model's matrix-product FLOPs (counted from the
+architecture by :func:`model_flops`, the same count for every implementation)
+by the time, against a float32 4096 x 4096 matmul measured in the same run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+
+import armata_jax
+from armata_jax import decoding, generator, inference
+from armata_jax.nn import ModelConfig, init_params
+from armata_jax.train import algorithms, config as config_lib, loop
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def best_time(fn, repeats: int) -> float:
+    """Best wall time of ``repeats`` calls of an already-compiled ``fn``."""
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        jax.block_until_ready(fn())
+        times.append(time.perf_counter() - start)
+    return min(times)
+
+
+def matmul_gflops(size: int = 4096, repeats: int = 3) -> float:
+    a = jax.random.normal(jax.random.PRNGKey(0), (size, size), jnp.float32)
+    b = jax.random.normal(jax.random.PRNGKey(1), (size, size), jnp.float32)
+    mm = jax.jit(jnp.matmul)
+    jax.block_until_ready(mm(a, b))
+    return 2.0 * size**3 / best_time(lambda: mm(a, b), repeats) / 1e9
+
+
+def model_flops(c: ModelConfig, m: int, n: int) -> tuple[float, float]:
+    """``(encode, decode)`` matrix-product FLOPs of one solution of an (m, n) map:
+    2 x the multiply-adds of every matrix product the architecture asks for
+    (encoders once, Networks I-III and the agents encoder at each of n steps)."""
+    def gcn(nodes, edges_per_node, d, layers, f_in):
+        macs = nodes * f_in * d + nodes * edges_per_node * d  # node and edge embeddings
+        for layer in range(layers):
+            macs += 2 * nodes * d * d  # U, V
+            if layer < layers - 1:
+                macs += nodes * edges_per_node * d * d + 2 * nodes * d * d  # A, B, C
+        return macs
+
+    d = c.d
+    k = n - 1 if c.graph == "full" else min(c.k, n - 1)
+    encode = gcn(n, k, d, c.layers, 3) + 3 * n * d * d  # Network I keys, values, logit keys
+    agents = gcn(m, m - 1, d, c.layers, 2) if c.agents_encoder else m * 2 * d
+    encode += agents
+    step = 6 * d * d + 3 * d * d + 3 * n * d  # W_F, W_C1, W_O1, W_Q1; glimpse scores, values, logits
+    if c.agents_encoder:
+        step += agents
+    for dp, points in ((c.d_corner, 4), (c.d_pattern, 2)):
+        step += 2 * dp + 3 * points * 2 * dp + 2 * dp * dp + 2 * points * dp  # II / III
+        if c.mode_context:
+            step += (2 * d + 7) * dp + points * 2 * dp
+    return 2.0 * encode, 2.0 * n * step
+
+
+def shipped():
+    variables, config = inference.load_model(inference.SHIPPED_MODEL)
+    return variables, config
+
+
+def report(label: str, seconds: float, flop: float, peak: float, extra: str = "") -> None:
+    rate = flop / seconds / 1e9
+    print(f"| {label} | {seconds * 1e3:.1f} ms | {extra} | {rate:.2f} GFLOP/s | {100 * rate / peak:.1f}% |",
+          flush=True)
+
+
+def bench_sample(peak: float, repeats: int) -> None:
+    variables, config = shipped()
+    maps = generator.make_test_set("m8_n72", 256)
+    fn = jax.jit(lambda v, i, k: decoding.sample(v, config, i, k).cost)
+    key = jax.random.PRNGKey(1)
+    jax.block_until_ready(fn(variables, maps, key))
+    seconds = best_time(lambda: fn(variables, maps, key), repeats)
+    enc, dec = model_flops(config, 8, 72)
+    report("sample, shipped model, 256 x (8, 72)", seconds, 256 * (enc + dec), peak,
+           f"{seconds / 256 * 1e3:.2f} ms / solution")
+
+
+def bench_greedy(peak: float, repeats: int) -> None:
+    config = ModelConfig()
+    maps = generator.make_test_set("m8_n72", 1)
+    variables = init_params(jax.random.PRNGKey(0), config, maps)
+    fn = jax.jit(lambda v, i: decoding.greedy(v, config, i).cost)
+    jax.block_until_ready(fn(variables, maps))
+    seconds = best_time(lambda: fn(variables, maps), 5 * repeats)
+    enc, dec = model_flops(config, 8, 72)
+    report("greedy, paper-size model, 1 x (8, 72)", seconds, enc + dec, peak, "one map")
+
+
+def train_setup(part: str):
+    """``(jitted step, train state, maps)`` of the ``train`` or ``paper_train`` figure."""
+    if part == "train":
+        cfg = config_lib.load(ROOT / "configs" / "cpu_wide.yaml")
+        cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, init_from=""))
+        maps = generator.make_test_set("m8_n72", 32)
+    else:
+        cfg = config_lib.load(ROOT / "configs" / "paper.yaml")
+        cfg = dataclasses.replace(
+            cfg, reinforce=dataclasses.replace(cfg.reinforce, baseline="shared", num_samples=8))
+        maps = generator.generate_batch(jax.random.PRNGKey(5), 5, 40, 16)
+    optimizer = algorithms.make_optimizer(cfg)
+    ts = loop.init_train_state(cfg, optimizer)
+    step = jax.jit(lambda ts, i, k: algorithms.reinforce_step(cfg, cfg.model, optimizer, ts, i, k)[0])
+    return step, ts, maps
+
+
+def _bench_train(part: str, peak: float, repeats: int) -> None:
+    step, ts, maps = train_setup(part)
+    jax.block_until_ready(step(ts, maps, jax.random.PRNGKey(1)))
+    seconds = best_time(lambda: step(ts, maps, jax.random.PRNGKey(2)), repeats)
+    m, n = maps.agents.shape[1], maps.centers.shape[1]
+    solutions = 8 * maps.agents.shape[0]
+    enc, dec = model_flops(ts_config(part), m, n)
+    label = {"train": "REINFORCE step, shipped recipe, 32 x 8 = 256 x (8, 72)",
+             "paper_train": "REINFORCE step, paper-size model, 16 x 8 = 128 x (5, 40)"}[part]
+    # Forward (sampling) + backward (about 2x the forward) for each solution.
+    report(label, seconds, 3 * solutions * (enc + dec), peak, f"{solutions / seconds:.0f} solutions / s")
+
+
+def ts_config(part: str) -> ModelConfig:
+    name = "cpu_wide.yaml" if part == "train" else "paper.yaml"
+    return config_lib.load(ROOT / "configs" / name).model
+
+
+def bench_train(peak: float, repeats: int) -> None:
+    _bench_train("train", peak, repeats)
+
+
+def bench_paper_train(peak: float, repeats: int) -> None:
+    _bench_train("paper_train", peak, repeats)
+
+
+PARTS = {"sample": bench_sample, "greedy": bench_greedy, "train": bench_train, "paper_train": bench_paper_train}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--parts", default=",".join(PARTS))
+    args = parser.parse_args()
+    print(f"# armata_jax from {Path(armata_jax.__file__).parent.parent}; jax {jax.__version__}, "
+          f"{os.cpu_count()} CPUs, load avg {os.getloadavg()[0]:.2f}")
+    peak = matmul_gflops()
+    print(f"# float32 4096x4096 matmul: {peak:.1f} GFLOP/s")
+    print("| figure | time | | matmul GFLOP/s | % of matmul |")
+    print("|---|---:|---:|---:|---:|")
+    for part in args.parts.split(","):
+        PARTS[part](peak, args.repeats)
+
+
+if __name__ == "__main__":
+    main()
