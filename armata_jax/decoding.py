@@ -37,6 +37,7 @@ from armata_jax.problem import Instance, Solution
 
 Variables = Any  # {"params": ..., "batch_stats": ...}
 BATCH_AXIS = "batch"
+SAMPLE_AXIS = "sample"  # the samples of one instance (nested inside BATCH_AXIS)
 NUM_SYMMETRIES = 8
 
 
@@ -84,6 +85,13 @@ def episode_noise(key: jax.Array, num_areas: int) -> StepNoise:
     return StepNoise(g[:, :num_areas], g[:, num_areas:num_areas + k], g[:, num_areas + k:])
 
 
+def _argmax(x: jax.Array) -> jax.Array:
+    """``jnp.argmax`` (the first maximum) as two plain reductions, which XLA's
+    CPU backend vectorises (its fused value-and-index reduce it does not)."""
+    n = x.shape[-1]
+    return jnp.min(jnp.where(x == jnp.max(x), jnp.arange(n), n))
+
+
 def _choose(logits, noise, forced, temperature):
     """Index (forced, else argmax, else Gumbel-max sample), its untempered
     log-probability and the entropy of ``softmax(logits)``."""
@@ -91,9 +99,9 @@ def _choose(logits, noise, forced, temperature):
     if forced is not None:
         index = jnp.clip(jnp.asarray(forced, jnp.int32), 0, logits.shape[-1] - 1)
     elif noise is None:
-        index = jnp.argmax(logits)
+        index = _argmax(logits)
     else:
-        index = jnp.argmax(logits / temperature + noise)
+        index = _argmax(logits / temperature + noise)
     entropy = -jnp.sum(jnp.exp(logp_all) * logp_all)
     return index.astype(jnp.int32), logp_all[index], entropy
 
@@ -112,7 +120,7 @@ def encode(
     *,
     train: bool = False,
     update_stats: bool = False,
-    axis_name: str | None = None,
+    axis_name: str | tuple[str, ...] | None = None,
 ) -> tuple[Cache, Any]:
     """Encode one instance; returns ``(cache, batch_stats)`` (updated iff ``update_stats``)."""
     model = ARMATA(config, axis_name)
@@ -159,7 +167,7 @@ def decide(
     *,
     temperature: float | jax.Array = 1.0,
     train: bool = False,
-    axis_name: str | None = None,
+    axis_name: str | tuple[str, ...] | None = None,
 ) -> tuple[env.Action, jax.Array, jax.Array]:
     """One decision of one instance from its observation: ``(action, logp, entropy)``.
 
@@ -206,7 +214,7 @@ def decode_step(
     *,
     temperature: float | jax.Array = 1.0,
     train: bool = False,
-    axis_name: str | None = None,
+    axis_name: str | tuple[str, ...] | None = None,
 ) -> tuple[env.State, env.Action, jax.Array, jax.Array]:
     """:func:`decide` on ``env.observation(state)``, then ``env.step``:
     ``(next_state, action, logp, entropy)``; ``env.step`` leaves a finished
@@ -230,7 +238,7 @@ def decode(
     greedy: bool = False,
     temperature: float | jax.Array = 1.0,
     train: bool = False,
-    axis_name: str | None = None,
+    axis_name: str | tuple[str, ...] | None = None,
     remat: bool = False,
 ) -> tuple[env.State, jax.Array, jax.Array]:
     """All decisions of one encoded instance as one ``lax.scan``.
@@ -258,17 +266,38 @@ def decode(
     return final.replace(instance=instance), logp, entropy
 
 
+# Eval-mode encoding runs in chunks of this many instances: the encoder's
+# (chunk, N, k, d) edge tensors then stay in the CPU's cache (measured 1.7x
+# faster for 256 (8, 72) maps than one vmap over all of them).
+ENCODE_CHUNK = 16
+
+
 def encode_batch(
     variables: Variables, config: ModelConfig, instances: Instance, *, train: bool = False,
     update_stats: bool = False, folded: Fold | None = None,
 ) -> tuple[Cache, Any]:
-    """Batched :func:`encode`: ``(cache with leading B, batch_stats)``."""
+    """Batched :func:`encode`: ``(cache with leading B, batch_stats)``.
+
+    Training mode normalises over the whole batch, so it is one vmap; eval mode
+    encodes each instance on its own, in chunks of :data:`ENCODE_CHUNK` (the
+    batch padded by repeating its first row), which gives the same cache.
+    """
     folded = fold(variables, config) if folded is None else folded
     fn = lambda inst: encode(
         variables, config, inst, folded, train=train, update_stats=update_stats,
         axis_name=BATCH_AXIS if train else None,
     )
-    return jax.vmap(fn, axis_name=BATCH_AXIS, out_axes=(0, None))(instances)
+    batched = jax.vmap(fn, axis_name=BATCH_AXIS, out_axes=(0, None))
+    size = instances.half_sizes.shape[0]
+    if train or size <= ENCODE_CHUNK:
+        return batched(instances)
+    chunks = -(-size // ENCODE_CHUNK)
+    pad = chunks * ENCODE_CHUNK - size
+    split = lambda x: jnp.concatenate([x, jnp.repeat(x[:1], pad, axis=0)]).reshape(
+        (chunks, ENCODE_CHUNK) + x.shape[1:])
+    cache = jax.lax.map(lambda inst: batched(inst)[0], jax.tree_util.tree_map(split, instances))
+    cache = jax.tree_util.tree_map(lambda x: x.reshape((-1,) + x.shape[2:])[:size], cache)
+    return cache, variables["batch_stats"]
 
 
 def repeat(tree: Any, k: int) -> Any:
@@ -292,23 +321,39 @@ def decode_batch(
     batch_stats: Any = None,
     row_keys: jax.Array | None = None,
     folded: Fold | None = None,
+    samples: int = 1,
 ) -> RolloutResult:
-    """Batched :func:`decode` of an encoded batch: instance ``b`` samples with
-    ``split(key, B)[b]``, or with ``row_keys[b]`` when given (then ``key`` is unused)."""
+    """Batched :func:`decode` of an encoded batch of B instances, ``samples``
+    decodes of each (result rows ``b * samples + s``).
+
+    Row ``r`` samples with ``split(key, B * samples)[r]``, or with
+    ``row_keys[r]`` when given (then ``key`` is unused); ``actions`` has
+    ``B * samples`` rows. The samples of an instance share its cache: each
+    decision reads the instance's tables once for all its samples (a matrix
+    product, not one matrix-vector product per sample).
+    """
     folded = fold(variables, config) if folded is None else folded
-    keys = jax.random.split(key, instances.half_sizes.shape[0]) if row_keys is None else row_keys
-    acts = None if actions is None else env.Action(actions.area, actions.corner, actions.pattern)
+    batch = instances.half_sizes.shape[0]
+    keys = jax.random.split(key, batch * samples) if row_keys is None else row_keys
+    per_row = lambda x: x.reshape((batch, samples) + x.shape[1:])
+    keys = per_row(keys)
+    acts = None if actions is None else jax.tree_util.tree_map(
+        per_row, env.Action(actions.area, actions.corner, actions.pattern))
+    axis = (BATCH_AXIS, SAMPLE_AXIS) if train else None
 
-    def one(c, inst, k, a):
-        final, logp, entropy = decode(
-            variables, config, folded, c, inst, k, a, greedy=greedy, temperature=temperature,
-            train=train, axis_name=BATCH_AXIS if train else None, remat=remat,
-        )
-        return env.solution(final), env.total_cost(final), logp, entropy
+    def one(c, inst, ks, a):
+        def each(k, aa):
+            final, logp, entropy = decode(
+                variables, config, folded, c, inst, k, aa, greedy=greedy, temperature=temperature,
+                train=train, axis_name=axis, remat=remat,
+            )
+            return env.solution(final), env.total_cost(final), logp, entropy
 
-    solution, cost, logp, entropy = jax.vmap(one, axis_name=BATCH_AXIS)(
-        cache, instances, keys, acts
-    )
+        return jax.vmap(each, axis_name=SAMPLE_AXIS)(ks, a)
+
+    out = jax.vmap(one, axis_name=BATCH_AXIS)(cache, instances, keys, acts)
+    solution, cost, logp, entropy = jax.tree_util.tree_map(
+        lambda x: x.reshape((batch * samples,) + x.shape[2:]), out)
     return RolloutResult(
         solution=solution,
         cost=cost,
@@ -353,9 +398,9 @@ def rollout(
         variables, config, instances, train=train, update_stats=update_stats, folded=folded
     )
     return decode_batch(
-        variables, config, repeat(cache, samples), repeat(instances, samples), key, actions,
-        greedy=greedy, temperature=temperature, train=train, remat=remat, batch_stats=stats,
-        folded=folded,
+        variables, config, cache, instances, key, actions, greedy=greedy,
+        temperature=temperature, train=train, remat=remat, batch_stats=stats, folded=folded,
+        samples=samples,
     )
 
 
@@ -390,19 +435,27 @@ def score(
     """
     folded = fold(variables, config)
     cache, stats = encode_batch(variables, config, instances, train=train, folded=folded)
-    cache, instances = repeat(cache, samples), repeat(instances, samples)
-    acts = env.Action(solutions.area, solutions.corner, solutions.pattern)
-    axis = BATCH_AXIS if train else None
+    batch = instances.half_sizes.shape[0]
+    acts = jax.tree_util.tree_map(
+        lambda x: x.reshape((batch, samples) + x.shape[1:]),
+        env.Action(solutions.area, solutions.corner, solutions.pattern))
+    axis = (BATCH_AXIS, SAMPLE_AXIS) if train else None
 
     def one(c, inst, a):
-        obs = env.trajectory(inst, a)
-        step = lambda o, act: decide(variables, config, folded, c, o, None, act, train=train, axis_name=axis)
-        if remat:
-            step = jax.checkpoint(step)
-        _, logp, entropy = jax.vmap(step)(obs, a)
-        return logp, entropy
+        def each(aa):
+            obs = env.trajectory(inst, aa)
+            step = lambda o, act: decide(variables, config, folded, c, o, None, act, train=train, axis_name=axis)
+            if remat:
+                step = jax.checkpoint(step)
+            _, logp, entropy = jax.vmap(step)(obs, aa)
+            return logp, entropy
 
-    logp, entropy = jax.vmap(one, axis_name=BATCH_AXIS)(cache, instances, acts)
+        return jax.vmap(each, axis_name=SAMPLE_AXIS)(a)
+
+    logp, entropy = jax.tree_util.tree_map(
+        lambda x: x.reshape((batch * samples,) + x.shape[2:]),
+        jax.vmap(one, axis_name=BATCH_AXIS)(cache, instances, acts))
+    instances = repeat(instances, samples)
     t = jnp.arange(solutions.area.shape[-1])[None]
     real = t < instances.num_areas[:, None]
     sol = solutions.replace(

@@ -7,6 +7,8 @@ Figures (all on the ``m8_n72`` test set's first maps unless said otherwise):
 
 - ``sample``: one sampled solution (eval mode) for each of 256 (8, 72) maps with
   the shipped model;
+- ``sample_shared``: 8 sampled solutions for each of 32 (8, 72) maps (the
+  shipped recipe's training rollouts);
 - ``greedy``: greedy decoding of ONE (8, 72) map with the paper-size model
   (d = 128, 3 layers, 8 heads, agents encoder, fresh parameters);
 - ``train``: one REINFORCE update of the shipped model's recipe
@@ -30,6 +32,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import inspect
 import os
 import time
 from pathlib import Path
@@ -113,6 +116,25 @@ def bench_sample(peak: float, repeats: int) -> None:
            f"{seconds / 256 * 1e3:.2f} ms / solution")
 
 
+def bench_sample_shared(peak: float, repeats: int) -> None:
+    """8 samples of each of 32 maps (the shipped recipe's training rollouts,
+    ``sample:8``): code that takes ``samples=`` encodes each map once; older
+    code gets the maps repeated 8 times (the same solutions)."""
+    variables, config = shipped()
+    maps = generator.make_test_set("m8_n72", 32)
+    key = jax.random.PRNGKey(1)
+    if "samples" in inspect.signature(decoding.sample).parameters:
+        fn = jax.jit(lambda v, i, k: decoding.sample(v, config, i, k, samples=8).cost)
+    else:
+        fn = jax.jit(lambda v, i, k: decoding.sample(
+            v, config, jax.tree_util.tree_map(lambda x: jnp.repeat(x, 8, axis=0), i), k).cost)
+    jax.block_until_ready(fn(variables, maps, key))
+    seconds = best_time(lambda: fn(variables, maps, key), repeats)
+    enc, dec = model_flops(config, 8, 72)
+    report("sample, shipped model, 32 x 8 = 256 x (8, 72)", seconds, 32 * enc + 256 * dec, peak,
+           f"{seconds / 256 * 1e3:.2f} ms / solution")
+
+
 def bench_greedy(peak: float, repeats: int) -> None:
     config = ModelConfig()
     maps = generator.make_test_set("m8_n72", 1)
@@ -167,7 +189,7 @@ def bench_paper_train(peak: float, repeats: int) -> None:
     _bench_train("paper_train", peak, repeats)
 
 
-PARTS = {"sample": bench_sample, "greedy": bench_greedy, "train": bench_train, "paper_train": bench_paper_train}
+PARTS = {"sample": bench_sample, "sample_shared": bench_sample_shared, "greedy": bench_greedy, "train": bench_train, "paper_train": bench_paper_train}
 
 
 def main() -> None:

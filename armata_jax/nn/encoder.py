@@ -36,7 +36,7 @@ class MaskedBatchNorm(nn.Module):
 
     momentum: float = 0.9
     epsilon: float = 1e-5
-    axis_name: str | None = None
+    axis_name: str | tuple[str, ...] | None = None
 
     @nn.compact
     def __call__(
@@ -114,7 +114,7 @@ class GatedGCNLayer(nn.Module):
     update_edges: bool = True
     bn_momentum: float = 0.9
     bn_eps: float = 1e-5
-    axis_name: str | None = None
+    axis_name: str | tuple[str, ...] | None = None
 
     @nn.compact
     def __call__(self, h, e, neighbours, edge_mask, node_mask, *, train, update_stats):
@@ -163,7 +163,7 @@ class GraphEncoder(nn.Module):
     gate_norm: bool = True
     bn_momentum: float = 0.9
     bn_eps: float = 1e-5
-    axis_name: str | None = None
+    axis_name: str | tuple[str, ...] | None = None
 
     @nn.compact
     def __call__(self, features, positions, node_mask, *, train: bool, update_stats: bool = False):

@@ -184,7 +184,7 @@ class ARMATA(nn.Module):
     """
 
     config: ModelConfig
-    axis_name: str | None = None
+    axis_name: str | tuple[str, ...] | None = None
 
     def setup(self):
         c = self.config
