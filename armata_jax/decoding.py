@@ -156,15 +156,51 @@ def _mode_context(folded: Fold, cache: Cache, obs: env.Observation, mask, raw, a
     return both[:2], both[2:]
 
 
+def _network_1(variables, config, folded, cache, obs, train, axis_name):
+    """``(legal mask, area logits (N,), raw attention output (d,))``."""
+    # A finished state has no legal area; score all of them there so that the
+    # softmaxes stay finite (the result is discarded).
+    safe = jnp.where(jnp.any(obs.mask), obs.mask, True)
+    query = ARMATA(config, axis_name).apply(variables, folded, cache, obs, train, method=ARMATA.query)
+    logits, raw = decoder.area_logits(cache.area, query, safe, config.clip)
+    return safe, logits, raw
+
+
+def _corner_logits(config, folded, cache, obs, area, context):
+    """Network II: (4,) logits of the start corner of ``area``."""
+    return decoder.point_logits(
+        folded.corner, obs.position[obs.agent], cache.corners[area], config.d_corner, config.clip, context)
+
+
+def _pattern_logits(config, folded, cache, area, corner, context):
+    """Network III: (2,) logits of the pattern, entering ``area`` at ``corner``."""
+    return decoder.point_logits(
+        folded.pattern, cache.corners[area, corner], cache.exits[area, corner], config.d_pattern,
+        config.clip, context)
+
+
+def step_logits(
+    variables: Variables, config: ModelConfig, cache: Cache, obs: env.Observation,
+    area: jax.Array, corner: jax.Array, *, folded: Fold | None = None, train: bool = False,
+) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """Logits of Networks I (N,), II (4,) for ``area`` and III (2,) for
+    ``(area, corner)`` at one decision (those :func:`decide` draws from)."""
+    folded = fold(variables, config) if folded is None else folded
+    safe, area_logits, raw = _network_1(variables, config, folded, cache, obs, train, None)
+    ctx = _mode_context(folded, cache, obs, safe, raw, area)
+    return (area_logits, _corner_logits(config, folded, cache, obs, area, ctx[0]),
+            _pattern_logits(config, folded, cache, area, corner, ctx[1]))
+
+
 def decide(
     variables: Variables,
     config: ModelConfig,
-    folded: Fold,
     cache: Cache,
     obs: env.Observation,
     noise: StepNoise | None = None,
     action: env.Action | None = None,
     *,
+    folded: Fold | None = None,
     temperature: float | jax.Array = 1.0,
     train: bool = False,
     axis_name: str | tuple[str, ...] | None = None,
@@ -176,28 +212,19 @@ def decide(
     area, then corner, then pattern). ``logp`` is the untempered (T = 1)
     log-probability of the action (sum over area, corner, pattern; about -1e9
     for a forced illegal area); ``logp`` and ``entropy`` are 0 on a finished
-    state.
+    state. ``folded``: :func:`fold` of ``variables`` (computed here if None;
+    pass it when deciding many times).
     """
+    folded = fold(variables, config) if folded is None else folded
     forced = (None, None, None) if action is None else (action.area, action.corner, action.pattern)
     noise = (None, None, None) if noise is None else (noise.area, noise.corner, noise.pattern)
-    # A finished state has no legal area; score all of them there so that the
-    # softmaxes stay finite (the result is discarded).
-    safe = jnp.where(jnp.any(obs.mask), obs.mask, True)
-    query = ARMATA(config, axis_name).apply(variables, folded, cache, obs, train, method=ARMATA.query)
-    area_logits, raw = decoder.area_logits(cache.area, query, safe, config.clip)
+    safe, area_logits, raw = _network_1(variables, config, folded, cache, obs, train, axis_name)
     area, lp_area, h_area = _choose(area_logits, noise[0], forced[0], temperature)
-    ctx_corner, ctx_pattern = _mode_context(folded, cache, obs, safe, raw, area)
-
-    corners = cache.corners[area]
-    corner_logits = decoder.point_logits(
-        folded.corner, obs.position[obs.agent], corners, config.d_corner, config.clip, ctx_corner)
+    ctx = _mode_context(folded, cache, obs, safe, raw, area)
+    corner_logits = _corner_logits(config, folded, cache, obs, area, ctx[0])
     corner, lp_corner, h_corner = _choose(corner_logits, noise[1], forced[1], temperature)
-
-    pattern_logits = decoder.point_logits(
-        folded.pattern, corners[corner], cache.exits[area, corner], config.d_pattern, config.clip,
-        ctx_pattern)
+    pattern_logits = _pattern_logits(config, folded, cache, area, corner, ctx[1])
     pattern, lp_pattern, h_pattern = _choose(pattern_logits, noise[2], forced[2], temperature)
-
     logp = jnp.where(obs.done, 0.0, lp_area + lp_corner + lp_pattern)
     entropy = jnp.where(obs.done, 0.0, h_area + h_corner + h_pattern)
     return env.Action(area, corner, pattern), logp, entropy
@@ -206,12 +233,12 @@ def decide(
 def decode_step(
     variables: Variables,
     config: ModelConfig,
-    folded: Fold,
     cache: Cache,
     state: env.State,
     noise: StepNoise | None = None,
     action: env.Action | None = None,
     *,
+    folded: Fold | None = None,
     temperature: float | jax.Array = 1.0,
     train: bool = False,
     axis_name: str | tuple[str, ...] | None = None,
@@ -220,7 +247,7 @@ def decode_step(
     ``(next_state, action, logp, entropy)``; ``env.step`` leaves a finished
     state unchanged."""
     chosen, logp, entropy = decide(
-        variables, config, folded, cache, env.observation(state), noise, action,
+        variables, config, cache, env.observation(state), noise, action, folded=folded,
         temperature=temperature, train=train, axis_name=axis_name,
     )
     return env.step(state, chosen), chosen, logp, entropy
@@ -229,12 +256,12 @@ def decode_step(
 def decode(
     variables: Variables,
     config: ModelConfig,
-    folded: Fold,
     cache: Cache,
     instance: Instance,
     key: jax.Array,
     actions: env.Action | None = None,
     *,
+    folded: Fold | None = None,
     greedy: bool = False,
     temperature: float | jax.Array = 1.0,
     train: bool = False,
@@ -247,12 +274,13 @@ def decode(
     else greedy, else sampled with noise drawn from ``key``.
     Returns ``(final_state, step_logp (N,), step_entropy (N,))``.
     """
+    folded = fold(variables, config) if folded is None else folded
 
     # The instance is loop-invariant: it stays out of the scan's carry.
     def body(carry, xs):
         noise, act = xs
         state, _, logp, entropy = decode_step(
-            variables, config, folded, cache, carry.replace(instance=instance), noise, act,
+            variables, config, cache, carry.replace(instance=instance), noise, act, folded=folded,
             temperature=temperature, train=train, axis_name=axis_name,
         )
         return state.replace(instance=None), (logp, entropy)
@@ -344,7 +372,7 @@ def decode_batch(
     def one(c, inst, ks, a):
         def each(k, aa):
             final, logp, entropy = decode(
-                variables, config, folded, c, inst, k, aa, greedy=greedy, temperature=temperature,
+                variables, config, c, inst, k, aa, folded=folded, greedy=greedy, temperature=temperature,
                 train=train, axis_name=axis, remat=remat,
             )
             return env.solution(final), env.total_cost(final), logp, entropy
@@ -444,7 +472,8 @@ def score(
     def one(c, inst, a):
         def each(aa):
             obs = env.trajectory(inst, aa)
-            step = lambda o, act: decide(variables, config, folded, c, o, None, act, train=train, axis_name=axis)
+            step = lambda o, act: decide(
+                variables, config, c, o, None, act, folded=folded, train=train, axis_name=axis)
             if remat:
                 step = jax.checkpoint(step)
             _, logp, entropy = jax.vmap(step)(obs, aa)

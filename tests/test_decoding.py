@@ -14,11 +14,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from flax.traverse_util import flatten_dict
 
 from armata_jax import decoding, env, inference, problem
 from armata_jax.nn import ModelConfig, init_params
 from tests.conftest import random_batch, take
-from armata_jax.nn.model import ARMATA
 
 CONFIG = ModelConfig(d=32, layers=2, heads=4, d_corner=16, d_pattern=16, k=4)
 
@@ -150,8 +150,7 @@ def test_greedy_is_deterministic_and_ignores_the_key():
 def step_logits(v, instance, solution, steps):
     """Logits of Networks I-III at each decision in ``steps`` after forcing the
     decisions before it (eval mode, one instance)."""
-    model = ARMATA(CONFIG)
-    cache = model.apply(v, instance, method=ARMATA.encode)
+    cache, _ = decoding.encode(v, CONFIG, instance)
 
     def at(t):
         def forced(s, state):
@@ -159,12 +158,8 @@ def step_logits(v, instance, solution, steps):
             return env.step(state, act)
 
         state = jax.lax.fori_loop(0, t, forced, env.reset(instance))
-        area = model.apply(v, cache, state, env.action_mask(state), method=ARMATA.area_logits)
-        j, k = solution.area[t], solution.corner[t]
-        position = state.position[state.current_agent]
-        corner = model.apply(v, position, cache.corners[j], method=ARMATA.corner_logits)
-        pattern = model.apply(v, cache.corners[j, k], cache.exits[j, k], method=ARMATA.pattern_logits)
-        return area, corner, pattern
+        return decoding.step_logits(
+            v, CONFIG, cache, env.observation(state), solution.area[t], solution.corner[t])
 
     return jax.vmap(at)(steps)
 
@@ -191,7 +186,7 @@ def test_training_statistics_ignore_padding():
     for s, s_pad in zip(leaves, jax.tree_util.tree_leaves(stats_pad)):
         np.testing.assert_allclose(s_pad, s, rtol=1e-4, atol=1e-5)
     np.testing.assert_allclose(cache_pad.node_h[:, :10], cache.node_h, rtol=1e-4, atol=1e-4)
-    np.testing.assert_allclose(cache_pad.agent_start_h[:, :3], cache.agent_start_h, rtol=1e-4, atol=1e-4)
+    np.testing.assert_allclose(cache_pad.area.q_start[:, :3], cache.area.q_start, rtol=1e-4, atol=1e-4)
 
 
 def test_training_rollout_gradients_are_finite_on_a_padded_batch():
@@ -212,8 +207,13 @@ def test_training_rollout_gradients_are_finite_on_a_padded_batch():
     check_solutions(instances, res.solution, res.cost)
     for g in jax.tree_util.tree_leaves(grads):
         assert np.isfinite(np.asarray(g)).all()
-    # Every parameter is used (the last layer's edge update is not even built).
-    assert all(float(jnp.abs(g).max()) > 0 for g in jax.tree_util.tree_leaves(grads))
+    # Every parameter is used (the last layer's edge update is not even built),
+    # except the attention-key biases of Networks II/III: ``b_1 . q`` is the
+    # same for every candidate and cancels in the softmax, so the folded
+    # networks drop it (its gradient was 0 up to rounding before).
+    flat = flatten_dict(grads, sep="/")
+    unused = {f"network_{i}/W_1/bias" for i in (2, 3)}
+    assert {k for k, g in flat.items() if not float(jnp.abs(g).max()) > 0} == unused
     assert all(np.isfinite(np.asarray(x)).all() for x in jax.tree_util.tree_leaves(res.batch_stats))
 
 

@@ -1,0 +1,122 @@
+"""The fast decode step against the code it replaced.
+
+``tests/data/decode_reference.npz`` holds the decisions, per-step
+log-probabilities, entropies, costs and (train mode) gradients that the
+unfolded decoder of commit faadf50 produced (``tests/make_decode_reference.py``
+wrote it). The current code must make the same decisions and give the same
+log-probabilities to ``1e-5 (1 + |logp|)``: greedy, sampled with the same
+Gumbel noise, and teacher-forced, by the sequential scan and by the parallel
+scorer, in eval and train mode, for the shipped model (mode_context, no agents
+encoder) and a small model with the paper's agents encoder.
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+
+import jax
+import numpy as np
+import pytest
+from flax.traverse_util import flatten_dict
+
+from armata_jax import decoding, inference
+from armata_jax.nn import init_params
+from tests import make_decode_reference as ref_maker
+
+PATH = os.path.join(os.path.dirname(__file__), "data", "decode_reference.npz")
+
+
+@pytest.fixture(scope="module")
+def ref():
+    return np.load(PATH)
+
+
+@functools.lru_cache(maxsize=None)
+def models():
+    shipped, shipped_config = inference.load_model(inference.SHIPPED_MODEL)
+    maps = ref_maker.maps()
+    paper = init_params(jax.random.PRNGKey(0), ref_maker.PAPER_SMALL, maps["m8_n72"])
+    return {"shipped": (shipped, shipped_config), "paper": (paper, ref_maker.PAPER_SMALL)}, maps
+
+
+def close_logp(got, want):
+    got, want = np.asarray(got), np.asarray(want)
+    err = np.abs(got - want) / (1.0 + np.abs(want))
+    assert err.max() <= 1e-5, f"log-probabilities differ by up to {err.max():.2e} (relative)"
+
+
+def test_maps_are_the_recorded_ones(ref):
+    _, maps = models()
+    for name, instances in maps.items():
+        for field in ("agents", "centers", "half_sizes", "return_to_start", "area_mask", "agent_mask"):
+            np.testing.assert_array_equal(getattr(instances, field), ref[f"maps/{name}/{field}"])
+
+
+def test_parameter_tree_is_the_old_one(ref):
+    """The folded networks keep the parameters' names (a gradient per parameter
+    was recorded), so saved models load; their fresh values are checked through
+    the paper model's decisions below, which depend on all of them."""
+    variables = models()[0]["paper"][0]
+    recorded = {k.split("/grad/", 1)[1] for k in ref.files if k.startswith("paper/m8_n72/train/sample/grad/")}
+    assert recorded == set(flatten_dict(variables["params"], sep="/"))
+
+
+@pytest.mark.parametrize("model", ["shipped", "paper"])
+@pytest.mark.parametrize("maps", ["m8_n72", "padded"])
+@pytest.mark.parametrize("train", [False, True], ids=["eval", "train"])
+def test_decisions_and_log_probabilities_match_the_unfolded_decoder(ref, model, maps, train):
+    all_models, all_maps = models()
+    variables, config = all_models[model]
+    instances = all_maps[maps]
+    base = f"{model}/{maps}/{'train' if train else 'eval'}"
+    forced = ref_maker.forced_solution(instances, 11)
+    np.testing.assert_array_equal(forced.area, ref[f"{model}/{maps}/forced_area"])
+
+    @jax.jit
+    def run(v):
+        return {
+            "greedy": decoding.rollout(v, config, instances, greedy=True, train=train),
+            "sample": decoding.rollout(v, config, instances, jax.random.PRNGKey(3), train=train),
+            "forced": decoding.rollout(v, config, instances, actions=forced, train=train),
+            "scored": decoding.score(v, config, instances, forced, train=train),
+        }
+
+    for name, res in run(variables).items():
+        want = f"{base}/{'forced' if name == 'scored' else name}"
+        for field in ("area", "corner", "pattern"):
+            np.testing.assert_array_equal(getattr(res.solution, field), ref[f"{want}/{field}"], err_msg=name)
+        close_logp(res.step_logp, ref[f"{want}/step_logp"])
+        np.testing.assert_allclose(res.step_entropy, ref[f"{want}/step_entropy"], rtol=1e-5, atol=1e-5)
+        np.testing.assert_allclose(res.cost, ref[f"{want}/cost"], rtol=1e-6, atol=1e-5)
+
+
+@pytest.mark.parametrize("model", ["shipped", "paper"])
+def test_training_gradient_matches_backprop_through_the_sampling_scan(ref, model):
+    """The gradient of the summed log-probabilities of the sampled and of the
+    forced solutions (train mode), now from the parallel scorer, equals the old
+    gradient through the decode scan."""
+    all_models, all_maps = models()
+    variables, config = all_models[model]
+    instances = all_maps["m8_n72"]
+    base = f"{model}/m8_n72/train"
+    sampled = decoding.rollout(variables, config, instances, jax.random.PRNGKey(3), train=True).solution
+    for name, solutions in (("sample", sampled), ("forced", ref_maker.forced_solution(instances, 11))):
+        def total(params):
+            v = {"params": params, "batch_stats": variables["batch_stats"]}
+            return decoding.score(v, config, instances, solutions, train=True).logp.sum()
+
+        grads = flatten_dict(jax.jit(jax.grad(total))(variables["params"]), sep="/")
+        for path, g in grads.items():
+            want = ref[f"{base}/{name}/grad/{path}"]
+            if path.endswith("W_1/bias"):
+                # b_1 . q cancels in Networks II/III's softmax: the old gradient
+                # is rounding noise, the folded networks' exactly 0.
+                assert not np.asarray(g).any()
+                kernel = ref[f"{base}/{name}/grad/{path[:-4]}kernel"]
+                assert np.linalg.norm(want) < 1e-3 * np.linalg.norm(kernel)
+                continue
+            # Relative L2 error per parameter: a ReLU input within rounding of 0
+            # can flip and move a single entry more than rounding does.
+            err = np.linalg.norm(np.asarray(g) - want) / (np.linalg.norm(want) + 1e-6)
+            assert err < 2e-3, f"{name} {path}: relative error {err:.1e}"
