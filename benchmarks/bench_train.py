@@ -11,11 +11,11 @@ program with its 4 size buckets against the same with every batch padded to
 (12, 150) (``data.size_buckets: 1``), on the same number of batches. Prints compile time, training samples/s, and
 achieved GFLOP/s against a 4096 x 4096 float32 matmul measured in the same run.
 
-FLOPs: XLA's cost analysis counts a loop body once, so a training sample is
-estimated as ``encode + n * decode_step`` (one forward, counted as in
-``bench_model.py``) times 4: the sampled rollout, its backward pass (about 2x
-the forward) and the baseline's greedy rollout. For the shared baseline (no
-greedy rollout) the factor is 3 per sampled solution.
+FLOPs: the model's matrix-product FLOPs of one solution (counted from the
+architecture, ``_common.model_flops``, at the batch's largest size), times 3
+per sampled solution (a forward and a backward pass of about twice its cost),
+plus one forward for the greedy rollout of the rollout baseline: the same
+count whatever the implementation does, so the rate compares implementations.
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ from pathlib import Path
 import jax
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_model import matmul_gflops, per_instance_flops  # noqa: E402
+from _common import matmul_gflops, model_flops  # noqa: E402
 
 from armata_jax import generator  # noqa: E402
 from armata_jax.problem import pad_instance  # noqa: E402
@@ -55,8 +55,7 @@ def measure(cfg: config_lib.Config, label: str, peak: float, flop_m: int, flop_n
     instances = cfg.train.instances_per_epoch
     shared = cfg.reinforce.baseline == "shared"
     k = cfg.reinforce.num_samples if shared else 1
-    probe = generator.generate_batch(jax.random.PRNGKey(0), flop_m, flop_n, 4)
-    fwd = per_instance_flops(ts.variables, cfg.model, probe)
+    fwd = sum(model_flops(cfg.model, flop_m, flop_n))
     flops_per_instance = fwd * (3 * k if shared else 4)
     gflops = flops_per_instance * instances / seconds / 1e9
     print(f"| {label} | {compile_s:.1f} | {instances / seconds:.1f} | {instances * k / seconds:.1f} | "

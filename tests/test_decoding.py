@@ -299,3 +299,29 @@ def test_strategy_strings():
 def test_bad_strategy_is_refused(strategy):
     with pytest.raises(ValueError, match="strategy"):
         inference.solve(unpadded_batch(), variables(), CONFIG, strategy)
+
+
+@pytest.mark.parametrize("train", [False, True], ids=["eval", "train"])
+def test_samples_share_one_encoding_and_equal_repeated_instances(train):
+    """``samples=K`` (one encoding per instance, samples reading its cache) gives
+    what decoding each instance repeated K times gives: the same solutions,
+    log-probabilities and, in training mode, batch statistics; the parallel
+    scorer agrees with both."""
+    v, inst, k = variables(), padded_batch(), 3
+    key = jax.random.PRNGKey(2)
+
+    @jax.jit
+    def both(v):
+        shared = decoding.rollout(v, CONFIG, inst, key, train=train, update_stats=train, samples=k)
+        repeated = decoding.rollout(v, CONFIG, decoding.repeat(inst, k), key, train=train, update_stats=train)
+        scored = decoding.score(v, CONFIG, inst, shared.solution, train=train, samples=k)
+        return shared, repeated, scored
+
+    shared, repeated, scored = both(v)
+    assert_same_solution(shared.solution, repeated.solution, 12)
+    check_solutions(decoding.repeat(inst, k), shared.solution, shared.cost)
+    for res in (repeated, scored):
+        np.testing.assert_allclose(shared.step_logp, res.step_logp, rtol=1e-5, atol=1e-5)
+        np.testing.assert_allclose(shared.cost, res.cost, rtol=1e-6)
+    for a, b in zip(jax.tree_util.tree_leaves(shared.batch_stats), jax.tree_util.tree_leaves(repeated.batch_stats)):
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)

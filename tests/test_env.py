@@ -3,7 +3,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from armata_jax import env, policies, problem
+from armata_jax import env, generator, policies, problem
 from armata_jax.rollout import rollout
 from tests import reference
 from tests.conftest import assert_valid_solution, take
@@ -117,3 +117,31 @@ def test_jit_and_vmap_match_plain_calls(make_batch):
         jnp.stack([env.total_cost(p) for p in plain]),
         rtol=1e-5,
     )
+
+
+@pytest.mark.parametrize("return_to_start", [True, False])
+def test_trajectory_is_the_observations_of_an_env_step_scan(return_to_start):
+    """``env.trajectory`` (all steps at once) equals ``env.observation`` of the
+    states a sequential ``env.step`` scan visits, padded steps included."""
+    m, n = 3, 7
+    inst = problem.pad_instance(
+        generator.generate_batch(jax.random.PRNGKey(4), m, n, 2, return_to_start=return_to_start), 9, 5)
+    rng = np.random.default_rng(0)
+    area = np.full((2, 9), -1, np.int32)
+    for b in range(2):
+        area[b, :n] = rng.permutation(n)
+    corner = np.where(area >= 0, rng.integers(0, 4, area.shape), -1).astype(np.int32)
+    pattern = np.where(area >= 0, rng.integers(0, 2, area.shape), -1).astype(np.int32)
+    actions = env.Action(jnp.asarray(area), jnp.asarray(corner), jnp.asarray(pattern))
+
+    def scanned(instance, act):
+        def body(state, a):
+            return env.step(state, a), env.observation(state)
+
+        return jax.lax.scan(body, env.reset(instance), act)[1]
+
+    want = jax.jit(jax.vmap(scanned))(inst, actions)
+    got = jax.jit(jax.vmap(env.trajectory))(inst, actions)
+    for field in ("mask", "step", "agent", "first", "last", "own", "done"):
+        np.testing.assert_array_equal(getattr(got, field), getattr(want, field), err_msg=field)
+    np.testing.assert_allclose(got.position, want.position, rtol=0, atol=0)
