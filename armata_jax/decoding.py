@@ -659,19 +659,22 @@ def best_of(
         ts, sym_keys = x  # (ca,), (ca, draws)
         ca = ts.shape[0]
         inst_t = _flat(jax.vmap(transform_instance, in_axes=(None, 0))(instances, ts))
-        cache, _ = encode_batch(variables, config, inst_t)  # (ca * B, ...)
+        cache, _ = encode_batch(variables, config, inst_t, folded=folded)  # (ca * B, ...)
 
         def draws_(k):  # k: (cs, ca) keys
             cs = k.shape[0]
-            tile = lambda tree: _flat(jax.tree_util.tree_map(
-                lambda a: jnp.broadcast_to(a[None], (cs,) + a.shape), tree))
-            row_keys = jax.vmap(jax.vmap(lambda kk: jax.random.split(kk, batch)))(k)
+            row_keys = jax.vmap(jax.vmap(lambda kk: jax.random.split(kk, batch)))(k)  # (cs, ca, B)
+            # The cs samples of each (symmetry, instance) share its cache.
+            row_keys = jnp.moveaxis(row_keys, 0, 2)  # (ca, B, cs)
             res = decode_batch(
-                variables, config, tile(cache), tile(inst_t), key, greedy=samples == 0,
-                temperature=temperature, row_keys=row_keys.reshape((-1,) + row_keys.shape[3:]),
+                variables, config, cache, inst_t, key, greedy=samples == 0, temperature=temperature,
+                row_keys=row_keys.reshape((-1,) + row_keys.shape[3:]), folded=folded, samples=cs,
             )
-            # rows are (sample, symmetry, instance): map each symmetry's back
-            sol = _unflat(res.solution, cs * ca)  # (cs * ca, B, N)
+            # rows are (symmetry, instance, sample): reorder to (sample,
+            # symmetry, instance), then map each symmetry's back
+            sol = jax.tree_util.tree_map(
+                lambda x: jnp.moveaxis(x.reshape((ca * batch, cs) + x.shape[1:]), 1, 0), res.solution)
+            sol = _unflat(_flat(sol), cs * ca)  # (cs * ca, B, N)
             t_rows = jnp.tile(ts, cs)
             sol = jax.vmap(restore_solution)(sol, t_rows)
             cost = evaluate_batch(originals(cs * ca), _flat(sol)).reshape(cs * ca, batch)
@@ -680,6 +683,7 @@ def best_of(
         best = _best_over(draws_, jnp.swapaxes(sym_keys, 0, 1), per_sample, template)
         return jax.tree_util.tree_map(lambda a: a[None], best)
 
+    folded = fold(variables, config)
     keys = jax.random.split(key, augment * draws).reshape((augment, draws) + key.shape)
     return _best_over(
         symmetries, (jnp.arange(augment, dtype=jnp.int32), keys), per_symmetry, template

@@ -16,7 +16,8 @@ Figures (all on the ``m8_n72`` test set's first maps unless said otherwise):
   samples = 256 (8, 72) solutions;
 - ``paper_train``: one REINFORCE update of the paper-size model with the
   shared baseline (8 samples, as rl4co's POMO-style baselines) on 16 x 8 = 128
-  (5, 40) solutions: training samples/s.
+  (5, 40) solutions: training samples/s;
+- ``paper_train_no_agents``: the same without the agents encoder.
 
 The script imports ``armata_jax`` from ``sys.path``, so the same file measures
 another checkout in the same window:
@@ -24,8 +25,10 @@ another checkout in the same window:
 (``benchmarks/compare_speed.sh <ref>`` does both).
 
 "% of matmul" divides the model's matrix-product FLOPs (counted from the
-architecture by :func:`model_flops`, the same count for every implementation)
-by the time, against a float32 4096 x 4096 matmul measured in the same run.
+architecture by ``_common.model_flops``, the same count for every
+implementation: one encoding per map, one decoding per solution, times 3 for a
+training step's forward and backward) by the time, against a float32
+4096 x 4096 matmul measured in the same run.
 """
 
 from __future__ import annotations
@@ -105,7 +108,8 @@ def bench_greedy(peak: float, repeats: int) -> None:
 
 
 def train_setup(part: str):
-    """``(jitted step, train state, maps)`` of the ``train`` or ``paper_train`` figure."""
+    """``(jitted step, train state, maps)`` of the ``train``, ``paper_train`` or
+    ``paper_train_no_agents`` figure."""
     if part == "train":
         cfg = config_lib.load(ROOT / "configs" / "cpu_wide.yaml")
         cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, init_from=""))
@@ -114,6 +118,8 @@ def train_setup(part: str):
         cfg = config_lib.load(ROOT / "configs" / "paper.yaml")
         cfg = dataclasses.replace(
             cfg, reinforce=dataclasses.replace(cfg.reinforce, baseline="shared", num_samples=8))
+        if part == "paper_train_no_agents":
+            cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, agents_encoder=False))
         maps = generator.generate_batch(jax.random.PRNGKey(5), 5, 40, 16)
     optimizer = algorithms.make_optimizer(cfg)
     ts = loop.init_train_state(cfg, optimizer)
@@ -128,15 +134,19 @@ def _bench_train(part: str, peak: float, repeats: int) -> None:
     m, n = maps.agents.shape[1], maps.centers.shape[1]
     solutions = 8 * maps.agents.shape[0]
     enc, dec = model_flops(ts_config(part), m, n)
+    flop = 3 * (maps.agents.shape[0] * enc + solutions * dec)
     label = {"train": "REINFORCE step, shipped recipe, 32 x 8 = 256 x (8, 72)",
-             "paper_train": "REINFORCE step, paper-size model, 16 x 8 = 128 x (5, 40)"}[part]
-    # Forward (sampling) + backward (about 2x the forward) for each solution.
-    report(label, seconds, 3 * solutions * (enc + dec), peak, f"{solutions / seconds:.0f} solutions / s")
+             "paper_train": "REINFORCE step, paper-size model, 16 x 8 = 128 x (5, 40)",
+             "paper_train_no_agents": "the same without the agents encoder (the paper's ablation)"}[part]
+    # A forward and a backward (about 2x the forward): one encoding per map,
+    # one decoding per solution.
+    report(label, seconds, flop, peak, f"{solutions / seconds:.0f} solutions / s")
 
 
 def ts_config(part: str) -> ModelConfig:
     name = "cpu_wide.yaml" if part == "train" else "paper.yaml"
-    return config_lib.load(ROOT / "configs" / name).model
+    model = config_lib.load(ROOT / "configs" / name).model
+    return dataclasses.replace(model, agents_encoder=False) if part == "paper_train_no_agents" else model
 
 
 def bench_train(peak: float, repeats: int) -> None:
@@ -147,7 +157,12 @@ def bench_paper_train(peak: float, repeats: int) -> None:
     _bench_train("paper_train", peak, repeats)
 
 
-PARTS = {"sample": bench_sample, "sample_shared": bench_sample_shared, "greedy": bench_greedy, "train": bench_train, "paper_train": bench_paper_train}
+def bench_paper_train_no_agents(peak: float, repeats: int) -> None:
+    _bench_train("paper_train_no_agents", peak, repeats)
+
+
+PARTS = {"sample": bench_sample, "sample_shared": bench_sample_shared, "greedy": bench_greedy, "train": bench_train, "paper_train": bench_paper_train,
+         "paper_train_no_agents": bench_paper_train_no_agents}
 
 
 def main() -> None:
