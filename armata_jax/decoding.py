@@ -1,13 +1,18 @@
-"""Decoding with the ARMATA model: one pure step, one ``lax.scan`` per episode,
-and the strategies wrapped around it.
+"""Decoding with the ARMATA model: one pure decision, one ``lax.scan`` per
+episode, a parallel re-scorer, and the strategies wrapped around them.
 
-- :func:`decode_step` is the only place a decision is made: it scores the
-  current agent's area (Network I), then the chosen area's corner (II), then
-  the pattern (III), and either picks them (greedy / sampling) or takes the
-  given ones (teacher forcing), then applies ``env.step``.
+- :func:`decide` is the only place a decision is made: from an
+  ``env.Observation`` it scores the current agent's area (Network I), then the
+  chosen area's corner (II), then the pattern (III), and either picks them
+  (greedy / sampling) or takes the given ones (teacher forcing).
+  :func:`decode_step` is :func:`decide` on ``env.observation(state)`` followed
+  by ``env.step``. The networks' parameter chains are multiplied out once per
+  call (:func:`fold`) and shared by every instance and decision.
 - :func:`rollout` encodes a batch once and scans :func:`decode_step` over the
-  N (padded) decisions; greedy, sampling, training rollouts and re-scoring
-  (:func:`score`) are all calls of it.
+  N (padded) decisions; ``samples=K`` decodes each instance K times from one
+  encoding, the samples reading its cache together.
+- :func:`score` re-scores given solutions with :func:`decide` on all decisions
+  at once (observations from ``env.trajectory``): what training differentiates.
 - :func:`best_of` is the strategy wrapper: best of K samples and/or the 8
   symmetries of the unit square, keeping the cheapest solution of the
   ORIGINAL instance per instance, with costs recomputed by ``problem.evaluate``.
@@ -15,7 +20,7 @@ and the strategies wrapped around it.
 Variables are flax's ``{"params", "batch_stats"}``. Per-instance functions
 take one instance; the batched ones vmap them. In training mode
 (``train=True``) batch norm uses the statistics of the real nodes/edges of the
-whole batch (a collective over the vmapped axis :data:`BATCH_AXIS`); in eval
+whole batch (a collective over the vmapped axes :data:`BATCH_AXIS` and, for the samples of one instance, :data:`SAMPLE_AXIS`); in eval
 mode it uses running averages, so each instance is decoded independently of
 the rest of the batch and of its padding.
 """
