@@ -234,3 +234,17 @@ def test_bucketed_cosine_run_from_a_saved_model(tmp_path):
     with pytest.raises(config_lib.ConfigError, match="differs from the run's saved"):
         loop.train(tiny(**bucketed_cosine, **{"train.epochs": 4}), tmp_path / "a", resume=True, log=lambda s: None)
     assert int(first.epoch) == 2
+
+
+def test_validation_measures_the_objective_the_run_trains_on():
+    """Validation maps (and the rollout baseline's held-out maps) take the run's
+    ``data.return_to_start``: all true, all false, or both for ``mixed``; the
+    maps themselves do not change."""
+    plain = loop.data.validation_set(2, 8, 6, 0, 0.01)
+    for setting, want in (("true", {True}), ("false", {False}), ("mixed", {True, False}), (False, {False})):
+        val = loop.data.validation_set(2, 8, 6, 0, 0.01, setting)
+        assert set(np.asarray(val.return_to_start).tolist()) == want
+        np.testing.assert_array_equal(val.centers, plain.centers)
+        np.testing.assert_array_equal(val.agents, plain.agents)
+    with pytest.raises(ValueError, match="return_to_start"):
+        loop.data.return_to_start_flags("sometimes", 4)

@@ -118,9 +118,22 @@ def sample_batch(
     return instances, jnp.all(ok)
 
 
+def return_to_start_flags(setting: str | bool, count: int) -> jax.Array:
+    """(count,) ``return_to_start`` of a fixed evaluation batch for a run's
+    ``data.return_to_start``: all true, all false, or (``"mixed"``) alternating,
+    so that validation measures the objective the run trains on."""
+    if isinstance(setting, bool):
+        setting = "true" if setting else "false"
+    if setting not in ("true", "false", "mixed"):
+        raise ValueError(f"return_to_start must be 'true', 'false' or 'mixed', got {setting!r}")
+    if setting == "mixed":
+        return jnp.arange(count) % 2 == 0
+    return jnp.full((count,), setting == "true")
+
+
 def validation_set(num_agents: int, num_areas: int, count: int, seed: int, swath: float,
-                   return_to_start: bool = True) -> Instance:
-    """The fixed validation set (unpadded)."""
-    return generator.generate_batch(
-        jax.random.PRNGKey(seed), num_agents, num_areas, count, swath, return_to_start
-    )
+                   return_to_start: str | bool = True) -> Instance:
+    """The fixed validation set (unpadded), with ``return_to_start`` as
+    :func:`return_to_start_flags` gives it (the maps do not depend on it)."""
+    instances = generator.generate_batch(jax.random.PRNGKey(seed), num_agents, num_areas, count, swath)
+    return instances.replace(return_to_start=return_to_start_flags(return_to_start, count))

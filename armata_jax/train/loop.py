@@ -172,9 +172,10 @@ def maybe_update_rollout_baseline(config: Config, ts: TrainState) -> tuple[Train
         return ts, {}
     ev = config.eval
     key = jax.random.fold_in(jax.random.fold_in(ts.key, 1_000_003), ts.epoch)
-    held_out = data.generator.generate_batch(
-        key, ev.val_agents, ev.val_areas, config.reinforce.baseline_eval_size, config.data.swath
-    )
+    count = config.reinforce.baseline_eval_size
+    held_out = data.generator.generate_batch(key, ev.val_agents, ev.val_areas, count, config.data.swath)
+    held_out = held_out.replace(
+        return_to_start=data.return_to_start_flags(config.data.return_to_start, count))
     policy = np.asarray(_greedy_costs(ts.variables, config.model, held_out), np.float64)
     frozen = np.asarray(_greedy_costs(ts.baseline.variables, config.model, held_out), np.float64)
     p = one_sided_paired_p(policy - frozen)
@@ -306,7 +307,8 @@ def train(
     progress = Progress(num_batches)
     train_epoch = make_train_epoch(config, mesh, progress)
     ev = config.eval
-    val = data.validation_set(ev.val_agents, ev.val_areas, ev.val_size, ev.val_seed, config.data.swath)
+    val = data.validation_set(ev.val_agents, ev.val_areas, ev.val_size, ev.val_seed, config.data.swath,
+                              config.data.return_to_start)
     metrics_log = MetricsLog(run_dir)
     last = config.train.epochs if stop_after_epochs is None else min(
         config.train.epochs, int(ts.epoch) + stop_after_epochs)
