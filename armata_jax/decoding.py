@@ -324,13 +324,21 @@ def encode_batch(
     size = instances.half_sizes.shape[0]
     if train or size <= ENCODE_CHUNK:
         return batched(instances)
-    chunks = -(-size // ENCODE_CHUNK)
-    pad = chunks * ENCODE_CHUNK - size
-    split = lambda x: jnp.concatenate([x, jnp.repeat(x[:1], pad, axis=0)]).reshape(
-        (chunks, ENCODE_CHUNK) + x.shape[1:])
-    cache = jax.lax.map(lambda inst: batched(inst)[0], jax.tree_util.tree_map(split, instances))
+    cache = jax.lax.map(lambda inst: batched(inst)[0], _in_chunks(instances, ENCODE_CHUNK))
     cache = jax.tree_util.tree_map(lambda x: x.reshape((-1,) + x.shape[2:])[:size], cache)
     return cache, variables["batch_stats"]
+
+
+def _in_chunks(tree: Any, chunk: int) -> Any:
+    """The rows of a batched pytree as ``(chunks, chunk, ...)``, the last chunk
+    filled up with copies of row 0."""
+    size = jax.tree_util.tree_leaves(tree)[0].shape[0]
+    chunks = -(-size // chunk)
+    pad = chunks * chunk - size
+    return jax.tree_util.tree_map(
+        lambda x: jnp.concatenate([x, jnp.repeat(x[:1], pad, axis=0)]).reshape((chunks, chunk) + x.shape[1:]),
+        tree,
+    )
 
 
 def repeat(tree: Any, k: int) -> Any:
@@ -490,12 +498,9 @@ def score(
         lambda x: x.reshape((batch * samples,) + x.shape[2:]),
         jax.vmap(one, axis_name=BATCH_AXIS)(cache, instances, acts))
     instances = repeat(instances, samples)
-    t = jnp.arange(solutions.area.shape[-1])[None]
-    real = t < instances.num_areas[:, None]
-    sol = solutions.replace(
-        agent=jnp.where(real, problem.agent_of_step(t, instances.num_agents[:, None]), -1),
-        area=jnp.where(real, solutions.area, -1),
-        corner=jnp.where(real, solutions.corner, -1), pattern=jnp.where(real, solutions.pattern, -1))
+    real = jnp.arange(solutions.area.shape[-1])[None] < instances.num_areas[:, None]
+    sol = jax.vmap(env.as_solution)(
+        instances, env.Action(solutions.area, solutions.corner, solutions.pattern), real)
     return RolloutResult(
         solution=sol,
         cost=evaluate_batch(instances, sol),
@@ -574,16 +579,9 @@ def _best_over(
     arrays shaped like one (B, N) solution and (B,) cost.
     """
     size = jax.tree_util.tree_leaves(xs)[0].shape[0]
-    chunk = max(1, min(chunk, size))
-    chunks = -(-size // chunk)
-    pad = chunks * chunk - size
     # Padding repeats row 0, whose candidates cannot beat themselves.
-    xs = jax.tree_util.tree_map(
-        lambda x: jnp.concatenate([x, jnp.repeat(x[:1], pad, axis=0)]).reshape(
-            (chunks, chunk) + x.shape[1:]
-        ),
-        xs,
-    )
+    xs = _in_chunks(xs, max(1, min(chunk, size)))
+    chunks = jax.tree_util.tree_leaves(xs)[0].shape[0]
 
     def chunk_best(x):
         sols, costs = fn(x)  # (C, B, ...), (C, B)

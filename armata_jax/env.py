@@ -134,11 +134,8 @@ def trajectory(instance: Instance, action: Action) -> Observation:
     # Each agent's position before step t: the exit of its latest decision < t.
     corner = jnp.clip(action.corner, 0, problem.NUM_CORNERS - 1)
     pattern = jnp.clip(action.pattern, 0, problem.NUM_PATTERNS - 1)
-    safe = jnp.clip(area, 0, n_pad - 1)
-    c = problem.corners(instance.centers[safe], instance.half_sizes[safe])  # (N, 4, 2)
-    lanes = problem.lane_count(instance.half_sizes[safe], instance.swath)
-    exit_xy = jnp.take_along_axis(
-        c, problem.exit_corner(corner, pattern, lanes)[:, None, None], axis=1)[:, 0]  # (N, 2)
+    _, exits = problem.mode_points(instance)  # (N, 4, 2, 2)
+    exit_xy = exits[jnp.clip(area, 0, n_pad - 1), corner, pattern]  # (N, 2), decision order
     agents = jnp.arange(instance.agents.shape[-2])
     mm = jnp.maximum(m, 1)
     # Latest decision of agent b before step s: s - 1 - ((s - 1 - b) mod m).
@@ -261,10 +258,19 @@ def num_steps(instance: Instance) -> int:
     return instance.half_sizes.shape[-1]
 
 
+def as_solution(instance: Instance, action: Action, made: jax.Array) -> problem.Solution:
+    """Decisions ``action`` ((N,) arrays in decision order) as a
+    :class:`~armata_jax.problem.Solution`, with its agents; rows where ``made``
+    (N,) is False hold -1."""
+    t = jnp.arange(made.shape[-1])
+    agent = jnp.where(made, problem.agent_of_step(t, instance.num_agents), -1)
+    keep = lambda x: jnp.where(made, x, -1)
+    return problem.Solution(agent=agent, area=keep(action.area), corner=keep(action.corner),
+                            pattern=keep(action.pattern))
+
+
 def solution(state: State) -> problem.Solution:
     """The decisions of ``state`` as a :class:`~armata_jax.problem.Solution`
     (rows of padded or not-yet-made decisions hold -1)."""
-    t = jnp.arange(state.area.shape[-1])
-    made = t < state.step
-    agent = jnp.where(made, problem.agent_of_step(t, state.instance.num_agents), -1)
-    return problem.Solution(agent=agent, area=state.area, corner=state.corner, pattern=state.pattern)
+    made = jnp.arange(state.area.shape[-1]) < state.step
+    return as_solution(state.instance, Action(state.area, state.corner, state.pattern), made)
