@@ -21,10 +21,3 @@ class Weights(nn.Module):
         kernel = self.param("kernel", self.kernel_init, (in_features, self.features))
         bias = self.param("bias", nn.initializers.zeros_init(), (self.features,)) if self.use_bias else None
         return kernel, bias
-
-
-def dense(x: jax.Array, w: tuple[jax.Array, jax.Array | None]) -> jax.Array:
-    """``x @ kernel + bias``, as ``nn.Dense`` computes it."""
-    kernel, bias = w
-    y = x @ kernel
-    return y if bias is None else y + bias

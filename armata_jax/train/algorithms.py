@@ -77,11 +77,6 @@ def make_optimizer(config: Config) -> optax.GradientTransformation:
     )
 
 
-def _repeat(instances: Instance, k: int) -> Instance:
-    """Each instance ``k`` times in a row (samples of one instance stay adjacent)."""
-    return decoding.repeat(instances, k)
-
-
 def _num_samples(config: Config) -> int:
     section = config.ppo if config.train.algorithm == "ppo" else config.reinforce
     return section.num_samples if section.baseline == "shared" else 1
@@ -149,7 +144,7 @@ def reinforce_step(
     """
     k = _num_samples(config)
     res = decoding.rollout(ts.variables, model, instances, key, train=True, update_stats=True, samples=k)
-    b = baseline_value(config, model, ts, _repeat(instances, k), res.cost)
+    b = baseline_value(config, model, ts, decoding.repeat(instances, k), res.cost)
 
     def loss_fn(params):
         scored = decoding.score(
@@ -194,7 +189,7 @@ def ppo_step(
     pc = config.ppo
     k_sample, k_perm = jax.random.split(key)
     k = _num_samples(config)
-    batch = _repeat(instances, k)
+    batch = decoding.repeat(instances, k)
     res = decoding.rollout(ts.variables, model, instances, k_sample, train=True, update_stats=True, samples=k)
     b = baseline_value(config, model, ts, batch, res.cost)
     advantage = b - res.cost  # the paper's sign: positive when better than b(s)
