@@ -167,7 +167,8 @@ def _network_1(variables, config, folded, cache, obs, train, axis_name):
     # softmaxes stay finite (the result is discarded).
     safe = jnp.where(jnp.any(obs.mask), obs.mask, True)
     query = ARMATA(config, axis_name).apply(variables, folded, cache, obs, train, method=ARMATA.query)
-    logits, raw = decoder.area_logits(cache.area, query, safe, config.clip)
+    logits, raw = decoder.area_logits(
+        cache.area, query, safe, config.clip, folded.area, ARMATA.dynamics(cache, obs))
     return safe, logits, raw
 
 
@@ -553,6 +554,16 @@ def transform_instance(instance: Instance, t: jax.Array) -> Instance:
         agents=transform_points(instance.agents, t),
         centers=transform_points(instance.centers, t),
     )
+
+
+def transform_solution(solution: Solution, t: jax.Array) -> Solution:
+    """A solution of ``inst`` as one of ``transform_instance(inst, t)`` (same
+    cost; the inverse of :func:`restore_solution`)."""
+    forward = jnp.asarray(CORNER_FORWARD)[t]
+    corner = jnp.where(solution.corner >= 0, forward[jnp.clip(solution.corner, 0, 3)], solution.corner)
+    swap = ((t & 4) > 0).astype(jnp.int32)
+    pattern = jnp.where(solution.pattern >= 0, solution.pattern ^ swap, solution.pattern)
+    return solution.replace(corner=corner, pattern=pattern)
 
 
 def restore_solution(solution: Solution, t: jax.Array) -> Solution:

@@ -24,6 +24,7 @@ import time
 from pathlib import Path
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from armata_jax import generator, io, problem
@@ -119,6 +120,25 @@ def solve_with(method: Method, instances: Instance, model=None, workers: int = 1
     return solution, seconds
 
 
+def split_statistics(instance: Instance, solution: Solution) -> tuple[jax.Array, jax.Array]:
+    """How a solution of one instance splits the areas among the agents:
+    ``(share, excess)``, the fraction of the real areas given to the agent whose
+    home (start) is nearest to the area's centre, and the mean over the real
+    areas of how much farther the area's centre is from its agent's home than
+    from the nearest home."""
+    n = instance.centers.shape[0]
+    real = jnp.arange(n) < jnp.sum(instance.area_mask)  # decision rows that take an area
+    area = jnp.where(real, solution.area, 0)
+    dist = problem.distance(instance.centers[area][:, None], instance.agents[None])  # (N, M)
+    dist = jnp.where(instance.agent_mask[None], dist, jnp.inf)
+    own = jnp.take_along_axis(dist, jnp.clip(solution.agent, 0, dist.shape[1] - 1)[:, None], 1)[:, 0]
+    nearest = jnp.min(dist, axis=1)
+    count = jnp.maximum(jnp.sum(real), 1)
+    share = jnp.sum(real & (own <= nearest)) / count
+    excess = jnp.sum(jnp.where(real, own - nearest, 0.0)) / count
+    return share, excess
+
+
 def _timed(run, count: int):
     """``run()`` once to compile, then timed: ``(result, seconds per instance (count,))``."""
     jax.block_until_ready(run())
@@ -174,11 +194,14 @@ def evaluate(
             io.validate_solutions(part, solution)
             cost, span = jax.vmap(problem.evaluate)(part, solution)
             cost, span = np.asarray(cost, np.float64), np.asarray(span, np.float64)
+            share, excess = (np.asarray(x, np.float64) for x in jax.vmap(split_statistics)(part, solution))
             io.save_solutions(out_dir / f"{set_name}__{method.file_stem}.npz", solution, cost, seconds,
                               instances=part)
             costs[method.name] = cost
             rows[method.name] = {"instances": b, "mean_cost": float(cost.mean()),
-                                 "mean_makespan": float(span.mean()), "mean_seconds": float(seconds.mean())}
+                                 "mean_makespan": float(span.mean()), "mean_seconds": float(seconds.mean()),
+                                 "nearest_home_pct": 100.0 * float(share.mean()),
+                                 "home_excess": float(excess.mean())}
             log(f"{set_name} {method.name}: {b} instances, mean cost {cost.mean():.4f}, "
                 f"{seconds.mean():.4g} s per instance")
         # Gaps on the instances every method solved, so that they are comparable.
@@ -202,24 +225,32 @@ def evaluate(
     return results
 
 
+def _near(row: dict) -> str:
+    # results.json files written before the statistic existed lack it.
+    return f"{row['nearest_home_pct']:.1f}" if "nearest_home_pct" in row else ""
+
+
 def markdown_table(results: dict) -> str:
-    """The paper's layout: a row per method, per set mean cost, gap, makespan and seconds."""
+    """The paper's layout: a row per method, per set mean cost, gap, makespan and
+    seconds; then the split: the % of areas on the agent whose home is nearest
+    (``split_statistics``)."""
     sets = list(results["sets"])
     methods: list[str] = []
     for rows in results["sets"].values():
         methods += [m for m in rows if m not in methods]
-    head = "| method | " + " | ".join(f"{s} cost | {s} gap % | {s} makespan | {s} s/inst" for s in sets) + " |"
-    sep = "|---|" + "---:|" * (4 * len(sets))
+    head = "| method | " + " | ".join(f"{s} cost | {s} gap % | {s} makespan | {s} s/inst | {s} near %"
+                                  for s in sets) + " |"
+    sep = "|---|" + "---:|" * (5 * len(sets))
     lines = [head, sep]
     for m in methods:
         cells = []
         for s in sets:
             r = results["sets"][s].get(m)
             if r is None:
-                cells += ["", "", "", ""]
+                cells += ["", "", "", "", ""]
             else:
                 n = "" if r["instances"] == results["count"] else f" ({r['instances']})"
                 cells += [f"{r['mean_cost']:.3f}{n}", f"{r['mean_gap_pct']:.2f}", f"{r['mean_makespan']:.3f}",
-                          f"{r['mean_seconds']:.3g}"]
+                          f"{r['mean_seconds']:.3g}", _near(r)]
         lines.append(f"| {m} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"

@@ -232,6 +232,41 @@ def previous_of_agent(t: jax.Array, num_agents: jax.Array) -> jax.Array:
     return t - jnp.maximum(num_agents, 1)
 
 
+def agent_renumbering(key: jax.Array, instance: Instance) -> jax.Array:
+    """A random renumbering of one instance's agents that the round-robin order
+    allows: ``perm`` (M,), new agent ``p`` is old agent ``perm[p]``.
+
+    With ``r = n mod m`` the first ``r`` agents cover one area more than the
+    rest, so agents are shuffled among the first ``r`` and among the others;
+    padded agents keep their places.
+    """
+    m_pad = instance.agents.shape[0]
+    a = jnp.arange(m_pad)
+    m = jnp.maximum(instance.num_agents, 1)
+    r = instance.num_areas % m
+    group = jnp.where(a < r, 0, jnp.where(a < m, 1, 2))
+    u = jnp.where(group < 2, jax.random.uniform(key, (m_pad,)), a / m_pad)
+    return jnp.argsort(group * 2.0 + u).astype(jnp.int32)
+
+
+def renumber_agents(
+    instance: Instance, solution: "Solution", perm: jax.Array
+) -> tuple[Instance, "Solution"]:
+    """The same plan under new agent numbers (``perm`` from
+    :func:`agent_renumbering`): each agent keeps its route, the decisions are
+    re-interleaved in the round-robin order. Same cost."""
+    n_rows = solution.area.shape[0]
+    m = jnp.maximum(instance.num_agents, 1)
+    t = jnp.arange(n_rows)
+    old = jnp.where(t < instance.num_areas, perm[t % m] + (t // m) * m, t)
+    take = lambda x: x[old]
+    return (
+        instance.replace(agents=instance.agents[perm]),
+        solution.replace(area=take(solution.area), corner=take(solution.corner),
+                         pattern=take(solution.pattern)),
+    )
+
+
 def areas_per_agent(num_areas: int, num_agents: int) -> list[int]:
     """How many areas each agent covers under the round-robin order."""
     return [len(range(a, num_areas, num_agents)) for a in range(num_agents)]

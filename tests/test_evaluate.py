@@ -37,6 +37,7 @@ def test_evaluate_writes_consistent_results(tmp_path, random_model):
         np.testing.assert_allclose(jax.vmap(problem.evaluate)(part, sol)[0], cost, rtol=1e-6)
         assert f"| {m} | {rows[m]['mean_cost']:.3f}" in table
         assert rows[m]["mean_gap_pct"] >= 0.0 and rows[m]["gap_instances"] == 3
+        assert 0.0 <= rows[m]["nearest_home_pct"] <= 100.0 and f"{rows[m]['nearest_home_pct']:.1f} |" in table
     assert (tmp_path / "gaps_m4_n24.png").is_file()
 
 
@@ -100,3 +101,35 @@ def test_cli_refuses_model_options_for_heuristics(tmp_path, capsys):
     code = armata_main(["solve", str(inst), "--out", str(tmp_path / "s.npz"), "--checkpoint", str(tmp_path / "none")])
     assert code == 2 and "no model directory" in capsys.readouterr().err
     assert not (tmp_path / "s.npz").exists()
+
+
+def test_split_statistics_against_a_hand_count():
+    # Homes at (0, 0) and (1, 1); areas 0, 2 nearer the first, 1, 3 nearer the second.
+    inst = problem.make_instance([[0.0, 0.0], [1.0, 1.0]], [[0.1, 0.1], [0.9, 0.9], [0.2, 0.3], [0.8, 0.8]],
+                                 [0.02] * 4)
+    # Decisions alternate agents 0, 1: agent 0 takes areas 0 and 1, agent 1 areas 2 and 3.
+    sol = problem.Solution(agent=np.array([0, 1, 0, 1]), area=np.array([0, 2, 1, 3]),
+                           corner=np.zeros(4, int), pattern=np.zeros(4, int))
+    share, excess = evaluation.split_statistics(inst, sol)
+    d = lambda p, q: float(np.hypot(p[0] - q[0], p[1] - q[1]))
+    wrong = (d((0.2, 0.3), (1, 1)) - d((0.2, 0.3), (0, 0))) + (d((0.9, 0.9), (0, 0)) - d((0.9, 0.9), (1, 1)))
+    assert float(share) == pytest.approx(0.5)
+    assert float(excess) == pytest.approx(wrong / 4, rel=1e-5)
+
+
+def test_split_statistics_match_a_loop_on_a_test_set():
+    from armata_jax import policies
+
+    instances = generator.make_test_set("m4_n24", 4)
+    sol = policies.solve_batch(instances, "random", jax.random.PRNGKey(0))
+    share, excess = jax.vmap(evaluation.split_statistics)(instances, sol)
+    for b in range(4):
+        c, h = np.asarray(instances.centers[b]), np.asarray(instances.agents[b])
+        near, extra = [], []
+        for t in range(c.shape[0]):
+            dist = np.linalg.norm(c[int(sol.area[b, t])] - h, axis=1)
+            own = dist[int(sol.agent[b, t])]
+            near.append(own <= dist.min())
+            extra.append(own - dist.min())
+        assert float(share[b]) == pytest.approx(np.mean(near))
+        assert float(excess[b]) == pytest.approx(np.mean(extra), rel=1e-4, abs=1e-6)

@@ -250,3 +250,54 @@ def test_mode_context_feeds_networks_2_and_3_and_starts_as_a_no_op():
         lambda p, x: x + rng.normal(0, 1.0, x.shape) if "W_X" in jax.tree_util.keystr(p) else x, v)
     _, lp_bumped = decide(bumped, cfg)
     assert np.abs(np.asarray(lp_bumped) - np.asarray(lp)).max() > 1e-3
+
+
+def test_dynamic_features_match_a_loop():
+    from armata_jax.nn.decoder import area_dynamics, home_dynamics
+
+    inst = problem.pad_instance(take(random_batch(5, 3, 6, 1), 0), 8, 5)  # 3 real agents of 5
+    rng = np.random.default_rng(0)
+    position = np.asarray(inst.agents) + rng.uniform(-0.2, 0.2, (5, 2))
+    centers, homes = np.asarray(inst.centers), np.asarray(inst.agents)
+    table = home_dynamics(inst.centers, inst.agents, inst.agent_mask)
+    for agent in range(3):
+        got = np.asarray(area_dynamics(inst.centers, table, jnp.asarray(position, jnp.float32),
+                                       jnp.asarray(agent), inst.agent_mask))
+        for i in range(6):  # the real areas (padded ones are masked wherever features are read)
+            row = []
+            for where in (position, homes):
+                d = [float(np.hypot(*(centers[i] - where[b]))) for b in range(3)]
+                own, other = d[agent], min(d[b] for b in range(3) if b != agent)
+                row += [own, other, max(own - other, 0.0), float(own <= other)]
+            np.testing.assert_allclose(got[i], row, rtol=1e-4, atol=1e-4)
+    # One agent: no other, "beyond the map".
+    solo = take(random_batch(6, 1, 4, 1), 0)
+    f = area_dynamics(solo.centers, home_dynamics(solo.centers, solo.agents, solo.agent_mask),
+                      solo.agents, jnp.asarray(0), solo.agent_mask)
+    np.testing.assert_allclose(f[:, [1, 5]], 2.0)
+    np.testing.assert_allclose(f[:, [3, 7]], 1.0)
+
+
+def test_dynamic_features_start_as_a_no_op_and_score_like_the_decode():
+    base = ModelConfig(d=16, layers=1, heads=2, d_corner=8, d_pattern=8, k=3, agents_encoder=False)
+    cfg = ModelConfig(**{**base.to_dict(), "dynamic_features": True})
+    inst = problem.pad_instance(random_batch(7, 3, 7, 3), 9, 4)
+    v = init_params(jax.random.PRNGKey(0), cfg, inst)
+    embed = v["params"]["network_1"]["dynamic_embed"]
+    assert embed.shape == (8, 16) and not np.asarray(embed).any()
+    plain = {"params": {k: ({kk: vv for kk, vv in p.items() if kk != "dynamic_embed"} if k == "network_1" else p)
+                        for k, p in v["params"].items()}, "batch_stats": v["batch_stats"]}
+    sample = jax.jit(lambda v, c: decoding.sample(v, c, inst, jax.random.PRNGKey(1), samples=2),
+                     static_argnums=1)
+    a, b = sample(v, cfg), sample(plain, base)
+    np.testing.assert_array_equal(a.solution.area, b.solution.area)
+    np.testing.assert_allclose(a.logp, b.logp, rtol=1e-6)
+    # Non-zero features: other decisions, and the parallel scorer agrees with the decode.
+    bumped = jax.tree_util.tree_map_with_path(
+        lambda p, x: x + 3.0 * np.random.default_rng(0).normal(size=x.shape)
+        if "dynamic_embed" in jax.tree_util.keystr(p) else x, v)
+    c = sample(bumped, cfg)
+    assert np.abs(np.asarray(c.logp) - np.asarray(a.logp)).max() > 1e-3
+    scored = jax.jit(lambda v: decoding.score(v, cfg, inst, c.solution, samples=2))(bumped)
+    np.testing.assert_allclose(scored.logp, c.logp, rtol=1e-4, atol=1e-3)
+    np.testing.assert_allclose(scored.cost, c.cost, rtol=1e-6)

@@ -42,6 +42,9 @@ from armata_jax.nn.weights import Weights
 
 MASKED_LOGIT = -1e9
 CONTEXT_EXTRA = 5  # unit(home - centre), unit(free centroid - centre), free fraction
+# Per-area features of a decision (ModelConfig.dynamic_features), see area_dynamics.
+NUM_DYNAMIC = 8
+_NO_OTHER = 2.0  # a distance beyond any on the unit map: "no other agent"
 
 
 @struct.dataclass
@@ -58,6 +61,9 @@ class AreaFold:
     out: jax.Array
     out_logit: jax.Array
     placeholders: jax.Array  # (3, d): first, last, current area
+    # With dynamic features: (F, d), the feature embedding E times the
+    # compatibility keys' map (scaled); None without.
+    dyn_logit: jax.Array | None = None
 
 
 @struct.dataclass
@@ -93,6 +99,7 @@ class AreaDecoder(nn.Module):
     d: int
     heads: int = 8
     clip: float = 10.0
+    dynamic: int = 0  # number of per-area dynamic features (0: none)
 
     def setup(self):
         w = lambda name: Weights(self.d, use_bias=False, name=name)
@@ -108,6 +115,9 @@ class AreaDecoder(nn.Module):
         self.first_placeholder = self.param("first_placeholder", init, (self.d,))
         self.last_placeholder = self.param("last_placeholder", init, (self.d,))
         self.area_placeholder = self.param("current_area_placeholder", init, (self.d,))
+        if self.dynamic:
+            # Zero at the start, so adding the features to a trained model changes nothing.
+            self.dynamic_embed = self.param("dynamic_embed", nn.initializers.zeros, (self.dynamic, self.d))
 
     def fold(self) -> AreaFold:
         d = self.d
@@ -115,7 +125,8 @@ class AreaDecoder(nn.Module):
         out = self.w_o(d)[0]
         out_logit = out @ self.w_logit_q(d)[0] @ self.w_logit_k(d)[0].T
         placeholders = jnp.stack([self.first_placeholder, self.last_placeholder, self.area_placeholder])
-        return AreaFold(q_blocks=q_blocks, out=out, out_logit=out_logit, placeholders=placeholders)
+        dyn_logit = (self.dynamic_embed @ out_logit.T) / jnp.sqrt(d) if self.dynamic else None
+        return AreaFold(q_blocks, out, out_logit, placeholders, dyn_logit)
 
     def tables(
         self, fold: AreaFold, node_h: jax.Array, area_mask: jax.Array, agent_start_h: jax.Array
@@ -143,14 +154,65 @@ class AreaDecoder(nn.Module):
         return self.fold()
 
 
+def _nearest_other(dist: jax.Array, agent: jax.Array, agent_mask: jax.Array) -> jax.Array:
+    """Least of each row of ``dist`` (N, M) over the real agents other than ``agent``."""
+    other = agent_mask & (jnp.arange(agent_mask.shape[0]) != agent)
+    return jnp.min(jnp.where(other[None], dist, _NO_OTHER ** 2), axis=1)
+
+
+def _relative(own: jax.Array, other: jax.Array) -> list[jax.Array]:
+    return [own, other, jax.nn.relu(own - other), (own <= other).astype(own.dtype)]
+
+
+def _squared_distances(points: jax.Array, others: jax.Array) -> jax.Array:
+    # |c - p|^2 = |c|^2 - 2 c.p + |p|^2: one small matmul instead of (N, M, 2) differences.
+    d2 = jnp.sum(points ** 2, axis=1)[:, None] - 2.0 * points @ others.T + jnp.sum(others ** 2, axis=1)[None]
+    return jnp.maximum(d2, 0.0)
+
+
+def home_dynamics(centers: jax.Array, agents: jax.Array, agent_mask: jax.Array) -> jax.Array:
+    """(M, N, 4) the fixed half of :func:`area_dynamics` for each moving agent:
+    distance from every area's centre to the agent's home, the least distance
+    to another agent's home, how much farther the agent's is (0 if it is the
+    nearest), and 1 where it is the nearest."""
+    d2 = _squared_distances(centers, agents)
+
+    def one(a):
+        return jnp.stack(_relative(jnp.sqrt(d2[:, a]), jnp.sqrt(_nearest_other(d2, a, agent_mask))), axis=1)
+
+    return jax.vmap(one)(jnp.arange(agents.shape[0]))
+
+
+def area_dynamics(
+    centers: jax.Array, homes: jax.Array, position: jax.Array, agent: jax.Array,
+    agent_mask: jax.Array,
+) -> jax.Array:
+    """(N, :data:`NUM_DYNAMIC`) features of every area at one decision: what
+    the moving agent ``agent`` can know of the other agents.
+
+    Columns 0-3 as :func:`home_dynamics` but for the agents' current positions
+    ``position`` (M, 2); columns 4-7 are ``homes[agent]`` (``homes``: the
+    output of :func:`home_dynamics`). With one agent, the "other" distance is
+    2, beyond any on the unit map.
+    """
+    d2 = _squared_distances(centers, position)
+    own, other = jnp.sqrt(d2[:, agent]), jnp.sqrt(_nearest_other(d2, agent, agent_mask))
+    return jnp.concatenate([jnp.stack(_relative(own, other), axis=1), homes[agent]], axis=1)
+
+
 def area_logits(
-    tables: AreaTables, query: jax.Array, mask: jax.Array, clip: float
+    tables: AreaTables, query: jax.Array, mask: jax.Array, clip: float,
+    fold: AreaFold | None = None, dynamics: jax.Array | None = None,
 ) -> tuple[jax.Array, jax.Array]:
     """Network I for one decision: ``(logits (N,), raw attention output (d,))``.
 
     ``query`` (d,): the glimpse query (sum of table rows and the current agent's
     part); ``mask`` (N,): the areas it may take (for both attention and logits).
-    The glimpse of the paper is ``raw @ AreaFold.out``.
+    The glimpse of the paper is ``raw @ AreaFold.out``. ``dynamics`` (N, F):
+    per-area features added to the area embeddings in the compatibility keys
+    only (``h_i + f_i E``, with ``E`` = ``dynamic_embed``; the glimpse keys and
+    values stay static, which halves the features' cost), computed without
+    forming the (N, d) sum.
     """
     heads, dh, _ = tables.glimpse_k.shape
     q = query.reshape(heads, dh)
@@ -159,6 +221,8 @@ def area_logits(
     attn = jax.nn.softmax(scores, axis=-1)
     raw = jnp.einsum("hn,hcn->hc", attn, tables.glimpse_v).reshape(heads * dh)
     compat = tables.logit_k @ raw
+    if dynamics is not None:
+        compat = compat + dynamics @ (fold.dyn_logit @ raw)
     return jnp.where(mask, clip * jnp.tanh(compat), MASKED_LOGIT), raw
 
 

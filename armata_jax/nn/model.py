@@ -30,7 +30,8 @@ from flax import struct
 from armata_jax import env, problem
 from armata_jax.env import Observation
 from armata_jax.nn.decoder import (
-    CONTEXT_EXTRA, AreaDecoder, AreaFold, AreaTables, PointDecoder, PointFold,
+    CONTEXT_EXTRA, NUM_DYNAMIC, AreaDecoder, AreaFold, AreaTables, PointDecoder, PointFold,
+    area_dynamics, home_dynamics,
 )
 from armata_jax.nn.encoder import GraphEncoder
 from armata_jax.nn.weights import Weights
@@ -64,6 +65,11 @@ class ModelConfig:
         glimpse, the chosen area, where the agent's start and the free areas
         lie) through a bilinear term (not in the paper, whose Networks II/III see
         raw coordinates only; see ``PointDecoder``).
+      dynamic_features: Network I also sees, at every decision, where each area
+        lies relative to the moving agent and to the others (its position and
+        home against the nearest other agent's; ``decoder.area_dynamics``),
+        added to the area embeddings through a learned (8, d) map that starts
+        at zero (not in the paper; a cheap stand-in for its agents encoder).
     """
 
     d: int = 128
@@ -80,6 +86,7 @@ class ModelConfig:
     bn_momentum: float = 0.9
     bn_eps: float = 1e-5
     mode_context: bool = False
+    dynamic_features: bool = False
 
     def __post_init__(self):
         def positive_int(name):
@@ -91,7 +98,7 @@ class ModelConfig:
             positive_int(name)
         if self.d % self.heads:
             raise ValueError(f"ModelConfig.heads={self.heads} must divide d={self.d}")
-        for name in ("gate_norm", "agents_encoder", "mode_context"):
+        for name in ("gate_norm", "agents_encoder", "mode_context", "dynamic_features"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"ModelConfig.{name} must be a bool, got {getattr(self, name)!r}")
         if self.graph not in GRAPHS:
@@ -162,6 +169,8 @@ class Cache:
       exits: (N, 4, 2, 2) exit point of each (corner, pattern), ``problem.mode_points``.
       context_node: (N, 4) each area's embedding times ``Fold.context_node``
         (None without ``mode_context``).
+      homes: (M, N, 4) the fixed part of Network I's dynamic features for each
+        moving agent (``decoder.home_dynamics``; None without ``dynamic_features``).
       centers, agents, area_mask, agent_mask: the instance's, read by the step.
     """
 
@@ -170,6 +179,7 @@ class Cache:
     corners: jax.Array
     exits: jax.Array
     context_node: jax.Array | None
+    homes: jax.Array | None
     centers: jax.Array
     agents: jax.Array
     area_mask: jax.Array
@@ -199,7 +209,8 @@ class ARMATA(nn.Module):
         else:
             self.agents_embed = Weights(c.d, name="agents_embed")
         context = 2 * c.d + CONTEXT_EXTRA if c.mode_context else 0
-        self.network_1 = AreaDecoder(c.d, c.heads, c.clip, name="network_1")
+        self.network_1 = AreaDecoder(
+            c.d, c.heads, c.clip, NUM_DYNAMIC if c.dynamic_features else 0, name="network_1")
         self.network_2 = PointDecoder(c.d_corner, c.clip, context, name="network_2")
         self.network_3 = PointDecoder(c.d_pattern, c.clip, context, name="network_3")
 
@@ -247,6 +258,10 @@ class ARMATA(nn.Module):
             corners=problem.corners(instance.centers, instance.half_sizes),
             exits=exits,
             context_node=None if fold.context_node is None else node_h @ fold.context_node,
+            homes=(
+                home_dynamics(instance.centers, instance.agents, instance.agent_mask)
+                if self.config.dynamic_features else None
+            ),
             centers=instance.centers,
             agents=instance.agents,
             area_mask=instance.area_mask,
@@ -274,6 +289,14 @@ class ARMATA(nn.Module):
         last = jnp.where(obs.first >= 0, obs.last, -1)
         return (t.q_const + row(t.q_first, obs.first) + row(t.q_last, last) + t.q_start[a]
                 + current + row(t.q_own, obs.own))
+
+    @staticmethod
+    def dynamics(cache: Cache, obs: Observation) -> jax.Array | None:
+        """Network I's (N, F) per-area features for a decision, or None
+        (``ModelConfig.dynamic_features`` off)."""
+        if cache.homes is None:
+            return None
+        return area_dynamics(cache.centers, cache.homes, obs.position, obs.agent, cache.agent_mask)
 
     def __call__(self, instance: Instance, train: bool = False):
         """Touch every sub-network once (used by ``init``)."""

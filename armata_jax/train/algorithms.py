@@ -9,6 +9,13 @@ Both minimise the expected total tour length ``L(pi)``:
   ``min(r A, clip(r, 1 - eps, 1 + eps) A)`` maximised, ``r = p / p_old`` over a
   whole solution.
 
+- self-improvement: the policy proposes candidates for each map (its greedy
+  solution and K samples), the best is optionally improved by local search
+  (``armata_jax.refine``), and the policy minimises the cross-entropy of that
+  label (areas, corners and patterns), seen under a random symmetry of the unit
+  square and a random renumbering of the agents (same plan, same cost);
+  ``self_improve.rl_weight`` adds the REINFORCE loss of the samples.
+
 Baselines ``b(s)``: ``rollout`` (greedy decode of a frozen copy of the policy,
 replaced between epochs when the policy is significantly better), ``shared``
 (POMO: the mean cost of the K solutions sampled for the same instance) and
@@ -24,9 +31,9 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from armata_jax import decoding
+from armata_jax import decoding, problem, refine
 from armata_jax.nn.model import ModelConfig
-from armata_jax.problem import Instance
+from armata_jax.problem import Instance, Solution
 from armata_jax.train.config import Config
 
 
@@ -78,12 +85,16 @@ def make_optimizer(config: Config) -> optax.GradientTransformation:
 
 
 def _num_samples(config: Config) -> int:
+    if config.train.algorithm == "self_improve":
+        return config.self_improve.num_samples
     section = config.ppo if config.train.algorithm == "ppo" else config.reinforce
     return section.num_samples if section.baseline == "shared" else 1
 
 
 def baseline_kind(config: Config) -> str:
     """The configured ``b(s)``: ``rollout``, ``shared`` or ``ema``."""
+    if config.train.algorithm == "self_improve":
+        return "shared"
     return config.ppo.baseline if config.train.algorithm == "ppo" else config.reinforce.baseline
 
 
@@ -249,3 +260,108 @@ def ppo_step(
         "first_ratio": stats["ratio"][0],
     }
     return new, metrics, finite
+
+
+def augment_labels(
+    key: jax.Array, instances: Instance, labels: Solution, copies: int
+) -> tuple[Instance, Solution]:
+    """``copies`` views of each (map, label) pair, rows ``b * copies + c``: each
+    under a random symmetry of the unit square and a random renumbering of the
+    agents. Every view's label is a valid solution of its map with the label's cost."""
+    batch = instances.half_sizes.shape[0]
+    k_sym, k_perm = jax.random.split(key)
+    sym = jax.random.randint(k_sym, (batch, copies), 0, decoding.NUM_SYMMETRIES)
+    perm_keys = jax.random.split(k_perm, batch * copies).reshape(batch, copies, -1)
+
+    def view(inst, label, t, k):
+        inst, label = problem.renumber_agents(inst, label, problem.agent_renumbering(k, inst))
+        return decoding.transform_instance(inst, t), decoding.transform_solution(label, t)
+
+    per_map = jax.vmap(view, in_axes=(None, None, 0, 0))
+    out = jax.vmap(per_map)(instances, labels, sym, perm_keys)
+    return jax.tree_util.tree_map(lambda x: x.reshape((batch * copies,) + x.shape[2:]), out)
+
+
+def _route_length_bound(config: Config, instances: Instance) -> int:
+    """A static ``max ceil(n / m)`` over the training distribution (for ``refine``)."""
+    d = config.data
+    return min(int(instances.half_sizes.shape[-1]), -(-d.max_areas // d.min_agents))
+
+
+def improved_labels(
+    config: Config, model: ModelConfig, ts: TrainState, instances: Instance, key: jax.Array
+) -> tuple[Solution, jax.Array, "decoding.RolloutResult"]:
+    """The label of each map: the cheapest of the policy's candidates, refined.
+
+    Returns ``(labels, label costs (B,), the samples' rollout)``; a label never
+    costs more than the best candidate (``refine`` keeps the input where it
+    would cost more).
+    """
+    si = config.self_improve
+    batch, k = instances.half_sizes.shape[0], si.num_samples
+    res = decoding.rollout(ts.variables, model, instances, key, train=True, update_stats=True,
+                           samples=k, temperature=si.temperature)
+    cand = jax.tree_util.tree_map(lambda x: x.reshape((batch, k) + x.shape[1:]), res.solution)
+    costs = res.cost.reshape(batch, k)
+    if si.include_greedy:
+        greedy = decoding.greedy(ts.variables, model, instances)
+        cand = jax.tree_util.tree_map(lambda g, c: jnp.concatenate([g[:, None], c], 1), greedy.solution, cand)
+        costs = jnp.concatenate([greedy.cost[:, None], costs], 1)
+    best = jnp.argmin(costs, axis=1)
+    labels = jax.tree_util.tree_map(lambda x: jnp.take_along_axis(
+        x, best.reshape((batch, 1) + (1,) * (x.ndim - 2)), 1)[:, 0], cand)
+    if si.refine_rounds:
+        labels = refine.refine(instances, labels, si.refine_rounds,
+                               route_len=_route_length_bound(config, instances))
+    return labels, decoding.evaluate_batch(instances, labels), res
+
+
+def self_improve_step(
+    config: Config,
+    model: ModelConfig,
+    optimizer: optax.GradientTransformation,
+    ts: TrainState,
+    instances: Instance,
+    key: jax.Array,
+) -> tuple[TrainState, dict, jax.Array]:
+    """One self-improvement update on a batch: ``(state, metrics, finite)``.
+
+    Loss: the mean over the label views of ``-log p(label)`` (all decisions:
+    area, corner and pattern), plus ``rl_weight`` times the REINFORCE loss of
+    the samples against their shared baseline.
+    """
+    si = config.self_improve
+    k_cand, k_aug = jax.random.split(key)
+    labels, label_cost, res = improved_labels(config, model, ts, instances, k_cand)
+    views, view_labels = augment_labels(k_aug, instances, labels, si.augmentations)
+    k = si.num_samples
+    b = baseline_value(config, model, ts, decoding.repeat(instances, k), res.cost)
+
+    def loss_fn(params):
+        variables = {"params": params, "batch_stats": ts.batch_stats}
+        scored = decoding.score(variables, model, views, view_labels, train=True, remat=config.train.remat)
+        ce = -jnp.mean(scored.logp)
+        loss = ce
+        if si.rl_weight:
+            rl = decoding.score(variables, model, instances, res.solution, train=True,
+                                remat=config.train.remat, samples=k)
+            loss = loss + si.rl_weight * reinforce_loss(res.cost, b, rl.logp)
+        return loss, ce
+
+    (loss, ce), grads = jax.value_and_grad(loss_fn, has_aux=True)(ts.params)
+    updates, opt_state = optimizer.update(grads, ts.opt_state, ts.params)
+    new = ts.replace(
+        params=optax.apply_updates(ts.params, updates),
+        batch_stats=res.batch_stats,
+        opt_state=opt_state,
+    )
+    metrics = {
+        "train_cost": jnp.mean(res.cost),
+        "baseline_cost": jnp.mean(b),
+        "label_cost": jnp.mean(label_cost),
+        "loss": loss,
+        "cross_entropy": ce,
+        "entropy": jnp.mean(res.entropy),
+        "grad_norm": optax.global_norm(grads),
+    }
+    return new, metrics, _finite((loss, grads))

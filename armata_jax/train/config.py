@@ -74,8 +74,22 @@ class PPOSection:
 
 
 @dataclass(frozen=True)
+class SelfImproveSection:
+    """Imitate the best of the policy's own candidates (``train.algorithm: self_improve``)."""
+
+    num_samples: int = 16  # sampled candidates per map
+    temperature: float = 1.0  # of the sampled candidates
+    include_greedy: bool = True  # the greedy solution is a candidate too
+    refine_rounds: int = 0  # local-search rounds on the best candidate (0: none)
+    # Copies of each label trained on, each under a random symmetry of the unit
+    # square and a random renumbering of the agents (the first copy too).
+    augmentations: int = 1
+    rl_weight: float = 0.0  # weight of a REINFORCE loss (shared baseline) on the samples
+
+
+@dataclass(frozen=True)
 class TrainSection:
-    algorithm: str = "reinforce"  # or "ppo"
+    algorithm: str = "reinforce"  # or "ppo", "self_improve"
     epochs: int = 100
     instances_per_epoch: int = 128_000
     batch_size: int = 128
@@ -111,6 +125,7 @@ class Config:
     train: TrainSection = field(default_factory=TrainSection)
     reinforce: ReinforceSection = field(default_factory=ReinforceSection)
     ppo: PPOSection = field(default_factory=PPOSection)
+    self_improve: SelfImproveSection = field(default_factory=SelfImproveSection)
     eval: EvalSection = field(default_factory=EvalSection)
     checkpoint: CheckpointSection = field(default_factory=CheckpointSection)
 
@@ -119,7 +134,7 @@ _CHOICES = {
     "data.return_to_start": ("true", "false", "mixed"),
     "reinforce.baseline": ("rollout", "shared", "ema"),
     "ppo.baseline": ("rollout", "shared", "ema"),
-    "train.algorithm": ("reinforce", "ppo"),
+    "train.algorithm": ("reinforce", "ppo", "self_improve"),
     "optim.schedule": ("constant", "cosine"),
 }
 _POSITIVE = {
@@ -127,6 +142,7 @@ _POSITIVE = {
     "optim.learning_rate", "optim.grad_clip_norm",
     "reinforce.num_samples", "reinforce.baseline_eval_size", "reinforce.significance",
     "ppo.clip_eps", "ppo.update_epochs", "ppo.num_minibatches", "ppo.num_samples",
+    "self_improve.num_samples", "self_improve.temperature", "self_improve.augmentations",
     "train.epochs", "train.instances_per_epoch", "train.batch_size",
     "eval.val_size", "eval.val_agents", "eval.val_areas", "checkpoint.keep_last",
 }
@@ -222,6 +238,14 @@ def validate(config: Config) -> Config:
         raise ConfigError("config key 'optim.final_lr_fraction' must be in [0, 1]")
     if t.algorithm == "ppo" and t.batch_size % config.ppo.num_minibatches:
         raise ConfigError("config key 'train.batch_size' must be a multiple of ppo.num_minibatches")
+    si = config.self_improve
+    if si.refine_rounds < 0:
+        raise ConfigError("config key 'self_improve.refine_rounds' must be >= 0")
+    if si.rl_weight < 0:
+        raise ConfigError("config key 'self_improve.rl_weight' must be >= 0")
+    if si.rl_weight > 0 and si.num_samples < 2:
+        raise ConfigError("config key 'self_improve.rl_weight' needs self_improve.num_samples >= 2 "
+                          "(the REINFORCE baseline is the mean over a map's samples)")
     if not 0.0 <= config.reinforce.ema_decay < 1.0:
         raise ConfigError("config key 'reinforce.ema_decay' must be in [0, 1)")
     return config

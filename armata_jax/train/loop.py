@@ -99,7 +99,8 @@ def make_train_epoch(
     is applied) and makes ``finite`` False.
     """
     optimizer = algorithms.make_optimizer(config)
-    step = algorithms.ppo_step if config.train.algorithm == "ppo" else algorithms.reinforce_step
+    step = {"ppo": algorithms.ppo_step, "reinforce": algorithms.reinforce_step,
+            "self_improve": algorithms.self_improve_step}[config.train.algorithm]
     num_batches = config.train.instances_per_epoch // config.train.batch_size
     buckets = data.size_buckets(config.data) if config.data.size_buckets > 1 else [None]
     num_rounds = num_batches // len(buckets)

@@ -1,0 +1,98 @@
+"""Self-improvement training: label augmentation, label quality, the loss, resume."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from armata_jax import decoding, generator, io, policies, problem
+from armata_jax.train import algorithms, loop
+from tests.test_train import leaves_equal, tiny
+
+
+def _routes(sol: problem.Solution, b: int, m: int) -> set:
+    area = np.asarray(sol.area[b])
+    return {tuple(area[a::m]) for a in range(m)}
+
+
+@pytest.mark.parametrize("m, n", [(3, 8), (4, 12)])
+def test_augmented_labels_are_valid_and_cost_the_same(m, n):
+    # n = 8, m = 3: two agents cover 3 areas and one covers 2, so renumbering
+    # may only shuffle agents that cover the same number.
+    instances = generator.generate_batch(jax.random.PRNGKey(1), m, n, 3)
+    labels = policies.solve_batch(instances, "random", jax.random.PRNGKey(2))
+    cost = jax.vmap(problem.evaluate)(instances, labels)[0]
+    views, view_labels = algorithms.augment_labels(jax.random.PRNGKey(3), instances, labels, 8)
+    io.validate_solutions(views, view_labels)
+    view_cost = jax.vmap(problem.evaluate)(views, view_labels)[0]
+    np.testing.assert_allclose(view_cost, jnp.repeat(cost, 8), rtol=1e-5)
+    # Each view keeps the plan: the same routes (as area orders), each on an
+    # agent that starts from the same (mirrored) home.
+    sym_seen, renumbered = set(), False
+    for b in range(3):
+        for c in range(8):
+            v = b * 8 + c
+            assert _routes(view_labels, v, m) == _routes(labels, b, m)
+            homes = np.asarray(views.agents[v])
+            for a in range(m):
+                route = tuple(np.asarray(view_labels.area[v])[a::m])
+                old = [o for o in range(m) if tuple(np.asarray(labels.area[b])[o::m]) == route][0]
+                renumbered |= old != a
+                image = [np.asarray(decoding.transform_points(instances.agents[b, old], t)) for t in range(8)]
+                matches = [t for t in range(8) if np.allclose(image[t], homes[a], atol=1e-6)]
+                assert matches
+                sym_seen.update(matches if len(matches) == 1 else [])
+    assert renumbered and len(sym_seen) > 1
+
+
+def test_renumbering_keeps_agents_of_unequal_route_lengths_apart():
+    inst = generator.generate_batch(jax.random.PRNGKey(4), 3, 7, 1)
+    one = jax.tree_util.tree_map(lambda x: x[0], inst)
+    for s in range(20):
+        perm = np.asarray(problem.agent_renumbering(jax.random.PRNGKey(s), one))
+        assert perm[0] == 0  # 7 mod 3 = 1: agent 0 alone covers 3 areas
+        assert sorted(perm) == [0, 1, 2]
+    padded = problem.pad_instance(one, 9, 5)
+    for s in range(20):
+        perm = np.asarray(problem.agent_renumbering(jax.random.PRNGKey(s), padded))
+        assert list(perm[3:]) == [3, 4] and perm[0] == 0
+
+
+def test_labels_are_valid_and_never_costlier_than_the_candidates():
+    cfg = tiny(**{"train.algorithm": "self_improve", "self_improve.num_samples": 4,
+                  "self_improve.refine_rounds": 2})
+    ts = loop.init_train_state(cfg, algorithms.make_optimizer(cfg))
+    instances, _ = loop.data.sample_batch(jax.random.PRNGKey(5), cfg.data, 8)
+    labels, label_cost, res = jax.jit(
+        lambda ts, i, k: algorithms.improved_labels(cfg, cfg.model, ts, i, k))(ts, instances, jax.random.PRNGKey(6))
+    io.validate_solutions(instances, labels)
+    np.testing.assert_allclose(label_cost, jax.vmap(problem.evaluate)(instances, labels)[0], rtol=1e-5)
+    greedy = decoding.greedy(ts.variables, cfg.model, instances).cost
+    best = jnp.minimum(jnp.min(res.cost.reshape(8, 4), axis=1), greedy)
+    assert bool(jnp.all(label_cost <= best + 1e-5))
+    assert bool(jnp.any(label_cost < best - 1e-4))  # the local search found something
+
+
+def test_self_improve_loss_falls_on_a_fixed_batch():
+    cfg = tiny(**{"train.algorithm": "self_improve", "self_improve.num_samples": 4,
+                  "self_improve.augmentations": 2, "self_improve.rl_weight": 0.1})
+    optimizer = algorithms.make_optimizer(cfg)
+    ts = loop.init_train_state(cfg, optimizer)
+    instances, _ = loop.data.sample_batch(jax.random.PRNGKey(7), cfg.data, 16)
+    step = jax.jit(lambda ts, i, k: algorithms.self_improve_step(cfg, cfg.model, optimizer, ts, i, k))
+    ce = []
+    for _ in range(15):
+        ts, metrics, finite = step(ts, instances, jax.random.PRNGKey(8))
+        assert bool(finite)
+        ce.append(float(metrics["cross_entropy"]))
+    assert ce[-1] < 0.7 * ce[0]
+
+
+def test_self_improve_run_resumes_to_the_same_parameters(tmp_path):
+    cfg = tiny(**{"train.algorithm": "self_improve", "self_improve.num_samples": 2, "train.epochs": 2})
+    full = loop.train(cfg, tmp_path / "full", log=lambda s: None)
+    loop.train(cfg, tmp_path / "cut", stop_after_epochs=1, log=lambda s: None)
+    resumed = loop.train(cfg, tmp_path / "cut", resume=True, log=lambda s: None)
+    assert int(resumed.epoch) == 2
+    assert leaves_equal(resumed.params, full.params)
+    assert leaves_equal(resumed.opt_state, full.opt_state)
