@@ -164,6 +164,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("run_dir", metavar="RUN_DIR")
     p.add_argument("--out", required=True, metavar="FILE.png")
     p.set_defaults(func=cmd_plot_run)
+
+    p = sub.add_parser("compare-runs", help="plot several runs' validation cost against training time",
+                       description="Draw the validation greedy cost of training runs against their "
+                                   "cumulative epoch time, one line per run.")
+    p.add_argument("runs", nargs="+", metavar="LABEL=RUN_DIR")
+    p.add_argument("--start", type=float, default=None, metavar="COST",
+                   help="the starting model's validation cost, drawn at time 0")
+    p.add_argument("--out", required=True, metavar="FILE.png")
+    p.set_defaults(func=cmd_compare_runs)
     return parser
 
 
@@ -354,6 +363,23 @@ def cmd_plot_run(args) -> int:
 
     try:
         plot.plot_learning_curves(args.run_dir, args.out)
+    except ValueError as e:
+        raise CLIError(str(e)) from None
+    print(f"wrote {args.out}")
+    return 0
+
+
+def cmd_compare_runs(args) -> int:
+    from armata_jax import plot
+
+    runs = {}
+    for item in args.runs:
+        label, sep, run_dir = item.partition("=")
+        if not sep or not label or not run_dir:
+            raise CLIError(f"{item!r} is not of the form LABEL=RUN_DIR")
+        runs[label] = run_dir
+    try:
+        plot.plot_runs_against_time(runs, args.out, args.start)
     except ValueError as e:
         raise CLIError(str(e)) from None
     print(f"wrote {args.out}")

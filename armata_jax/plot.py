@@ -98,12 +98,7 @@ def plot_solution(instance: Instance, solution: Solution, path: str | os.PathLik
 def plot_learning_curves(run_dir: str | os.PathLike, path: str | os.PathLike) -> None:
     """Training and validation cost, loss, entropy and gradient norm per epoch of a run."""
     plt = _pyplot()
-    metrics = Path(run_dir) / "metrics.jsonl"
-    if not metrics.is_file():
-        raise FileNotFoundError(f"no metrics.jsonl in {run_dir}")
-    rows = [json.loads(line) for line in metrics.read_text().splitlines() if line.strip()]
-    if not rows:
-        raise ValueError(f"{metrics} holds no epochs yet")
+    rows = _run_rows(run_dir)
     epoch = [r["epoch"] for r in rows]
     fig, axes = plt.subplots(2, 2, figsize=(10, 7))
     panels = [
@@ -123,6 +118,42 @@ def plot_learning_curves(run_dir: str | os.PathLike, path: str | os.PathLike) ->
         if len(series) > 1:
             ax.legend()
     fig.suptitle(f"learning curves: {Path(run_dir).name}")
+    _save(fig, path)
+    plt.close(fig)
+
+
+def _run_rows(run_dir: str | os.PathLike) -> list[dict]:
+    metrics = Path(run_dir) / "metrics.jsonl"
+    if not metrics.is_file():
+        raise FileNotFoundError(f"no metrics.jsonl in {run_dir}")
+    rows = [json.loads(line) for line in metrics.read_text().splitlines() if line.strip()]
+    if not rows:
+        raise ValueError(f"{metrics} holds no epochs yet")
+    return rows
+
+
+def plot_runs_against_time(
+    runs: dict[str, str | os.PathLike], path: str | os.PathLike, start: float | None = None,
+    title: str = "validation cost (greedy) against training time",
+) -> None:
+    """Validation greedy cost of several runs against their cumulative epoch
+    time (``wall_s``, compilation included), one line per run (``runs``: label
+    -> run directory). ``start``: the starting model's validation cost, drawn
+    at time 0 for every run (runs from one starting model)."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(8, 5))
+    for label, run_dir in runs.items():
+        rows = _run_rows(run_dir)
+        minutes = np.cumsum([r["wall_s"] for r in rows]) / 60.0
+        cost = [r["val_greedy_cost"] for r in rows]
+        if start is not None:
+            minutes, cost = np.concatenate([[0.0], minutes]), [start] + cost
+        ax.plot(minutes, cost, label=label, marker=".", markersize=3)
+    ax.set_xlabel("training time, minutes (epoch programs, compilation included)")
+    ax.set_ylabel("validation cost, greedy")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    ax.set_title(title)
     _save(fig, path)
     plt.close(fig)
 

@@ -277,3 +277,20 @@ def test_unwritable_destination_is_a_clean_error(tmp_path, capsys):
     code, _, err = run(capsys, "generate", "--m", 2, "--n", 3, "--count", 1, "--seed", 0, "--out", tmp_path)
     assert code == 1 and err.startswith(f"armata: error: {tmp_path}:")
     assert os.listdir(tmp_path) == []
+
+
+def test_compare_runs_draws_runs_against_time(tmp_path, capsys):
+    for name, costs in (("a", [3.0, 2.5, 2.4]), ("b", [2.9, 2.8])):
+        (tmp_path / name).mkdir()
+        rows = [{"epoch": i + 1, "val_greedy_cost": c, "wall_s": 30.0} for i, c in enumerate(costs)]
+        (tmp_path / name / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    out = tmp_path / "cmp.png"
+    code, text, _ = run(capsys, "compare-runs", f"first={tmp_path / 'a'}", f"second={tmp_path / 'b'}",
+                        "--start", "3.1", "--out", out)
+    assert code == 0 and out.stat().st_size > 1000 and str(out) in text
+    code, _, err = run(capsys, "compare-runs", str(tmp_path / "a"), "--out", out)
+    assert code != 0 and "LABEL=RUN_DIR" in err
+    (tmp_path / "empty").mkdir()
+    (tmp_path / "empty" / "metrics.jsonl").write_text("")
+    code, _, err = run(capsys, "compare-runs", f"e={tmp_path / 'empty'}", "--out", out)
+    assert code != 0 and "no epochs yet" in err

@@ -22,7 +22,9 @@ def test_augmented_labels_are_valid_and_cost_the_same(m, n):
     instances = generator.generate_batch(jax.random.PRNGKey(1), m, n, 3)
     labels = policies.solve_batch(instances, "random", jax.random.PRNGKey(2))
     cost = jax.vmap(problem.evaluate)(instances, labels)[0]
-    views, view_labels = algorithms.augment_labels(jax.random.PRNGKey(3), instances, labels, 8)
+    views, view_labels = algorithms.augment_labels(jax.random.PRNGKey(3), instances, labels, 7)
+    first = jax.tree_util.tree_map(lambda x: x[::8], (views, view_labels))
+    assert leaves_equal(first, (instances, labels))  # the label itself comes first
     io.validate_solutions(views, view_labels)
     view_cost = jax.vmap(problem.evaluate)(views, view_labels)[0]
     np.testing.assert_allclose(view_cost, jnp.repeat(cost, 8), rtol=1e-5)
@@ -75,7 +77,7 @@ def test_labels_are_valid_and_never_costlier_than_the_candidates():
 
 def test_self_improve_loss_falls_on_a_fixed_batch():
     cfg = tiny(**{"train.algorithm": "self_improve", "self_improve.num_samples": 4,
-                  "self_improve.augmentations": 2, "self_improve.rl_weight": 0.1})
+                  "self_improve.augmentations": 1, "self_improve.rl_weight": 0.1})
     optimizer = algorithms.make_optimizer(cfg)
     ts = loop.init_train_state(cfg, optimizer)
     instances, _ = loop.data.sample_batch(jax.random.PRNGKey(7), cfg.data, 16)

@@ -125,7 +125,7 @@ def test_bad_configs_are_refused(raw, match):
 
 def test_shipped_configs_load():
     root = Path(__file__).resolve().parents[1] / "configs"
-    for name in ("paper", "cpu", "cpu_wide", "smoke"):
+    for name in ("paper", "cpu", "cpu_wide", "cpu_dynamic", "gpu", "smoke"):
         cfg = config_lib.load(root / f"{name}.yaml")
         assert cfg.train.instances_per_epoch % cfg.train.batch_size == 0
     paper = config_lib.load(root / "paper.yaml")
@@ -248,3 +248,24 @@ def test_validation_measures_the_objective_the_run_trains_on():
         np.testing.assert_array_equal(val.agents, plain.agents)
     with pytest.raises(ValueError, match="return_to_start"):
         loop.data.return_to_start_flags("sometimes", 4)
+
+
+def test_symmetric_reinforce_samples_each_map_under_its_views():
+    cfg = tiny(**{"reinforce.symmetries": 4, "reinforce.num_samples": 8})
+    instances, _ = loop.data.sample_batch(jax.random.PRNGKey(2), cfg.data, 4)
+    views = algorithms.symmetric_views(instances, 4)
+    for b in range(4):
+        for t in range(4):
+            want = loop.decoding.transform_instance(jax.tree_util.tree_map(lambda x: x[b], instances), t)
+            got = jax.tree_util.tree_map(lambda x: x[b * 4 + t], views)
+            assert leaves_equal(got, want)
+    optimizer = algorithms.make_optimizer(cfg)
+    ts = loop.init_train_state(cfg, optimizer)
+    new, metrics, finite = jax.jit(
+        lambda ts, i, k: algorithms.reinforce_step(cfg, cfg.model, optimizer, ts, i, k))(
+        ts, instances, jax.random.PRNGKey(3))
+    assert bool(finite) and not leaves_equal(new.params, ts.params)
+    # The shared baseline is the mean over each map's 8 solutions (from 4 views).
+    np.testing.assert_allclose(metrics["baseline_cost"], metrics["train_cost"], rtol=1e-5)
+    with pytest.raises(config_lib.ConfigError, match="reinforce.symmetries"):
+        tiny(**{"reinforce.symmetries": 3, "reinforce.num_samples": 8})

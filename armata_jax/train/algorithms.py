@@ -121,6 +121,13 @@ def _update_ema(config: Config, ts: TrainState, cost: jax.Array) -> BaselineStat
     return ts.baseline.replace(ema=ema, ema_ready=jnp.ones((), bool))
 
 
+def symmetric_views(instances: Instance, count: int) -> Instance:
+    """Each map under the first ``count`` symmetries of the unit square, rows ``b * count + t``."""
+    views = decoding.repeat(instances, count)
+    t = jnp.tile(jnp.arange(count), instances.half_sizes.shape[0])
+    return jax.vmap(decoding.transform_instance)(views, t)
+
+
 def reinforce_loss(cost: jax.Array, baseline: jax.Array, logp: jax.Array) -> jax.Array:
     """``mean((L - b) * log p)`` with ``L - b`` held constant."""
     return jnp.mean(jax.lax.stop_gradient(cost - baseline) * logp)
@@ -148,19 +155,26 @@ def reinforce_step(
 ) -> tuple[TrainState, dict, jax.Array]:
     """One REINFORCE update on a batch: ``(state, metrics, finite)``.
 
+    With ``reinforce.symmetries`` S > 1 (Sym-NCO), each map's K samples are
+    drawn K / S from each of S symmetric views of it, and the shared baseline
+    is their mean (the cost of a solution does not depend on the view).
+
     The solutions are sampled without a gradient (the fast sequential decode),
     then their log-probabilities are recomputed with one in parallel over all
     decisions (``decoding.score``): the same gradient as differentiating the
     sampling scan, without a backward pass through it.
     """
     k = _num_samples(config)
-    res = decoding.rollout(ts.variables, model, instances, key, train=True, update_stats=True, samples=k)
+    views, per_view = instances, k
+    if config.reinforce.symmetries > 1:
+        views, per_view = symmetric_views(instances, config.reinforce.symmetries), k // config.reinforce.symmetries
+    res = decoding.rollout(ts.variables, model, views, key, train=True, update_stats=True, samples=per_view)
     b = baseline_value(config, model, ts, decoding.repeat(instances, k), res.cost)
 
     def loss_fn(params):
         scored = decoding.score(
-            {"params": params, "batch_stats": ts.batch_stats}, model, instances, res.solution,
-            train=True, remat=config.train.remat, samples=k,
+            {"params": params, "batch_stats": ts.batch_stats}, model, views, res.solution,
+            train=True, remat=config.train.remat, samples=per_view,
         )
         return reinforce_loss(res.cost, b, scored.logp), (res, b)
 
@@ -263,22 +277,25 @@ def ppo_step(
 
 
 def augment_labels(
-    key: jax.Array, instances: Instance, labels: Solution, copies: int
+    key: jax.Array, instances: Instance, labels: Solution, extra: int
 ) -> tuple[Instance, Solution]:
-    """``copies`` views of each (map, label) pair, rows ``b * copies + c``: each
-    under a random symmetry of the unit square and a random renumbering of the
-    agents. Every view's label is a valid solution of its map with the label's cost."""
-    batch = instances.half_sizes.shape[0]
+    """Each (map, label) pair as it is, then ``extra`` more views of it, rows
+    ``b * (1 + extra) + c``: each under a random symmetry of the unit square
+    and a random renumbering of the agents. Every view's label is a valid
+    solution of its map with the label's cost."""
+    batch, copies = instances.half_sizes.shape[0], 1 + extra
     k_sym, k_perm = jax.random.split(key)
-    sym = jax.random.randint(k_sym, (batch, copies), 0, decoding.NUM_SYMMETRIES)
+    sym = jax.random.randint(k_sym, (batch, copies), 0, decoding.NUM_SYMMETRIES).at[:, 0].set(0)
     perm_keys = jax.random.split(k_perm, batch * copies).reshape(batch, copies, -1)
+    first = jnp.arange(copies) == 0
 
-    def view(inst, label, t, k):
-        inst, label = problem.renumber_agents(inst, label, problem.agent_renumbering(k, inst))
+    def view(inst, label, t, k, identity):
+        perm = jnp.where(identity, jnp.arange(inst.agents.shape[0]), problem.agent_renumbering(k, inst))
+        inst, label = problem.renumber_agents(inst, label, perm)
         return decoding.transform_instance(inst, t), decoding.transform_solution(label, t)
 
-    per_map = jax.vmap(view, in_axes=(None, None, 0, 0))
-    out = jax.vmap(per_map)(instances, labels, sym, perm_keys)
+    per_map = jax.vmap(view, in_axes=(None, None, 0, 0, 0))
+    out = jax.vmap(per_map, in_axes=(0, 0, 0, 0, None))(instances, labels, sym, perm_keys, first)
     return jax.tree_util.tree_map(lambda x: x.reshape((batch * copies,) + x.shape[2:]), out)
 
 

@@ -57,6 +57,9 @@ class ReinforceSection:
     # "rollout" (Kool et al.), "shared" (POMO: mean over K samples) or "ema".
     baseline: str = "rollout"
     num_samples: int = 8  # K for the shared baseline
+    # Sym-NCO: draw a map's K samples from this many symmetric views of it (1 or
+    # a divisor of K up to 8; needs the shared baseline).
+    symmetries: int = 1
     ema_decay: float = 0.8
     # Rollout baseline: replaced when the policy is better with one-sided p < this.
     significance: float = 0.05
@@ -81,9 +84,9 @@ class SelfImproveSection:
     temperature: float = 1.0  # of the sampled candidates
     include_greedy: bool = True  # the greedy solution is a candidate too
     refine_rounds: int = 0  # local-search rounds on the best candidate (0: none)
-    # Copies of each label trained on, each under a random symmetry of the unit
-    # square and a random renumbering of the agents (the first copy too).
-    augmentations: int = 1
+    # Views of each label trained on besides the label itself, each under a random
+    # symmetry of the unit square and a random renumbering of the agents.
+    augmentations: int = 0
     rl_weight: float = 0.0  # weight of a REINFORCE loss (shared baseline) on the samples
 
 
@@ -142,7 +145,7 @@ _POSITIVE = {
     "optim.learning_rate", "optim.grad_clip_norm",
     "reinforce.num_samples", "reinforce.baseline_eval_size", "reinforce.significance",
     "ppo.clip_eps", "ppo.update_epochs", "ppo.num_minibatches", "ppo.num_samples",
-    "self_improve.num_samples", "self_improve.temperature", "self_improve.augmentations",
+    "self_improve.num_samples", "self_improve.temperature",
     "train.epochs", "train.instances_per_epoch", "train.batch_size",
     "eval.val_size", "eval.val_agents", "eval.val_areas", "checkpoint.keep_last",
 }
@@ -238,7 +241,15 @@ def validate(config: Config) -> Config:
         raise ConfigError("config key 'optim.final_lr_fraction' must be in [0, 1]")
     if t.algorithm == "ppo" and t.batch_size % config.ppo.num_minibatches:
         raise ConfigError("config key 'train.batch_size' must be a multiple of ppo.num_minibatches")
+    r = config.reinforce
+    if not 1 <= r.symmetries <= 8:
+        raise ConfigError("config key 'reinforce.symmetries' must be in 1..8")
+    if r.symmetries > 1 and (r.baseline != "shared" or r.num_samples % r.symmetries):
+        raise ConfigError("config key 'reinforce.symmetries' needs reinforce.baseline: shared and "
+                          "a reinforce.num_samples that it divides")
     si = config.self_improve
+    if si.augmentations < 0:
+        raise ConfigError("config key 'self_improve.augmentations' must be >= 0")
     if si.refine_rounds < 0:
         raise ConfigError("config key 'self_improve.refine_rounds' must be >= 0")
     if si.rl_weight < 0:
