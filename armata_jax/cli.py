@@ -171,6 +171,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("runs", nargs="+", metavar="LABEL=RUN_DIR")
     p.add_argument("--start", type=float, default=None, metavar="COST",
                    help="the starting model's validation cost, drawn at time 0")
+    p.add_argument("--until", type=float, default=None, metavar="MINUTES",
+                   help="draw only the epochs that end within this many minutes")
     p.add_argument("--out", required=True, metavar="FILE.png")
     p.set_defaults(func=cmd_compare_runs)
     return parser
@@ -374,12 +376,12 @@ def cmd_compare_runs(args) -> int:
 
     runs = {}
     for item in args.runs:
-        label, sep, run_dir = item.partition("=")
+        label, sep, run_dir = item.rpartition("=")  # labels may hold "=", run dirs rarely do
         if not sep or not label or not run_dir:
             raise CLIError(f"{item!r} is not of the form LABEL=RUN_DIR")
         runs[label] = run_dir
     try:
-        plot.plot_runs_against_time(runs, args.out, args.start)
+        plot.plot_runs_against_time(runs, args.out, args.start, until=args.until)
     except ValueError as e:
         raise CLIError(str(e)) from None
     print(f"wrote {args.out}")

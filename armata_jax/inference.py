@@ -40,7 +40,7 @@ CONFIG_FILE = "model_config.json"
 VARIABLES_DIR = "variables"
 # The model shipped with the package (trained with configs/cpu.yaml), the
 # default of ``armata solve`` and ``evaluate.py``.
-SHIPPED_MODEL = os.path.join(os.path.dirname(os.path.abspath(__file__)), "models", "armata_cpu")
+SHIPPED_MODEL = os.path.join(os.path.dirname(os.path.abspath(__file__)), "models", "armata_cpu_dynamic")
 DEFAULT_MAX_PARALLEL = 4096
 # Incremented each time a solver is traced (tests check one trace per shape).
 TRACE_COUNTS: collections.Counter = collections.Counter()

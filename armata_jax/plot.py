@@ -134,25 +134,29 @@ def _run_rows(run_dir: str | os.PathLike) -> list[dict]:
 
 def plot_runs_against_time(
     runs: dict[str, str | os.PathLike], path: str | os.PathLike, start: float | None = None,
-    title: str = "validation cost (greedy) against training time",
+    title: str = "validation cost (greedy) against training time", until: float | None = None,
 ) -> None:
     """Validation greedy cost of several runs against their cumulative epoch
     time (``wall_s``, compilation included), one line per run (``runs``: label
     -> run directory). ``start``: the starting model's validation cost, drawn
-    at time 0 for every run (runs from one starting model)."""
+    at time 0 for every run (runs from one starting model); ``until``: draw
+    only the epochs that end within that many minutes."""
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(8, 5))
     for label, run_dir in runs.items():
         rows = _run_rows(run_dir)
         minutes = np.cumsum([r["wall_s"] for r in rows]) / 60.0
         cost = [r["val_greedy_cost"] for r in rows]
+        if until is not None:
+            keep = minutes <= until
+            minutes, cost = minutes[keep], [c for c, k in zip(cost, keep) if k]
         if start is not None:
             minutes, cost = np.concatenate([[0.0], minutes]), [start] + cost
         ax.plot(minutes, cost, label=label, marker=".", markersize=3)
     ax.set_xlabel("training time, minutes (epoch programs, compilation included)")
     ax.set_ylabel("validation cost, greedy")
     ax.grid(alpha=0.3)
-    ax.legend()
+    ax.legend(fontsize=8, loc="best")
     ax.set_title(title)
     _save(fig, path)
     plt.close(fig)

@@ -1,6 +1,6 @@
 """Training speed on this machine: samples/s of the epoch program.
 
-    python benchmarks/bench_train.py [--sizes 5x40,10x100] [--batches 2] [--parts speed,padding,buckets]
+    python benchmarks/bench_train.py [--sizes 5x40,10x100] [--batches 2] [--parts speed,padding,buckets,algorithms]
 
 For each size, the paper's setup (d = 128, 3 layers, 8 heads, agents encoder,
 REINFORCE with the greedy-rollout baseline, batch 128, Adam 1e-4) with every
@@ -8,7 +8,10 @@ batch of that one size; then the shipped ``configs/cpu.yaml``; then one (5, 40)
 batch unpadded and padded to the paper's largest size (10, 100): the cost of
 training all sizes in one program; then ``configs/cpu_wide.yaml``'s epoch
 program with its 4 size buckets against the same with every batch padded to
-(12, 150) (``data.size_buckets: 1``), on the same number of batches. Prints compile time, training samples/s, and
+(12, 150) (``data.size_buckets: 1``), on the same number of batches; then
+(``algorithms``) one update of each training algorithm with the
+``configs/cpu_dynamic.yaml`` model on 32 (8, 72) maps, split into its parts
+(the parts are timed alone, so they need not add up to the update). Prints compile time, training samples/s, and
 achieved GFLOP/s against a 4096 x 4096 float32 matmul measured in the same run.
 
 FLOPs: the model's matrix-product FLOPs of one solution (counted from the
@@ -101,6 +104,63 @@ def bucket_cost(batches: int) -> None:
               f"{cfg.train.instances_per_epoch / seconds:.1f} |", flush=True)
 
 
+ALGORITHMS = {
+    "REINFORCE, shared baseline over 8": [],
+    "REINFORCE, Sym-NCO (16 samples from 8 views)": ["reinforce.num_samples=16", "reinforce.symmetries=8"],
+    "PPO (3 epochs x 4 minibatches)": ["train.algorithm=ppo"],
+    "self-improve (greedy + 16 samples)": ["train.algorithm=self_improve", "self_improve.num_samples=16"],
+    "self-improve + 2 refine rounds": ["train.algorithm=self_improve", "self_improve.num_samples=16",
+                                       "self_improve.refine_rounds=2"],
+}
+
+
+def _time(fn, *args) -> float:
+    jax.block_until_ready(fn(*args))
+    start = time.perf_counter()
+    jax.block_until_ready(fn(*args))
+    return time.perf_counter() - start
+
+
+def algorithm_cost(m: int = 8, n: int = 72) -> None:
+    """One update of each algorithm on a batch of 32 (m, n) maps with the
+    configs/cpu_dynamic.yaml model, and where its time goes."""
+    from armata_jax import decoding, refine
+
+    for label, sets in ALGORITHMS.items():
+        cfg = config_lib.load(ROOT / "configs" / "cpu_dynamic.yaml", ["train.init_from=''"] + sets)
+        optimizer = algorithms.make_optimizer(cfg)
+        ts = loop.init_train_state(cfg, optimizer)
+        batch = generator.generate_batch(jax.random.PRNGKey(0), m, n, cfg.train.batch_size)
+        fn = {"reinforce": algorithms.reinforce_step, "ppo": algorithms.ppo_step,
+              "self_improve": algorithms.self_improve_step}[cfg.train.algorithm]
+        step = jax.jit(lambda ts, i, k: fn(cfg, cfg.model, optimizer, ts, i, k)[1])
+        total = _time(step, ts, batch, jax.random.PRNGKey(1))
+        k = algorithms._num_samples(cfg)
+        views, per_view = batch, k
+        if cfg.train.algorithm == "reinforce" and cfg.reinforce.symmetries > 1:
+            views, per_view = algorithms.symmetric_views(batch, cfg.reinforce.symmetries), k // cfg.reinforce.symmetries
+        sample = jax.jit(lambda v, i: decoding.rollout(v, cfg.model, i, jax.random.PRNGKey(2), train=True,
+                                                       update_stats=True, samples=per_view).solution)
+        sols = sample(ts.variables, views)
+        parts = [f"sampling {1e3 * _time(sample, ts.variables, views):.0f} ms"]
+        if cfg.train.algorithm == "self_improve":
+            greedy = jax.jit(lambda v, i: decoding.greedy(v, cfg.model, i).solution)
+            labels = greedy(ts.variables, batch)
+            parts.append(f"greedy {1e3 * _time(greedy, ts.variables, batch):.0f} ms")
+            if cfg.self_improve.refine_rounds:
+                rl = algorithms._route_length_bound(cfg, batch)
+                improve = jax.jit(lambda i, s: refine.refine(i, s, cfg.self_improve.refine_rounds, route_len=rl))
+                parts.append(f"refine {1e3 * _time(improve, batch, labels):.0f} ms")
+            views, sols, per_view = batch, labels, 1
+        grad = jax.jit(lambda v, i, s: jax.grad(lambda p: decoding.score(
+            {"params": p, "batch_stats": v["batch_stats"]}, cfg.model, i, s, train=True,
+            samples=per_view).logp.sum())(v["params"]))
+        parts.append(f"one scoring pass + gradient {1e3 * _time(grad, ts.variables, views, sols):.0f} ms")
+        maps = cfg.train.batch_size
+        print(f"| {label} | {1e3 * total:.0f} | {maps / total:.1f} | {maps * k / total:.0f} | {'; '.join(parts)} |",
+              flush=True)
+
+
 def paper(m: int, n: int, batches: int) -> config_lib.Config:
     cfg = config_lib.load(ROOT / "configs" / "paper.yaml")
     data = dataclasses.replace(cfg.data, min_agents=m, max_agents=m, min_areas=n, max_areas=n)
@@ -135,6 +195,11 @@ def main() -> None:
         print("| padding cost | time |")
         print("|---|---:|")
         padding_cost(5, 40, 10, 100)
+    if "algorithms" in parts:
+        print()
+        print("| one update, 32 (8, 72) maps, configs/cpu_dynamic.yaml model | ms | maps / s | solutions / s | where the time goes |")
+        print("|---|---:|---:|---:|---|")
+        algorithm_cost()
     if "buckets" in parts:
         print()
         print("| mixed sizes, 8 batches of 32 | compile (s) | instances / s |")

@@ -10,7 +10,9 @@ steps, with the cross-entropy and the label cost. With ``--samples 1
 --temperature 50`` the one sample is useless, so every label is the policy's
 own greedy solution: a perfect self-distillation target. ``--eval-bn`` scores
 the labels with batch norm in eval mode (running averages) instead of the
-batch's statistics, to rule batch norm out.
+batch's statistics, to rule batch norm out. ``--candidates`` only prints how
+the best of ``--samples`` samples at ``--temperature`` compares with greedy on
+the held-out maps (the labels' quality), and trains nothing.
 """
 
 from __future__ import annotations
@@ -32,6 +34,7 @@ def main() -> None:
     ap.add_argument("--lr", type=float, default=5e-5)
     ap.add_argument("--eval-bn", action="store_true")
     ap.add_argument("--algorithm", default="self_improve", choices=["self_improve", "reinforce"])
+    ap.add_argument("--candidates", action="store_true")
     args = ap.parse_args()
     cfg = config_lib.load("configs/cpu_wide.yaml", [
         "model.dynamic_features=true", "train.init_from=armata_jax/models/armata_cpu",
@@ -41,6 +44,16 @@ def main() -> None:
     ts = loop.init_train_state(cfg, opt)
     val = generator.generate_batch(jax.random.PRNGKey(99), 8, 72, 128)
     greedy = jax.jit(lambda v: decoding.greedy(v, cfg.model, val).cost.mean())
+    if args.candidates:
+        g = decoding.greedy(ts.variables, cfg.model, val).cost
+        s = decoding.sample(ts.variables, cfg.model, val, jax.random.PRNGKey(3), args.temperature,
+                            args.samples).cost.reshape(-1, args.samples)
+        best = s.min(axis=1)
+        better = best < g - 1e-4
+        print(f"greedy {float(g.mean()):.3f}, samples at T = {args.temperature} {float(s.mean()):.3f}, "
+              f"best of {args.samples} {float(best.mean()):.3f}: better than greedy on "
+              f"{100 * float(better.mean()):.0f}% of maps, by {float(((g - best) * better).sum() / better.sum()):.3f} there")
+        return
     print(f"step 0: held-out greedy {float(greedy(ts.variables)):.3f}", flush=True)
     fn = algorithms.self_improve_step if args.algorithm == "self_improve" else algorithms.reinforce_step
     score = decoding.score

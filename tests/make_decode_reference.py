@@ -3,8 +3,8 @@
     PYTHONPATH=<checkout> python tests/make_decode_reference.py tests/data/decode_reference.npz
 
 Written once from the decoder before the fast step (commit faadf50), so the
-test checks the current code against the one it replaced. Models: the shipped
-model (eval mode) and a fresh paper-size model with the agents encoder (eval
+test checks the current code against the one it replaced. Models: the stage-2
+model, armata_jax/models/armata_cpu (eval mode), and a fresh paper-size model with the agents encoder (eval
 and train mode). Maps: three of ``m8_n72`` and three (4, 20) maps padded to
 (6, 30), one of them an open tour. For each: greedy, sampled (fixed key:
 fixed Gumbel noise) and teacher-forced on a fixed random solution; train mode
@@ -13,6 +13,7 @@ also records the gradient of the summed log-probabilities.
 
 from __future__ import annotations
 
+import os
 import sys
 
 import jax
@@ -22,6 +23,10 @@ from flax.traverse_util import flatten_dict
 
 from armata_jax import decoding, generator, inference, problem
 from armata_jax.nn import ModelConfig, init_params
+
+# The model the reference was recorded with: the stage-2 model, shipped until
+# stage 3 (a path, so that a new shipped model does not change the reference).
+STAGE2_MODEL = os.path.join(os.path.dirname(inference.__file__), "models", "armata_cpu")
 
 PAPER_SMALL = ModelConfig(d=32, layers=3, heads=4, d_corner=16, d_pattern=16, k=6)
 
@@ -79,7 +84,7 @@ def record(out: dict, prefix: str, variables, config, instances, train_too: bool
 
 def main(path: str) -> None:
     out: dict[str, np.ndarray] = {}
-    shipped, shipped_config = inference.load_model(inference.SHIPPED_MODEL)
+    shipped, shipped_config = inference.load_model(STAGE2_MODEL)
     paper = init_params(jax.random.PRNGKey(0), PAPER_SMALL, maps()["m8_n72"])
     for name, instances in maps().items():
         for field in ("agents", "centers", "half_sizes", "return_to_start", "area_mask", "agent_mask"):

@@ -286,7 +286,7 @@ def test_compare_runs_draws_runs_against_time(tmp_path, capsys):
         (tmp_path / name / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
     out = tmp_path / "cmp.png"
     code, text, _ = run(capsys, "compare-runs", f"first={tmp_path / 'a'}", f"second={tmp_path / 'b'}",
-                        "--start", "3.1", "--out", out)
+                        "--start", "3.1", "--until", "1.2", "--out", out)
     assert code == 0 and out.stat().st_size > 1000 and str(out) in text
     code, _, err = run(capsys, "compare-runs", str(tmp_path / "a"), "--out", out)
     assert code != 0 and "LABEL=RUN_DIR" in err

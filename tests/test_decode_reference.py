@@ -6,7 +6,7 @@ unfolded decoder of commit faadf50 produced (``tests/make_decode_reference.py``
 wrote it). The current code must make the same decisions and give the same
 log-probabilities to ``1e-5 (1 + |logp|)``: greedy, sampled with the same
 Gumbel noise, and teacher-forced, by the sequential scan and by the parallel
-scorer, in eval and train mode, for the shipped model (mode_context, no agents
+scorer, in eval and train mode, for the stage-2 model (mode_context, no agents
 encoder) and a small model with the paper's agents encoder.
 """
 
@@ -34,7 +34,7 @@ def ref():
 
 @functools.lru_cache(maxsize=None)
 def models():
-    shipped, shipped_config = inference.load_model(inference.SHIPPED_MODEL)
+    shipped, shipped_config = inference.load_model(ref_maker.STAGE2_MODEL)
     maps = ref_maker.maps()
     paper = init_params(jax.random.PRNGKey(0), ref_maker.PAPER_SMALL, maps["m8_n72"])
     return {"shipped": (shipped, shipped_config), "paper": (paper, ref_maker.PAPER_SMALL)}, maps

@@ -75,19 +75,24 @@ def test_labels_are_valid_and_never_costlier_than_the_candidates():
     assert bool(jnp.any(label_cost < best - 1e-4))  # the local search found something
 
 
-def test_self_improve_loss_falls_on_a_fixed_batch():
+# A view under another symmetry and agent numbering is harder to fit for a
+# policy that is not invariant to them, so its loss falls less far.
+@pytest.mark.parametrize("extra, ratio", [({}, 0.6), ({"self_improve.augmentations": 1, "self_improve.rl_weight": 0.1}, 0.85)],
+                         ids=["labels", "views+rl"])
+def test_self_improve_loss_falls_on_a_fixed_batch(extra, ratio):
+    # Near-greedy candidates, so that the labels settle as the policy sharpens.
     cfg = tiny(**{"train.algorithm": "self_improve", "self_improve.num_samples": 4,
-                  "self_improve.augmentations": 1, "self_improve.rl_weight": 0.1})
+                  "self_improve.temperature": 0.1, **extra})
     optimizer = algorithms.make_optimizer(cfg)
     ts = loop.init_train_state(cfg, optimizer)
     instances, _ = loop.data.sample_batch(jax.random.PRNGKey(7), cfg.data, 16)
     step = jax.jit(lambda ts, i, k: algorithms.self_improve_step(cfg, cfg.model, optimizer, ts, i, k))
     ce = []
-    for _ in range(15):
+    for _ in range(20):
         ts, metrics, finite = step(ts, instances, jax.random.PRNGKey(8))
         assert bool(finite)
         ce.append(float(metrics["cross_entropy"]))
-    assert ce[-1] < 0.7 * ce[0]
+    assert ce[-1] < ratio * ce[0]
 
 
 def test_self_improve_run_resumes_to_the_same_parameters(tmp_path):

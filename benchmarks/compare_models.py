@@ -1,0 +1,49 @@
+"""Two saved models side by side on the test sets: mean cost per strategy.
+
+    python benchmarks/compare_models.py OLD NEW [--count 256] [--strategies greedy,sample:16]
+
+For every test set (closed tours, as defined) and for each set's maps as open
+tours (``return_to_start`` false), the mean cost of each strategy for both
+models on the first ``--count`` instances, the change, and the split
+statistic of greedy (``evaluation.split_statistics``: % of areas on the agent
+whose home is nearest).
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import jax
+import numpy as np
+
+from armata_jax import evaluation, generator, inference
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("old")
+    ap.add_argument("new")
+    ap.add_argument("--count", type=int, default=256)
+    ap.add_argument("--strategies", default="greedy,sample:16")
+    ap.add_argument("--sets", default=",".join(generator.TEST_SETS))
+    args = ap.parse_args()
+    models = [inference.load_model(p) for p in (args.old, args.new)]
+    print(f"| set | tours | strategy | {args.old} | {args.new} | change | near % old | near % new |")
+    print("|---|---|---|---:|---:|---:|---:|---:|")
+    for name in args.sets.split(","):
+        base = generator.make_test_set(name, args.count)
+        for closed in (True, False):
+            maps = base.replace(return_to_start=jax.numpy.full_like(base.return_to_start, closed))
+            for strategy in args.strategies.split(","):
+                costs, near = [], []
+                for variables, cfg in models:
+                    sol, cost = inference.make_solver(cfg, strategy)(variables, maps, jax.random.PRNGKey(0), 1.0)
+                    share, _ = jax.vmap(evaluation.split_statistics)(maps, sol)
+                    costs.append(float(np.mean(cost)))
+                    near.append(100 * float(np.mean(share)))
+                print(f"| {name} | {'closed' if closed else 'open'} | {strategy} | {costs[0]:.3f} | {costs[1]:.3f} | "
+                      f"{100 * (costs[1] / costs[0] - 1):+.2f}% | {near[0]:.1f} | {near[1]:.1f} |", flush=True)
+
+
+if __name__ == "__main__":
+    main()
