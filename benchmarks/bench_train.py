@@ -105,6 +105,7 @@ def bucket_cost(batches: int) -> None:
 
 
 ALGORITHMS = {
+    "REINFORCE, shared baseline over 8, without dynamic features (the stage-2 model)": ["model.dynamic_features=false"],
     "REINFORCE, shared baseline over 8": [],
     "REINFORCE, Sym-NCO (16 samples from 8 views)": ["reinforce.num_samples=16", "reinforce.symmetries=8"],
     "PPO (3 epochs x 4 minibatches)": ["train.algorithm=ppo"],
