@@ -137,9 +137,7 @@ def algorithm_cost(m: int = 8, n: int = 72) -> None:
         step = jax.jit(lambda ts, i, k: fn(cfg, cfg.model, optimizer, ts, i, k)[1])
         total = _time(step, ts, batch, jax.random.PRNGKey(1))
         k = algorithms._num_samples(cfg)
-        views, per_view = batch, k
-        if cfg.train.algorithm == "reinforce" and cfg.reinforce.symmetries > 1:
-            views, per_view = algorithms.symmetric_views(batch, cfg.reinforce.symmetries), k // cfg.reinforce.symmetries
+        views, per_view = algorithms.sampling_views(cfg, batch)
         sample = jax.jit(lambda v, i: decoding.rollout(v, cfg.model, i, jax.random.PRNGKey(2), train=True,
                                                        update_stats=True, samples=per_view).solution)
         sols = sample(ts.variables, views)

@@ -141,6 +141,27 @@ def ppo_loss(logp: jax.Array, old_logp: jax.Array, advantage: jax.Array, clip_ep
     return -jnp.mean(objective), ratio
 
 
+def sampling_views(config: Config, instances: Instance) -> tuple[Instance, int]:
+    """What REINFORCE samples from: ``(maps, samples per map)``, the batch itself
+    K times, or (``reinforce.symmetries`` S > 1) S views of each map K / S times."""
+    k, s = _num_samples(config), config.reinforce.symmetries
+    if config.train.algorithm != "reinforce" or s == 1:
+        return instances, k
+    return symmetric_views(instances, s), k // s
+
+
+def _apply_gradients(config: Config, optimizer, ts: TrainState, grads, res) -> TrainState:
+    """``ts`` after one optimiser step, with the rollout's batch statistics and
+    the EMA baseline (when configured) moved on by its costs."""
+    updates, opt_state = optimizer.update(grads, ts.opt_state, ts.params)
+    return ts.replace(
+        params=optax.apply_updates(ts.params, updates),
+        batch_stats=res.batch_stats,
+        opt_state=opt_state,
+        baseline=_update_ema(config, ts, res.cost),
+    )
+
+
 def _finite(tree) -> jax.Array:
     return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree_util.tree_leaves(tree)]))
 
@@ -165,9 +186,7 @@ def reinforce_step(
     sampling scan, without a backward pass through it.
     """
     k = _num_samples(config)
-    views, per_view = instances, k
-    if config.reinforce.symmetries > 1:
-        views, per_view = symmetric_views(instances, config.reinforce.symmetries), k // config.reinforce.symmetries
+    views, per_view = sampling_views(config, instances)
     res = decoding.rollout(ts.variables, model, views, key, train=True, update_stats=True, samples=per_view)
     b = baseline_value(config, model, ts, decoding.repeat(instances, k), res.cost)
 
@@ -179,13 +198,7 @@ def reinforce_step(
         return reinforce_loss(res.cost, b, scored.logp), (res, b)
 
     (loss, (res, b)), grads = jax.value_and_grad(loss_fn, has_aux=True)(ts.params)
-    updates, opt_state = optimizer.update(grads, ts.opt_state, ts.params)
-    new = ts.replace(
-        params=optax.apply_updates(ts.params, updates),
-        batch_stats=res.batch_stats,
-        opt_state=opt_state,
-        baseline=_update_ema(config, ts, res.cost),
-    )
+    new = _apply_gradients(config, optimizer, ts, grads, res)
     metrics = {
         "train_cost": jnp.mean(res.cost),
         "baseline_cost": jnp.mean(b),
@@ -366,12 +379,7 @@ def self_improve_step(
         return loss, ce
 
     (loss, ce), grads = jax.value_and_grad(loss_fn, has_aux=True)(ts.params)
-    updates, opt_state = optimizer.update(grads, ts.opt_state, ts.params)
-    new = ts.replace(
-        params=optax.apply_updates(ts.params, updates),
-        batch_stats=res.batch_stats,
-        opt_state=opt_state,
-    )
+    new = _apply_gradients(config, optimizer, ts, grads, res)
     metrics = {
         "train_cost": jnp.mean(res.cost),
         "baseline_cost": jnp.mean(b),
