@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
 NUM_CORNERS = 4
@@ -25,8 +26,9 @@ PAD_CENTER = -10.0
 PAD_HALF_SIZE = 0.01
 
 # Corner k -> (sign_x, sign_y) of its offset from the centre, counter-clockwise
-# from bottom-left.
-_CORNER_SIGNS = jnp.array([[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]])
+# from bottom-left. numpy, so that tables built at import time (the symmetries
+# of the unit square) read the same signs.
+CORNER_SIGNS = np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]], np.int32)
 
 
 @struct.dataclass
@@ -114,7 +116,7 @@ def pad_instance(instance: Instance, num_areas: int, num_agents: int) -> Instanc
 
 def corners(centers: jax.Array, half_sizes: jax.Array) -> jax.Array:
     """(…, 4, 2) corner coordinates, counter-clockwise from bottom-left."""
-    return centers[..., None, :] + half_sizes[..., None, None] * _CORNER_SIGNS
+    return centers[..., None, :] + half_sizes[..., None, None] * jnp.asarray(CORNER_SIGNS, half_sizes.dtype)
 
 
 def area_features(instance: Instance) -> jax.Array:
@@ -151,24 +153,152 @@ def exit_corner(corner: jax.Array, pattern: jax.Array, lanes: jax.Array) -> jax.
     return jnp.where(jnp.asarray(lanes) % 2 == 1, diagonal, even)
 
 
-def mode_points(instance: Instance) -> tuple[jax.Array, jax.Array]:
-    """Entry and exit points of every mode ``(corner, pattern)`` of every area.
+@struct.dataclass
+class ModeTable:
+    """Every mode ``(corner, pattern)`` of every area of one instance.
 
-    Returns ``(entry, exit)``, each (N, 4, 2, 2): ``[area, corner, pattern, xy]``.
+    Attributes:
+      entry: (N, 4, 2, 2) entry point ``[area, corner, pattern, xy]`` (the corner).
+      exit: (N, 4, 2, 2) exit point, the corner :func:`exit_corner` names.
+      exit_corner: (N, 4, 2) int32 index of that corner.
+      scan: (N,) scan length of each area (the same for every mode).
     """
-    c = corners(instance.centers, instance.half_sizes)  # (N, 4, 2)
-    lanes = lane_count(instance.half_sizes, instance.swath)  # (N,)
+
+    entry: jax.Array
+    exit: jax.Array
+    exit_corner: jax.Array
+    scan: jax.Array
+
+
+def mode_table(instance: Instance) -> ModeTable:
+    """The :class:`ModeTable` of one instance (or a batch)."""
+    c = corners(instance.centers, instance.half_sizes)  # (..., N, 4, 2)
+    lanes = lane_count(instance.half_sizes, instance.swath[..., None])  # (..., N)
     k = jnp.arange(NUM_CORNERS)[:, None]
     z = jnp.arange(NUM_PATTERNS)[None, :]
-    exits = exit_corner(k, z, lanes[:, None, None])  # (N, 4, 2)
-    exit_xy = jnp.take_along_axis(c[:, :, None, :], exits[..., None], axis=1)
-    entry_xy = jnp.broadcast_to(c[:, :, None, :], exit_xy.shape)
-    return entry_xy, exit_xy
+    exits = exit_corner(k, z, lanes[..., None, None])  # (..., N, 4, 2)
+    exit_xy = jnp.take_along_axis(c[..., :, :, None, :], exits[..., None], axis=-3)
+    entry_xy = jnp.broadcast_to(c[..., :, :, None, :], exit_xy.shape)
+    return ModeTable(entry=entry_xy, exit=exit_xy, exit_corner=exits,
+                     scan=scan_length(instance.half_sizes, instance.swath[..., None]))
+
+
+def mode_points(instance: Instance) -> tuple[jax.Array, jax.Array]:
+    """``(entry, exit)`` of :func:`mode_table`, each (N, 4, 2, 2)."""
+    table = mode_table(instance)
+    return table.entry, table.exit
 
 
 def distance(a: jax.Array, b: jax.Array) -> jax.Array:
-    """Euclidean distance over the last axis."""
+    """Euclidean distance over the last axis (every flight is a straight line)."""
     return jnp.sqrt(jnp.sum(jnp.square(a - b), axis=-1))
+
+
+def home_flight(exit_xy: jax.Array, home_xy: jax.Array, return_to_start: jax.Array) -> jax.Array:
+    """The flight from an agent's last exit to its start: its length when
+    ``return_to_start``, else free."""
+    return jnp.where(return_to_start, distance(exit_xy, home_xy), 0.0)
+
+
+def decision_cost(
+    origin_xy: jax.Array,
+    entry_xy: jax.Array,
+    scan: jax.Array,
+    exit_xy: jax.Array,
+    home_xy: jax.Array,
+    goes_home: jax.Array,
+) -> jax.Array:
+    """What one decision adds to its agent's tour: the flight from ``origin_xy``
+    (the agent's position) to the entry corner, the scan, and, when ``goes_home``
+    (its agent's last area and ``return_to_start``), the flight home."""
+    return distance(origin_xy, entry_xy) + scan + home_flight(exit_xy, home_xy, goes_home)
+
+
+def agent_of_step(t: jax.Array, num_agents: jax.Array) -> jax.Array:
+    """Round-robin order: decision ``t`` belongs to agent ``t mod m``."""
+    return t % jnp.maximum(num_agents, 1)
+
+
+def previous_of_agent(t: jax.Array, num_agents: jax.Array) -> jax.Array:
+    """The agent's decision before decision ``t``: ``t - m`` (negative: none,
+    decision ``t`` is the agent's first)."""
+    return t - jnp.maximum(num_agents, 1)
+
+
+def is_last_of_agent(t: jax.Array, num_areas: jax.Array, num_agents: jax.Array) -> jax.Array:
+    """Whether decision ``t`` is its agent's last: no decision ``t + m < n``."""
+    return t + jnp.maximum(num_agents, 1) >= num_areas
+
+
+def agent_slots(num_areas: jax.Array, num_agents: jax.Array, max_agents: int, route_len: int
+                ) -> tuple[jax.Array, jax.Array]:
+    """Each agent's decisions in order: ``(t, real)``, (max_agents, route_len).
+
+    Slot ``i`` of agent ``a`` is decision ``t = a + i m``; it is real when
+    ``a < m`` and ``t < n``. ``max_agents`` and ``route_len`` are static (the
+    padded ``M`` and at least ``ceil(n / m)``).
+    """
+    m = jnp.maximum(num_agents, 1)
+    a = jnp.arange(max_agents)[:, None]
+    t = a + jnp.arange(route_len)[None, :] * m
+    return t, (a < num_agents) & (t < num_areas)
+
+
+def agent_decisions(num_areas: int, num_agents: int) -> list[list[int]]:
+    """Host-side: the decisions ``t`` of each agent, in order (``a, a + m, ...``)."""
+    return [list(range(a, num_areas, num_agents)) for a in range(num_agents)]
+
+
+def areas_per_agent(num_areas: int, num_agents: int) -> list[int]:
+    """How many areas each agent covers under the round-robin order."""
+    return [len(ts) for ts in agent_decisions(num_areas, num_agents)]
+
+
+def sweep_waypoints(center, half_size, swath, corner: int, pattern: int) -> np.ndarray:
+    """Host-side: (2L, 2) float64 waypoints of the boustrophedon sweep of one
+    area from ``corner`` with ``pattern`` (0: lanes along x, 1: along y).
+
+    It starts at the corner and runs ``L`` lanes of the side ``s``, alternating
+    direction, ``s / (L - 1)`` apart, so it ends at :func:`exit_corner` (tested).
+    """
+    center = np.asarray(center, np.float64)
+    half_size = float(half_size)
+    lanes = int(lane_count(np.float32(half_size), np.float32(swath)))
+    start = center + half_size * CORNER_SIGNS[int(corner)]
+    side = 2.0 * half_size
+    along = np.array([1.0, 0.0]) if pattern == 0 else np.array([0.0, 1.0])
+    across = np.array([0.0, 1.0]) if pattern == 0 else np.array([1.0, 0.0])
+    to_centre = center - start
+    along *= np.sign(to_centre @ along)
+    across *= np.sign(to_centre @ across)
+    points, p = [], start.copy()
+    for lane in range(lanes):
+        points.append(p.copy())
+        p = p + side * along
+        points.append(p.copy())
+        along = -along
+        if lane < lanes - 1:
+            p = p + side / (lanes - 1) * across
+    return np.array(points)
+
+
+def free_centroid(centers: jax.Array, free: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """``(centroid (2,), count ())`` of the areas where ``free`` (N,) holds;
+    the centroid is the origin when none is."""
+    weights = free.astype(centers.dtype)
+    count = weights.sum()
+    return weights @ centers / jnp.maximum(count, 1.0), count
+
+
+def nearest_areas(centers: jax.Array, area_mask: jax.Array, k: int) -> tuple[jax.Array, jax.Array]:
+    """Each area's ``k`` nearest other real areas by centre distance:
+    ``(indices (N, k) int32, distances (N, k))``, distance ``inf`` in slots past
+    the real others and in the rows of padded areas. ``k`` is static, ``<= N - 1``."""
+    n = centers.shape[0]
+    dist = distance(centers[:, None], centers[None, :])
+    candidate = area_mask[:, None] & area_mask[None, :] & ~jnp.eye(n, dtype=bool)
+    score, index = jax.lax.top_k(jnp.where(candidate, -dist, -jnp.inf), k)
+    return index.astype(jnp.int32), -score
 
 
 def decision_costs(
@@ -180,24 +310,23 @@ def decision_costs(
     """Cost each decision adds, in decision order (N,), for a complete solution.
 
     Decision ``t`` belongs to agent ``t mod m``; its predecessor is decision
-    ``t - m`` (or the agent's start). Its cost is the flight to its entry corner
-    plus the scan, plus the flight home when it is its agent's last decision and
-    ``return_to_start`` holds. Padded decisions (``t >= n``) cost 0.
+    ``t - m`` (or the agent's start). Its cost is :func:`decision_cost`: the
+    flight to its entry corner plus the scan, plus the flight home when it is
+    its agent's last decision and ``return_to_start`` holds. Padded decisions
+    (``t >= n``) cost 0.
     """
     n, m = instance.num_areas, instance.num_agents
     steps = area.shape[-1]
     t = jnp.arange(steps)
     real = t < n
-    agent = t % jnp.maximum(m, 1)
-    c = corners(instance.centers, instance.half_sizes)
-    lanes = lane_count(instance.half_sizes, instance.swath)
-    entry = c[area, corner]
-    exit_ = c[area, exit_corner(corner, pattern, lanes[area])]
-    start = instance.agents[agent]
+    table = mode_table(instance)
+    entry = table.entry[area, corner, pattern]
+    exit_ = table.exit[area, corner, pattern]
+    start = instance.agents[agent_of_step(t, m)]
     prev = previous_of_agent(t, m)
     origin = jnp.where((prev >= 0)[:, None], exit_[jnp.clip(prev, 0, steps - 1)], start)
-    home = jnp.where(instance.return_to_start & (t + m >= n), distance(exit_, start), 0.0)
-    cost = distance(origin, entry) + scan_length(instance.half_sizes, instance.swath)[area] + home
+    goes_home = instance.return_to_start & is_last_of_agent(t, n, m)
+    cost = decision_cost(origin, entry, table.scan[area], exit_, start, goes_home)
     return jnp.where(real, cost, 0.0)
 
 
@@ -205,8 +334,7 @@ def agent_costs(
     instance: Instance, area: jax.Array, corner: jax.Array, pattern: jax.Array
 ) -> jax.Array:
     """(M,) tour length of each agent (0 for padded agents) of a complete solution."""
-    t = jnp.arange(area.shape[-1])
-    agent = t % jnp.maximum(instance.num_agents, 1)
+    agent = agent_of_step(jnp.arange(area.shape[-1]), instance.num_agents)
     per_decision = decision_costs(instance, area, corner, pattern)
     return jnp.zeros(instance.agents.shape[:-1], per_decision.dtype).at[agent].add(per_decision)
 
@@ -219,17 +347,6 @@ def total_cost(instance: Instance, area, corner, pattern) -> jax.Array:
 def makespan(instance: Instance, area, corner, pattern) -> jax.Array:
     """The largest agent's tour length."""
     return jnp.max(agent_costs(instance, area, corner, pattern), axis=-1)
-
-
-def agent_of_step(t: jax.Array, num_agents: jax.Array) -> jax.Array:
-    """Round-robin order: decision ``t`` belongs to agent ``t mod m``."""
-    return t % jnp.maximum(num_agents, 1)
-
-
-def previous_of_agent(t: jax.Array, num_agents: jax.Array) -> jax.Array:
-    """The agent's decision before decision ``t``: ``t - m`` (negative: none,
-    decision ``t`` is the agent's first)."""
-    return t - jnp.maximum(num_agents, 1)
 
 
 def agent_renumbering(key: jax.Array, instance: Instance) -> jax.Array:
@@ -265,11 +382,6 @@ def renumber_agents(
         solution.replace(area=take(solution.area), corner=take(solution.corner),
                          pattern=take(solution.pattern)),
     )
-
-
-def areas_per_agent(num_areas: int, num_agents: int) -> list[int]:
-    """How many areas each agent covers under the round-robin order."""
-    return [len(range(a, num_areas, num_agents)) for a in range(num_agents)]
 
 
 @struct.dataclass

@@ -1,0 +1,57 @@
+"""The code computes what it computed before the rules moved into ``problem.py``.
+
+``tests/data/behaviour_reference.npz`` was written by
+``tests/make_behaviour_reference.py`` at commit 605aaf7. Decisions must be
+identical; costs equal to float32 rounding.
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+
+import jax
+import numpy as np
+import pytest
+
+from tests import make_behaviour_reference as maker
+
+PATH = os.path.join(os.path.dirname(__file__), "data", "behaviour_reference.npz")
+
+
+@functools.lru_cache(maxsize=None)
+def recorded() -> dict[str, np.ndarray]:
+    with np.load(PATH) as data:
+        return dict(data)
+
+
+@functools.lru_cache(maxsize=None)
+def current() -> dict[str, np.ndarray]:
+    return maker.record()
+
+
+def _keys(kind: str) -> list[str]:
+    return sorted(k for k in recorded() if kind(k))
+
+
+def _check(name: str) -> None:
+    want, got = recorded()[name], current()[name]
+    assert got.shape == want.shape, name
+    if np.issubdtype(want.dtype, np.integer):
+        np.testing.assert_array_equal(got, want, err_msg=name)
+    else:
+        np.testing.assert_allclose(got, want, rtol=2e-6, atol=1e-6, err_msg=name)
+
+
+@pytest.mark.parametrize("map_name", sorted({k.split("/")[0] for k in recorded()}))
+def test_same_decisions_and_costs(map_name):
+    names = [k for k in recorded() if k.startswith(map_name + "/")]
+    assert names
+    for name in names:
+        _check(name)
+
+
+def test_reference_covers_every_part():
+    parts = {k.split("/")[1] for k in recorded() if not k.startswith("exact")}
+    assert parts == {*maker.STRATEGIES, "heuristic", "refine_modes", "refine", "graph"}
+    assert "exact_m3_n7/exact_cost" in recorded()
