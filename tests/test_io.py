@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from armata_jax import io, problem
-from armata_jax.io import InvalidInputError
+from armata_jax.io import InvalidInputError, formats
 from armata_jax.problem import Solution
 
 M, N, B = 3, 5, 2
@@ -507,17 +507,17 @@ def test_crash_mid_write_leaves_destination_untouched(tmp_path, monkeypatch, whe
             f.write(b"PK\x03\x04 half an archive")
             raise Crash("disk full")
 
-        monkeypatch.setattr(io.np, "savez", savez)
+        monkeypatch.setattr(formats.np, "savez", savez)
     elif where == "fsync":
         def fsync(fd):
             raise Crash("io error")
 
-        monkeypatch.setattr(io.os, "fsync", fsync)
+        monkeypatch.setattr(formats.os, "fsync", fsync)
     else:
         def replace(src, dst):
             raise Crash("rename failed")
 
-        monkeypatch.setattr(io.os, "replace", replace)
+        monkeypatch.setattr(formats.os, "replace", replace)
 
     with pytest.raises(Crash):
         io.save_solutions(path, solution(), np.array([3.0, 4.0]))

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from armata_jax import generator, policies, problem, refine
+from armata_jax.refine import mode_dp, moves
 from tests.conftest import assert_valid_solution, take
 
 # Every batch here has 9 instances padded to (MAX_N, MAX_M) and route length 7,
@@ -84,7 +85,7 @@ def test_corner_reach_is_symmetric():
     inst = problem.make_instance(
         [[0.05, 0.05]], [[0.2, 0.2], [0.4, 0.4], [0.6, 0.6], [0.8, 0.8]], [0.01, 0.015, 0.02, 0.025]
     )
-    reach = np.asarray(refine._geometry(inst).reach)
+    reach = np.asarray(mode_dp.geometry(inst).reach)
     np.testing.assert_array_equal(reach, np.swapaxes(reach, 1, 2))  # reversed pieces are transposes
     np.testing.assert_array_equal(np.sum(reach == 0, axis=-1), [[2] * 4, [1] * 4, [2] * 4, [1] * 4])
 
@@ -121,14 +122,14 @@ def test_refine_modes_equals_brute_force(rts):
 def test_route_dp_cost_equals_brute_force():
     b = BRUTE.index((1, 4))
     inst = take(_padded_batch(tuple(BRUTE), 100), b)
-    geom = refine._geometry(inst)
+    geom = mode_dp.geometry(inst)
     order = jnp.array([2, 0, 3, 1], jnp.int32)
     route = jnp.concatenate([order, jnp.zeros(3, jnp.int32)])  # K = 7, 4 real slots
     real = jnp.arange(7) < 4
     none = jnp.full((MAX_N - 4,), -1, jnp.int32)
     zeros = jnp.concatenate([jnp.zeros(4, jnp.int32), none])
     sol = problem.Solution(zeros, jnp.concatenate([order, none]), zeros, zeros)
-    dp = jax.jit(refine._route_modes)
+    dp = jax.jit(mode_dp.route_modes)
     for rts in (True, False):
         inst_r = inst.replace(return_to_start=jnp.asarray(rts))
         cost, modes = dp(geom, inst.agents[0], inst_r.return_to_start, route, real)
@@ -147,29 +148,29 @@ def test_route_dp_cost_equals_brute_force():
 def _pricing(inst, row, length):
     """Priced and DP-recomputed flight costs of every intra-route move and every
     exchange half-move (a node leaves, an area enters at the best gap)."""
-    geom = refine._geometry(inst)
+    geom = mode_dp.geometry(inst)
     start, rts = inst.agents[0], inst.return_to_start
     k, n = row.shape[0], inst.half_sizes.shape[0]
-    moves = refine._move_table(k, 16)
-    tab = refine._route_tables(geom, start, rts, row, length)
+    table = moves.move_table(k, 16)
+    tab = moves.route_tables(geom, start, rts, row, length)
     real = jnp.arange(k) < length
 
     def flights(r):
-        cost, _ = refine._route_modes(geom, start, rts, r, real)
+        cost, _ = mode_dp.route_modes(geom, start, rts, r, real)
         return cost - jnp.sum(jnp.where(real, geom.scan[r], 0.0))
 
-    rows = jax.vmap(refine._moved_order, (None, 0, 0, 0, 0))(row, moves.U, moves.E, moves.G, moves.R)
-    intra = (refine._intra_costs(tab, moves, length), jax.vmap(flights)(rows), rows)
+    rows = jax.vmap(moves.moved_order, (None, 0, 0, 0, 0))(row, table.first, table.last, table.gap, table.reverse)
+    intra = (moves.intra_costs(tab, table, length), jax.vmap(flights)(rows), rows)
 
     node = jnp.repeat(jnp.arange(1, k + 1), n)
     area = jnp.tile(jnp.arange(n), k)
     tabs = jax.tree.map(lambda x: x[None], tab)
-    ins = refine._insertions(tabs, geom, jnp.arange(n)[None])  # pool: every area
+    ins = moves.insertions(tabs, geom, jnp.arange(n)[None])  # pool: every area
     zeros = jnp.zeros_like(node)
-    priced_x, gap = refine._exchange_costs(tabs, geom, ins, zeros, node, area, area, jnp.full_like(node, length))
+    priced_x, gap = moves.exchange_costs(tabs, geom, ins, zeros, node, area, area, jnp.full_like(node, length))
 
     def exchanged(u, a, g):
-        return flights(refine._moved_order(row.at[u - 1].set(a), u, u, g, 0))
+        return flights(moves.moved_order(row.at[u - 1].set(a), u, u, g, 0))
 
     gaps = jnp.arange(k + 1)
     every = jax.vmap(lambda u, a: jax.vmap(lambda g: exchanged(u, a, g))(gaps))(node, area)  # (k n, k+1)
@@ -202,7 +203,7 @@ def test_moves_are_priced_exactly(rts, length):
         inst, jnp.asarray(row), jnp.asarray(length)
     )
     np.testing.assert_allclose(float(cost), float(cost_exact), rtol=1e-5, atol=1e-6)
-    valid = refine._move_table(7, 16).need <= length
+    valid = moves.move_table(7, 16).min_length <= length
     assert np.all(np.isinf(np.asarray(priced)[~valid]))
     np.testing.assert_allclose(np.asarray(priced)[valid], np.asarray(exact)[valid], rtol=1e-5, atol=1e-6)
     rows = np.asarray(rows)[valid]
@@ -219,8 +220,8 @@ def test_moves_are_priced_exactly(rts, length):
 
 def test_single_slot_routes_have_no_moves():
     # K = 1 keeps one impossible candidate so that every shape stays non-empty.
-    moves = refine._move_table(1, 16)
-    assert moves.need.shape == (1,) and moves.need[0] > 1
+    table = moves.move_table(1, 16)
+    assert table.min_length.shape == (1,) and table.min_length[0] > 1
 
 
 # --------------------------------------------------------------------------

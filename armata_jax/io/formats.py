@@ -1,4 +1,4 @@
-"""PROBLEM.md's file formats, with validation.
+"""PROBLEM.md's file formats: reading and writing, validated by :mod:`.validation`.
 
 Instances
     ``load_instance(path) -> Instance`` / ``save_instance(path, instance)``
@@ -27,44 +27,16 @@ Solutions
     ``load_solution_json(path, num_agents) -> Solution``
     ``save_solution_json(path, solution, cost, makespan, num_agents=None)``
         One solution as JSON ``{"routes": [[[area, corner, pattern], ...] per
-        agent], "cost": c, "makespan": c}``. Decision ``t`` is entry ``t // m``
-        of agent ``t mod m``'s route. ``num_agents`` defaults to
-        ``max(agent) + 1``, which is only right when ``n >= m``: pass it when
-        agents may be left without areas. Keys other than these three are
-        refused; ``cost``/``makespan`` are optional on load.
+        agent], "cost": c, "makespan": c}``. Agent ``a``'s route lists its
+        decisions :func:`~armata_jax.problem.agent_decisions` ``(n, m)[a]`` in
+        order (decision ``t`` is entry ``t // m`` of agent ``t mod m``'s route).
+        ``num_agents`` defaults to ``max(agent) + 1``, which is only right when
+        ``n >= m``: pass it when agents may be left without areas. Keys other
+        than these three are refused; ``cost``/``makespan`` are optional on load.
     ``solution_to_routes(solution, num_agents)`` / ``routes_to_solution(routes)``
         The conversion between decision order and routes on its own.
 
-    Without ``instances`` a solution is checked on its own (shapes, integer
-    dtypes, a permutation of ``0..n-1``, corner/pattern ranges, a round-robin
-    agent column for some ``m``); with them it is checked against them as well
-    (batch size, ``n``, ``agent[t] == t mod m``).
-
-Validation
-    ``validate_instances(agents, centers, half_sizes, swath, return_to_start)``
-    on array-likes (one instance or a batch, told apart by ``half_sizes.ndim``)
-    and ``validate_solutions(instances, solution)`` raise
-    :class:`InvalidInputError` (a ``ValueError``) whose message names the
-    problem and where it is (instance index in a batch, agent / area /
-    decision index). Loading and saving both validate: nothing invalid is
-    read in or written out. The rules:
-
-    - shapes and dtypes as above (float arrays must be float32/float64, integer
-      arrays integers), ``m >= 1``, ``n >= 1``, ``B >= 1``; every number finite;
-    - ``half_sizes > 0``, ``swath > 0``;
-    - every area inside the unit square and every agent in it (both within
-      ``GEOMETRY_TOLERANCE`` = 1e-6, which absorbs float32 rounding of
-      ``c +- r`` near the border);
-    - no two areas overlap: refused when the interiors intersect, i.e.
-      ``|dx| < r_i + r_j`` and ``|dy| < r_i + r_j`` with a depth of more than
-      ``GEOMETRY_TOLERANCE`` on both axes. Touching squares are allowed. This
-      deliberately differs from the generator, which rejects closed-interval
-      intersections so that it never even produces touching squares;
-    - no agent inside an area, closed: ``|ax - cx| <= r`` and ``|ay - cy| <= r``
-      (an agent on the boundary counts as inside), compared exactly;
-    - a solution's ``area`` row is a permutation of ``0..n-1``, ``corner`` in
-      ``0..3``, ``pattern`` in ``0..1``, ``agent[t] == t mod m``.
-
+Loading and saving both validate: nothing invalid is read in or written out.
 Every save writes a temporary file next to the destination and
 ``os.replace``-s it into place; on any failure the temporary file is removed
 and the destination is left as it was.
@@ -77,113 +49,35 @@ import math
 import numbers
 import os
 import tempfile
-from typing import Any, Callable
+from typing import Any, Callable, Union
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from armata_jax import problem
+from armata_jax.io.validation import (
+    _DECISION_KEYS,
+    InvalidInputError,
+    _agent_column,
+    _check_dtype,
+    _finite_number,
+    _first,
+    _scalar_bool,
+    _solution_arrays,
+    _validate_decisions,
+    _validate_float_column,
+    validate_instances,
+    validate_solutions,
+)
 from armata_jax.problem import Instance, Solution
 
-__all__ = [
-    "GEOMETRY_TOLERANCE",
-    "InvalidInputError",
-    "load_instance",
-    "save_instance",
-    "load_instances",
-    "save_instances",
-    "load_solutions",
-    "save_solutions",
-    "load_solution_json",
-    "save_solution_json",
-    "solution_to_routes",
-    "routes_to_solution",
-    "validate_instances",
-    "validate_solutions",
-]
-
-GEOMETRY_TOLERANCE = 1e-6
 _INSTANCE_JSON_KEYS = ("agents", "centers", "half_sizes", "swath", "return_to_start")
 _SOLUTION_JSON_KEYS = ("routes", "cost", "makespan")
-_DECISION_KEYS = ("agent", "area", "corner", "pattern")
-# Elements per temporary (chunk, n, n) / (chunk, m, n) array in the pairwise checks.
-_CHUNK_ELEMENTS = 1 << 21
 
-
-class InvalidInputError(ValueError):
-    """An instance or solution (in memory or in a file) breaks PROBLEM.md's rules."""
+PathLike = Union[str, os.PathLike]
 
 
 # --------------------------------------------------------------------------- helpers
-
-
-def _where(batched: bool, b: int) -> str:
-    return f"instance {b}: " if batched else ""
-
-
-def _check_dtype(name: str, array: np.ndarray, kind: str) -> None:
-    """``kind`` is "float" (float32/float64) or "int" (any integer dtype)."""
-    dt = array.dtype
-    if kind == "float":
-        ok = dt.kind == "f" and dt.itemsize in (4, 8)
-        want = "float32 or float64"
-    else:
-        ok = dt.kind in "iu"
-        want = "an integer dtype"
-    if not ok:
-        raise InvalidInputError(f"{name} must be {want}, got dtype {dt}")
-
-
-def _first(mask: np.ndarray) -> tuple[int, ...] | None:
-    """Index of the first True of ``mask`` (C order), or None."""
-    flat = np.flatnonzero(mask)
-    if flat.size == 0:
-        return None
-    return tuple(int(i) for i in np.unravel_index(flat[0], mask.shape))
-
-
-def _check_finite(name: str, array: np.ndarray, batched: bool, what: str) -> None:
-    """``array`` is (B, k, ...) float; name the first (instance, k) with a NaN/inf."""
-    bad = ~np.isfinite(array)
-    if array.ndim > 2:
-        bad = bad.reshape(bad.shape[:2] + (-1,)).any(axis=-1)
-    idx = _first(bad)
-    if idx is not None:
-        b, k = idx
-        value = np.asarray(array[b, k]).tolist()
-        raise InvalidInputError(f"{_where(batched, b)}{name}: {what} {k} is not finite ({value})")
-
-
-def _scalar_float(name: str, value: Any) -> float:
-    array = np.asarray(value)
-    if array.ndim != 0:
-        raise InvalidInputError(f"{name} must be a scalar, got shape {array.shape}")
-    _check_dtype(name, array, "float")
-    v = float(array)
-    if not math.isfinite(v):
-        raise InvalidInputError(f"{name} is not finite ({v})")
-    return v
-
-
-def _finite_number(name: str, value: Any) -> float:
-    """A real number (Python, NumPy or 0-d array of any real dtype), finite."""
-    array = np.asarray(value)
-    if array.ndim != 0 or array.dtype.kind not in "iuf":
-        raise InvalidInputError(f"{name} must be a real number, got {value!r}")
-    v = float(array)
-    if not math.isfinite(v):
-        raise InvalidInputError(f"{name} is not finite ({v})")
-    return v
-
-
-def _scalar_bool(name: str, value: Any) -> bool:
-    array = np.asarray(value)
-    if array.ndim != 0:
-        raise InvalidInputError(f"{name} must be a scalar, got shape {array.shape}")
-    if array.dtype.kind == "b":
-        return bool(array)
-    if array.dtype.kind in "iu" and int(array) in (0, 1):
-        return bool(int(array))
-    raise InvalidInputError(f"{name} must be a bool (or integer 0/1), got {array.dtype} {array.tolist()!r}")
 
 
 def _atomic_write(path, write: Callable[[Any], None], binary: bool) -> None:
@@ -253,107 +147,6 @@ def _require_keys(data: dict, keys, source: str) -> None:
         raise InvalidInputError(f"missing key(s) {', '.join(missing)} in {source}")
 
 
-# ------------------------------------------------------------------- instance checks
-
-
-def validate_instances(agents, centers, half_sizes, swath=problem.DEFAULT_SWATH, return_to_start=True) -> None:
-    """Raise :class:`InvalidInputError` unless the arrays describe valid instances.
-
-    One instance: ``agents (m, 2)``, ``centers (n, 2)``, ``half_sizes (n,)``; a
-    batch: the same with a leading ``B``. ``swath`` is a float scalar and
-    ``return_to_start`` a bool (or 0/1) scalar. See the module docstring.
-    """
-    agents, centers, half_sizes = np.asarray(agents), np.asarray(centers), np.asarray(half_sizes)
-    for name, array in (("agents", agents), ("centers", centers), ("half_sizes", half_sizes)):
-        _check_dtype(name, array, "float")
-    if half_sizes.ndim not in (1, 2):
-        raise InvalidInputError(
-            f"half_sizes must have shape (n,) or (B, n), got {half_sizes.shape}"
-        )
-    batched = half_sizes.ndim == 2
-    lead = "(B, " if batched else "("
-    for name, array, k in (("agents", agents, "m"), ("centers", centers, "n")):
-        if array.ndim != half_sizes.ndim + 1 or array.shape[-1] != 2:
-            raise InvalidInputError(f"{name} must have shape {lead}{k}, 2), got {array.shape}")
-    if batched:
-        sizes = {"agents": agents.shape[0], "centers": centers.shape[0], "half_sizes": half_sizes.shape[0]}
-        if len(set(sizes.values())) != 1:
-            raise InvalidInputError(
-                "batch sizes differ: " + ", ".join(f"{k} has B={v}" for k, v in sizes.items())
-            )
-        if half_sizes.shape[0] < 1:
-            raise InvalidInputError("the batch is empty (B = 0)")
-    if centers.shape[-2] != half_sizes.shape[-1]:
-        raise InvalidInputError(
-            f"centers has n={centers.shape[-2]} areas but half_sizes has n={half_sizes.shape[-1]}"
-        )
-    if agents.shape[-2] < 1:
-        raise InvalidInputError("there must be at least one agent (m >= 1), got m=0")
-    if half_sizes.shape[-1] < 1:
-        raise InvalidInputError("there must be at least one area (n >= 1), got n=0")
-    w = _scalar_float("swath", swath)
-    if not w > 0:
-        raise InvalidInputError(f"swath must be positive, got {w}")
-    _scalar_bool("return_to_start", return_to_start)
-
-    # Batch form, float64 (exact for float32 input).
-    A = agents.astype(np.float64).reshape((-1,) + agents.shape[-2:])
-    C = centers.astype(np.float64).reshape((-1,) + centers.shape[-2:])
-    R = half_sizes.astype(np.float64).reshape((-1, half_sizes.shape[-1]))
-    _check_finite("agents", A, batched, "agent")
-    _check_finite("centers", C, batched, "area")
-    _check_finite("half_sizes", R, batched, "area")
-    idx = _first(~(R > 0))
-    if idx is not None:
-        b, i = idx
-        raise InvalidInputError(f"{_where(batched, b)}area {i} has non-positive half size {R[b, i]}")
-
-    tol = GEOMETRY_TOLERANCE
-    low, high = C - R[..., None], C + R[..., None]
-    outside = ((low < -tol) | (high > 1 + tol)).any(axis=-1)
-    idx = _first(outside)
-    if idx is not None:
-        b, i = idx
-        raise InvalidInputError(
-            f"{_where(batched, b)}area {i} (centre {C[b, i].tolist()}, half size {R[b, i]}) "
-            f"is not inside the unit square (corners from {low[b, i].tolist()} to {high[b, i].tolist()})"
-        )
-    idx = _first(((A < -tol) | (A > 1 + tol)).any(axis=-1))
-    if idx is not None:
-        b, a = idx
-        raise InvalidInputError(f"{_where(batched, b)}agent {a} at {A[b, a].tolist()} is outside the unit square")
-
-    num_batch, m, n = A.shape[0], A.shape[1], R.shape[1]
-    upper = np.triu(np.ones((n, n), bool), k=1)
-    chunk = max(1, _CHUNK_ELEMENTS // (n * n))
-    for start in range(0, num_batch, chunk):
-        c, r = C[start : start + chunk], R[start : start + chunk]
-        reach = r[:, :, None] + r[:, None, :] - tol
-        gap = np.abs(c[:, :, None, :] - c[:, None, :, :])
-        overlap = (gap[..., 0] < reach) & (gap[..., 1] < reach) & upper
-        idx = _first(overlap)
-        if idx is not None:
-            b, i, j = idx
-            b += start
-            raise InvalidInputError(
-                f"{_where(batched, b)}area {i} (centre {C[b, i].tolist()}, half size {R[b, i]}) overlaps "
-                f"area {j} (centre {C[b, j].tolist()}, half size {R[b, j]})"
-            )
-    chunk = max(1, _CHUNK_ELEMENTS // (m * n))
-    for start in range(0, num_batch, chunk):
-        a, c, r = A[start : start + chunk], C[start : start + chunk], R[start : start + chunk]
-        gap = np.abs(a[:, :, None, :] - c[:, None, :, :])  # (b, m, n, 2)
-        inside = (gap <= r[:, None, :, None]).all(axis=-1)
-        idx = _first(inside)
-        if idx is not None:
-            b, ag, i = idx
-            b += start
-            raise InvalidInputError(
-                f"{_where(batched, b)}agent {ag} at {A[b, ag].tolist()} is inside (or on the boundary of) "
-                f"area {i} (centre {C[b, i].tolist()}, half size {R[b, i]})"
-            )
-
-
 def _instance_to_numpy(instance: Instance, batched: bool) -> dict[str, Any]:
     """An in-memory Instance as the arrays of the file formats (validated)."""
     hs = np.asarray(instance.half_sizes)
@@ -409,7 +202,7 @@ def _json_numbers(value: Any, name: str, shape_hint: str) -> list:
     return value
 
 
-def load_instance(path) -> Instance:
+def load_instance(path: PathLike) -> Instance:
     """One instance from PROBLEM.md's JSON format (validated; float32)."""
     data = _read_json(path)
     try:
@@ -441,7 +234,7 @@ def load_instance(path) -> Instance:
     return problem.make_instance(*arrays, swath=float(swath), return_to_start=rts)
 
 
-def save_instance(path, instance: Instance) -> None:
+def save_instance(path: PathLike, instance: Instance) -> None:
     """Write one (unpadded) instance as JSON, atomically, after validating it."""
     arrays = _instance_to_numpy(instance, batched=False)
     data = {
@@ -455,7 +248,7 @@ def save_instance(path, instance: Instance) -> None:
     _atomic_write(path, lambda f: f.write(text), binary=False)
 
 
-def load_instances(path) -> Instance:
+def load_instances(path: PathLike) -> Instance:
     """A batch of instances from PROBLEM.md's ``.npz`` format (validated; float32)."""
     data = _read_npz(path)
     try:
@@ -476,136 +269,12 @@ def load_instances(path) -> Instance:
     )
 
 
-def save_instances(path, instances: Instance) -> None:
+def save_instances(path: PathLike, instances: Instance) -> None:
     """Write a batch of (unpadded) instances as ``.npz``, atomically, after validating it."""
     arrays = _instance_to_numpy(instances, batched=True)
     arrays["swath"] = np.asarray(arrays["swath"], arrays["agents"].dtype)
     arrays["return_to_start"] = np.asarray(bool(arrays["return_to_start"]))
     _atomic_write(path, lambda f: np.savez(f, **arrays), binary=True)
-
-
-# ------------------------------------------------------------------- solution checks
-
-
-def _solution_arrays(solution: Solution) -> dict[str, np.ndarray]:
-    out = {}
-    for key in _DECISION_KEYS:
-        array = np.asarray(getattr(solution, key))
-        _check_dtype(key, array, "int")
-        out[key] = array
-    return out
-
-
-def _validate_decisions(arrays: dict[str, np.ndarray], batched: bool, num_agents: int | None) -> None:
-    """Shared checks of the four decision arrays (already integer)."""
-    shape = arrays["area"].shape
-    want = "(B, n)" if batched else "(n,)"
-    if len(shape) != (2 if batched else 1):
-        raise InvalidInputError(f"area must have shape {want}, got {shape}")
-    for key in _DECISION_KEYS:
-        if arrays[key].shape != shape:
-            raise InvalidInputError(f"{key} has shape {arrays[key].shape} but area has shape {shape}")
-    if batched and shape[0] < 1:
-        raise InvalidInputError("the batch is empty (B = 0)")
-    n = shape[-1]
-    if n < 1:
-        raise InvalidInputError("a solution must have at least one decision (n >= 1), got n=0")
-    agent, area, corner, pattern = (arrays[k].reshape(-1, n).astype(np.int64) for k in _DECISION_KEYS)
-    t = np.arange(n)
-
-    # Round-robin order: agent[t] == t mod m (m inferred when not given).
-    if num_agents is None:
-        idx = _first(agent < 0)
-        if idx is not None:
-            b, s = idx
-            raise InvalidInputError(f"{_where(batched, b)}decision {s} has agent {agent[b, s]} < 0")
-        m_rows = np.maximum(agent.max(axis=1), 0) + 1
-        expected = t[None, :] % m_rows[:, None]
-        rule = "t mod m"
-    else:
-        expected = np.broadcast_to(t % num_agents, agent.shape)
-        rule = f"t mod m, m={num_agents}"
-    idx = _first(agent != expected)
-    if idx is not None:
-        b, s = idx
-        raise InvalidInputError(
-            f"{_where(batched, b)}decision {s} belongs to agent {agent[b, s]}, breaking the round-robin "
-            f"order (expected agent {expected[b, s]} = {rule})"
-        )
-
-    idx = _first((area < 0) | (area >= n))
-    if idx is not None:
-        b, s = idx
-        raise InvalidInputError(f"{_where(batched, b)}decision {s} assigns area {area[b, s]}, not in 0..{n - 1}")
-    bad_rows = np.flatnonzero((np.sort(area, axis=1) != t[None, :]).any(axis=1))
-    if bad_rows.size:
-        b = int(bad_rows[0])
-        row = area[b]
-        first_at = {}
-        duplicate = None
-        for s, j in enumerate(row.tolist()):
-            if j in first_at:
-                duplicate = (s, j, first_at[j])
-                break
-            first_at[j] = s
-        missing = sorted(set(range(n)) - set(row.tolist()))
-        s, j, earlier = duplicate  # a row of n in-range values that is no permutation repeats one
-        raise InvalidInputError(
-            f"{_where(batched, b)}not a permutation of the areas: decision {s} assigns area {j}, already "
-            f"assigned at decision {earlier}; area {missing[0]} is never assigned"
-            + (f" ({len(missing)} areas missing)" if len(missing) > 1 else "")
-        )
-    for key, values, count in (("corner", corner, problem.NUM_CORNERS), ("pattern", pattern, problem.NUM_PATTERNS)):
-        idx = _first((values < 0) | (values >= count))
-        if idx is not None:
-            b, s = idx
-            raise InvalidInputError(
-                f"{_where(batched, b)}decision {s} has {key} {values[b, s]}, not in 0..{count - 1}"
-            )
-
-
-def _validate_float_column(name: str, values: Any, size: int, nonnegative: bool = False) -> np.ndarray:
-    array = np.asarray(values)
-    _check_dtype(name, array, "float")
-    if array.shape != (size,):
-        raise InvalidInputError(f"{name} must have shape (B,) = ({size},), got {array.shape}")
-    idx = _first(~np.isfinite(array))
-    if idx is not None:
-        raise InvalidInputError(f"instance {idx[0]}: {name} is not finite ({array[idx[0]]})")
-    if nonnegative:
-        idx = _first(array < 0)
-        if idx is not None:
-            raise InvalidInputError(f"instance {idx[0]}: {name} is negative ({array[idx[0]]})")
-    return array
-
-
-def validate_solutions(instances: Instance | None, solution: Solution) -> None:
-    """Raise :class:`InvalidInputError` unless ``solution`` solves ``instances``.
-
-    Batched (``(B, n)`` decisions, an Instance with leading ``B``) or one
-    instance (``(n,)`` decisions). ``instances`` must be unpadded. With
-    ``instances=None`` only the checks that need no instance are made (the
-    batch form is then taken from ``solution.area.ndim``).
-    """
-    arrays = _solution_arrays(solution)
-    if instances is None:
-        batched = arrays["area"].ndim == 2
-        _validate_decisions(arrays, batched, None)
-        return
-    hs_shape = np.shape(instances.half_sizes)
-    batched = len(hs_shape) == 2
-    n, m = hs_shape[-1], np.shape(instances.agents)[-2]
-    shape = arrays["area"].shape
-    if batched:
-        if len(shape) != 2:
-            raise InvalidInputError(f"area must have shape (B, n) = {hs_shape}, got {shape}")
-        if shape[0] != hs_shape[0]:
-            raise InvalidInputError(f"the solutions are for B={shape[0]} instances, but there are B={hs_shape[0]}")
-    elif len(shape) != 1:
-        raise InvalidInputError(f"area must have shape (n,) = ({n},) for one instance, got {shape}")
-    if shape[-1] != n:
-        raise InvalidInputError(f"the solutions have n={shape[-1]} decisions, but the instances have n={n} areas")
-    _validate_decisions(arrays, batched, m)
 
 
 # ------------------------------------------------------------------------ solutions
@@ -617,7 +286,9 @@ def _to_solution(arrays: dict[str, np.ndarray]) -> Solution:
     return Solution(**{k: jnp.asarray(arrays[k], jnp.int32) for k in _DECISION_KEYS})
 
 
-def load_solutions(path, instances: Instance | None = None) -> tuple[Solution, np.ndarray | None, np.ndarray | None]:
+def load_solutions(
+    path: PathLike, instances: Instance | None = None
+) -> tuple[Solution, np.ndarray | None, np.ndarray | None]:
     """``(solution, cost, seconds)`` from a solutions ``.npz`` (validated).
 
     ``cost`` and ``seconds`` are the stored (B,) float arrays, ``None`` where
@@ -641,7 +312,13 @@ def load_solutions(path, instances: Instance | None = None) -> tuple[Solution, n
     return _to_solution(arrays), cost, seconds
 
 
-def save_solutions(path, solution: Solution, cost, seconds=None, instances: Instance | None = None) -> None:
+def save_solutions(
+    path: PathLike,
+    solution: Solution,
+    cost: ArrayLike,
+    seconds: ArrayLike | None = None,
+    instances: Instance | None = None,
+) -> None:
     """Write a batch of solutions as ``.npz``, atomically, after validating it
     (against ``instances`` when given). ``cost`` (and ``seconds``) are (B,) floats."""
     arrays = _solution_arrays(solution)
@@ -663,16 +340,17 @@ def solution_to_routes(solution: Solution, num_agents: int) -> list[list[list[in
         raise InvalidInputError(f"num_agents must be an integer >= 1, got {num_agents!r}")
     arrays = _solution_arrays(solution)
     _validate_decisions(arrays, batched=False, num_agents=int(num_agents))
-    routes: list[list[list[int]]] = [[] for _ in range(int(num_agents))]
-    for t, (j, k, z) in enumerate(zip(arrays["area"].tolist(), arrays["corner"].tolist(), arrays["pattern"].tolist())):
-        routes[t % num_agents].append([j, k, z])
-    return routes
+    area, corner, pattern = (arrays[k].tolist() for k in ("area", "corner", "pattern"))
+    return [
+        [[area[t], corner[t], pattern[t]] for t in steps]
+        for steps in problem.agent_decisions(len(area), int(num_agents))
+    ]
 
 
 def routes_to_solution(routes: Any) -> Solution:
-    """Per-agent routes (``m = len(routes)``) back to decision order; decision
-    ``t`` is entry ``t // m`` of route ``t mod m``. Validates the result, and
-    that route ``a`` has exactly ``areas_per_agent(n, m)[a]`` entries."""
+    """Per-agent routes (``m = len(routes)``) back to decision order: entry ``i``
+    of route ``a`` is decision ``agent_decisions(n, m)[a][i]``. Validates the
+    result, and that route ``a`` has exactly ``areas_per_agent(n, m)[a]`` entries."""
     if not isinstance(routes, list) or not routes:
         raise InvalidInputError("routes must be a non-empty list with one route per agent")
     for a, route in enumerate(routes):
@@ -698,13 +376,17 @@ def routes_to_solution(routes: Any) -> Solution:
                 f"agent {a} has {len(route)} areas, but with n={n} areas and m={m} agents the round-robin "
                 f"order gives it {count}"
             )
-    rows = np.array([routes[t % m][t // m] for t in range(n)], np.int64)
-    arrays = {"agent": np.arange(n) % m, "area": rows[:, 0], "corner": rows[:, 1], "pattern": rows[:, 2]}
+    entries: list[Any] = [None] * n  # every slot is filled: the counts match
+    for steps, route in zip(problem.agent_decisions(n, m), routes):
+        for t, entry in zip(steps, route):
+            entries[t] = entry
+    rows = np.array(entries, np.int64)
+    arrays = {"agent": _agent_column(n, m), "area": rows[:, 0], "corner": rows[:, 1], "pattern": rows[:, 2]}
     _validate_decisions(arrays, batched=False, num_agents=m)
     return _to_solution(arrays)
 
 
-def load_solution_json(path, num_agents: int) -> Solution:
+def load_solution_json(path: PathLike, num_agents: int) -> Solution:
     """One solution from PROBLEM.md's JSON format (decision order, int32),
     validated; ``num_agents`` must equal the number of routes."""
     data = _read_json(path)
@@ -729,7 +411,9 @@ def load_solution_json(path, num_agents: int) -> Solution:
     return solution
 
 
-def save_solution_json(path, solution: Solution, cost, makespan, num_agents: int | None = None) -> None:
+def save_solution_json(
+    path: PathLike, solution: Solution, cost: float, makespan: float, num_agents: int | None = None
+) -> None:
     """Write one instance's solution as JSON routes, atomically, after validating it.
 
     ``num_agents`` defaults to ``max(agent) + 1`` (right whenever ``n >= m``)."""

@@ -1,0 +1,43 @@
+"""PROBLEM.md's file formats, with validation.
+
+:mod:`.formats` reads and writes instances and solutions (JSON and ``.npz``,
+atomic saves, routes <-> decision order); :mod:`.validation` checks them
+against the problem's rules. Loading and saving both validate: nothing invalid
+is read in or written out. This package re-exports the public API of both.
+"""
+
+from armata_jax.io.formats import (
+    load_instance,
+    load_instances,
+    load_solution_json,
+    load_solutions,
+    routes_to_solution,
+    save_instance,
+    save_instances,
+    save_solution_json,
+    save_solutions,
+    solution_to_routes,
+)
+from armata_jax.io.validation import (
+    GEOMETRY_TOLERANCE,
+    InvalidInputError,
+    validate_instances,
+    validate_solutions,
+)
+
+__all__ = [
+    "GEOMETRY_TOLERANCE",
+    "InvalidInputError",
+    "load_instance",
+    "save_instance",
+    "load_instances",
+    "save_instances",
+    "load_solutions",
+    "save_solutions",
+    "load_solution_json",
+    "save_solution_json",
+    "solution_to_routes",
+    "routes_to_solution",
+    "validate_instances",
+    "validate_solutions",
+]

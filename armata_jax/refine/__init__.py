@@ -1,0 +1,21 @@
+"""Post-optimisation of complete solutions: exact modes per route, then local search.
+
+- :func:`refine_modes` gives every agent the optimal ``(corner, pattern)`` modes
+  for its current order (:mod:`~armata_jax.refine.mode_dp`: route layout and the DP).
+- :func:`refine` runs a local search over the orders (2-opt, or-opt, inter-agent
+  exchanges; :mod:`~armata_jax.refine.moves` generates and prices them), every
+  candidate priced at its mode-optimal cost, then :func:`refine_modes`
+  (:mod:`~armata_jax.refine.search`: the rounds).
+
+Neither ever returns a costlier solution (as :func:`armata_jax.problem.evaluate`
+computes it): an agent keeps its input modes unless the new ones make its tour
+strictly shorter, and :func:`refine` returns its input where the result would
+cost more. Outputs keep the decision-order :class:`~armata_jax.problem.Solution`
+layout, the round-robin agents and every agent's number of areas; rows of
+padded decisions (``t >= n``) are returned unchanged.
+"""
+
+from armata_jax.refine.mode_dp import max_route_length, refine_modes
+from armata_jax.refine.search import refine
+
+__all__ = ["max_route_length", "refine", "refine_modes"]
