@@ -134,12 +134,12 @@ def trajectory(instance: Instance, action: Action) -> Observation:
     # Each agent's position before step t: the exit of its latest decision < t.
     corner = jnp.clip(action.corner, 0, problem.NUM_CORNERS - 1)
     pattern = jnp.clip(action.pattern, 0, problem.NUM_PATTERNS - 1)
-    _, exits = problem.mode_points(instance)  # (N, 4, 2, 2)
+    exits = problem.mode_table(instance).exit  # (N, 4, 2, 2)
     exit_xy = exits[jnp.clip(area, 0, n_pad - 1), corner, pattern]  # (N, 2), decision order
     agents = jnp.arange(instance.agents.shape[-2])
-    mm = jnp.maximum(m, 1)
-    # Latest decision of agent b before step s: s - 1 - ((s - 1 - b) mod m).
-    latest = steps[:, None] - 1 - jnp.mod(steps[:, None] - 1 - agents[None], mm)  # (N, M)
+    # Latest decision of agent b before step s: s - 1 - d, where d = (s - 1 - b)
+    # mod m is the agent of decision s - 1 - b in the round-robin order.
+    latest = steps[:, None] - 1 - problem.agent_of_step(steps[:, None] - 1 - agents[None], m)  # (N, M)
     moved = (latest >= 0) & (agents[None] < m)
     position = jnp.where(moved[..., None], exit_xy[jnp.clip(latest, 0, n_pad - 1)], instance.agents[None])
     return Observation(
@@ -194,21 +194,28 @@ def is_legal(state: State, action: Action) -> jax.Array:
     return in_range & action_mask(state)[jnp.clip(area, 0, n - 1)]
 
 
-def step_cost(state: State, action: Action) -> jax.Array:
-    """What ``action`` adds to the current agent's tour: flight to the entry
-    corner, the scan, and the flight home if it is the agent's last area."""
+def _mode(instance: Instance, action: Action) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """``(entry (2,), exit (2,), scan ())`` of ``action``'s mode, from the
+    :func:`~armata_jax.problem.mode_table` of its area alone."""
+    area = jnp.asarray(action.area, jnp.int32)
+    one_area = instance.replace(centers=instance.centers[area][None], half_sizes=instance.half_sizes[area][None])
+    table = problem.mode_table(one_area)
+    k, z = jnp.asarray(action.corner, jnp.int32), jnp.asarray(action.pattern, jnp.int32)
+    return table.entry[0, k, z], table.exit[0, k, z], table.scan[0]
+
+
+def _step_cost(state: State, entry_xy: jax.Array, exit_xy: jax.Array, scan: jax.Array) -> jax.Array:
     inst = state.instance
     a = state.current_agent
-    c = problem.corners(inst.centers[action.area], inst.half_sizes[action.area])
-    lanes = problem.lane_count(inst.half_sizes[action.area], inst.swath)
-    exit_xy = c[problem.exit_corner(action.corner, action.pattern, lanes)]
-    flight = problem.distance(state.position[a], c[action.corner])
-    scan = problem.scan_length(inst.half_sizes[action.area], inst.swath)
-    last_of_agent = state.step + inst.num_agents >= inst.num_areas
-    home = jnp.where(
-        inst.return_to_start & last_of_agent, problem.distance(exit_xy, inst.agents[a]), 0.0
-    )
-    return flight + scan + home
+    goes_home = inst.return_to_start & problem.is_last_of_agent(state.step, inst.num_areas, inst.num_agents)
+    return problem.decision_cost(state.position[a], entry_xy, scan, exit_xy, inst.agents[a], goes_home)
+
+
+def step_cost(state: State, action: Action) -> jax.Array:
+    """What ``action`` adds to the current agent's tour: ``problem.decision_cost``
+    (the flight to the entry corner, the scan, and the flight home if it is the
+    agent's last area and ``return_to_start``), as in ``problem.decision_costs``."""
+    return _step_cost(state, *_mode(state.instance, action))
 
 
 def step(state: State, action: Action) -> State:
@@ -218,20 +225,17 @@ def step(state: State, action: Action) -> State:
     :func:`action_mask`): jitted code cannot raise, and an illegal action gives
     a state that is not a solution (``armata score`` refuses it).
     """
-    inst = state.instance
     a = state.current_agent
     area = jnp.asarray(action.area, jnp.int32)
     corner = jnp.asarray(action.corner, jnp.int32)
     pattern = jnp.asarray(action.pattern, jnp.int32)
-    c = problem.corners(inst.centers[area], inst.half_sizes[area])
-    lanes = problem.lane_count(inst.half_sizes[area], inst.swath)
-    exit_xy = c[problem.exit_corner(corner, pattern, lanes)]
+    entry_xy, exit_xy, scan = _mode(state.instance, action)
     t = state.step
     new = state.replace(
         position=state.position.at[a].set(exit_xy),
         assigned=state.assigned.at[area].set(True),
         step=t + 1,
-        agent_cost=state.agent_cost.at[a].add(step_cost(state, action)),
+        agent_cost=state.agent_cost.at[a].add(_step_cost(state, entry_xy, exit_xy, scan)),
         first_area=state.first_area.at[a].set(
             jnp.where(state.first_area[a] < 0, area, state.first_area[a])
         ),

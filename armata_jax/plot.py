@@ -34,28 +34,6 @@ def _save(fig, path: str | os.PathLike) -> None:
             tmp.unlink()
 
 
-def sweep_path(center, half_size, swath, corner: int, pattern: int) -> np.ndarray:
-    """(2L, 2) waypoints of the lawnmower sweep of one area from ``corner`` with ``pattern``."""
-    c = np.asarray(problem.corners(np.asarray(center), np.asarray(half_size)), np.float64)
-    lanes = int(problem.lane_count(np.asarray(half_size), np.asarray(swath)))
-    start = c[corner]
-    side = 2.0 * float(half_size)
-    along = np.array([1.0, 0.0]) if pattern == 0 else np.array([0.0, 1.0])
-    across = np.array([0.0, 1.0]) if pattern == 0 else np.array([1.0, 0.0])
-    to_centre = np.asarray(center, np.float64) - start
-    along *= np.sign(to_centre @ along)
-    across *= np.sign(to_centre @ across)
-    points, p = [], start.copy()
-    for lane in range(lanes):
-        points.append(p.copy())
-        p = p + side * along
-        points.append(p.copy())
-        along = -along
-        if lane < lanes - 1:
-            p = p + side / (lanes - 1) * across
-    return np.array(points)
-
-
 def plot_solution(instance: Instance, solution: Solution, path: str | os.PathLike, title: str | None = None) -> None:
     """Draw one solved map: areas with their sweeps, each agent's path in its own
     colour, start positions as stars. ``instance``/``solution``: one, unpadded."""
@@ -67,24 +45,23 @@ def plot_solution(instance: Instance, solution: Solution, path: str | os.PathLik
     rts = bool(instance.return_to_start)
     m, n = agents.shape[0], centers.shape[0]
     area, corner, pattern = (np.asarray(x)[:n] for x in (solution.area, solution.corner, solution.pattern))
-    _, exits = problem.mode_points(instance)
-    exits = np.asarray(exits)
+    exits = np.asarray(problem.mode_table(instance).exit)
     cost, span = problem.evaluate(instance, solution)
     colours = plt.get_cmap("tab10" if m <= 10 else "tab20")
     fig, ax = plt.subplots(figsize=(7, 7))
     for i in range(n):
         ax.add_patch(plt.Rectangle(centers[i] - half[i], 2 * half[i], 2 * half[i],
                                    fill=False, lw=0.6, ec="0.6"))
-    for a in range(m):
+    for a, steps in enumerate(problem.agent_decisions(n, m)):
         col = colours(a % colours.N)
         pos = agents[a]
-        for t in range(a, n, m):
+        for t in steps:
             j, k, z = int(area[t]), int(corner[t]), int(pattern[t])
-            sweep = sweep_path(centers[j], half[j], swath, k, z)
+            sweep = problem.sweep_waypoints(centers[j], half[j], swath, k, z)
             ax.plot([pos[0], sweep[0, 0]], [pos[1], sweep[0, 1]], color=col, lw=1.2)
             ax.plot(sweep[:, 0], sweep[:, 1], color=col, lw=0.5)
             pos = exits[j, k, z]
-        if rts and n > a:
+        if rts and steps:
             ax.plot([pos[0], agents[a, 0]], [pos[1], agents[a, 1]], color=col, lw=1.2, ls="--")
         ax.plot(*agents[a], marker="*", ms=14, color=col, mec="k", mew=0.6, ls="none")
     ax.set_xlim(0, 1)

@@ -34,19 +34,17 @@ def greedy_policy(state: env.State, key: jax.Array) -> env.Action:
     inst = state.instance
     a = state.current_agent
     mask = env.action_mask(state)
-    entry, exit_ = problem.mode_points(inst)  # (N, 4, 2, 2)
-    dist = problem.distance(state.position[a], entry[:, :, 0])  # (N, 4)
+    table = problem.mode_table(inst)  # entry, exit: (N, 4, 2, 2)
+    dist = problem.distance(state.position[a], table.entry[:, :, 0])  # (N, 4)
     dist = jnp.where(mask[:, None], dist, jnp.inf)
     flat = jnp.argmin(dist.reshape(-1))
     area, corner = flat // problem.NUM_CORNERS, flat % problem.NUM_CORNERS
 
     remaining = mask.at[area].set(False)
-    weights = remaining.astype(inst.centers.dtype)
-    centroid = weights @ inst.centers / jnp.maximum(weights.sum(), 1.0)
-    last_of_agent = state.step + inst.num_agents >= inst.num_areas
-    go_home = inst.return_to_start & last_of_agent
+    centroid, _ = problem.free_centroid(inst.centers, remaining)
+    go_home = inst.return_to_start & problem.is_last_of_agent(state.step, inst.num_areas, inst.num_agents)
     target = jnp.where(go_home, inst.agents[a], centroid)
-    exit_dist = problem.distance(exit_[area, corner], target)  # (2,)
+    exit_dist = problem.distance(table.exit[area, corner], target)  # (2,)
     pattern = jnp.where(go_home | remaining.any(), jnp.argmin(exit_dist), 0)
     return env.Action(area.astype(jnp.int32), corner.astype(jnp.int32), pattern.astype(jnp.int32))
 

@@ -2,6 +2,7 @@
 
 import itertools
 import math
+import time
 
 import jax
 import jax.numpy as jnp
@@ -179,6 +180,14 @@ def tolerance(n, m, scale):
     return (n + m) / scale + 1e-5
 
 
+def targets(optimum, n, m, scale):
+    """Costs to stop the solvers at: the optimum's rounded cost is at most
+    ``optimum + (n + m) * 0.5 / scale`` (plus 5e-6 for float32 evaluation), so
+    reaching the optimum stops them, and a solution they stop at is within
+    :func:`tolerance`."""
+    return np.asarray(optimum) + 0.5 * (n + m) / scale + 5e-6
+
+
 @pytest.fixture(scope="module")
 def exact_results(base_batch):
     """(m, n, rts) -> {row: (one-instance batch, exact cost)}, plus the batch run of all rows."""
@@ -214,26 +223,53 @@ def test_exact_batch_is_valid(exact_results, m, n, rts):
         assert exact.solve_graph(graph)[1] == pytest.approx(float(cost[b]), rel=1e-5)
 
 
-@pytest.mark.parametrize("method, scale", [("ortools", ortools_solver.SCALE), ("pyvrp", pyvrp_solver.SCALE)])
+METHODS = [("ortools", ortools_solver.SCALE), ("pyvrp", pyvrp_solver.SCALE)]
+
+
+@pytest.mark.parametrize("method, scale", METHODS)
 @pytest.mark.parametrize("m, n, rts", HEURISTIC_CASES)
 def test_heuristics_reach_exact_optimum(exact_results, method, scale, m, n, rts):
-    # One worker: solved in this process, one at a time (no pool start-up).
+    # One worker: solved in this process, one at a time (no pool start-up);
+    # each search stops once it reaches the optimum, at the latest after 1 s.
     batch, optimum = rows_of(exact_results[m, n, rts], ROWS[method])
-    solution, cost, seconds = run.solve_instances(batch, method, 1.0, 1)
+    solution, cost, seconds = run.solve_instances(batch, method, 1.0, 1, targets(optimum, n, m, scale))
     check_batch(batch, solution, cost)
     assert np.all(cost >= optimum - 1e-5)
     assert np.all(cost <= optimum + tolerance(n, m, scale)), (cost, optimum)
     assert seconds.shape == (2,) and np.all(seconds > 0)
 
 
-@pytest.mark.parametrize("method, scale", [("ortools", ortools_solver.SCALE), ("pyvrp", pyvrp_solver.SCALE)])
+@pytest.mark.parametrize("method, scale", METHODS)
+def test_solvers_stop_at_the_target(exact_results, method, scale):
+    # A limit far above what reaching the optimum takes (well under 1 s here).
+    (batch, optimum), limit = rows_of(exact_results[3, 8, True], ROWS[method]), 30.0
+    graph = modes.build_mode_graph(one(batch, 0))
+    solver = {"ortools": ortools_solver, "pyvrp": pyvrp_solver}[method]
+    began = time.perf_counter()
+    routes = solver.solve_graph(graph, limit, target=float(targets(optimum[0], 8, 3, scale)))
+    assert time.perf_counter() - began < limit / 3
+    assert modes.route_cost(graph, routes) <= float(optimum[0]) + tolerance(8, 3, scale)
+
+
+@pytest.mark.parametrize("method, scale", METHODS)
 def test_process_pool(exact_results, method, scale):
+    # The targets reach the workers: a 30 s limit, stopped at the optimum.
     batch, optimum = rows_of(exact_results[3, 7, False], ROWS[method])
-    solution, cost, seconds = run.solve_instances(batch, method, 1.0, 2)
+    solution, cost, seconds = run.solve_instances(batch, method, 30.0, 2, targets(optimum, 7, 3, scale))
     check_batch(batch, solution, cost)
     assert np.all(cost <= optimum + tolerance(7, 3, scale)), (cost, optimum)
-    # The time limit is honoured in the workers; start-up is not counted.
-    assert np.all(seconds > 0.9) and np.all(seconds < 5.0)
+    assert np.all(seconds > 0) and np.all(seconds < 10.0)
+
+
+def test_time_limit_is_honoured(exact_results):
+    # The one test that runs the searches to their limit (no target): the
+    # limit holds in the workers, and their start-up is not counted.
+    for method, scale in METHODS:
+        batch, optimum = rows_of(exact_results[3, 7, False], ROWS[method])
+        solution, cost, seconds = run.solve_instances(batch, method, 1.0, 2)
+        check_batch(batch, solution, cost)
+        assert np.all(cost <= optimum + tolerance(7, 3, scale)), (method, cost, optimum)
+        assert np.all(seconds > 0.9) and np.all(seconds < 5.0), (method, seconds)
 
 
 def test_process_pool_streams_many_instances(base_batch):
@@ -247,7 +283,7 @@ def test_process_pool_streams_many_instances(base_batch):
 
 
 def test_solver_failure_names_the_instance(base_batch, monkeypatch):
-    def fail(method, graph, seconds):
+    def fail(method, graph, seconds, target):
         raise RuntimeError("no feasible solution")
 
     monkeypatch.setattr(run, "solve_graph", fail)
@@ -258,7 +294,8 @@ def test_solver_failure_names_the_instance(base_batch, monkeypatch):
 def test_ortools_first_solution_strategy(exact_results):
     batch, optimum = rows_of(exact_results[4, 6, False], ROWS["ortools"])
     graph = modes.build_mode_graph(one(batch, 0))
-    routes = ortools_solver.solve_graph(graph, 0.5, first_solution="PATH_CHEAPEST_ARC")
+    target = float(targets(optimum[0], 6, 4, ortools_solver.SCALE))
+    routes = ortools_solver.solve_graph(graph, 0.5, first_solution="PATH_CHEAPEST_ARC", target=target)
     modes.routes_to_decisions(graph, routes)  # valid
     assert modes.route_cost(graph, routes) >= float(optimum[0]) - 1e-5
 
@@ -284,6 +321,13 @@ def test_solve_instances_refuses_bad_arguments(base_batch, method, seconds, work
     batch = small_batch(base_batch, 2, 4, True)
     with pytest.raises(ValueError, match=message):
         run.solve_instances(batch, method, seconds, workers)
+
+
+def test_solve_instances_refuses_bad_targets(base_batch):
+    batch = small_batch(base_batch, 2, 4, True)
+    for bad in ([1.0], [1.0, math.nan], [[1.0, 2.0]]):
+        with pytest.raises(ValueError, match="targets"):
+            run.solve_instances(batch, "ortools", 1.0, 1, bad)
 
 
 def test_solver_errors_are_reported(base_batch):

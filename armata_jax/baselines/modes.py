@@ -12,9 +12,10 @@ plain sum of its arcs (PROBLEM.md "Cost"):
 - ``arc[u, v]   = |exit(u) - entry(v)| + scan(area(v))``
 - ``end[u, a]   = |exit(u) - p0_a|`` if ``return_to_start`` else ``0``
 
-Every geometric quantity comes from :mod:`armata_jax.problem`
-(``mode_points``, ``exit_corner``, ``lane_count``, ``scan_length``,
-``distance``, ``areas_per_agent``), evaluated in float32 like ``evaluate``.
+that is, ``problem.decision_cost`` without the flight home (start, arc) and
+``problem.home_flight`` (end), on the modes of ``problem.mode_table``; the
+round-robin order is ``problem.agent_decisions``. Costs are evaluated in
+float32 like ``evaluate``.
 Only the builders need JAX (imported lazily); a :class:`ModeGraph` holds plain
 numpy arrays, so it can be pickled to worker processes that never load JAX.
 """
@@ -51,6 +52,8 @@ class ModeGraph:
       num_areas: ``n``.
       num_agents: ``m``.
       counts: (m,) areas each agent must cover, ``problem.areas_per_agent(n, m)``.
+      decisions: per agent, its decisions ``t`` in order,
+        ``problem.agent_decisions(n, m)`` (``len(decisions[a]) == counts[a]``).
       return_to_start: whether tours close at the agents' starts.
       area, corner, pattern: (K,) the area and (corner, pattern) of mode ``v``.
       start: (m, K) cost of agent ``a`` flying from its start into mode ``v``
@@ -66,6 +69,7 @@ class ModeGraph:
     num_areas: int
     num_agents: int
     counts: tuple[int, ...]
+    decisions: tuple[tuple[int, ...], ...]
     return_to_start: bool
     area: np.ndarray
     corner: np.ndarray
@@ -115,21 +119,21 @@ def _raw_costs():
         from armata_jax import problem
 
         def raw(instance):
-            entry, exit_ = problem.mode_points(instance)  # (n, 4, 2, 2)
-            lanes = problem.lane_count(instance.half_sizes, instance.swath)
-            k = jnp.arange(problem.NUM_CORNERS)[:, None]
-            z = jnp.arange(problem.NUM_PATTERNS)[None, :]
-            exit_k = problem.exit_corner(k, z, lanes[:, None, None])  # (n, 4, 2)
-            entry_v, exit_v = entry.reshape(-1, 2), exit_.reshape(-1, 2)  # (8n, 2)
+            table = problem.mode_table(instance)
+            entry_v, exit_v = table.entry.reshape(-1, 2), table.exit.reshape(-1, 2)  # (8n, 2)
+            scan_v = jnp.broadcast_to(table.scan[:, None, None], table.exit_corner.shape).reshape(-1)
             agents = instance.agents
+
+            def leg(origin):  # flight from origin (…, 1, 2) into each mode, and its scan
+                return problem.decision_cost(origin, entry_v[None], scan_v[None], exit_v[None], origin, False)
+
             return {
-                "exit_corner": exit_k,
+                "exit_corner": table.exit_corner,
                 "entry": entry_v,
                 "agents": agents,
-                "scan": problem.scan_length(instance.half_sizes, instance.swath),
-                "arc": problem.distance(exit_v[:, None, :], entry_v[None, :, :]),
-                "start": problem.distance(agents[:, None, :], entry_v[None, :, :]),
-                "home": problem.distance(exit_v[:, None, :], agents[None, :, :]),
+                "arc": leg(exit_v[:, None, :]),
+                "start": leg(agents[:, None, :]),
+                "end": problem.home_flight(exit_v[:, None, :], agents[None, :, :], instance.return_to_start),
             }
 
         _RAW = jax.jit(raw)
@@ -163,6 +167,7 @@ def _graphs(instances) -> Iterator[ModeGraph]:
 
     batch, n = np.shape(instances.half_sizes)
     m = int(np.shape(instances.agents)[1])
+    decisions = tuple(tuple(steps) for steps in problem.agent_decisions(n, m))
     counts = tuple(problem.areas_per_agent(n, m))
     compute = _raw_costs()
     host = jax.tree_util.tree_map(np.asarray, instances)  # slicing numpy is free
@@ -175,20 +180,19 @@ def _graphs(instances) -> Iterator[ModeGraph]:
         keep[:, :, 1] = exit_k[:, :, 1] != exit_k[:, :, 0]
         area, corner, pattern = (x.astype(np.int64) for x in np.nonzero(keep))
         flat = np.flatnonzero(keep)  # index into the 8n (area, corner, pattern) rows
-        scan_v = raw["scan"][area]
-        home = raw["home"][flat]
         return_to_start = bool(np.broadcast_to(host.return_to_start, (batch,))[b])
         yield ModeGraph(
             num_areas=n,
             num_agents=m,
             counts=counts,
+            decisions=decisions,
             return_to_start=return_to_start,
             area=area,
             corner=corner,
             pattern=pattern,
-            start=raw["start"][:, flat] + scan_v[None, :],
-            arc=raw["arc"][np.ix_(flat, flat)] + scan_v[None, :],
-            end=home if return_to_start else np.zeros_like(home),
+            start=raw["start"][:, flat],
+            arc=raw["arc"][np.ix_(flat, flat)],
+            end=raw["end"][flat],
             entry_xy=raw["entry"][flat],
             agents_xy=raw["agents"],
         )
@@ -252,14 +256,17 @@ def route_cost(graph: ModeGraph, routes: Sequence[Sequence[int]]) -> float:
 def routes_to_decisions(graph: ModeGraph, routes: Sequence[Sequence[int]]) -> dict[str, np.ndarray]:
     """Decision-order arrays ``agent, area, corner, pattern`` (n,) int32 of valid ``routes``.
 
-    Decision ``t`` is the ``(t // m)``-th mode of agent ``t mod m``'s route.
+    The ``i``-th mode of agent ``a``'s route is decision ``graph.decisions[a][i]``.
     Raises ``ValueError`` if the routes are not a valid solution.
     """
     _check_routes(graph, routes)
-    n, m = graph.num_areas, graph.num_agents
-    modes = np.array([routes[t % m][t // m] for t in range(n)], np.int64)
+    modes = np.zeros(graph.num_areas, np.int64)
+    agent = np.zeros(graph.num_areas, np.int32)
+    for a, steps in enumerate(graph.decisions):
+        modes[list(steps)] = routes[a]
+        agent[list(steps)] = a
     return {
-        "agent": (np.arange(n) % m).astype(np.int32),
+        "agent": agent,
         "area": graph.area[modes].astype(np.int32),
         "corner": graph.corner[modes].astype(np.int32),
         "pattern": graph.pattern[modes].astype(np.int32),

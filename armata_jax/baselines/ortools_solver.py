@@ -22,10 +22,11 @@ works in int64 and guided local search has no penalty cap, so a fine scale
 costs nothing: with ``10^6`` the rounding error is at most ``0.5e-6`` per arc
 and the largest tour sums stay far below int64 range.
 
-Search: guided local search until the time limit, started from
-:func:`initial_routes` (round-robin cheapest arc, always feasible). OR-Tools'
-own first-solution strategies fail under the exact per-vehicle counts on
-larger maps (measured: ``LOCAL_CHEAPEST_INSERTION``,
+Search: guided local search until the time limit (or, given a ``target``
+cost, until a solution reaches it: an at-solution callback ends the search),
+started from :func:`initial_routes` (round-robin cheapest arc, always
+feasible). OR-Tools' own first-solution strategies fail under the exact
+per-vehicle counts on larger maps (measured: ``LOCAL_CHEAPEST_INSERTION``,
 ``PARALLEL_CHEAPEST_INSERTION`` and ``SAVINGS`` find none on ``m8_n72`` /
 ``m12_n180``; ``PATH_CHEAPEST_ARC`` spends the whole 2 s without one on
 ``m12_n180``); where ``PATH_CHEAPEST_ARC`` works its results were no better
@@ -72,15 +73,14 @@ def _node_matrix(graph: ModeGraph, scale: float) -> np.ndarray:
 def initial_routes(graph: ModeGraph) -> Routes:
     """A feasible start: decisions in round-robin order, each the cheapest arc.
 
-    Decision ``t`` gives agent ``t mod m`` the free mode (of a not yet covered
-    area) with the cheapest arc from where the agent is, so every agent gets
-    exactly its count.
+    Each decision, in the order of ``graph.decisions``, gives its agent the
+    free mode (of a not yet covered area) with the cheapest arc from where the
+    agent is, so every agent gets exactly its count.
     """
     m = graph.num_agents
     free = np.ones(graph.num_areas, bool)
     routes: Routes = [[] for _ in range(m)]
-    for t in range(graph.num_areas):
-        a = t % m
+    for _, a in sorted((t, a) for a, steps in enumerate(graph.decisions) for t in steps):
         row = graph.start[a] if not routes[a] else graph.arc[routes[a][-1]]
         v = int(np.argmin(np.where(free[graph.area], row, np.inf)))
         routes[a].append(v)
@@ -88,14 +88,22 @@ def initial_routes(graph: ModeGraph) -> Routes:
     return routes
 
 
-def solve_graph(graph: ModeGraph, seconds: float, scale: float = SCALE, first_solution: str | None = FIRST_SOLUTION) -> Routes:
+def solve_graph(
+    graph: ModeGraph,
+    seconds: float,
+    scale: float = SCALE,
+    first_solution: str | None = FIRST_SOLUTION,
+    target: float | None = None,
+) -> Routes:
     """Routes (per agent, mode indices in visiting order) found within ``seconds``
     (model building included).
 
     ``first_solution`` names an OR-Tools ``FirstSolutionStrategy`` to try
     first; when it is ``None`` (default) or fails, the search starts from
-    :func:`initial_routes` with the time left. Raises ``RuntimeError`` when
-    OR-Tools returns no solution.
+    :func:`initial_routes` with the time left. ``target``: stop early once a
+    solution costs at most ``target`` as OR-Tools measures it (its integer
+    cost ``<= target * scale``); ``None`` (default): search until ``seconds``.
+    Raises ``RuntimeError`` when OR-Tools returns no solution.
     """
     from ortools.constraint_solver import pywrapcp, routing_enums_pb2
 
@@ -122,6 +130,15 @@ def solve_graph(graph: ModeGraph, seconds: float, scale: float = SCALE, first_so
     for group in graph.modes_of_area():
         # No penalty: a mandatory disjunction, exactly one mode active.
         routing.AddDisjunction([manager.NodeToIndex(int(v)) for v in group])
+
+    if target is not None:
+        bound = target * scale
+
+        def stop_at_target():  # called at every solution the search accepts
+            if routing.CostVar().Value() <= bound:
+                routing.solver().FinishCurrentSearch()
+
+        routing.AddAtSolutionCallback(stop_at_target)
 
     params = pywrapcp.DefaultRoutingSearchParameters()
     if first_solution is not None:
@@ -153,10 +170,11 @@ def solve_graph(graph: ModeGraph, seconds: float, scale: float = SCALE, first_so
     return routes
 
 
-def solve(instance, seconds: float):
-    """``(problem.Solution, cost)`` of one unpadded instance; the cost is ``problem.evaluate``'s."""
+def solve(instance, seconds: float, target: float | None = None):
+    """``(problem.Solution, cost)`` of one unpadded instance; the cost is
+    ``problem.evaluate``'s. ``target`` as in :func:`solve_graph`."""
     from armata_jax.baselines.modes import build_mode_graph, decisions_to_solution, evaluate_cost, routes_to_decisions
 
     graph = build_mode_graph(instance)
-    solution = decisions_to_solution(routes_to_decisions(graph, solve_graph(graph, seconds)))
+    solution = decisions_to_solution(routes_to_decisions(graph, solve_graph(graph, seconds, target=target)))
     return solution, float(evaluate_cost(instance, solution))

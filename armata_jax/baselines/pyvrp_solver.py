@@ -14,7 +14,9 @@ The model, on a :class:`~armata_jax.baselines.modes.ModeGraph`:
   ``sum(counts) == n``, so every agent covers exactly ``counts[a]`` areas
   (checked again on the result);
 - the asymmetric distance ``u -> v`` is ``|exit(u) - entry(v)| + scan(v)``
-  (plus the flight home on arcs into an agent's own depot), durations 0.
+  (plus the flight home on arcs into an agent's own depot), durations 0;
+- search until the time limit or, given a ``target`` cost, until the best
+  feasible solution reaches it (a PyVRP stopping criterion).
 
 The full distance matrix is set explicitly, entry by entry, as one numpy
 array on the model's ``ProblemData`` (``data.replace``): equivalent to an
@@ -47,14 +49,33 @@ __all__ = ["SCALE", "solve_graph", "solve"]
 SCALE = 10_000
 
 
-def solve_graph(graph: ModeGraph, seconds: float, scale: float = SCALE, seed: int = 0) -> Routes:
+_INT_MAX = np.iinfo(np.int64).max
+
+
+class _CostAtMost:
+    """PyVRP stopping criterion: a feasible best solution of cost at most ``bound``
+    (PyVRP passes ``INT_MAX`` while the best solution is infeasible)."""
+
+    def __init__(self, bound: float):
+        self.bound = bound
+
+    def __call__(self, best_cost: int) -> bool:
+        return best_cost < _INT_MAX and best_cost <= self.bound
+
+
+def solve_graph(
+    graph: ModeGraph, seconds: float, scale: float = SCALE, seed: int = 0, target: float | None = None
+) -> Routes:
     """Routes (per agent, mode indices in visiting order) found within ``seconds``
     (model building included), with PyVRP's random seed ``seed``.
 
+    ``target``: stop early once the best feasible solution costs at most
+    ``target`` as PyVRP measures it (its integer cost ``<= target * scale``);
+    ``None`` (default): search until ``seconds``.
     Raises ``RuntimeError`` when PyVRP's best solution is infeasible or incomplete.
     """
     import pyvrp
-    from pyvrp.stop import MaxRuntime
+    from pyvrp.stop import MaxRuntime, MultipleCriteria
 
     began = time.perf_counter()
     if not seconds > 0:
@@ -97,7 +118,10 @@ def solve_graph(graph: ModeGraph, seconds: float, scale: float = SCALE, seed: in
 
     # The limit covers building the model too, as for OR-Tools.
     remaining = max(1e-3, seconds - (time.perf_counter() - began))
-    result = pyvrp.solve(data, stop=MaxRuntime(remaining), seed=seed, collect_stats=False, display=False)
+    stop = MaxRuntime(remaining)
+    if target is not None:
+        stop = MultipleCriteria([stop, _CostAtMost(target * scale)])
+    result = pyvrp.solve(data, stop=stop, seed=seed, collect_stats=False, display=False)
     best = result.best
     if not (best.is_feasible() and best.is_complete()):
         raise RuntimeError(
@@ -112,10 +136,12 @@ def solve_graph(graph: ModeGraph, seconds: float, scale: float = SCALE, seed: in
     return routes
 
 
-def solve(instance, seconds: float, seed: int = 0):
-    """``(problem.Solution, cost)`` of one unpadded instance; the cost is ``problem.evaluate``'s."""
+def solve(instance, seconds: float, seed: int = 0, target: float | None = None):
+    """``(problem.Solution, cost)`` of one unpadded instance; the cost is
+    ``problem.evaluate``'s. ``target`` as in :func:`solve_graph`."""
     from armata_jax.baselines.modes import build_mode_graph, decisions_to_solution, evaluate_cost, routes_to_decisions
 
     graph = build_mode_graph(instance)
-    solution = decisions_to_solution(routes_to_decisions(graph, solve_graph(graph, seconds, seed=seed)))
+    routes = solve_graph(graph, seconds, seed=seed, target=target)
+    solution = decisions_to_solution(routes_to_decisions(graph, routes))
     return solution, float(evaluate_cost(instance, solution))

@@ -31,21 +31,22 @@ __all__ = ["METHODS", "solve_graph", "solve_instances"]
 METHODS = ("ortools", "pyvrp", "exact")
 
 
-def solve_graph(method: str, graph: ModeGraph, seconds: float) -> tuple[Routes, float]:
+def solve_graph(method: str, graph: ModeGraph, seconds: float, target: float | None = None) -> tuple[Routes, float]:
     """``(routes, wall seconds)`` of one graph with ``method`` (numpy only; runs in workers).
 
-    ``seconds`` is the search time limit; the exact solver ignores it. The wall
+    ``seconds`` is the search time limit and ``target`` an optional cost to
+    stop at (the solvers' ``target``); the exact solver ignores both. The wall
     time starts after the solver library is imported (a once-per-process cost).
     """
     # Import first, so that the first instance of each worker is not charged for it.
     if method == "ortools":
         from armata_jax.baselines import ortools_solver
 
-        solve = lambda: ortools_solver.solve_graph(graph, seconds)  # noqa: E731
+        solve = lambda: ortools_solver.solve_graph(graph, seconds, target=target)  # noqa: E731
     elif method == "pyvrp":
         from armata_jax.baselines import pyvrp_solver
 
-        solve = lambda: pyvrp_solver.solve_graph(graph, seconds)  # noqa: E731
+        solve = lambda: pyvrp_solver.solve_graph(graph, seconds, target=target)  # noqa: E731
     elif method == "exact":
         from armata_jax.baselines import exact
 
@@ -69,7 +70,7 @@ def _check_arguments(method, seconds, workers) -> tuple[float, int]:
     return float(seconds), int(workers)
 
 
-def solve_instances(instances, method: str, seconds: float, workers: int):
+def solve_instances(instances, method: str, seconds: float, workers: int, targets=None):
     """Solve every instance of an unpadded batch (leading dim ``B``) with ``method``.
 
     Args:
@@ -80,6 +81,10 @@ def solve_instances(instances, method: str, seconds: float, workers: int):
         still checked).
       workers: processes; 1 solves in this process, more use a ``spawn``
         ``ProcessPoolExecutor`` with ``min(workers, B)`` workers.
+      targets: optional ``(B,)`` costs; the search on instance ``b`` stops
+        early once the solver's own (rounded) cost is at most ``targets[b]``
+        (e.g. a known optimum plus the rounding allowance). ``None``
+        (default): every search runs until ``seconds``.
 
     Returns:
       ``(solution, cost, seconds)``: a batched ``problem.Solution`` (int32,
@@ -100,6 +105,12 @@ def solve_instances(instances, method: str, seconds: float, workers: int):
     from armata_jax.baselines.modes import evaluate_cost, iter_mode_graphs, routes_to_decisions
 
     seconds, workers = _check_arguments(method, seconds, workers)
+    count = int(np.shape(instances.half_sizes)[0])
+    if targets is not None:
+        targets = np.asarray(targets, np.float64)
+        if targets.shape != (count,) or np.any(np.isnan(targets)):
+            raise ValueError(f"targets must be {count} costs, one per instance, not NaN; got shape {targets.shape}")
+    target_of = lambda b: None if targets is None else float(targets[b])  # noqa: E731
     n = int(np.shape(instances.half_sizes)[-1])
     if method == "exact" and n > exact.MAX_AREAS:
         raise ValueError(f"the exact solver handles at most {exact.MAX_AREAS} areas, got n={n}")
@@ -108,7 +119,6 @@ def solve_instances(instances, method: str, seconds: float, workers: int):
     # that no instance's time should carry.
     next(iter_mode_graphs(jax.tree_util.tree_map(lambda x: x[:1], instances)))
     graphs = iter_mode_graphs(instances)  # lazy: big graphs are built as needed
-    count = int(np.shape(instances.half_sizes)[0])
     decisions: list = [None] * count
     wall = np.zeros(count, np.float64)
 
@@ -129,7 +139,7 @@ def solve_instances(instances, method: str, seconds: float, workers: int):
     if workers == 1 or count == 1:
         for b in range(count):
             graph = next_graph(b)
-            finish(b, graph, lambda: solve_graph(method, graph, seconds))
+            finish(b, graph, lambda: solve_graph(method, graph, seconds, target_of(b)))
     else:
         context = multiprocessing.get_context("spawn")
         with concurrent.futures.ProcessPoolExecutor(min(workers, count), mp_context=context) as pool:
@@ -138,7 +148,7 @@ def solve_instances(instances, method: str, seconds: float, workers: int):
             try:
                 for b in range(count):
                     graph = next_graph(b)
-                    pending.append((b, graph, pool.submit(solve_graph, method, graph, seconds)))
+                    pending.append((b, graph, pool.submit(solve_graph, method, graph, seconds, target_of(b))))
                     while len(pending) >= 2 * workers or (b == count - 1 and pending):
                         done_b, done_graph, future = pending.popleft()
                         finish(done_b, done_graph, future.result)

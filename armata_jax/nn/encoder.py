@@ -18,6 +18,7 @@ import jax
 import jax.numpy as jnp
 from flax import linen as nn
 
+from armata_jax import problem
 from armata_jax.nn.weights import Weights
 
 # Gate-normalised aggregation divides by sum(sigmoid(e)); a node with no real
@@ -76,20 +77,19 @@ def build_graph(
       - ``kind="full"``: ``neighbours`` is None (every node is a neighbour,
         (N, N) edges); ``edge_mask`` excludes self-loops and padded nodes.
       - ``kind="knn"``: ``neighbours`` (N, K) int32 indices of each node's
-        ``K = min(k, N-1)`` nearest real other nodes; slots beyond the number of
-        real other nodes are masked.
+        ``K = min(k, N-1)`` nearest real other nodes (``problem.nearest_areas``);
+        slots beyond the number of real other nodes are masked.
     ``edge_length`` is the centre-to-centre distance (0 on masked edges).
     """
     n = positions.shape[0]
-    dist = jnp.sqrt(jnp.sum(jnp.square(positions[:, None] - positions[None, :]), axis=-1))
-    candidate = node_mask[:, None] & node_mask[None, :] & ~jnp.eye(n, dtype=bool)
     if kind == "full":
+        dist = problem.distance(positions[:, None], positions[None, :])
+        candidate = node_mask[:, None] & node_mask[None, :] & ~jnp.eye(n, dtype=bool)
         return None, candidate, jnp.where(candidate, dist, 0.0)
-    kk = max(1, min(k, n - 1))
-    score, nbr = jax.lax.top_k(jnp.where(candidate, -dist, -jnp.inf), kk)
-    valid = jnp.isfinite(score) & node_mask[:, None]
+    nbr, dist = problem.nearest_areas(positions, node_mask, max(1, min(k, n - 1)))
+    valid = jnp.isfinite(dist) & node_mask[:, None]
     # Sanitised: an inf on a masked edge would give NaN gradients through Dense.
-    return nbr.astype(jnp.int32), valid, jnp.where(valid, -score, 0.0)
+    return nbr, valid, jnp.where(valid, dist, 0.0)
 
 
 def _gather(x: jax.Array, neighbours: jax.Array | None) -> jax.Array:
