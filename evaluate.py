@@ -1,9 +1,9 @@
 """Evaluate methods on the test sets and write the paper-style table.
 
     python evaluate.py --sets m5_n40,m8_n72 --methods greedy,augment:8,heuristic:greedy,pyvrp:2 \
-        [--count 1280] [--solver-count 64] [--workers 2] [--checkpoint DIR] [--out results/]
+        [--count 1280] [--solver-count 64] [--workers 2] [--checkpoint DIR] [--seed 0] [--out results/]
 
-See ``armata_jax.evaluation`` for the method names.
+See ``armata_jax.evaluation`` for the method names (the model's: ``armata_jax.strategies``).
 """
 
 from __future__ import annotations

@@ -1,12 +1,23 @@
 """The ``armata`` command (also ``python -m armata_jax``).
 
-Subcommands::
+Subcommands (each also takes ``--help``)::
 
     armata generate --m M --n N --count B --seed S --out FILE.npz [--swath W] [--open]
     armata testsets --out DIR [--only NAME ...]
     armata score INSTANCES.npz SOLUTIONS.npz [--json]
-    armata solve INSTANCES.npz --out SOLUTIONS.npz [--checkpoint DIR] [--strategy S]
-                 [--policy model|greedy|random] [--seed S]
+    armata solve INSTANCES.npz --out SOLUTIONS.npz [--policy model|greedy|random]
+                 [--checkpoint DIR] [--strategy S] [--seed S] [--refine] [--rounds R]
+                 [--plot FILE.png] [--plot-index I]
+    armata plot-run RUN_DIR --out FILE.png
+    armata compare-runs LABEL=RUN_DIR [LABEL=RUN_DIR ...] --out FILE.png
+                 [--start COST] [--until MINUTES]
+
+``solve --strategy`` takes the strings of :mod:`armata_jax.strategies`
+(``greedy``, ``sample:K``, ``augment:8``, ``augment:8+sample:K``, each
+optionally followed by ``+refine[:R]``; sampling at
+``strategies.SAMPLE_TEMPERATURE``); ``--checkpoint`` and ``--strategy``
+apply to ``--policy model`` only. ``--refine`` (``--rounds R``, default 10)
+refines the solutions of any policy.
 
 User errors (missing files, invalid input, bad arguments) print one line
 starting with ``armata: error:`` on stderr and return a non-zero status: 2 for
@@ -19,7 +30,6 @@ import argparse
 import json
 import os
 import sys
-import time
 from typing import Callable, Sequence
 
 import numpy as np
@@ -149,11 +159,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--checkpoint", default=None, metavar="DIR",
                    help="model directory (a run's best_model/; default: the shipped model)")
     p.add_argument("--strategy", default=None,
-                   help="decoding of the model: greedy (default), sample:K, augment:8, augment:8+sample:K")
+                   help="decoding of the model: greedy (default), sample:K, augment:8, augment:8+sample:K, "
+                   "each optionally followed by +refine or +refine:R (armata_jax.strategies)")
     p.add_argument("--seed", type=_nonnegative_int, default=0, help="PRNG seed for stochastic policies (default 0)")
     p.add_argument("--refine", action="store_true",
-                   help="improve the solutions: local search (2-opt, or-opt, exchanges) with optimal "
-                   "corners/patterns by dynamic programming (armata_jax.refine)")
+                   help="improve the solutions of any policy: local search (2-opt, or-opt, exchanges) with "
+                   "optimal corners/patterns by dynamic programming (armata_jax.refine)")
     p.add_argument("--rounds", type=_positive_int, default=10, help="local-search rounds for --refine (default 10)")
     p.add_argument("--plot", default=None, metavar="FILE.png", help="also draw one solved map")
     p.add_argument("--plot-index", type=_nonnegative_int, default=0, help="which instance --plot draws (default 0)")
@@ -280,35 +291,41 @@ def cmd_score(args) -> int:
 
 
 def _model_solver(args):
-    """``(fn, variables, label)`` for ``--policy model``; checks arguments before any work."""
-    from armata_jax import inference
+    """``(fn, variables, label, strategy)`` for ``--policy model``; checks arguments before any work."""
+    from armata_jax import inference, strategies
 
-    strategy = args.strategy or "greedy"
     try:
-        inference.parse_strategy(strategy)
+        strategy = strategies.parse(args.strategy or "greedy")
     except ValueError as e:
         raise CLIError(str(e), EXIT_INVALID) from None
+    if strategy.refine is not None and args.refine:
+        raise CLIError(f"--refine and the strategy {args.strategy!r} both ask for refinement; give one",
+                       EXIT_INVALID)
     path = args.checkpoint or inference.SHIPPED_MODEL
     try:
         variables, model_config = inference.load_model(path)
     except (FileNotFoundError, ValueError) as e:  # missing or corrupt model
         raise CLIError(f"--checkpoint: {e}", EXIT_INVALID) from None
-    fn = inference.make_solver(model_config, strategy)
+    fn = inference.make_solver(model_config, strategy.decoder)
     name = "the shipped model" if args.checkpoint is None else args.checkpoint
-    return fn, variables, f"{name} ({strategy})"
+    return fn, variables, f"{name} ({strategy.decoder})", strategy
 
 
 def cmd_solve(args) -> int:
     import jax
 
-    from armata_jax import io
+    from armata_jax import io, strategies
+    from armata_jax.timing import timed
 
     if args.policy != MODEL and (args.checkpoint or args.strategy):
         raise CLIError(f"--checkpoint and --strategy apply to --policy model, not {args.policy}",
                        EXIT_INVALID)
+    refinement = None
+    if args.refine:
+        refinement = strategies.Refine(args.rounds)
     if args.policy == MODEL:
-        fn, variables, label = _model_solver(args)
-        solver = lambda instances, key: fn(variables, instances, key, 1.0)[0]
+        fn, variables, label, strategy = _model_solver(args)
+        refinement = refinement or strategy.refine
     else:
         solver, label = SOLVERS[args.policy](), args.policy
     instances = io.load_instances(args.instances)
@@ -316,29 +333,19 @@ def cmd_solve(args) -> int:
     if args.plot is not None and args.plot_index >= count:
         raise CLIError(f"--plot-index {args.plot_index} is out of range for {count} instances", EXIT_INVALID)
     key = jax.random.PRNGKey(args.seed)
-    started = time.perf_counter()
     if args.policy == MODEL:
-        compiled = fn.lower(variables, instances, key, 1.0).compile()
-        run = lambda: compiled(variables, instances, key, 1.0)[0]
+        run = timed(fn, variables, instances, key, strategies.SAMPLE_TEMPERATURE)
+        solution = run.result[0]
     else:
-        compiled = jax.jit(solver).lower(instances, key).compile()
-        run = lambda: compiled(instances, key)
-    compile_seconds = time.perf_counter() - started
-    started = time.perf_counter()
-    solution = jax.block_until_ready(run())
-    solve_seconds = time.perf_counter() - started
-    if args.refine:
-        from armata_jax import refine
-
-        started = time.perf_counter()
-        # refine is jitted inside; it needs the concrete route length.
-        route_len = refine.max_route_length(instances)
-        jax.block_until_ready(refine.refine(instances, solution, args.rounds, route_len=route_len))
-        compile_seconds += time.perf_counter() - started
-        started = time.perf_counter()
-        solution = jax.block_until_ready(refine.refine(instances, solution, args.rounds, route_len=route_len))
-        solve_seconds += time.perf_counter() - started
-        label += f" + refine ({args.rounds} rounds)"
+        run = timed(jax.jit(solver), instances, key)
+        solution = run.result
+    compile_seconds, solve_seconds = run.compile_seconds, run.seconds
+    if refinement is not None:
+        run = timed(refinement.refiner(instances), solution)
+        solution = run.result
+        compile_seconds += run.compile_seconds
+        solve_seconds += run.seconds
+        label += f" + refine ({refinement.rounds} rounds)"
     cost, _ = _evaluate(instances, solution)
     seconds = np.full((count,), solve_seconds / count)
     try:

@@ -1,5 +1,5 @@
 """Decoding with the ARMATA model: one pure decision, one ``lax.scan`` per
-episode, a parallel re-scorer, and the strategies wrapped around them.
+episode, and a parallel re-scorer.
 
 - :func:`decide` is the only place a decision is made: from an
   ``env.Observation`` it scores the current agent's area (Network I), then the
@@ -13,9 +13,9 @@ episode, a parallel re-scorer, and the strategies wrapped around them.
   encoding, the samples reading its cache together.
 - :func:`score` re-scores given solutions with :func:`decide` on all decisions
   at once (observations from ``env.trajectory``): what training differentiates.
-- :func:`best_of` is the strategy wrapper: best of K samples and/or the 8
-  symmetries of the unit square, keeping the cheapest solution of the
-  ORIGINAL instance per instance, with costs recomputed by ``problem.evaluate``.
+
+The strategies built on these (the best of K samples and/or of the 8
+symmetries of the unit square) are in :mod:`armata_jax.strategies`.
 
 Variables are flax's ``{"params", "batch_stats"}``. Per-instance functions
 take one instance; the batched ones vmap them. In training mode
@@ -27,11 +27,10 @@ the rest of the batch and of its padding.
 
 from __future__ import annotations
 
-from typing import Any, Callable
+from typing import Any
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 from flax import struct
 
 from armata_jax import env, problem
@@ -43,7 +42,6 @@ from armata_jax.problem import Instance, Solution
 Variables = Any  # {"params": ..., "batch_stats": ...}
 BATCH_AXIS = "batch"
 SAMPLE_AXIS = "sample"  # the samples of one instance (nested inside BATCH_AXIS)
-NUM_SYMMETRIES = 8
 
 
 @struct.dataclass
@@ -149,9 +147,7 @@ def _mode_context(folded: Fold, cache: Cache, obs: env.Observation, mask, raw, a
     if folded.context_raw is None:
         return None, None
     centre = jnp.mean(cache.corners[area], axis=0)
-    others = (mask & (jnp.arange(mask.shape[0]) != area)).astype(centre.dtype)
-    count = others.sum()
-    centroid = others @ cache.centers / jnp.maximum(count, 1.0)
+    centroid, count = problem.free_centroid(cache.centers, mask & (jnp.arange(mask.shape[0]) != area))
     home = cache.agents[obs.agent]
     real = jnp.maximum(cache.area_mask.sum(), 1).astype(centre.dtype)
     extra = jnp.concatenate([
@@ -325,12 +321,12 @@ def encode_batch(
     size = instances.half_sizes.shape[0]
     if train or size <= ENCODE_CHUNK:
         return batched(instances)
-    cache = jax.lax.map(lambda inst: batched(inst)[0], _in_chunks(instances, ENCODE_CHUNK))
+    cache = jax.lax.map(lambda inst: batched(inst)[0], in_chunks(instances, ENCODE_CHUNK))
     cache = jax.tree_util.tree_map(lambda x: x.reshape((-1,) + x.shape[2:])[:size], cache)
     return cache, variables["batch_stats"]
 
 
-def _in_chunks(tree: Any, chunk: int) -> Any:
+def in_chunks(tree: Any, chunk: int) -> Any:
     """The rows of a batched pytree as ``(chunks, chunk, ...)``, the last chunk
     filled up with copies of row 0."""
     size = jax.tree_util.tree_leaves(tree)[0].shape[0]
@@ -513,192 +509,6 @@ def score(
     )
 
 
-# --- The 8 symmetries of the unit square -------------------------------------
-# Symmetry t: swap x and y if bit 2 of t is set, then x -> 1-x if bit 0, then
-# y -> 1-y if bit 1. t = 0 is the identity.
-
-def _symmetry_tables() -> tuple[np.ndarray, np.ndarray]:
-    signs = np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]])
-    index = {tuple(s): k for k, s in enumerate(signs)}
-    forward = np.zeros((NUM_SYMMETRIES, 4), np.int32)
-    for t in range(NUM_SYMMETRIES):
-        for k, s in enumerate(signs):
-            s = s[::-1].copy() if t & 4 else s.copy()
-            s[0] *= -1 if t & 1 else 1
-            s[1] *= -1 if t & 2 else 1
-            forward[t, k] = index[tuple(s)]
-    back = np.argsort(forward, axis=1).astype(np.int32)  # back[t, forward[t, k]] = k
-    return forward, back
-
-
-CORNER_FORWARD, CORNER_BACK = _symmetry_tables()
-
-
-def transform_points(xy: jax.Array, t: jax.Array) -> jax.Array:
-    """Apply symmetry ``t`` (traced int, 0..7) to points (..., 2) of the unit square."""
-    x, y = xy[..., 0], xy[..., 1]
-    swap = (t & 4) > 0
-    x, y = jnp.where(swap, y, x), jnp.where(swap, x, y)
-    x = jnp.where((t & 1) > 0, 1.0 - x, x)
-    y = jnp.where((t & 2) > 0, 1.0 - y, y)
-    return jnp.stack([x, y], axis=-1)
-
-
-def transform_instance(instance: Instance, t: jax.Array) -> Instance:
-    """The instance seen through symmetry ``t`` (one instance or a batch).
-
-    Corner ``k`` of an area maps to corner ``CORNER_FORWARD[t, k]`` of its image,
-    and under a swap the horizontal and vertical patterns trade places.
-    """
-    return instance.replace(
-        agents=transform_points(instance.agents, t),
-        centers=transform_points(instance.centers, t),
-    )
-
-
-def transform_solution(solution: Solution, t: jax.Array) -> Solution:
-    """A solution of ``inst`` as one of ``transform_instance(inst, t)`` (same
-    cost; the inverse of :func:`restore_solution`)."""
-    forward = jnp.asarray(CORNER_FORWARD)[t]
-    corner = jnp.where(solution.corner >= 0, forward[jnp.clip(solution.corner, 0, 3)], solution.corner)
-    swap = ((t & 4) > 0).astype(jnp.int32)
-    pattern = jnp.where(solution.pattern >= 0, solution.pattern ^ swap, solution.pattern)
-    return solution.replace(corner=corner, pattern=pattern)
-
-
-def restore_solution(solution: Solution, t: jax.Array) -> Solution:
-    """Map a solution of ``transform_instance(inst, t)`` back to one of ``inst``
-    (same cost; rows holding -1 stay -1)."""
-    back = jnp.asarray(CORNER_BACK)[t]
-    made = solution.corner >= 0
-    corner = jnp.where(made, back[jnp.clip(solution.corner, 0, 3)], solution.corner)
-    swap = ((t & 4) > 0).astype(jnp.int32)
-    pattern = jnp.where(solution.pattern >= 0, solution.pattern ^ swap, solution.pattern)
-    return solution.replace(corner=corner, pattern=pattern)
-
-
-# --- Best-of strategies -------------------------------------------------------
-
-def _best_over(
-    fn: Callable, xs: Any, chunk: int, template: tuple[Solution, jax.Array]
-) -> tuple[Solution, jax.Array]:
-    """Cheapest per instance over all candidates ``fn`` produces.
-
-    ``fn(xs_chunk) -> (Solution (C, B, N), cost (C, B))`` takes ``chunk`` rows of
-    ``xs`` (leading axis) at once; chunks are scanned with a running minimum, so
-    memory stays that of one chunk. Ties keep the first candidate. ``template``:
-    arrays shaped like one (B, N) solution and (B,) cost.
-    """
-    size = jax.tree_util.tree_leaves(xs)[0].shape[0]
-    # Padding repeats row 0, whose candidates cannot beat themselves.
-    xs = _in_chunks(xs, max(1, min(chunk, size)))
-    chunks = jax.tree_util.tree_leaves(xs)[0].shape[0]
-
-    def chunk_best(x):
-        sols, costs = fn(x)  # (C, B, ...), (C, B)
-        i = jnp.argmin(costs, axis=0)
-        pick = lambda a: jnp.take_along_axis(a, i.reshape((1, -1) + (1,) * (a.ndim - 2)), 0)[0]
-        return jax.tree_util.tree_map(pick, sols), pick(costs)
-
-    if chunks == 1:  # no loop: a smaller program
-        return chunk_best(jax.tree_util.tree_map(lambda x: x[0], xs))
-
-    def body(best, x):
-        sol, cost = chunk_best(x)
-        better = cost < best[1]
-        keep = lambda new, old: jnp.where(better.reshape((-1,) + (1,) * (new.ndim - 1)), new, old)
-        return (jax.tree_util.tree_map(keep, sol, best[0]), jnp.minimum(cost, best[1])), None
-
-    init = (
-        jax.tree_util.tree_map(jnp.zeros_like, template[0]),
-        jnp.full_like(template[1], jnp.inf),
-    )
-    best, _ = jax.lax.scan(body, init, xs)
-    return best
-
-
 def evaluate_batch(instances: Instance, solutions: Solution) -> jax.Array:
     """(B,) total cost of each solution by ``problem.evaluate``."""
     return jax.vmap(lambda i, s: problem.evaluate(i, s)[0])(instances, solutions)
-
-
-def _flat(tree: Any) -> Any:
-    """Merge the two leading axes."""
-    return jax.tree_util.tree_map(lambda x: x.reshape((-1,) + x.shape[2:]), tree)
-
-
-def _unflat(tree: Any, lead: int) -> Any:
-    """Split the leading axis into ``(lead, -1)``."""
-    return jax.tree_util.tree_map(lambda x: x.reshape((lead, -1) + x.shape[1:]), tree)
-
-
-def best_of(
-    variables: Variables,
-    config: ModelConfig,
-    instances: Instance,
-    key: jax.Array,
-    *,
-    samples: int = 0,
-    augment: int = 1,
-    temperature: float | jax.Array = 1.0,
-    max_parallel: int = 4096,
-) -> tuple[Solution, jax.Array]:
-    """Cheapest of ``augment`` symmetries x ``samples`` samples (``samples=0``:
-    one greedy decode per symmetry), per instance of the batch (eval mode).
-
-    Symmetry ``t`` of instance ``b`` is encoded once; its sample ``s`` uses
-    ``split(split(key, augment * max(samples, 1))[t * S + s], B)[b]`` (so the
-    result does not depend on ``max_parallel``). Solutions are mapped back and
-    costed on the ORIGINAL instances with ``problem.evaluate``. Candidates are
-    folded into the batch axis (one vmap level compiles much faster than nested
-    vmaps), at most ``max_parallel`` rollouts at once; further chunks are
-    scanned, bounding memory. Returns ``(solution (B, N), cost (B,))``.
-    """
-    if augment not in (1, NUM_SYMMETRIES):
-        raise ValueError(f"augment must be 1 or {NUM_SYMMETRIES}, got {augment}")
-    if samples < 0:
-        raise ValueError(f"samples must be >= 0, got {samples}")
-    batch, n = instances.half_sizes.shape
-    draws = max(samples, 1)
-    per_sample = min(draws, max(1, max_parallel // batch))
-    per_symmetry = min(augment, max(1, max_parallel // (batch * per_sample)))
-    template = (
-        Solution(*(jnp.zeros((batch, n), jnp.int32) for _ in range(4))),
-        jnp.zeros((batch,), instances.half_sizes.dtype),
-    )
-    originals = lambda c: _flat(jax.tree_util.tree_map(
-        lambda x: jnp.broadcast_to(x[None], (c,) + x.shape), instances))
-
-    def symmetries(x):
-        ts, sym_keys = x  # (ca,), (ca, draws)
-        ca = ts.shape[0]
-        inst_t = _flat(jax.vmap(transform_instance, in_axes=(None, 0))(instances, ts))
-        cache, _ = encode_batch(variables, config, inst_t, folded=folded)  # (ca * B, ...)
-
-        def draws_(k):  # k: (cs, ca) keys
-            cs = k.shape[0]
-            row_keys = jax.vmap(jax.vmap(lambda kk: jax.random.split(kk, batch)))(k)  # (cs, ca, B)
-            # The cs samples of each (symmetry, instance) share its cache.
-            row_keys = jnp.moveaxis(row_keys, 0, 2)  # (ca, B, cs)
-            res = decode_batch(
-                variables, config, cache, inst_t, key, greedy=samples == 0, temperature=temperature,
-                row_keys=row_keys.reshape((-1,) + row_keys.shape[3:]), folded=folded, samples=cs,
-            )
-            # rows are (symmetry, instance, sample): reorder to (sample,
-            # symmetry, instance), then map each symmetry's back
-            sol = jax.tree_util.tree_map(
-                lambda x: jnp.moveaxis(x.reshape((ca * batch, cs) + x.shape[1:]), 1, 0), res.solution)
-            sol = _unflat(_flat(sol), cs * ca)  # (cs * ca, B, N)
-            t_rows = jnp.tile(ts, cs)
-            sol = jax.vmap(restore_solution)(sol, t_rows)
-            cost = evaluate_batch(originals(cs * ca), _flat(sol)).reshape(cs * ca, batch)
-            return sol, cost
-
-        best = _best_over(draws_, jnp.swapaxes(sym_keys, 0, 1), per_sample, template)
-        return jax.tree_util.tree_map(lambda a: a[None], best)
-
-    folded = fold(variables, config)
-    keys = jax.random.split(key, augment * draws).reshape((augment, draws) + key.shape)
-    return _best_over(
-        symmetries, (jnp.arange(augment, dtype=jnp.int32), keys), per_symmetry, template
-    )

@@ -1,9 +1,10 @@
 """Compare methods on the test sets: the learned model, heuristics and classical solvers.
 
 Method names (``+refine`` or ``+refine:R`` may follow any of them: local search
-and mode DP with ``R`` rounds, default 10, see :mod:`armata_jax.refine`):
+and mode DP with ``R`` rounds, default 10, ``strategies.Refine``):
 
-- ``greedy``, ``sample:K``, ``augment:8``, ``augment:8+sample:K``: the learned model;
+- ``greedy``, ``sample:K``, ``augment:8``, ``augment:8+sample:K``: the learned
+  model (:mod:`armata_jax.strategies`);
 - ``heuristic:greedy``, ``heuristic:random``: the simple policies;
 - ``ortools:SECONDS``, ``pyvrp:SECONDS``: classical solvers with a time limit
   per instance; ``exact``: the exact solver (small maps only).
@@ -20,20 +21,17 @@ from __future__ import annotations
 import dataclasses
 import json
 import re
-import time
 from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from armata_jax import generator, io, problem
+from armata_jax import generator, io, problem, strategies
 from armata_jax.problem import Instance, Solution
+from armata_jax.timing import timed
 
-MODEL_STRATEGY = re.compile(r"^(greedy|sample:[1-9][0-9]*|augment:8(\+sample:[1-9][0-9]*)?)$")
 SOLVER = re.compile(r"^(ortools|pyvrp):([0-9]*\.?[0-9]+)$")
-REFINE = re.compile(r"^(.*?)\+refine(?::([1-9][0-9]*))?$")
-DEFAULT_REFINE_ROUNDS = 10
 
 
 @dataclasses.dataclass(frozen=True)
@@ -42,9 +40,9 @@ class Method:
 
     name: str
     kind: str  # "model", "heuristic", "solver", "exact"
-    arg: str  # strategy, policy name or solver name
+    arg: str  # strategy (a decoder), policy name or solver name
     seconds: float = 0.0
-    refine_rounds: int = 0
+    refine: strategies.Refine | None = None
 
     @property
     def file_stem(self) -> str:
@@ -53,21 +51,19 @@ class Method:
 
 def parse_method(name: str) -> Method:
     """Parse a method name (module docstring); ``ValueError`` naming it otherwise."""
-    base, rounds = name, 0
-    m = REFINE.match(name)
-    if m:
-        base, rounds = m.group(1), int(m.group(2) or DEFAULT_REFINE_ROUNDS)
-    if MODEL_STRATEGY.match(base):
-        return Method(name, "model", base, refine_rounds=rounds)
+    base, refinement = strategies.split_refine(name)
+    decoder = strategies.parse_decoder(base)
+    if decoder is not None:
+        return Method(name, "model", str(decoder), refine=refinement)
     if base in ("heuristic:greedy", "heuristic:random"):
-        return Method(name, "heuristic", base.split(":")[1], refine_rounds=rounds)
+        return Method(name, "heuristic", base.split(":")[1], refine=refinement)
     s = SOLVER.match(base)
     if s and float(s.group(2)) > 0:
-        return Method(name, "solver", s.group(1), float(s.group(2)), rounds)
+        return Method(name, "solver", s.group(1), float(s.group(2)), refinement)
     if base == "exact":
-        return Method(name, "exact", "exact", refine_rounds=rounds)
+        return Method(name, "exact", "exact", refine=refinement)
     raise ValueError(
-        f"unknown method {name!r}; use greedy, sample:K, augment:8, augment:8+sample:K, "
+        f"unknown method {name!r}; use {', '.join(strategies.forms())}, "
         "heuristic:greedy, heuristic:random, ortools:SECONDS, pyvrp:SECONDS or exact, "
         "optionally followed by +refine or +refine:ROUNDS"
     )
@@ -85,22 +81,20 @@ def _take(tree, count: int):
 
 
 def solve_with(method: Method, instances: Instance, model=None, workers: int = 1, seed: int = 0):
-    """``(solution, seconds per instance (B,))`` of one method on a batch."""
+    """``(solution, seconds per instance (B,))`` of one method on a batch (after compilation)."""
     count = int(instances.half_sizes.shape[0])
     key = jax.random.PRNGKey(seed)
     if method.kind == "model":
         from armata_jax import inference
 
         variables, model_config = model
-        fn = inference.make_solver(model_config, method.arg)
-        compiled = fn.lower(variables, instances, key, 1.0).compile()
-        start = time.perf_counter()
-        solution = jax.block_until_ready(compiled(variables, instances, key, 1.0)[0])
-        seconds = np.full(count, (time.perf_counter() - start) / count)
+        measured = timed(inference.make_solver(model_config, method.arg), variables, instances, key, strategies.SAMPLE_TEMPERATURE)
+        solution, seconds = measured.result[0], measured.per_instance(count)
     elif method.kind == "heuristic":
         from armata_jax import policies
 
-        solution, seconds = _timed(lambda: policies.solve_batch(instances, method.arg, key), count)
+        measured = timed(lambda: policies.solve_batch(instances, method.arg, key))
+        solution, seconds = measured.result, measured.per_instance(count)
     else:
         from armata_jax.baselines import run
 
@@ -109,14 +103,9 @@ def solve_with(method: Method, instances: Instance, model=None, workers: int = 1
             method.seconds or 1.0, workers,
         )
         seconds = np.asarray(seconds, np.float64)
-    if method.refine_rounds:
-        from armata_jax import refine
-
-        route_len = refine.max_route_length(instances)
-        solution, extra = _timed(
-            lambda: refine.refine(instances, solution, method.refine_rounds, route_len=route_len), count
-        )
-        seconds = seconds + extra
+    if method.refine is not None:
+        measured = timed(method.refine.refiner(instances), solution)
+        solution, seconds = measured.result, seconds + measured.per_instance(count)
     return solution, seconds
 
 
@@ -137,14 +126,6 @@ def split_statistics(instance: Instance, solution: Solution) -> tuple[jax.Array,
     share = jnp.sum(real & (own <= nearest)) / count
     excess = jnp.sum(jnp.where(real, own - nearest, 0.0)) / count
     return share, excess
-
-
-def _timed(run, count: int):
-    """``run()`` once to compile, then timed: ``(result, seconds per instance (count,))``."""
-    jax.block_until_ready(run())
-    start = time.perf_counter()
-    result = jax.block_until_ready(run())
-    return result, np.full(count, (time.perf_counter() - start) / count)
 
 
 def evaluate(

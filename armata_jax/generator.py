@@ -32,12 +32,12 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import numbers
 
 import jax
 import jax.numpy as jnp
 from jax import lax
 
+from armata_jax import checks
 from armata_jax.problem import DEFAULT_SWATH, PAD_CENTER, PAD_HALF_SIZE, Instance
 
 MIN_HALF_SIZE = 0.01
@@ -165,12 +165,7 @@ def _place_agents(
 
 
 def _check_int(name: str, value, minimum: int = 1) -> int:
-    # bool is an int subclass but never a meaningful size.
-    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
-        raise ValueError(f"{name} must be an int, got {value!r}")
-    if value < minimum:
-        raise ValueError(f"{name} must be >= {minimum}, got {value}")
-    return int(value)
+    return checks.int_at_least(name, value, minimum)
 
 
 def _check_swath(swath) -> float:

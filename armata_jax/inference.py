@@ -1,17 +1,13 @@
 """Solving instances with a trained ARMATA model, and saving/loading models.
 
-Strategies (exact strings):
-
-- ``greedy``: one argmax decode;
-- ``sample:K``: K sampled solutions per instance, the cheapest kept;
-- ``augment:8``: greedy on each of the 8 symmetries of the unit square, mapped
-  back to the instance, the cheapest kept;
-- ``augment:8+sample:K``: K samples on each of the 8 symmetries (8K candidates).
-
-Every returned solution is a solution of the instance given, and its cost is
-recomputed on it with ``problem.evaluate``. Decoding runs in eval mode (batch
-norm with running averages), so an instance's result does not depend on the
-other instances of the batch or on padding.
+:func:`solve` takes any strategy string of :mod:`armata_jax.strategies`
+(``greedy``, ``sample:K``, ``augment:8``, ``augment:8+sample:K``, each
+optionally followed by ``+refine`` or ``+refine:R``); :func:`make_solver`
+compiles the decoding alone (no ``+refine``). Every returned solution is a
+solution of the instance given, and its cost is recomputed on it with
+``problem.evaluate``. Decoding runs in eval mode (batch norm with running
+averages), so an instance's result does not depend on the other instances of
+the batch or on padding.
 
 A saved model is a directory: ``model_config.json`` (the :class:`ModelConfig`
 fields) and ``variables/`` (an orbax checkpoint of ``{"params", "batch_stats"}``).
@@ -19,12 +15,9 @@ fields) and ``variables/`` (an orbax checkpoint of ``{"params", "batch_stats"}``
 
 from __future__ import annotations
 
-import collections
-import dataclasses
 import functools
 import json
 import os
-import re
 import shutil
 from typing import Any, Callable
 
@@ -32,80 +25,47 @@ import jax
 import orbax.checkpoint as ocp
 from flax.traverse_util import flatten_dict
 
-from armata_jax import decoding, problem
+from armata_jax import checks, decoding, problem, strategies
 from armata_jax.nn.model import ModelConfig, init_params
 from armata_jax.problem import Instance, Solution
 
 CONFIG_FILE = "model_config.json"
 VARIABLES_DIR = "variables"
-# The model shipped with the package (trained with configs/cpu.yaml), the
-# default of ``armata solve`` and ``evaluate.py``.
+# The model shipped with the package, the default of ``armata solve`` and
+# ``evaluate.py``: trained with configs/cpu_dynamic.yaml, starting from
+# models/armata_cpu.
 SHIPPED_MODEL = os.path.join(os.path.dirname(os.path.abspath(__file__)), "models", "armata_cpu_dynamic")
 DEFAULT_MAX_PARALLEL = 4096
-# Incremented each time a solver is traced (tests check one trace per shape).
-TRACE_COUNTS: collections.Counter = collections.Counter()
-
-_STRATEGY = re.compile(r"^(?:(greedy)|sample:([1-9][0-9]*)|augment:8(?:\+sample:([1-9][0-9]*))?)$")
-
-
-@dataclasses.dataclass(frozen=True)
-class Strategy:
-    """A parsed strategy: ``samples`` per symmetry (0: greedy) over ``augment`` symmetries."""
-
-    samples: int
-    augment: int
-
-    @property
-    def candidates(self) -> int:
-        """Solutions decoded per instance."""
-        return self.augment * max(self.samples, 1)
-
-
-def parse_strategy(strategy: str) -> Strategy:
-    """Parse ``greedy | sample:K | augment:8 | augment:8+sample:K``; ``ValueError`` otherwise."""
-    match = _STRATEGY.match(strategy) if isinstance(strategy, str) else None
-    if match is None:
-        raise ValueError(
-            f"unknown strategy {strategy!r}; use 'greedy', 'sample:K', 'augment:8' "
-            "or 'augment:8+sample:K' (K a positive integer)"
-        )
-    if match.group(1):
-        return Strategy(samples=0, augment=1)
-    if match.group(2):
-        return Strategy(samples=int(match.group(2)), augment=1)
-    return Strategy(samples=int(match.group(3) or 0), augment=8)
 
 
 def make_solver(
-    model_config: ModelConfig, strategy: str = "greedy", max_parallel: int = DEFAULT_MAX_PARALLEL
+    model_config: ModelConfig,
+    strategy: str | strategies.Strategy | strategies.Decoder = "greedy",
+    max_parallel: int = DEFAULT_MAX_PARALLEL,
 ) -> Callable[..., tuple[Solution, jax.Array]]:
     """The jitted solver ``(variables, instances, key, temperature) -> (Solution, cost)``.
 
+    ``strategy``: a decoder (``strategies.parse``; ``ValueError`` for one with
+    ``+refine``, which runs outside ``jit``: see :func:`solve`).
     ``temperature`` is a float (traced: changing it does not recompile).
     Cached per arguments, so repeated calls reuse the compiled program (one
-    compilation per input shape). Time it with ``jax.block_until_ready`` after a
-    first (compiling) call to measure seconds per batch, or take
-    ``solver.lower(...).compile()``.
+    compilation per input shape). Time it with ``armata_jax.timing.timed``.
     """
-    spec = parse_strategy(strategy)
-    # One cache key per distinct program (greedy ignores max_parallel).
-    return _make_solver(model_config, strategy, 0 if spec.candidates == 1 else max_parallel)
+    spec = strategies.parse(strategy)
+    if spec.refine is not None:
+        raise ValueError(
+            f"make_solver compiles the decoding only, so strategy {str(spec)!r} cannot have "
+            f"'+refine'; use inference.solve, or strategies.Refine on its solutions"
+        )
+    # One cache key per distinct program (a single candidate ignores max_parallel).
+    return _make_solver(model_config, spec.decoder, 0 if spec.candidates == 1 else max_parallel)
 
 
 @functools.lru_cache(maxsize=64)
-def _make_solver(model_config: ModelConfig, strategy: str, max_parallel: int):
-    spec = parse_strategy(strategy)
-
+def _make_solver(model_config: ModelConfig, decoder: strategies.Decoder, max_parallel: int):
     @jax.jit
     def solver(variables, instances: Instance, key: jax.Array, temperature):
-        TRACE_COUNTS[strategy] += 1
-        if spec.candidates == 1:
-            sol = decoding.greedy(variables, model_config, instances).solution
-            return sol, decoding.evaluate_batch(instances, sol)
-        return decoding.best_of(
-            variables, model_config, instances, key, samples=spec.samples,
-            augment=spec.augment, temperature=temperature, max_parallel=max_parallel,
-        )
+        return decoder.decode(variables, model_config, instances, key, temperature, max_parallel)
 
     return solver
 
@@ -114,20 +74,22 @@ def solve(
     instances: Instance,
     params: Any,
     model_config: ModelConfig,
-    strategy: str = "greedy",
+    strategy: str | strategies.Strategy | strategies.Decoder = "greedy",
     key: jax.Array | None = None,
     *,
-    temperature: float = 1.0,
+    temperature: float = strategies.SAMPLE_TEMPERATURE,
     max_parallel: int = DEFAULT_MAX_PARALLEL,
 ) -> tuple[Solution, jax.Array]:
     """Solve a batch of instances (leading axis B) with a model.
 
     ``params``: the model variables ``{"params", "batch_stats"}`` (as returned
-    by :func:`init_params` / :func:`load_model`). ``key``: randomness of the
-    sampling strategies (None: ``PRNGKey(0)``). Returns ``(Solution (B, N),
-    cost (B,))``, costs from ``problem.evaluate``.
+    by :func:`init_params` / :func:`load_model`). ``strategy``: see
+    ``strategies.parse``; a ``+refine`` step runs after the compiled decoding.
+    ``key``: randomness of the sampling strategies (None: ``PRNGKey(0)``);
+    ``temperature``: theirs (default ``strategies.SAMPLE_TEMPERATURE``).
+    Returns ``(Solution (B, N), cost (B,))``, costs from ``problem.evaluate``.
     """
-    parse_strategy(strategy)  # refuse a bad string before anything else
+    spec = strategies.parse(strategy)  # refuse a bad string before anything else
     if instances.half_sizes.ndim != 2:
         raise ValueError(
             "solve expects a batch of instances (leading axis B); got half_sizes of shape "
@@ -136,11 +98,17 @@ def solve(
         )
     if not (isinstance(temperature, (int, float)) and temperature > 0):
         raise ValueError(f"temperature must be a positive number, got {temperature!r}")
-    if isinstance(max_parallel, bool) or not isinstance(max_parallel, int) or max_parallel < 1:
-        raise ValueError(f"max_parallel must be a positive int, got {max_parallel!r}")
+    checks.positive_int("max_parallel", max_parallel)
     key = jax.random.PRNGKey(0) if key is None else key
-    solver = make_solver(model_config, strategy, max_parallel)
-    return solver(params, instances, key, float(temperature))
+    solver = make_solver(model_config, spec.decoder, max_parallel)
+    solution, cost = solver(params, instances, key, float(temperature))
+    if spec.refine is None:
+        return solution, cost
+    solution = spec.refine.apply(instances, solution)
+    return solution, _evaluate_batch(instances, solution)
+
+
+_evaluate_batch = jax.jit(decoding.evaluate_batch)
 
 
 def _example_instance() -> Instance:
@@ -241,6 +209,5 @@ def load_model(path: str | os.PathLike) -> tuple[Any, ModelConfig]:
 
 
 __all__ = [
-    "Strategy", "parse_strategy", "make_solver", "solve", "save_model", "load_model", "load_model_config",
-    "init_params", "ModelConfig", "TRACE_COUNTS",
+    "make_solver", "solve", "save_model", "load_model", "load_model_config", "init_params", "ModelConfig",
 ]

@@ -29,6 +29,9 @@ PAD_HALF_SIZE = 0.01
 # from bottom-left. numpy, so that tables built at import time (the symmetries
 # of the unit square) read the same signs.
 CORNER_SIGNS = np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]], np.int32)
+# Pattern z seen with x and y swapped (a symmetry of the unit square): lanes
+# along x become lanes along y.
+PATTERN_UNDER_SWAP = np.array([1, 0], np.int32)
 
 
 @struct.dataclass
@@ -293,7 +296,7 @@ def free_centroid(centers: jax.Array, free: jax.Array) -> tuple[jax.Array, jax.A
 def nearest_areas(centers: jax.Array, area_mask: jax.Array, k: int) -> tuple[jax.Array, jax.Array]:
     """Each area's ``k`` nearest other real areas by centre distance:
     ``(indices (N, k) int32, distances (N, k))``, distance ``inf`` in slots past
-    the real others and in the rows of padded areas. ``k`` is static, ``<= N - 1``."""
+    the real others and in the rows of padded areas. ``k`` is static, ``<= N``."""
     n = centers.shape[0]
     dist = distance(centers[:, None], centers[None, :])
     candidate = area_mask[:, None] & area_mask[None, :] & ~jnp.eye(n, dtype=bool)

@@ -3,7 +3,9 @@ the model's matrix-product FLOPs counted from its architecture."""
 
 from __future__ import annotations
 
-import time
+import importlib.util
+import sys
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -11,22 +13,26 @@ import jax.numpy as jnp
 from armata_jax.nn import ModelConfig
 
 
-def best_time(fn, repeats: int) -> float:
-    """Best wall time of ``repeats`` calls of an already-compiled ``fn``."""
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        jax.block_until_ready(fn())
-        times.append(time.perf_counter() - start)
-    return min(times)
+def _this_checkouts_timing():
+    """``armata_jax/timing.py`` of this checkout, loaded by path:
+    ``bench_speed.py`` imports ``armata_jax`` from other checkouts too, which may lack it."""
+    name = "_armata_timing"
+    if name not in sys.modules:
+        path = Path(__file__).resolve().parents[1] / "armata_jax" / "timing.py"
+        spec = importlib.util.spec_from_file_location(name, path)
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[name] = module
+        spec.loader.exec_module(module)
+    return sys.modules[name]
+
+
+timed = _this_checkouts_timing().timed  # compile, then time: see armata_jax.timing
 
 
 def matmul_gflops(size: int = 4096, repeats: int = 3) -> float:
     a = jax.random.normal(jax.random.PRNGKey(0), (size, size), jnp.float32)
     b = jax.random.normal(jax.random.PRNGKey(1), (size, size), jnp.float32)
-    mm = jax.jit(jnp.matmul)
-    jax.block_until_ready(mm(a, b))
-    return 2.0 * size**3 / best_time(lambda: mm(a, b), repeats) / 1e9
+    return 2.0 * size**3 / timed(jax.jit(jnp.matmul), a, b, repeats=repeats).seconds / 1e9
 
 
 def model_flops(c: ModelConfig, m: int, n: int) -> tuple[float, float]:

@@ -10,26 +10,17 @@ work), and the time to generate the 1280-instance (12, 180) test set.
 
 from __future__ import annotations
 
-import time
+import sys
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 
-from armata_jax import env, generator, policies
-from armata_jax.rollout import rollout
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import timed  # noqa: E402
 
-
-def timed(fn, *args, repeats=3):
-    """(compile seconds, best run seconds) of a jitted function."""
-    t0 = time.perf_counter()
-    jax.block_until_ready(fn(*args))
-    compile_s = time.perf_counter() - t0
-    best = float("inf")
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn(*args))
-        best = min(best, time.perf_counter() - t0)
-    return compile_s, best
+from armata_jax import env, generator, policies  # noqa: E402
+from armata_jax.rollout import rollout  # noqa: E402
 
 
 def replay(instance, actions):
@@ -53,24 +44,22 @@ def main() -> None:
         pattern=jnp.ones((batch, n), jnp.int32),
     )
     fn = jax.jit(jax.vmap(replay))
-    c, t = timed(fn, insts, actions)
+    run = timed(fn, insts, actions, repeats=3)
+    c, t = run.compile_seconds, run.seconds
     print(f"env.step replay     ({batch} x ({m},{n})): {steps / t:12,.0f} steps/s  ({t*1e3:.1f} ms per batch, compile {c:.1f} s)")
 
     for name in ("random", "greedy"):
         policy = policies.get_policy(name)
         fn = jax.jit(jax.vmap(lambda i, k: rollout(i, policy, k).agent_cost))
         keys = jax.random.split(jax.random.PRNGKey(2), batch)
-        c, t = timed(fn, insts, keys)
+        run = timed(fn, insts, keys, repeats=3)
+        c, t = run.compile_seconds, run.seconds
         print(f"{name:7s} policy      ({batch} x ({m},{n})): {steps / t:12,.0f} steps/s  ({t*1e3:.1f} ms per batch, compile {c:.1f} s)")
 
     spec = generator.TEST_SETS["m12_n180"]
-    t0 = time.perf_counter()
-    jax.block_until_ready(generator.make_test_set(spec.name))
-    first = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    jax.block_until_ready(generator.make_test_set(spec.name))
-    again = time.perf_counter() - t0
-    print(f"test set {spec.name} ({spec.count} instances): {first:.2f} s first call (with compile), {again:.2f} s after")
+    run = timed(lambda: generator.make_test_set(spec.name))
+    print(f"test set {spec.name} ({spec.count} instances): {run.compile_seconds:.2f} s first call (with compile), "
+          f"{run.seconds:.2f} s after")
 
 
 if __name__ == "__main__":

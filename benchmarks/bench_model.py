@@ -15,13 +15,12 @@ import argparse
 import os
 import platform
 import sys
-import time
 from pathlib import Path
 
 import jax
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import best_time, matmul_gflops, model_flops  # noqa: E402
+from _common import matmul_gflops, model_flops, timed  # noqa: E402
 
 from armata_jax import generator, inference  # noqa: E402
 from armata_jax.nn import ModelConfig, init_params, param_count  # noqa: E402
@@ -55,12 +54,9 @@ def main() -> None:
         solver = inference.make_solver(config, strategy)
         for batch in batches:
             part = jax.tree_util.tree_map(lambda x: x[:batch], instances)
-            start = time.perf_counter()
-            compiled = solver.lower(variables, part, key, 1.0).compile()
-            compile_s = time.perf_counter() - start
             repeats = 5 if batch <= 16 else (2 if batch <= 256 else 1)
-            jax.block_until_ready(compiled(variables, part, key, 1.0))  # warm-up
-            seconds = best_time(lambda: compiled(variables, part, key, 1.0), repeats)
+            run = timed(solver, variables, part, key, 1.0, repeats=repeats, warmup=1)
+            compile_s, seconds = run.compile_seconds, run.seconds
             gflops = (enc + dec) * batch / seconds / 1e9
             print(f"| {strategy} | {batch} | {compile_s:.1f} | {seconds:.3f} | {1e3 * seconds / batch:.2f} | "
                   f"{batch / seconds:.0f} | {gflops:.1f} | {100 * gflops / peak:.0f}% |", flush=True)

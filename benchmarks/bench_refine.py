@@ -13,18 +13,15 @@ from __future__ import annotations
 
 import argparse
 import functools
-import time
+import sys
+from pathlib import Path
 
 import jax
 
-from armata_jax import generator, policies, problem, refine
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import timed  # noqa: E402
 
-
-def timed(fn, *args):
-    """(result, seconds) of a call whose compilation was already done."""
-    t0 = time.perf_counter()
-    out = jax.block_until_ready(fn(*args))
-    return out, time.perf_counter() - t0
+from armata_jax import generator, policies, problem, refine  # noqa: E402
 
 
 def mean_cost(instances, solution) -> float:
@@ -44,21 +41,15 @@ def main() -> None:
         greedy = policies.solve_batch(insts, "greedy", jax.random.PRNGKey(0))
         print(f"({m},{n}) greedy              cost {mean_cost(insts, greedy):9.4f}")
 
-        t0 = time.perf_counter()
-        jax.block_until_ready(refine.refine_modes(insts, greedy))
-        compile_modes = time.perf_counter() - t0
-        modes, t = timed(refine.refine_modes, insts, greedy)
-        print(f"({m},{n}) refine_modes        cost {mean_cost(insts, modes):9.4f}  "
-              f"{t / args.count * 1e3:8.2f} ms/instance  (first call {compile_modes:.1f} s)")
+        run = timed(refine.refine_modes, insts, greedy)
+        print(f"({m},{n}) refine_modes        cost {mean_cost(insts, run.result):9.4f}  "
+              f"{run.seconds / args.count * 1e3:8.2f} ms/instance  (first call {run.compile_seconds:.1f} s)")
 
         search = functools.partial(refine.refine, chunk=args.chunk)
-        t0 = time.perf_counter()
-        jax.block_until_ready(search(insts, greedy, 1))
-        compile_search = time.perf_counter() - t0
         for rounds in (10, 50):
-            out, t = timed(search, insts, greedy, rounds)
-            print(f"({m},{n}) refine rounds={rounds:<3d}   cost {mean_cost(insts, out):9.4f}  "
-                  f"{t / args.count * 1e3:8.2f} ms/instance  (first call {compile_search:.1f} s)")
+            run = timed(search, insts, greedy, rounds)
+            print(f"({m},{n}) refine rounds={rounds:<3d}   cost {mean_cost(insts, run.result):9.4f}  "
+                  f"{run.seconds / args.count * 1e3:8.2f} ms/instance  (first call {run.compile_seconds:.1f} s)")
 
 
 if __name__ == "__main__":

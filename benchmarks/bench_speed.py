@@ -44,7 +44,7 @@ import jax
 import jax.numpy as jnp
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import best_time, matmul_gflops, model_flops  # noqa: E402
+from _common import matmul_gflops, model_flops, timed  # noqa: E402
 
 import armata_jax  # noqa: E402
 from armata_jax import decoding, generator, inference  # noqa: E402
@@ -73,9 +73,7 @@ def bench_sample(peak: float, repeats: int) -> None:
     variables, config = shipped()
     maps = generator.make_test_set("m8_n72", 256)
     fn = jax.jit(lambda v, i, k: decoding.sample(v, config, i, k).cost)
-    key = jax.random.PRNGKey(1)
-    jax.block_until_ready(fn(variables, maps, key))
-    seconds = best_time(lambda: fn(variables, maps, key), repeats)
+    seconds = timed(fn, variables, maps, jax.random.PRNGKey(1), repeats=repeats).seconds
     enc, dec = model_flops(config, 8, 72)
     report("sample, shipped model, 256 x (8, 72)", seconds, 256 * (enc + dec), peak,
            f"{seconds / 256 * 1e3:.2f} ms / solution")
@@ -93,8 +91,7 @@ def bench_sample_shared(peak: float, repeats: int) -> None:
     else:
         fn = jax.jit(lambda v, i, k: decoding.sample(
             v, config, jax.tree_util.tree_map(lambda x: jnp.repeat(x, 8, axis=0), i), k).cost)
-    jax.block_until_ready(fn(variables, maps, key))
-    seconds = best_time(lambda: fn(variables, maps, key), repeats)
+    seconds = timed(fn, variables, maps, key, repeats=repeats).seconds
     enc, dec = model_flops(config, 8, 72)
     report("sample, shipped model, 32 x 8 = 256 x (8, 72)", seconds, 32 * enc + 256 * dec, peak,
            f"{seconds / 256 * 1e3:.2f} ms / solution")
@@ -105,8 +102,7 @@ def bench_greedy(peak: float, repeats: int) -> None:
     maps = generator.make_test_set("m8_n72", 1)
     variables = init_params(jax.random.PRNGKey(0), config, maps)
     fn = jax.jit(lambda v, i: decoding.greedy(v, config, i).cost)
-    jax.block_until_ready(fn(variables, maps))
-    seconds = best_time(lambda: fn(variables, maps), 5 * repeats)
+    seconds = timed(fn, variables, maps, repeats=5 * repeats).seconds
     enc, dec = model_flops(config, 8, 72)
     report("greedy, paper-size model, 1 x (8, 72)", seconds, enc + dec, peak, "one map")
 
@@ -133,8 +129,7 @@ def train_setup(part: str):
 
 def _bench_train(part: str, peak: float, repeats: int) -> None:
     step, ts, maps = train_setup(part)
-    jax.block_until_ready(step(ts, maps, jax.random.PRNGKey(1)))
-    seconds = best_time(lambda: step(ts, maps, jax.random.PRNGKey(2)), repeats)
+    seconds = timed(step, ts, maps, jax.random.PRNGKey(2), repeats=repeats).seconds
     m, n = maps.agents.shape[1], maps.centers.shape[1]
     solutions = 8 * maps.agents.shape[0]
     enc, dec = model_flops(ts_config(part), m, n)

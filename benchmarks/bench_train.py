@@ -27,13 +27,12 @@ import argparse
 import dataclasses
 import os
 import sys
-import time
 from pathlib import Path
 
 import jax
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import matmul_gflops, model_flops  # noqa: E402
+from _common import matmul_gflops, model_flops, timed  # noqa: E402
 
 from armata_jax import generator  # noqa: E402
 from armata_jax.problem import pad_instance  # noqa: E402
@@ -45,16 +44,8 @@ ROOT = Path(__file__).resolve().parents[1]
 def measure(cfg: config_lib.Config, label: str, peak: float, flop_m: int, flop_n: int) -> None:
     mesh = loop.make_mesh()
     ts = loop.init_train_state(cfg, algorithms.make_optimizer(cfg))
-    epoch = loop.make_train_epoch(cfg, mesh)
-    start = time.perf_counter()
-    compiled = epoch.lower(ts).compile()
-    compile_s = time.perf_counter() - start
-    ts, _, _ = compiled(ts)  # warm-up
-    jax.block_until_ready(ts)
-    start = time.perf_counter()
-    ts, _, finite = compiled(ts)
-    jax.block_until_ready(ts)
-    seconds = time.perf_counter() - start
+    run = timed(loop.make_train_epoch(cfg, mesh), ts, warmup=1)
+    compile_s, seconds, (_, _, finite) = run.compile_seconds, run.seconds, run.result
     instances = cfg.train.instances_per_epoch
     shared = cfg.reinforce.baseline == "shared"
     k = cfg.reinforce.num_samples if shared else 1
@@ -74,10 +65,8 @@ def padding_cost(m: int, n: int, max_m: int, max_n: int) -> None:
     batch = generator.generate_batch(jax.random.PRNGKey(0), m, n, cfg.train.batch_size)
     step = jax.jit(lambda ts, i, k: algorithms.reinforce_step(cfg, cfg.model, optimizer, ts, i, k)[1])
     for label, insts in (("unpadded", batch), (f"padded to ({max_m}, {max_n})", pad_instance(batch, max_n, max_m))):
-        jax.block_until_ready(step(ts, insts, jax.random.PRNGKey(1)))
-        start = time.perf_counter()
-        jax.block_until_ready(step(ts, insts, jax.random.PRNGKey(2)))
-        print(f"| paper, one batch of ({m}, {n}), {label} | {time.perf_counter() - start:.1f} s |", flush=True)
+        seconds = timed(step, ts, insts, jax.random.PRNGKey(2)).seconds
+        print(f"| paper, one batch of ({m}, {n}), {label} | {seconds:.1f} s |", flush=True)
 
 
 def bucket_cost(batches: int) -> None:
@@ -92,13 +81,8 @@ def bucket_cost(batches: int) -> None:
                                       instances_per_epoch=batches * wide.train.batch_size),
         )
         ts = loop.init_train_state(cfg, algorithms.make_optimizer(cfg))
-        start = time.perf_counter()
-        compiled = loop.make_train_epoch(cfg, mesh).lower(ts).compile()
-        compile_s = time.perf_counter() - start
-        jax.block_until_ready(compiled(ts))  # warm-up
-        start = time.perf_counter()
-        jax.block_until_ready(compiled(ts))
-        seconds = time.perf_counter() - start
+        run = timed(loop.make_train_epoch(cfg, mesh), ts, warmup=1)
+        compile_s, seconds = run.compile_seconds, run.seconds
         label = f"{buckets} size buckets" if buckets > 1 else f"padded to ({wide.data.max_agents}, {wide.data.max_areas})"
         print(f"| configs/cpu_wide.yaml, {label} | {compile_s:.1f} | "
               f"{cfg.train.instances_per_epoch / seconds:.1f} |", flush=True)
@@ -115,13 +99,6 @@ ALGORITHMS = {
 }
 
 
-def _time(fn, *args) -> float:
-    jax.block_until_ready(fn(*args))
-    start = time.perf_counter()
-    jax.block_until_ready(fn(*args))
-    return time.perf_counter() - start
-
-
 def algorithm_cost(m: int = 8, n: int = 72) -> None:
     """One update of each algorithm on a batch of 32 (m, n) maps with the
     configs/cpu_dynamic.yaml model, and where its time goes."""
@@ -135,26 +112,27 @@ def algorithm_cost(m: int = 8, n: int = 72) -> None:
         fn = {"reinforce": algorithms.reinforce_step, "ppo": algorithms.ppo_step,
               "self_improve": algorithms.self_improve_step}[cfg.train.algorithm]
         step = jax.jit(lambda ts, i, k: fn(cfg, cfg.model, optimizer, ts, i, k)[1])
-        total = _time(step, ts, batch, jax.random.PRNGKey(1))
+        total = timed(step, ts, batch, jax.random.PRNGKey(1)).seconds
         k = algorithms._num_samples(cfg)
         views, per_view = algorithms.sampling_views(cfg, batch)
         sample = jax.jit(lambda v, i: decoding.rollout(v, cfg.model, i, jax.random.PRNGKey(2), train=True,
                                                        update_stats=True, samples=per_view).solution)
-        sols = sample(ts.variables, views)
-        parts = [f"sampling {1e3 * _time(sample, ts.variables, views):.0f} ms"]
+        run = timed(sample, ts.variables, views)
+        sols, parts = run.result, [f"sampling {1e3 * run.seconds:.0f} ms"]
         if cfg.train.algorithm == "self_improve":
             greedy = jax.jit(lambda v, i: decoding.greedy(v, cfg.model, i).solution)
-            labels = greedy(ts.variables, batch)
-            parts.append(f"greedy {1e3 * _time(greedy, ts.variables, batch):.0f} ms")
+            run = timed(greedy, ts.variables, batch)
+            labels = run.result
+            parts.append(f"greedy {1e3 * run.seconds:.0f} ms")
             if cfg.self_improve.refine_rounds:
                 rl = algorithms._route_length_bound(cfg, batch)
                 improve = jax.jit(lambda i, s: refine.refine(i, s, cfg.self_improve.refine_rounds, route_len=rl))
-                parts.append(f"refine {1e3 * _time(improve, batch, labels):.0f} ms")
+                parts.append(f"refine {1e3 * timed(improve, batch, labels).seconds:.0f} ms")
             views, sols, per_view = batch, labels, 1
         grad = jax.jit(lambda v, i, s: jax.grad(lambda p: decoding.score(
             {"params": p, "batch_stats": v["batch_stats"]}, cfg.model, i, s, train=True,
             samples=per_view).logp.sum())(v["params"]))
-        parts.append(f"one scoring pass + gradient {1e3 * _time(grad, ts.variables, views, sols):.0f} ms")
+        parts.append(f"one scoring pass + gradient {1e3 * timed(grad, ts.variables, views, sols).seconds:.0f} ms")
         maps = cfg.train.batch_size
         print(f"| {label} | {1e3 * total:.0f} | {maps / total:.1f} | {maps * k / total:.0f} | {'; '.join(parts)} |",
               flush=True)

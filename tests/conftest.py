@@ -1,22 +1,26 @@
-import atexit
 import os
-import shutil
-import tempfile
+from pathlib import Path
 
 import jax
 import numpy as np
 import pytest
 
-# Most of the suite's time is XLA compilation, and several tests compile the
-# same programs (a resumed run, a second process): share them through a
-# per-session persistent cache. Subprocesses inherit it through the environment.
-if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
-    os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="armata-jax-cache-")
-    atexit.register(shutil.rmtree, os.environ["JAX_COMPILATION_CACHE_DIR"], True)
+# Most of the suite's time is XLA compilation, and many tests compile the same
+# programs (a resumed run, a second process, the next run of the suite): keep a
+# persistent compilation cache in the repository (.cache/jax-tests/, ignored by
+# git; delete it to start cold), or wherever JAX_COMPILATION_CACHE_DIR points
+# (empty: no cache). Every program is cached, however quick to compile, so that
+# a warm run recompiles next to nothing. Subprocesses inherit both settings
+# through the environment.
+_ROOT = Path(__file__).resolve().parents[1]
+os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(_ROOT / ".cache" / "jax-tests"))
 _CACHE = os.environ["JAX_COMPILATION_CACHE_DIR"]
-os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
-jax.config.update("jax_compilation_cache_dir", _CACHE)
-jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
+if _CACHE:
+    Path(_CACHE).mkdir(parents=True, exist_ok=True)
+    jax.config.update("jax_compilation_cache_dir", _CACHE)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs",
+                      float(os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"]))
 
 from armata_jax import generator, problem
 
@@ -35,6 +39,26 @@ def make_batch():
         return cache[k]
 
     return make
+
+
+@pytest.fixture(scope="session")
+def sample_batch():
+    """``sample_batch(key, data, batch_size, bucket=None)``: ``train.data.sample_batch``
+    jitted, compiled once per (data section, batch size, bucket), as the training
+    program runs it. Eagerly every call compiles the generator's loops again
+    (seconds a call)."""
+    from armata_jax.train import data as data_lib
+
+    compiled = {}
+
+    def sample(key, data, batch_size, bucket=None):
+        which = None if bucket is None else (bucket.sizes.tobytes(), bucket.probs.tobytes())
+        if (data, batch_size, which) not in compiled:
+            compiled[data, batch_size, which] = jax.jit(
+                lambda k: data_lib.sample_batch(k, data, batch_size, bucket))
+        return compiled[data, batch_size, which](key)
+
+    return sample
 
 
 def take(tree, i):

@@ -54,7 +54,8 @@ def record() -> dict[str, np.ndarray]:
             out[f"{name}/exact_routes"] = np.asarray([r for route in routes for r in route])
             continue
         for strategy in STRATEGIES:
-            sol, cost = inference.solve(inst, variables, config, strategy, jax.random.PRNGKey(3))
+            # Temperature 1: the default when the reference was recorded.
+            sol, cost = inference.solve(inst, variables, config, strategy, jax.random.PRNGKey(3), temperature=1.0)
             _solution_arrays(f"{name}/{strategy}", sol, out)
             out[f"{name}/{strategy}/cost"] = np.asarray(cost)
         greedy_sol = problem.Solution(*(jnp.asarray(out[f"{name}/greedy/{f}"]) for f in ("agent", "area", "corner", "pattern")))

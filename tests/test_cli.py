@@ -9,7 +9,7 @@ import sys
 import numpy as np
 import pytest
 
-from armata_jax import cli, generator, io
+from armata_jax import cli, generator, io, timing
 from armata_jax.problem import Solution
 
 
@@ -268,6 +268,47 @@ def test_python_m_help():
     for command in ("generate", "testsets", "score", "solve"):
         assert command in result.stdout
     assert cli.main(["score", "--help"]) == 0
+
+
+def test_module_docstring_lists_every_command_and_option():
+    parser = cli.build_parser()
+    (sub,) = [a for a in parser._actions if a.dest == "command"]
+    for name, command in sub.choices.items():
+        assert f"armata {name} " in cli.__doc__, name
+        for action in command._actions:
+            for option in action.option_strings:
+                assert option in cli.__doc__, (name, option)
+
+
+def test_solve_refuses_bad_strategies_before_work(tmp_path, capsys, instances_file):
+    out = tmp_path / "s.npz"
+    for args, match in (
+        (["--strategy", "sample:0"], "unknown strategy 'sample:0'; use 'greedy', 'sample:K', 'augment:8' or"),
+        (["--strategy", "greedy+refine", "--refine"], "both ask for refinement"),
+    ):
+        code, stdout, err = run(capsys, "solve", instances_file, "--out", out, *args)
+        assert code == 2 and stdout == "" and err.startswith("armata: error:") and match in err, err
+    assert not out.exists()
+
+
+def test_timed_compiles_then_times():
+    import jax
+    import jax.numpy as jnp
+
+    calls = []
+
+    def double(x):
+        calls.append(x)
+        return 2 * x
+
+    run = timing.timed(double, 3.0, repeats=2, warmup=1)
+    assert run.result == 6.0 and len(calls) == 4 and 0 <= run.seconds and 0 <= run.compile_seconds
+    jitted = jax.jit(lambda x: x + 1)
+    run = timing.timed(jitted, jnp.arange(4))
+    np.testing.assert_array_equal(run.result, np.arange(1, 5))
+    np.testing.assert_allclose(run.per_instance(4), np.full(4, run.seconds / 4))
+    with pytest.raises(ValueError, match="repeats >= 1"):
+        timing.timed(double, 1.0, repeats=0)
 
 
 def test_unwritable_destination_is_a_clean_error(tmp_path, capsys):

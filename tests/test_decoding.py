@@ -9,14 +9,16 @@ program) and the unpadded batch ``U`` (the cached ``inference`` solvers).
 from __future__ import annotations
 
 import functools
+import re
 
+import chex
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 from flax.traverse_util import flatten_dict
 
-from armata_jax import decoding, env, inference, problem
+from armata_jax import decoding, env, inference, problem, strategies, symmetries
 from armata_jax.nn import ModelConfig, init_params
 from tests.conftest import random_batch, take
 
@@ -99,19 +101,21 @@ def decoded_padded(seed: int = 7):
     return g_sol, g_cost, s, g_again, s_again
 
 
-def test_solve_one_compilation_per_input_shape_and_batch_independence():
+def test_solve_one_compilation_per_input_shape_and_batch_independence(monkeypatch):
+    # Fresh solvers (whatever ran before), whose greedy decoding fails when
+    # traced more than twice: once for U's shape and once for P's, each needs one.
+    inference._make_solver.cache_clear()
+    chex.clear_trace_counter()
+    monkeypatch.setattr(strategies.Greedy, "decode", chex.assert_max_traces(strategies.Greedy.decode, n=2))
     u = unpadded_batch()
-    sol, cost = solve_greedy(u)  # compiled here or before
+    sol, cost = solve_greedy(u)
     check_solutions(u, sol, cost)
-    before = inference.TRACE_COUNTS["greedy"]
     solve_greedy(random_batch(20, 3, 10, 3))
     solve_greedy(u)
-    assert inference.TRACE_COUNTS["greedy"] == before
-    # A new shape (this test runs first in the file): one more trace. Map 0 of P
-    # is map 1 of U (other companions, more areas and agents): the same solution.
+    # Map 0 of P is map 1 of U (other companions, more areas and agents): the
+    # same solution.
     sol_p, cost_p = solve_greedy(padded_batch())
     solve_greedy(padded_batch())
-    assert inference.TRACE_COUNTS["greedy"] == before + 1
     assert_same_solution(take(sol, 1), take(sol_p, 0), 10)
     np.testing.assert_allclose(cost_p[0], cost[1], rtol=1e-6)
 
@@ -220,29 +224,29 @@ def test_training_rollout_gradients_are_finite_on_a_padded_batch():
 def test_symmetry_tables_match_the_geometry():
     inst = random_batch(4, 2, 6, 1)
     c = problem.corners(inst.centers, inst.half_sizes)
-    for t in range(decoding.NUM_SYMMETRIES):
-        image = decoding.transform_instance(inst, t)
+    for t in range(symmetries.NUM_SYMMETRIES):
+        image = symmetries.transform_instance(inst, t)
         ct = problem.corners(image.centers, image.half_sizes)
         for k in range(4):
             np.testing.assert_allclose(
-                ct[..., decoding.CORNER_FORWARD[t, k], :],
-                decoding.transform_points(c[..., k, :], t), atol=1e-6,
+                ct[..., symmetries.CORNER_FORWARD[t, k], :],
+                symmetries.transform_points(c[..., k, :], t), atol=1e-6,
             )
-        np.testing.assert_array_equal(decoding.CORNER_BACK[t][decoding.CORNER_FORWARD[t]], np.arange(4))
+        np.testing.assert_array_equal(symmetries.CORNER_BACK[t][symmetries.CORNER_FORWARD[t]], np.arange(4))
 
 
 def test_each_augmented_solution_is_valid_with_the_transformed_cost():
     instances = unpadded_batch()
 
     def per_symmetry(v, t):
-        image = decoding.transform_instance(instances, t)
+        image = symmetries.transform_instance(instances, t)
         res = decoding.rollout(v, CONFIG, image, greedy=True)
-        return res.cost, decoding.restore_solution(res.solution, t)
+        return res.cost, symmetries.restore_solution(res.solution, t)
 
     @jax.jit
     def run(v):  # one program: every symmetry's solution, and what augment:8 keeps
         every = jax.vmap(per_symmetry, in_axes=(None, 0))(v, jnp.arange(8))
-        return every, decoding.best_of(v, CONFIG, instances, jax.random.PRNGKey(0), augment=8)
+        return every, strategies.best_of(v, CONFIG, instances, jax.random.PRNGKey(0), augment=8)
 
     (costs, sols), (best_sol, best) = run(variables())
     for t in range(8):
@@ -265,12 +269,12 @@ def test_best_over_keeps_the_first_cheapest_across_chunks():
         return sol, table[x]
 
     for chunk in (1, 2, 3, 5, 8):
-        sol, cost = decoding._best_over(jax.vmap(fn), jnp.arange(5), chunk, fn(0))
+        sol, cost = strategies._best_over(jax.vmap(fn), jnp.arange(5), chunk, fn(0))
         np.testing.assert_array_equal(cost, [1.0, 0.5])
         np.testing.assert_array_equal(sol.area[:, 0], [3, 2])
 
 
-@pytest.mark.parametrize("strategy", ["sample:5", "augment:8+sample:2"])
+@pytest.mark.parametrize("strategy", ["sample:1", "sample:5", "augment:8+sample:2"])
 def test_sampling_strategies_are_valid_on_the_original_instances(strategy):
     instances = unpadded_batch()
     v = variables()
@@ -285,19 +289,37 @@ def test_sampling_strategies_are_valid_on_the_original_instances(strategy):
 
 
 def test_strategy_strings():
-    parse = inference.parse_strategy
-    assert parse("greedy") == inference.Strategy(samples=0, augment=1)
-    assert parse("sample:12") == inference.Strategy(samples=12, augment=1)
-    assert parse("augment:8") == inference.Strategy(samples=0, augment=8)
-    assert parse("augment:8+sample:3") == inference.Strategy(samples=3, augment=8)
+    parse, S = strategies.parse, strategies
+    assert parse("greedy") == S.Strategy(S.Greedy())
+    assert parse("sample:12") == S.Strategy(S.Sample(samples=12))
+    assert parse("augment:8") == S.Strategy(S.Augment(samples=0))
+    assert parse("augment:8+sample:3") == S.Strategy(S.Augment(samples=3))
     assert parse("augment:8+sample:3").candidates == 24
+    assert parse("sample:2+refine") == S.Strategy(S.Sample(samples=2), S.Refine(rounds=10))
+    assert parse("augment:8+sample:3+refine:4") == S.Strategy(S.Augment(samples=3), S.Refine(rounds=4))
+    for text in ("greedy", "sample:12", "augment:8", "augment:8+sample:3", "greedy+refine:4"):
+        assert str(parse(text)) == text and parse(parse(text)) == parse(text)
+    assert parse(S.Sample(samples=5)) == S.Strategy(S.Sample(samples=5))
+    assert S.split_refine("heuristic:random+refine:2") == ("heuristic:random", S.Refine(rounds=2))
+    assert S.parse_decoder("heuristic:random") is None
+    for bad, message in ((lambda: S.Sample(samples=0), "samples must be >= 1"),
+                         (lambda: S.Augment(samples=-1), "samples must be >= 0"),
+                         (lambda: S.Refine(rounds=0), "rounds must be >= 1"),
+                         (lambda: S.Sample(samples=True), "samples must be an int")):
+        with pytest.raises(ValueError, match=message):
+            bad()
+    with pytest.raises(ValueError, match="cannot have '[+]refine'"):
+        inference.make_solver(CONFIG, "greedy+refine")
 
 
 @pytest.mark.parametrize("strategy", ["", "Greedy", "sample:0", "sample:-1", "sample:x",
                                       "augment:4", "augment:8+sample:0", "sample:2+augment:8",
-                                      "greedy ", None])
+                                      "greedy ", None, "refine", "+refine", "greedy+refine:0",
+                                      "greedy+refine+refine", "greedy+Refine"])
 def test_bad_strategy_is_refused(strategy):
-    with pytest.raises(ValueError, match="strategy"):
+    valid = (r"use 'greedy', 'sample:K', 'augment:8' or 'augment:8\+sample:K' \(K a positive integer\), "
+             r"optionally followed by '\+refine' or '\+refine:R'")
+    with pytest.raises(ValueError, match=f"unknown strategy {re.escape(repr(strategy))}; {valid}"):
         inference.solve(unpadded_batch(), variables(), CONFIG, strategy)
 
 

@@ -91,6 +91,16 @@ def test_cli_solves_with_the_shipped_model_by_default(tmp_path, capsys):
     assert armata_main(["score", str(path), str(tmp_path / "r.npz")]) == 0
     _, refined, _ = io.load_solutions(tmp_path / "r.npz")
     assert np.all(refined <= plain + 1e-5)
+    # The same refinement as a strategy string, from the CLI and from inference.solve.
+    assert armata_main(["solve", str(path), "--out", str(tmp_path / "s.npz"),
+                        "--strategy", "augment:8+refine:2"]) == 0
+    sol, again, _ = io.load_solutions(tmp_path / "s.npz")
+    np.testing.assert_array_equal(again, refined)
+    variables, config = inference.load_model(inference.SHIPPED_MODEL)
+    sol_api, cost_api = inference.solve(open_inst, variables, config, "augment:8+refine:2")
+    np.testing.assert_allclose(cost_api, refined, rtol=1e-6)
+    np.testing.assert_array_equal(sol_api.area, sol.area)
+    assert "+ refine (2 rounds)" in capsys.readouterr().out
 
 
 def test_cli_refuses_model_options_for_heuristics(tmp_path, capsys):

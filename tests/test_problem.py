@@ -173,3 +173,20 @@ def test_mode_table_matches_exit_corner(make_batch):
                 np.testing.assert_array_equal(table.entry[j, k, z], c[j, k])
                 np.testing.assert_array_equal(table.exit[j, k, z], c[j, e])
     np.testing.assert_array_equal(table.scan, problem.scan_length(inst.half_sizes, inst.swath))
+
+
+@pytest.mark.parametrize("t", range(8))
+def test_symmetry_tables_follow_the_sweep(t):
+    """Under each symmetry of the unit square the image of a sweep is the sweep
+    of the image area from the mapped corner with the mapped pattern
+    (``symmetries.CORNER_FORWARD``, ``problem.PATTERN_UNDER_SWAP``)."""
+    from armata_jax import symmetries
+
+    centre, half, swath = np.array([0.3, 0.6]), 0.02, 0.01  # L = 4: even, patterns differ
+    for corner, pattern in itertools.product(range(4), range(2)):
+        path = problem.sweep_waypoints(centre, half, swath, corner, pattern)
+        image = np.asarray(symmetries.transform_points(jnp.asarray(path), t), np.float64)
+        k = int(symmetries.CORNER_FORWARD[t, corner])
+        z = int(problem.PATTERN_UNDER_SWAP[pattern]) if t & 4 else pattern
+        c = np.asarray(symmetries.transform_points(jnp.asarray(centre), t), np.float64)
+        np.testing.assert_allclose(problem.sweep_waypoints(c, half, swath, k, z), image, atol=1e-6)

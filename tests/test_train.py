@@ -1,5 +1,6 @@
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -9,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from armata_jax import inference
+from armata_jax import inference, symmetries
 from armata_jax.train import algorithms, config as config_lib, loop
 
 TINY = {
@@ -39,11 +40,33 @@ def read_metrics(run):
     return [json.loads(line) for line in (Path(run) / "metrics.jsonl").read_text().splitlines()]
 
 
-def test_short_run_lowers_validation_cost_and_resume_matches(tmp_path):
+def tiny_validation_set(cfg):
+    """The validation set a run of ``cfg`` measures (the same shapes, so the same compiled programs)."""
+    ev = cfg.eval
+    return loop.data.validation_set(ev.val_agents, ev.val_areas, ev.val_size, ev.val_seed, cfg.data.swath,
+                                    cfg.data.return_to_start)
+
+
+@pytest.fixture(scope="session")
+def tiny_run(tmp_path_factory):
+    """One uninterrupted 3-epoch run of ``tiny()``, shared by the tests that read a
+    finished run (its metrics, best model, saved config, final state). Tests
+    that modify a run work on a copy of its directory."""
     cfg = tiny()
-    full = loop.train(cfg, tmp_path / "full", log=lambda s: None)
-    rows = read_metrics(tmp_path / "full")
-    assert len(rows) == 3
+    run = tmp_path_factory.mktemp("tiny_run") / "full"
+    final = loop.train(cfg, run, log=lambda s: None)
+    return cfg, run, final
+
+
+def copy_run(run, to):
+    shutil.copytree(run, to)
+    return to
+
+
+def test_short_run_lowers_validation_cost(tiny_run):
+    cfg, run, full = tiny_run
+    rows = read_metrics(run)
+    assert len(rows) == 3 and int(full.epoch) == 3
     init = loop.init_train_state(cfg, algorithms.make_optimizer(cfg))
     ev = cfg.eval
     val = loop.data.validation_set(ev.val_agents, ev.val_areas, ev.val_size, ev.val_seed, 0.01)
@@ -51,33 +74,45 @@ def test_short_run_lowers_validation_cost_and_resume_matches(tmp_path):
     assert rows[-1]["val_greedy_cost"] < before - 0.05
     for key in ("train_cost", "baseline_cost", "loss", "entropy", "grad_norm", "samples_per_s", "wall_s"):
         assert np.isfinite(rows[-1][key])
+    # The best model loads for inference.
+    params, model_cfg = inference.load_model(run / "best_model")
+    assert model_cfg == cfg.model
+    assert config_lib.load(run / "config.yaml") == cfg
+
+
+def test_resume_matches_the_uninterrupted_run(tiny_run, tmp_path):
+    cfg, run, full = tiny_run
     # Interrupted after epoch 1, resumed: the same parameters as uninterrupted.
     loop.train(cfg, tmp_path / "cut", stop_after_epochs=1, log=lambda s: None)
+    manager = loop._checkpoint_manager(tmp_path / "cut", cfg)
+    assert manager.all_steps() == [1]
+    manager.close()
     resumed = loop.train(cfg, tmp_path / "cut", resume=True, log=lambda s: None)
     assert int(resumed.epoch) == 3
     assert leaves_equal(resumed.params, full.params)
     assert leaves_equal(resumed.opt_state, full.opt_state)
-    # The best model loads for inference.
-    params, model_cfg = inference.load_model(tmp_path / "full" / "best_model")
-    assert model_cfg == cfg.model
-    assert config_lib.load(tmp_path / "full" / "config.yaml") == cfg
+    assert [r["val_greedy_cost"] for r in read_metrics(tmp_path / "cut")] == \
+        [r["val_greedy_cost"] for r in read_metrics(run)]
     # A resumed run may be extended, but not changed otherwise.
     with pytest.raises(config_lib.ConfigError, match="differs from the run's saved"):
         loop.train(tiny(**{"optim.learning_rate": 1e-2}), tmp_path / "cut", resume=True, log=lambda s: None)
 
 
-def test_non_finite_loss_stops_and_keeps_last_checkpoint(tmp_path, monkeypatch):
-    cfg = tiny(**{"train.epochs": 2})
-    loop.train(cfg, tmp_path / "run", stop_after_epochs=1, log=lambda s: None)
-    manager = loop._checkpoint_manager(tmp_path / "run", cfg)
-    assert manager.latest_step() == 1
+def test_non_finite_loss_stops_and_keeps_last_checkpoint(tiny_run, tmp_path, monkeypatch):
+    # The finished run, extended by one epoch (allowed with a constant learning rate).
+    cfg = tiny(**{"train.epochs": 4})
+    run = copy_run(tiny_run[1], tmp_path / "run")
+    manager = loop._checkpoint_manager(run, cfg)
+    assert manager.all_steps() == [1, 2, 3]
     manager.close()
     monkeypatch.setattr(algorithms, "reinforce_loss", lambda cost, b, logp: jnp.mean(logp) * jnp.nan)
-    with pytest.raises(loop.TrainingDiverged, match="non-finite loss or gradient in epoch 2"):
-        loop.train(cfg, tmp_path / "run", resume=True, log=lambda s: None)
-    manager = loop._checkpoint_manager(tmp_path / "run", cfg)
-    assert manager.all_steps() == [1]
+    with pytest.raises(loop.TrainingDiverged, match="non-finite loss or gradient in epoch 4"):
+        loop.train(cfg, run, resume=True, log=lambda s: None)
+    # No checkpoint written (with keep_last 3 one would have replaced step 1), none lost.
+    manager = loop._checkpoint_manager(run, cfg)
+    assert manager.all_steps() == [1, 2, 3]
     manager.close()
+    assert len(read_metrics(run)) == 3
 
 
 def test_losses_have_the_right_sign():
@@ -94,11 +129,12 @@ def test_losses_have_the_right_sign():
     np.testing.assert_allclose(loss, -np.mean([1.2, -2.0]), rtol=1e-6)
 
 
-def test_ppo_ratio_is_one_before_the_first_update():
+@pytest.mark.slow
+def test_ppo_ratio_is_one_before_the_first_update(sample_batch):
     cfg = tiny(**{"train.algorithm": "ppo", "ppo.num_minibatches": 2, "ppo.baseline": "shared"})
     optimizer = algorithms.make_optimizer(cfg)
     ts = loop.init_train_state(cfg, optimizer)
-    insts, _ = loop.data.sample_batch(jax.random.PRNGKey(0), cfg.data, 8)
+    insts, _ = sample_batch(jax.random.PRNGKey(0), cfg.data, 8)
     new, metrics, finite = jax.jit(
         lambda ts, i, k: algorithms.ppo_step(cfg, cfg.model, optimizer, ts, i, k)
     )(ts, insts, jax.random.PRNGKey(1))
@@ -135,33 +171,66 @@ def test_shipped_configs_load():
     assert (paper.data.min_agents, paper.data.max_agents, paper.data.min_areas, paper.data.max_areas) == (5, 10, 35, 100)
 
 
-_TWO_DEVICE_SCRIPT = """
-import sys, json, numpy as np, jax
-sys.path.insert(0, {root!r})
-from tests.test_train import tiny
-from armata_jax.train import loop
 # Small steps: Adam normalises updates, so over many large steps rounding
 # differences of near-zero gradients grow to the size of a step.
-cfg = tiny(**{{"train.epochs": 1, "train.instances_per_epoch": 32, "optim.learning_rate": 1e-5}})
-ts = loop.train(cfg, sys.argv[1], log=lambda s: None)
-metrics = json.loads(open(sys.argv[1] + "/metrics.jsonl").readline())
-print(json.dumps({{"devices": jax.device_count(), "metrics": metrics,
-                  "leaves": [np.asarray(x).ravel().tolist() for x in jax.tree_util.tree_leaves(ts.params)]}}))
+_DEVICE_RUN = {"train.epochs": 1, "train.instances_per_epoch": 32, "optim.learning_rate": 1e-5}
+
+_TWO_DEVICE_SCRIPT = """
+import sys, json
+sys.path.insert(0, {root!r})
+from tests.test_train import _device_run
+print(json.dumps(_device_run(sys.argv[1])))
 """
 
 
-def _run_devices(tmp_path, count):
+def _device_run(run_dir):
+    ts = loop.train(tiny(**_DEVICE_RUN), run_dir, log=lambda s: None)
+    metrics = read_metrics(run_dir)[0]
+    return {"devices": jax.device_count(), "metrics": metrics,
+            "leaves": [np.asarray(x).ravel().tolist() for x in jax.tree_util.tree_leaves(ts.params)]}
+
+
+def _start_devices(tmp_path, count):
+    """A process that trains on ``count`` host CPU devices; :func:`_result` waits for it."""
     env = dict(os.environ, XLA_FLAGS=f"--xla_force_host_platform_device_count={count}", JAX_PLATFORMS="cpu")
     root = str(Path(__file__).resolve().parents[1])
-    out = subprocess.run(
+    # Output to files, not pipes: a full pipe would stall it while this process works.
+    out, err = (open(tmp_path / f"run{count}.{name}", "w+") for name in ("out", "err"))
+    process = subprocess.Popen(
         [sys.executable, "-c", _TWO_DEVICE_SCRIPT.format(root=root), str(tmp_path / f"run{count}")],
-        capture_output=True, text=True, env=env, check=True,
+        stdout=out, stderr=err, text=True, env=env,
     )
-    return json.loads(out.stdout.strip().splitlines()[-1])
+    process.outputs = out, err
+    return process
 
 
+def _result(process):
+    process.wait()
+    out, err = process.outputs
+    out.seek(0), err.seek(0)
+    out, err = out.read(), err.read()
+    for f in process.outputs:
+        f.close()
+    if process.returncode:
+        raise subprocess.CalledProcessError(process.returncode, process.args, out, err)
+    return json.loads(out.strip().splitlines()[-1])
+
+
+@pytest.mark.slow
 def test_two_host_devices_match_one(tmp_path):
-    one, two = _run_devices(tmp_path, 1), _run_devices(tmp_path, 2)
+    # The two-device run in a second process while this one, when it has a
+    # single CPU device, does the one-device run (else a third process does).
+    two = _start_devices(tmp_path, 2)
+    try:
+        if jax.default_backend() == "cpu" and jax.device_count() == 1:
+            one = _device_run(str(tmp_path / "run1"))
+        else:
+            one = _result(_start_devices(tmp_path, 1))
+    except BaseException:
+        two.kill()
+        two.wait()
+        raise
+    two = _result(two)
     assert one["devices"] == 1 and two["devices"] == 2
     for key in ("train_cost", "loss", "grad_norm", "val_greedy_cost"):
         np.testing.assert_allclose(one["metrics"][key], two["metrics"][key], rtol=1e-4)
@@ -170,7 +239,7 @@ def test_two_host_devices_match_one(tmp_path):
         np.testing.assert_allclose(a, b, atol=5e-7)
 
 
-def test_size_buckets_partition_the_distribution_and_pad_to_their_own_sizes():
+def test_size_buckets_partition_the_distribution_and_pad_to_their_own_sizes(sample_batch):
     cfg = config_lib.from_dict({
         "data": {"min_agents": 3, "max_agents": 6, "min_areas": 12, "max_areas": 60, "size_buckets": 3},
         "train": {"instances_per_epoch": 96, "batch_size": 32},
@@ -190,7 +259,7 @@ def test_size_buckets_partition_the_distribution_and_pad_to_their_own_sizes():
     # A batch of a bucket: padded to the bucket's largest size, with a real size from it.
     seen = set()
     for i in range(40):
-        insts, ok = loop.data.sample_batch(jax.random.PRNGKey(i), cfg.data, 2, buckets[0])
+        insts, ok = sample_batch(jax.random.PRNGKey(i), cfg.data, 2, buckets[0])
         assert bool(ok)
         assert insts.centers.shape == (2, buckets[0].max_areas, 2)
         assert insts.agents.shape == (2, buckets[0].max_agents, 2)
@@ -203,7 +272,8 @@ def test_size_buckets_partition_the_distribution_and_pad_to_their_own_sizes():
         config_lib.from_dict({"data": {"size_buckets": 3}, "train": {"instances_per_epoch": 64, "batch_size": 16}})
 
 
-def test_bucketed_cosine_run_from_a_saved_model(tmp_path):
+@pytest.mark.slow
+def test_bucketed_cosine_run(tmp_path):
     bucketed_cosine = {"data.max_areas": 10, "data.size_buckets": 2,
                        "optim.schedule": "cosine", "optim.final_lr_fraction": 0.5}
     cfg = tiny(**bucketed_cosine, **{"train.epochs": 2})
@@ -213,27 +283,31 @@ def test_bucketed_cosine_run_from_a_saved_model(tmp_path):
     first = loop.train(cfg, tmp_path / "a", log=lambda s: None)
     rows = read_metrics(tmp_path / "a")
     assert len(rows) == 2 and all(np.isfinite(r["loss"]) for r in rows)
-    # A run started from that model starts from exactly its parameters.
-    warm = tiny(**{"data.max_areas": 10, "train.init_from": str(tmp_path / "a" / "best_model")})
-    ts = loop.init_train_state(warm, algorithms.make_optimizer(warm))
-    saved, _ = inference.load_model(tmp_path / "a" / "best_model")
-    assert leaves_equal(ts.params, saved["params"]) and leaves_equal(ts.batch_stats, saved["batch_stats"])
-    assert not leaves_equal(ts.params, loop.init_train_state(tiny(), algorithms.make_optimizer(cfg)).params)
-    with pytest.raises(config_lib.ConfigError, match=r"its variable .* of shape \(16,\) has shape \(8,\)"):
-        bad = tiny(**{"model.d": 8, "train.init_from": str(tmp_path / "a" / "best_model")})
-        loop.init_train_state(bad, algorithms.make_optimizer(bad))
-    # A model that adds variables (mode_context) keeps the saved ones and starts
-    # with the new ones at zero: the same decisions as the saved model.
-    more = tiny(**{"data.max_areas": 10, "model.mode_context": True,
-                   "train.init_from": str(tmp_path / "a" / "best_model")})
-    ts2 = loop.init_train_state(more, algorithms.make_optimizer(more))
-    val = loop.data.validation_set(2, 8, 8, 0, 0.01)
-    np.testing.assert_allclose(loop._greedy_costs(ts2.variables, more.model, val),
-                               loop._greedy_costs(saved, warm.model, val), rtol=1e-6)
     # The cosine schedule spans train.epochs, so a resume may not change it.
     with pytest.raises(config_lib.ConfigError, match="differs from the run's saved"):
         loop.train(tiny(**bucketed_cosine, **{"train.epochs": 4}), tmp_path / "a", resume=True, log=lambda s: None)
     assert int(first.epoch) == 2
+
+
+def test_run_from_a_saved_model(tiny_run):
+    cfg, run, _ = tiny_run
+    best = str(run / "best_model")
+    # A run started from that model starts from exactly its parameters.
+    warm = tiny(**{"train.init_from": best})
+    ts = loop.init_train_state(warm, algorithms.make_optimizer(warm))
+    saved, _ = inference.load_model(best)
+    assert leaves_equal(ts.params, saved["params"]) and leaves_equal(ts.batch_stats, saved["batch_stats"])
+    assert not leaves_equal(ts.params, loop.init_train_state(tiny(), algorithms.make_optimizer(cfg)).params)
+    with pytest.raises(config_lib.ConfigError, match=r"its variable .* of shape \(16,\) has shape \(8,\)"):
+        bad = tiny(**{"model.d": 8, "train.init_from": best})
+        loop.init_train_state(bad, algorithms.make_optimizer(bad))
+    # A model that adds variables (mode_context) keeps the saved ones and starts
+    # with the new ones at zero: the same decisions as the saved model.
+    more = tiny(**{"model.mode_context": True, "train.init_from": best})
+    ts2 = loop.init_train_state(more, algorithms.make_optimizer(more))
+    val = tiny_validation_set(cfg)
+    np.testing.assert_allclose(loop._greedy_costs(ts2.variables, more.model, val),
+                               loop._greedy_costs(saved, warm.model, val), rtol=1e-6)
 
 
 def test_validation_measures_the_objective_the_run_trains_on():
@@ -250,13 +324,14 @@ def test_validation_measures_the_objective_the_run_trains_on():
         loop.data.return_to_start_flags("sometimes", 4)
 
 
-def test_symmetric_reinforce_samples_each_map_under_its_views():
+@pytest.mark.slow
+def test_symmetric_reinforce_samples_each_map_under_its_views(sample_batch):
     cfg = tiny(**{"reinforce.symmetries": 4, "reinforce.num_samples": 8})
-    instances, _ = loop.data.sample_batch(jax.random.PRNGKey(2), cfg.data, 4)
+    instances, _ = sample_batch(jax.random.PRNGKey(2), cfg.data, 4)
     views = algorithms.symmetric_views(instances, 4)
     for b in range(4):
         for t in range(4):
-            want = loop.decoding.transform_instance(jax.tree_util.tree_map(lambda x: x[b], instances), t)
+            want = symmetries.transform_instance(jax.tree_util.tree_map(lambda x: x[b], instances), t)
             got = jax.tree_util.tree_map(lambda x: x[b * 4 + t], views)
             assert leaves_equal(got, want)
     optimizer = algorithms.make_optimizer(cfg)

@@ -175,9 +175,11 @@ def _graphs(instances) -> Iterator[ModeGraph]:
         raw = compute(jax.tree_util.tree_map(lambda x: x[b], host))
         raw = {key: np.asarray(value, np.int64 if key == "exit_corner" else np.float64) for key, value in raw.items()}
         exit_k = raw["exit_corner"]
-        # Pattern 1 is a distinct mode only where it exits elsewhere than pattern 0.
+        # A pattern is a distinct mode only where it exits elsewhere than every
+        # lower pattern from the same corner (same entry, same exit: same cost).
         keep = np.ones(exit_k.shape, bool)
-        keep[:, :, 1] = exit_k[:, :, 1] != exit_k[:, :, 0]
+        for z in range(1, exit_k.shape[2]):
+            keep[:, :, z] = np.all(exit_k[:, :, z:z + 1] != exit_k[:, :, :z], axis=2)
         area, corner, pattern = (x.astype(np.int64) for x in np.nonzero(keep))
         flat = np.flatnonzero(keep)  # index into the 8n (area, corner, pattern) rows
         return_to_start = bool(np.broadcast_to(host.return_to_start, (batch,))[b])

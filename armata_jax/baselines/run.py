@@ -17,13 +17,12 @@ from __future__ import annotations
 
 import collections
 import concurrent.futures
-import math
 import multiprocessing
-import numbers
 import time
 
 import numpy as np
 
+from armata_jax import checks
 from armata_jax.baselines.modes import ModeGraph, Routes
 
 __all__ = ["METHODS", "solve_graph", "solve_instances"]
@@ -61,13 +60,7 @@ def solve_graph(method: str, graph: ModeGraph, seconds: float, target: float | N
 def _check_arguments(method, seconds, workers) -> tuple[float, int]:
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
-    if isinstance(seconds, bool) or not isinstance(seconds, numbers.Real) or not (
-        math.isfinite(seconds) and seconds > 0
-    ):
-        raise ValueError(f"seconds must be a positive finite number, got {seconds!r}")
-    if isinstance(workers, bool) or not isinstance(workers, numbers.Integral) or workers < 1:
-        raise ValueError(f"workers must be a positive int, got {workers!r}")
-    return float(seconds), int(workers)
+    return checks.positive_number("seconds", seconds), checks.positive_int("workers", workers)
 
 
 def solve_instances(instances, method: str, seconds: float, workers: int, targets=None):

@@ -27,7 +27,7 @@ import jax.numpy as jnp
 from flax import linen as nn
 from flax import struct
 
-from armata_jax import env, problem
+from armata_jax import checks, env, problem
 from armata_jax.env import Observation
 from armata_jax.nn.decoder import (
     CONTEXT_EXTRA, NUM_DYNAMIC, AreaDecoder, AreaFold, AreaTables, PointDecoder, PointFold,
@@ -89,13 +89,8 @@ class ModelConfig:
     dynamic_features: bool = False
 
     def __post_init__(self):
-        def positive_int(name):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise ValueError(f"ModelConfig.{name} must be a positive int, got {v!r}")
-
         for name in ("d", "layers", "heads", "d_corner", "d_pattern", "k"):
-            positive_int(name)
+            checks.positive_int(f"ModelConfig.{name}", getattr(self, name))
         if self.d % self.heads:
             raise ValueError(f"ModelConfig.heads={self.heads} must divide d={self.d}")
         for name in ("gate_norm", "agents_encoder", "mode_context", "dynamic_features"):

@@ -31,7 +31,7 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from armata_jax import decoding, problem, refine
+from armata_jax import decoding, problem, refine, symmetries
 from armata_jax.nn.model import ModelConfig
 from armata_jax.problem import Instance, Solution
 from armata_jax.train.config import Config
@@ -125,7 +125,7 @@ def symmetric_views(instances: Instance, count: int) -> Instance:
     """Each map under the first ``count`` symmetries of the unit square, rows ``b * count + t``."""
     views = decoding.repeat(instances, count)
     t = jnp.tile(jnp.arange(count), instances.half_sizes.shape[0])
-    return jax.vmap(decoding.transform_instance)(views, t)
+    return jax.vmap(symmetries.transform_instance)(views, t)
 
 
 def reinforce_loss(cost: jax.Array, baseline: jax.Array, logp: jax.Array) -> jax.Array:
@@ -298,14 +298,14 @@ def augment_labels(
     solution of its map with the label's cost."""
     batch, copies = instances.half_sizes.shape[0], 1 + extra
     k_sym, k_perm = jax.random.split(key)
-    sym = jax.random.randint(k_sym, (batch, copies), 0, decoding.NUM_SYMMETRIES).at[:, 0].set(0)
+    sym = jax.random.randint(k_sym, (batch, copies), 0, symmetries.NUM_SYMMETRIES).at[:, 0].set(0)
     perm_keys = jax.random.split(k_perm, batch * copies).reshape(batch, copies, -1)
     first = jnp.arange(copies) == 0
 
     def view(inst, label, t, k, identity):
         perm = jnp.where(identity, jnp.arange(inst.agents.shape[0]), problem.agent_renumbering(k, inst))
         inst, label = problem.renumber_agents(inst, label, perm)
-        return decoding.transform_instance(inst, t), decoding.transform_solution(label, t)
+        return symmetries.transform_instance(inst, t), symmetries.transform_solution(label, t)
 
     per_map = jax.vmap(view, in_axes=(None, None, 0, 0, 0))
     out = jax.vmap(per_map, in_axes=(0, 0, 0, 0, None))(instances, labels, sym, perm_keys, first)

@@ -17,7 +17,7 @@ import numpy as np
 
 from armata_jax import generator
 from armata_jax.problem import Instance
-from armata_jax.train.config import DataSection
+from armata_jax.train.schema import DataSection
 
 
 def sample_size(key: jax.Array, data: DataSection) -> tuple[jax.Array, jax.Array]:

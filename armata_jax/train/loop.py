@@ -34,7 +34,7 @@ from armata_jax.nn.model import init_params
 from armata_jax.problem import Instance
 from armata_jax.train import algorithms, config as config_lib, data
 from armata_jax.train.algorithms import BaselineState, TrainState
-from armata_jax.train.config import Config
+from armata_jax.train.schema import Config
 
 
 class TrainingDiverged(RuntimeError):
@@ -47,11 +47,15 @@ def make_mesh(devices=None) -> Mesh:
     return Mesh(np.asarray(devices), ("data",))
 
 
+# Jitted: run eagerly, every call compiles the generator's loops again (seconds).
+_example_batch = jax.jit(data.sample_batch, static_argnums=(1, 2))
+
+
 def init_train_state(config: Config, optimizer) -> TrainState:
     """Fresh parameters (or ``train.init_from``'s), optimiser and baseline from ``config.seed``."""
     key = jax.random.PRNGKey(config.seed)
     k_init, k_run = jax.random.split(key)
-    example, _ = data.sample_batch(k_init, config.data, 2)
+    example, _ = _example_batch(k_init, config.data, 2)
     variables = init_params(k_init, config.model, jax.tree_util.tree_map(lambda x: x[0], example))
     if config.train.init_from:
         variables = merge_saved_variables(variables, config.train.init_from)

@@ -1,0 +1,40 @@
+"""Argument checks shared by the public functions (one wording everywhere).
+
+``bool`` is an ``int`` subclass but never a meaningful count, so every integer
+check refuses it.
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+from typing import Any
+
+
+def _is_int(value: Any) -> bool:
+    return isinstance(value, numbers.Integral) and not isinstance(value, bool)
+
+
+def positive_int(name: str, value: Any) -> int:
+    """``value`` as an int ``>= 1``; ``ValueError`` "NAME must be a positive int" otherwise."""
+    if not _is_int(value) or value < 1:
+        raise ValueError(f"{name} must be a positive int, got {value!r}")
+    return int(value)
+
+
+def int_at_least(name: str, value: Any, minimum: int) -> int:
+    """``value`` as an int ``>= minimum``, with separate messages for a non-int and a small int."""
+    if not _is_int(value):
+        raise ValueError(f"{name} must be an int, got {value!r}")
+    if value < minimum:
+        raise ValueError(f"{name} must be >= {minimum}, got {value}")
+    return int(value)
+
+
+def positive_number(name: str, value: Any) -> float:
+    """``value`` as a finite float ``> 0``; ``ValueError`` "NAME must be a positive finite number" otherwise."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not (
+        math.isfinite(value) and value > 0
+    ):
+        raise ValueError(f"{name} must be a positive finite number, got {value!r}")
+    return float(value)

@@ -1,0 +1,411 @@
+"""Decoding strategies: the ways of solving with a model that ``armata solve``,
+``inference.solve`` / ``inference.make_solver`` and ``evaluate.py`` accept.
+
+Strategy strings (exact):
+
+- ``greedy``: one argmax decode (:class:`Greedy`);
+- ``sample:K``: K sampled solutions per instance, the cheapest kept (:class:`Sample`);
+- ``augment:8``: greedy on each of the 8 symmetries of the unit square
+  (:mod:`armata_jax.symmetries`), mapped back to the instance, the cheapest
+  kept; ``augment:8+sample:K``: K samples on each symmetry, 8K candidates
+  (:class:`Augment`);
+- any of these followed by ``+refine`` or ``+refine:R``: the solutions then
+  improved by local search and mode DP in at most R rounds, default 10
+  (:class:`Refine`, :mod:`armata_jax.refine`).
+
+Each is a small frozen dataclass. :func:`parse` is the one parser: it reads a
+string into a :class:`Strategy`, a decoder from :data:`DECODERS` and an
+optional :class:`Refine` (:func:`split_refine` and :func:`parse_decoder` are
+its two halves, for ``evaluation``, where ``+refine`` follows any method). A
+decoder's ``decode`` is traceable (``inference.make_solver`` jits it), runs in
+eval mode and returns solutions of the instances given, costed with
+``problem.evaluate``; ``Refine.apply`` runs after it on concrete instances.
+
+A new decoder is one class and one entry in :data:`DECODERS`: ``FORM`` (a
+regular expression whose named groups are the integer fields), ``USAGE`` (the
+forms named in error messages), ``__str__``, ``candidates`` and ``decode``.
+For example the best of K samples at temperature 0.5::
+
+    @dataclasses.dataclass(frozen=True)
+    class Cold(Decoder):
+        '''``cold:K``: the cheapest of K samples at temperature 0.5.'''
+
+        samples: int
+        FORM: ClassVar[str] = r"cold:(?P<samples>[1-9][0-9]*)"
+        USAGE: ClassVar[tuple[str, ...]] = ("cold:K",)
+
+        def __str__(self) -> str:
+            return f"cold:{self.samples}"
+
+        @property
+        def candidates(self) -> int:
+            return self.samples
+
+        def decode(self, variables, config, instances, key, temperature, max_parallel):
+            return best_of(variables, config, instances, key, samples=self.samples,
+                           temperature=0.5, max_parallel=max_parallel)
+
+    DECODERS = (Greedy, Sample, Augment, Cold)
+
+:func:`best_of` is the engine of ``sample`` and ``augment``.
+"""
+
+from __future__ import annotations
+
+import abc
+import dataclasses
+import re
+from typing import Any, Callable, ClassVar
+
+import jax
+import jax.numpy as jnp
+
+from armata_jax import checks, decoding, refine, symmetries
+from armata_jax.decoding import Variables
+from armata_jax.nn.model import ModelConfig
+from armata_jax.problem import Instance, Solution
+
+DEFAULT_REFINE_ROUNDS = 10
+# The temperature ``inference.solve``, ``armata solve`` and ``evaluate.py``
+# sample at. Chosen for the shipped model on validation maps of every test
+# size (``python benchmarks/tune_temperature.py``): at 0.5 ``sample:16`` beats
+# greedy on all five, and beats 1.0 on the four largest; at 1.0 it is worse
+# than greedy on (12, 180). Training samples at 1 (its own settings).
+SAMPLE_TEMPERATURE = 0.5
+
+
+# --- Decoders -----------------------------------------------------------------
+
+
+class Decoder(abc.ABC):
+    """A way of decoding a batch with the model (subclasses: frozen dataclasses).
+
+    ``FORM``: the regular expression a strategy string matches in full, its
+    named groups the (integer) fields; ``USAGE``: the forms error messages name.
+    """
+
+    FORM: ClassVar[str]
+    USAGE: ClassVar[tuple[str, ...]]
+
+    @classmethod
+    def from_match(cls, match: re.Match) -> Decoder:
+        """The decoder a ``FORM`` match describes (groups that took part, as ints)."""
+        return cls(**{k: int(v) for k, v in match.groupdict().items() if v is not None})
+
+    @property
+    @abc.abstractmethod
+    def candidates(self) -> int:
+        """Solutions decoded per instance."""
+
+    @abc.abstractmethod
+    def decode(
+        self, variables: Variables, config: ModelConfig, instances: Instance, key: jax.Array,
+        temperature: float | jax.Array, max_parallel: int,
+    ) -> tuple[Solution, jax.Array]:
+        """``(Solution (B, N), cost (B,))`` of a batch (traceable; ``max_parallel``
+        bounds the rollouts run at once)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Greedy(Decoder):
+    """``greedy``: one argmax decode per instance."""
+
+    FORM: ClassVar[str] = r"greedy"
+    USAGE: ClassVar[tuple[str, ...]] = ("greedy",)
+
+    def __str__(self) -> str:
+        return "greedy"
+
+    @property
+    def candidates(self) -> int:
+        return 1
+
+    def decode(
+        self, variables: Variables, config: ModelConfig, instances: Instance, key: jax.Array,
+        temperature: float | jax.Array, max_parallel: int,
+    ) -> tuple[Solution, jax.Array]:
+        solution = decoding.greedy(variables, config, instances).solution
+        return solution, decoding.evaluate_batch(instances, solution)
+
+
+@dataclasses.dataclass(frozen=True)
+class Sample(Decoder):
+    """``sample:K``: the cheapest of K sampled solutions per instance."""
+
+    samples: int
+    FORM: ClassVar[str] = r"sample:(?P<samples>[1-9][0-9]*)"
+    USAGE: ClassVar[tuple[str, ...]] = ("sample:K",)
+
+    def __post_init__(self) -> None:
+        checks.int_at_least("samples", self.samples, 1)
+
+    def __str__(self) -> str:
+        return f"sample:{self.samples}"
+
+    @property
+    def candidates(self) -> int:
+        return self.samples
+
+    def decode(
+        self, variables: Variables, config: ModelConfig, instances: Instance, key: jax.Array,
+        temperature: float | jax.Array, max_parallel: int,
+    ) -> tuple[Solution, jax.Array]:
+        return best_of(variables, config, instances, key, samples=self.samples,
+                       temperature=temperature, max_parallel=max_parallel)
+
+
+@dataclasses.dataclass(frozen=True)
+class Augment(Decoder):
+    """``augment:8`` (``samples=0``): the cheapest of greedy on each of the 8
+    symmetries; ``augment:8+sample:K``: of K samples on each."""
+
+    samples: int = 0
+    FORM: ClassVar[str] = r"augment:8(?:\+sample:(?P<samples>[1-9][0-9]*))?"
+    USAGE: ClassVar[tuple[str, ...]] = ("augment:8", "augment:8+sample:K")
+
+    def __post_init__(self) -> None:
+        checks.int_at_least("samples", self.samples, 0)
+
+    def __str__(self) -> str:
+        return "augment:8" + (f"+sample:{self.samples}" if self.samples else "")
+
+    @property
+    def candidates(self) -> int:
+        return symmetries.NUM_SYMMETRIES * max(self.samples, 1)
+
+    def decode(
+        self, variables: Variables, config: ModelConfig, instances: Instance, key: jax.Array,
+        temperature: float | jax.Array, max_parallel: int,
+    ) -> tuple[Solution, jax.Array]:
+        return best_of(variables, config, instances, key, samples=self.samples,
+                       augment=symmetries.NUM_SYMMETRIES, temperature=temperature,
+                       max_parallel=max_parallel)
+
+
+# The registry: every decoder a strategy string may name.
+DECODERS: tuple[type[Decoder], ...] = (Greedy, Sample, Augment)
+
+
+# --- Refinement -----------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class Refine:
+    """``+refine`` / ``+refine:R``: ``refine.refine`` (local search, then
+    optimal modes) in at most ``rounds`` rounds; never costlier."""
+
+    rounds: int = DEFAULT_REFINE_ROUNDS
+    FORM: ClassVar[str] = r"refine(?::(?P<rounds>[1-9][0-9]*))?"
+    USAGE: ClassVar[tuple[str, ...]] = ("+refine", "+refine:R")
+
+    def __post_init__(self) -> None:
+        checks.int_at_least("rounds", self.rounds, 1)
+
+    def __str__(self) -> str:
+        return f"refine:{self.rounds}"
+
+    def refiner(self, instances: Instance) -> Callable[[Solution], Solution]:
+        """``solution -> refined solution`` for the (concrete) batch ``instances``,
+        its route length read once here."""
+        route_len = refine.max_route_length(instances)
+        return lambda solution: refine.refine(instances, solution, self.rounds, route_len=route_len)
+
+    def apply(self, instances: Instance, solution: Solution) -> Solution:
+        """The refined ``solution`` of the (concrete) batch ``instances``."""
+        return self.refiner(instances)(solution)
+
+
+# --- The parser -----------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class Strategy:
+    """A parsed strategy string: a decoder, then optionally a refinement."""
+
+    decoder: Decoder
+    refine: Refine | None = None
+
+    def __str__(self) -> str:
+        return str(self.decoder) + ("" if self.refine is None else f"+{self.refine}")
+
+    @property
+    def candidates(self) -> int:
+        """Solutions decoded per instance."""
+        return self.decoder.candidates
+
+
+def forms() -> list[str]:
+    """Every decoder form of :data:`DECODERS` (``USAGE``), in order."""
+    return [f for cls in DECODERS for f in cls.USAGE]
+
+
+def _either(items: list[str]) -> str:
+    return items[0] if len(items) == 1 else ", ".join(items[:-1]) + f" or {items[-1]}"
+
+
+def usage() -> str:
+    """The valid strategy strings in words, for error messages."""
+    letters = sorted({x for f in forms() for x in re.findall(r":([A-Z]+)", f)})
+    where = f" ({', '.join(letters)} a positive integer)" if letters else ""
+    refines = _either([f"'{f}'" for f in Refine.USAGE])
+    return (f"{_either([repr(f) for f in forms()])}{where}, optionally followed by {refines} "
+            f"(R refinement rounds, default {DEFAULT_REFINE_ROUNDS})")
+
+
+def split_refine(name: str) -> tuple[str, Refine | None]:
+    """``name`` without a final ``+refine`` / ``+refine:R``, and that :class:`Refine` (None if absent)."""
+    match = re.fullmatch(rf"(?P<base>.*?)\+(?:{Refine.FORM})", name)
+    if match is None:
+        return name, None
+    rounds = match.group("rounds")
+    return match.group("base"), Refine() if rounds is None else Refine(int(rounds))
+
+
+def parse_decoder(text: str) -> Decoder | None:
+    """The decoder of :data:`DECODERS` whose ``FORM`` matches all of ``text``, or None."""
+    for cls in DECODERS:
+        match = re.fullmatch(cls.FORM, text)
+        if match is not None:
+            return cls.from_match(match)
+    return None
+
+
+def parse(strategy: str | Strategy | Decoder) -> Strategy:
+    """Parse a strategy string (module docstring); ``ValueError`` naming the valid forms otherwise.
+
+    A :class:`Strategy` is returned as it is, a :class:`Decoder` wrapped.
+    """
+    if isinstance(strategy, Strategy):
+        return strategy
+    if isinstance(strategy, Decoder):
+        return Strategy(strategy)
+    decoder = None
+    if isinstance(strategy, str):
+        base, refinement = split_refine(strategy)
+        decoder = parse_decoder(base)
+    if decoder is None:
+        raise ValueError(f"unknown strategy {strategy!r}; use {usage()}")
+    return Strategy(decoder, refinement)
+
+
+# --- Best of K samples and/or the 8 symmetries ----------------------------------
+
+
+def _best_over(
+    fn: Callable, xs: Any, chunk: int, template: tuple[Solution, jax.Array]
+) -> tuple[Solution, jax.Array]:
+    """Cheapest per instance over all candidates ``fn`` produces.
+
+    ``fn(xs_chunk) -> (Solution (C, B, N), cost (C, B))`` takes ``chunk`` rows of
+    ``xs`` (leading axis) at once; chunks are scanned with a running minimum, so
+    memory stays that of one chunk. Ties keep the first candidate. ``template``:
+    arrays shaped like one (B, N) solution and (B,) cost.
+    """
+    size = jax.tree_util.tree_leaves(xs)[0].shape[0]
+    # Padding repeats row 0, whose candidates cannot beat themselves.
+    xs = decoding.in_chunks(xs, max(1, min(chunk, size)))
+    chunks = jax.tree_util.tree_leaves(xs)[0].shape[0]
+
+    def chunk_best(x):
+        sols, costs = fn(x)  # (C, B, ...), (C, B)
+        i = jnp.argmin(costs, axis=0)
+        pick = lambda a: jnp.take_along_axis(a, i.reshape((1, -1) + (1,) * (a.ndim - 2)), 0)[0]
+        return jax.tree_util.tree_map(pick, sols), pick(costs)
+
+    if chunks == 1:  # no loop: a smaller program
+        return chunk_best(jax.tree_util.tree_map(lambda x: x[0], xs))
+
+    def body(best, x):
+        sol, cost = chunk_best(x)
+        better = cost < best[1]
+        keep = lambda new, old: jnp.where(better.reshape((-1,) + (1,) * (new.ndim - 1)), new, old)
+        return (jax.tree_util.tree_map(keep, sol, best[0]), jnp.minimum(cost, best[1])), None
+
+    init = (
+        jax.tree_util.tree_map(jnp.zeros_like, template[0]),
+        jnp.full_like(template[1], jnp.inf),
+    )
+    best, _ = jax.lax.scan(body, init, xs)
+    return best
+
+
+def _flat(tree: Any) -> Any:
+    """Merge the two leading axes."""
+    return jax.tree_util.tree_map(lambda x: x.reshape((-1,) + x.shape[2:]), tree)
+
+
+def _unflat(tree: Any, lead: int) -> Any:
+    """Split the leading axis into ``(lead, -1)``."""
+    return jax.tree_util.tree_map(lambda x: x.reshape((lead, -1) + x.shape[1:]), tree)
+
+
+def best_of(
+    variables: Variables,
+    config: ModelConfig,
+    instances: Instance,
+    key: jax.Array,
+    *,
+    samples: int = 0,
+    augment: int = 1,
+    temperature: float | jax.Array = 1.0,
+    max_parallel: int = 4096,
+) -> tuple[Solution, jax.Array]:
+    """Cheapest of ``augment`` symmetries x ``samples`` samples (``samples=0``:
+    one greedy decode per symmetry), per instance of the batch (eval mode).
+
+    Symmetry ``t`` of instance ``b`` is encoded once; its sample ``s`` uses
+    ``split(split(key, augment * max(samples, 1))[t * S + s], B)[b]`` (so the
+    result does not depend on ``max_parallel``). Solutions are mapped back and
+    costed on the ORIGINAL instances with ``problem.evaluate``. Candidates are
+    folded into the batch axis (one vmap level compiles much faster than nested
+    vmaps), at most ``max_parallel`` rollouts at once; further chunks are
+    scanned, bounding memory. Returns ``(solution (B, N), cost (B,))``.
+    """
+    if augment not in (1, symmetries.NUM_SYMMETRIES):
+        raise ValueError(f"augment must be 1 or {symmetries.NUM_SYMMETRIES}, got {augment}")
+    if samples < 0:
+        raise ValueError(f"samples must be >= 0, got {samples}")
+    batch, n = instances.half_sizes.shape
+    draws = max(samples, 1)
+    per_sample = min(draws, max(1, max_parallel // batch))
+    per_symmetry = min(augment, max(1, max_parallel // (batch * per_sample)))
+    template = (
+        Solution(*(jnp.zeros((batch, n), jnp.int32) for _ in range(4))),
+        jnp.zeros((batch,), instances.half_sizes.dtype),
+    )
+    originals = lambda c: _flat(jax.tree_util.tree_map(
+        lambda x: jnp.broadcast_to(x[None], (c,) + x.shape), instances))
+
+    def symmetries_(x):
+        ts, sym_keys = x  # (ca,), (ca, draws)
+        ca = ts.shape[0]
+        inst_t = _flat(jax.vmap(symmetries.transform_instance, in_axes=(None, 0))(instances, ts))
+        cache, _ = decoding.encode_batch(variables, config, inst_t, folded=folded)  # (ca * B, ...)
+
+        def draws_(k):  # k: (cs, ca) keys
+            cs = k.shape[0]
+            row_keys = jax.vmap(jax.vmap(lambda kk: jax.random.split(kk, batch)))(k)  # (cs, ca, B)
+            # The cs samples of each (symmetry, instance) share its cache.
+            row_keys = jnp.moveaxis(row_keys, 0, 2)  # (ca, B, cs)
+            res = decoding.decode_batch(
+                variables, config, cache, inst_t, key, greedy=samples == 0, temperature=temperature,
+                row_keys=row_keys.reshape((-1,) + row_keys.shape[3:]), folded=folded, samples=cs,
+            )
+            # rows are (symmetry, instance, sample): reorder to (sample,
+            # symmetry, instance), then map each symmetry's back
+            sol = jax.tree_util.tree_map(
+                lambda x: jnp.moveaxis(x.reshape((ca * batch, cs) + x.shape[1:]), 1, 0), res.solution)
+            sol = _unflat(_flat(sol), cs * ca)  # (cs * ca, B, N)
+            t_rows = jnp.tile(ts, cs)
+            sol = jax.vmap(symmetries.restore_solution)(sol, t_rows)
+            cost = decoding.evaluate_batch(originals(cs * ca), _flat(sol)).reshape(cs * ca, batch)
+            return sol, cost
+
+        best = _best_over(draws_, jnp.swapaxes(sym_keys, 0, 1), per_sample, template)
+        return jax.tree_util.tree_map(lambda a: a[None], best)
+
+    folded = decoding.fold(variables, config)
+    keys = jax.random.split(key, augment * draws).reshape((augment, draws) + key.shape)
+    return _best_over(
+        symmetries_, (jnp.arange(augment, dtype=jnp.int32), keys), per_symmetry, template
+    )
