@@ -239,19 +239,13 @@ def decode_step(
     state: env.State,
     noise: StepNoise | None = None,
     action: env.Action | None = None,
-    *,
-    folded: Fold | None = None,
-    temperature: float | jax.Array = 1.0,
-    train: bool = False,
-    axis_name: str | tuple[str, ...] | None = None,
+    **options: Any,
 ) -> tuple[env.State, env.Action, jax.Array, jax.Array]:
     """:func:`decide` on ``env.observation(state)``, then ``env.step``:
     ``(next_state, action, logp, entropy)``; ``env.step`` leaves a finished
-    state unchanged."""
-    chosen, logp, entropy = decide(
-        variables, config, cache, env.observation(state), noise, action, folded=folded,
-        temperature=temperature, train=train, axis_name=axis_name,
-    )
+    state unchanged. ``options``: :func:`decide`'s keywords (``folded``,
+    ``temperature``, ``train``, ``axis_name``)."""
+    chosen, logp, entropy = decide(variables, config, cache, env.observation(state), noise, action, **options)
     return env.step(state, chosen), chosen, logp, entropy
 
 

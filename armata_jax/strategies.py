@@ -24,28 +24,23 @@ eval mode and returns solutions of the instances given, costed with
 A new decoder is one class and one entry in :data:`DECODERS`: ``FORM`` (a
 regular expression whose named groups are the integer fields), ``USAGE`` (the
 forms named in error messages), ``__str__``, ``candidates`` and ``decode``.
-For example the best of K samples at temperature 0.5::
+For example the best of K samples at temperature 1 whatever the caller
+asks, a subclass of :class:`Sample`::
 
     @dataclasses.dataclass(frozen=True)
-    class Cold(Decoder):
-        '''``cold:K``: the cheapest of K samples at temperature 0.5.'''
+    class Hot(Sample):
+        '''``hot:K``: the cheapest of K samples at temperature 1.'''
 
-        samples: int
-        FORM: ClassVar[str] = r"cold:(?P<samples>[1-9][0-9]*)"
-        USAGE: ClassVar[tuple[str, ...]] = ("cold:K",)
+        FORM: ClassVar[str] = r"hot:(?P<samples>[1-9][0-9]*)"
+        USAGE: ClassVar[tuple[str, ...]] = ("hot:K",)
 
         def __str__(self) -> str:
-            return f"cold:{self.samples}"
-
-        @property
-        def candidates(self) -> int:
-            return self.samples
+            return f"hot:{self.samples}"
 
         def decode(self, variables, config, instances, key, temperature, max_parallel):
-            return best_of(variables, config, instances, key, samples=self.samples,
-                           temperature=0.5, max_parallel=max_parallel)
+            return super().decode(variables, config, instances, key, 1.0, max_parallel)
 
-    DECODERS = (Greedy, Sample, Augment, Cold)
+    DECODERS = (Greedy, Sample, Augment, Hot)
 
 :func:`best_of` is the engine of ``sample`` and ``augment``.
 """

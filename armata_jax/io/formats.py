@@ -141,6 +141,15 @@ def _read_json(path) -> Any:
         raise InvalidInputError(f"{os.fspath(path)}: invalid JSON ({e})") from None
 
 
+def _check_json_object(data: Any, what: str, allowed: tuple[str, ...]) -> None:
+    """``data`` is a JSON object with no key outside ``allowed``."""
+    if not isinstance(data, dict):
+        raise InvalidInputError(f"{what} must hold a JSON object, got {type(data).__name__}")
+    unknown = sorted(set(data) - set(allowed))
+    if unknown:
+        raise InvalidInputError(f"unknown key(s) {', '.join(unknown)} (allowed: {', '.join(allowed)})")
+
+
 def _require_keys(data: dict, keys, source: str) -> None:
     missing = [k for k in keys if k not in data]
     if missing:
@@ -206,13 +215,7 @@ def load_instance(path: PathLike) -> Instance:
     """One instance from PROBLEM.md's JSON format (validated; float32)."""
     data = _read_json(path)
     try:
-        if not isinstance(data, dict):
-            raise InvalidInputError(f"an instance file must hold a JSON object, got {type(data).__name__}")
-        unknown = sorted(set(data) - set(_INSTANCE_JSON_KEYS))
-        if unknown:
-            raise InvalidInputError(
-                f"unknown key(s) {', '.join(unknown)} (allowed: {', '.join(_INSTANCE_JSON_KEYS)})"
-            )
+        _check_json_object(data, "an instance file", _INSTANCE_JSON_KEYS)
         _require_keys(data, ("agents", "centers", "half_sizes"), "the instance")
         agents = _json_numbers(data["agents"], "agents", "of [x, y] pairs")
         centers = _json_numbers(data["centers"], "centers", "of [x, y] pairs")
@@ -391,11 +394,7 @@ def load_solution_json(path: PathLike, num_agents: int) -> Solution:
     validated; ``num_agents`` must equal the number of routes."""
     data = _read_json(path)
     try:
-        if not isinstance(data, dict):
-            raise InvalidInputError(f"a solution file must hold a JSON object, got {type(data).__name__}")
-        unknown = sorted(set(data) - set(_SOLUTION_JSON_KEYS))
-        if unknown:
-            raise InvalidInputError(f"unknown key(s) {', '.join(unknown)} (allowed: {', '.join(_SOLUTION_JSON_KEYS)})")
+        _check_json_object(data, "a solution file", _SOLUTION_JSON_KEYS)
         _require_keys(data, ("routes",), "the solution")
         for key in ("cost", "makespan"):
             if key in data:

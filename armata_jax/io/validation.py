@@ -33,7 +33,7 @@ against them as well (batch size, ``n``, the order for their ``m``).
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -96,10 +96,7 @@ def _scalar_float(name: str, value: Any) -> float:
     if array.ndim != 0:
         raise InvalidInputError(f"{name} must be a scalar, got shape {array.shape}")
     _check_dtype(name, array, "float")
-    v = float(array)
-    if not math.isfinite(v):
-        raise InvalidInputError(f"{name} is not finite ({v})")
-    return v
+    return _finite_float(name, array)
 
 
 def _finite_number(name: str, value: Any) -> float:
@@ -107,6 +104,10 @@ def _finite_number(name: str, value: Any) -> float:
     array = np.asarray(value)
     if array.ndim != 0 or array.dtype.kind not in "iuf":
         raise InvalidInputError(f"{name} must be a real number, got {value!r}")
+    return _finite_float(name, array)
+
+
+def _finite_float(name: str, array: np.ndarray) -> float:
     v = float(array)
     if not math.isfinite(v):
         raise InvalidInputError(f"{name} is not finite ({v})")
@@ -202,33 +203,41 @@ def validate_instances(
 
     num_batch, m, n = A.shape[0], A.shape[1], R.shape[1]
     upper = np.triu(np.ones((n, n), bool), k=1)
-    chunk = max(1, _CHUNK_ELEMENTS // (n * n))
-    for start in range(0, num_batch, chunk):
-        c, r = C[start : start + chunk], R[start : start + chunk]
+    def overlap(rows: slice) -> np.ndarray:
+        c, r = C[rows], R[rows]
         reach = r[:, :, None] + r[:, None, :] - tol
         gap = np.abs(c[:, :, None, :] - c[:, None, :, :])
-        overlap = (gap[..., 0] < reach) & (gap[..., 1] < reach) & upper
-        idx = _first(overlap)
-        if idx is not None:
-            b, i, j = idx
-            b += start
-            raise InvalidInputError(
-                f"{_where(batched, b)}area {i} (centre {C[b, i].tolist()}, half size {R[b, i]}) overlaps "
-                f"area {j} (centre {C[b, j].tolist()}, half size {R[b, j]})"
-            )
-    chunk = max(1, _CHUNK_ELEMENTS // (m * n))
+        return (gap[..., 0] < reach) & (gap[..., 1] < reach) & upper
+
+    idx = _first_in_chunks(num_batch, n * n, overlap)
+    if idx is not None:
+        b, i, j = idx
+        raise InvalidInputError(f"{_where(batched, b)}{_area(C, R, b, i)} overlaps {_area(C, R, b, j)}")
+
+    def inside(rows: slice) -> np.ndarray:
+        gap = np.abs(A[rows][:, :, None, :] - C[rows][:, None, :, :])  # (b, m, n, 2)
+        return (gap <= R[rows][:, None, :, None]).all(axis=-1)
+
+    idx = _first_in_chunks(num_batch, m * n, inside)
+    if idx is not None:
+        b, ag, i = idx
+        raise InvalidInputError(
+            f"{_where(batched, b)}agent {ag} at {A[b, ag].tolist()} is inside (or on the boundary of) {_area(C, R, b, i)}")
+
+
+def _area(centers: np.ndarray, half_sizes: np.ndarray, b: int, i: int) -> str:
+    return f"area {i} (centre {centers[b, i].tolist()}, half size {half_sizes[b, i]})"
+
+
+def _first_in_chunks(num_batch: int, per_map: int, bad: Callable[[slice], np.ndarray]) -> tuple[int, ...] | None:
+    """:func:`_first` of ``bad(rows)`` over the batch, evaluated on chunks of
+    maps so that the pairwise arrays stay under ``_CHUNK_ELEMENTS``."""
+    chunk = max(1, _CHUNK_ELEMENTS // max(per_map, 1))
     for start in range(0, num_batch, chunk):
-        a, c, r = A[start : start + chunk], C[start : start + chunk], R[start : start + chunk]
-        gap = np.abs(a[:, :, None, :] - c[:, None, :, :])  # (b, m, n, 2)
-        inside = (gap <= r[:, None, :, None]).all(axis=-1)
-        idx = _first(inside)
+        idx = _first(bad(slice(start, start + chunk)))
         if idx is not None:
-            b, ag, i = idx
-            b += start
-            raise InvalidInputError(
-                f"{_where(batched, b)}agent {ag} at {A[b, ag].tolist()} is inside (or on the boundary of) "
-                f"area {i} (centre {C[b, i].tolist()}, half size {R[b, i]})"
-            )
+            return (idx[0] + start,) + tuple(idx[1:])
+    return None
 
 
 # ------------------------------------------------------------------- solution checks
