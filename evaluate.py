@@ -1,7 +1,11 @@
-"""Evaluate methods on the test sets and write the paper-style table.
+"""Evaluate methods on the test sets or on map files, and write the paper-style table.
 
     python evaluate.py --sets m5_n40,m8_n72 --methods greedy,augment:8,heuristic:greedy,pyvrp:2 \
         [--count 1280] [--solver-count 64] [--workers 2] [--checkpoint DIR] [--seed 0] [--out results/]
+    python evaluate.py --instances maps.npz [--instances one.json ...] --methods greedy,pyvrp:1
+
+Without ``--sets`` or ``--instances``, all five test sets; with only
+``--instances``, only the files (an ``.npz`` batch or one JSON map each).
 
 See ``armata_jax.evaluation`` for the method names (the model's: ``armata_jax.strategies``).
 """
@@ -16,9 +20,13 @@ from armata_jax import evaluation, generator
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--sets", default=",".join(generator.TEST_SETS), help="comma-separated test sets")
+    parser.add_argument("--sets", default=None,
+                        help=f"comma-separated test sets (default: all of {','.join(generator.TEST_SETS)}, "
+                        "unless --instances is given)")
+    parser.add_argument("--instances", action="append", default=[], metavar="FILE",
+                        help="a map file to evaluate on (.npz batch or one JSON map); repeatable")
     parser.add_argument("--methods", default="greedy,heuristic:greedy", help="comma-separated methods")
-    parser.add_argument("--count", type=int, default=1280, help="instances per set")
+    parser.add_argument("--count", type=int, default=None, help="first COUNT instances of each source (default all)")
     parser.add_argument("--solver-count", type=int, default=None,
                         help="instances per set for ortools/pyvrp/exact (default --count)")
     parser.add_argument("--workers", type=int, default=1, help="processes for the classical solvers")
@@ -27,12 +35,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", default="results", help="output directory")
     args = parser.parse_args(argv)
     try:
+        sets = args.sets if args.sets is not None else ("" if args.instances else ",".join(generator.TEST_SETS))
         evaluation.evaluate(
-            [s for s in args.sets.split(",") if s], [m for m in args.methods.split(",") if m], args.out,
-            count=args.count, solver_count=args.solver_count, workers=args.workers,
+            [s for s in sets.split(",") if s], [m for m in args.methods.split(",") if m], args.out,
+            instances=args.instances, count=args.count, solver_count=args.solver_count, workers=args.workers,
             checkpoint=args.checkpoint, seed=args.seed,
         )
-    except (ValueError, FileNotFoundError) as err:
+    except (ValueError, OSError) as err:
         print(f"evaluate.py: error: {err}", file=sys.stderr)
         return 2
     return 0

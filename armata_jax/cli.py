@@ -4,10 +4,10 @@ Subcommands (each also takes ``--help``)::
 
     armata generate --m M --n N --count B --seed S --out FILE.npz [--swath W] [--open]
     armata testsets --out DIR [--only NAME ...]
-    armata score INSTANCES.npz SOLUTIONS.npz [--json]
-    armata solve INSTANCES.npz --out SOLUTIONS.npz [--policy model|greedy|random]
-                 [--checkpoint DIR] [--strategy S] [--seed S] [--refine] [--rounds R]
-                 [--plot FILE.png] [--plot-index I]
+    armata score MAPS PLANS [--json]
+    armata solve MAPS --out PLANS [--policy model|greedy|random|ortools|pyvrp|exact]
+                 [--checkpoint DIR] [--strategy S] [--seed S] [--seconds S] [--workers W]
+                 [--refine] [--rounds R] [--plot FILE.png] [--plot-index I]
     armata plot-run RUN_DIR --out FILE.png
     armata compare-runs LABEL=RUN_DIR [LABEL=RUN_DIR ...] --out FILE.png
                  [--start COST] [--until MINUTES]
@@ -16,8 +16,17 @@ Subcommands (each also takes ``--help``)::
 (``greedy``, ``sample:K``, ``augment:8``, ``augment:8+sample:K``, each
 optionally followed by ``+refine[:R]``; sampling at
 ``strategies.SAMPLE_TEMPERATURE``); ``--checkpoint`` and ``--strategy``
-apply to ``--policy model`` only. ``--refine`` (``--rounds R``, default 10)
-refines the solutions of any policy.
+apply to ``--policy model`` only; ``--seconds`` (the time limit per map,
+default 2) to ``ortools`` and ``pyvrp``; ``--workers`` (processes, default 1)
+to the classical solvers. ``--refine`` (``--rounds R``, default 10) refines
+the solutions of any policy.
+
+``MAPS`` is a batch of maps as ``.npz`` or one map as JSON, ``PLANS`` the
+solutions as ``.npz`` or one map's JSON routes (PROBLEM.md's formats, told
+apart by content, else by suffix: :func:`armata_jax.io.file_format`).
+``solve --out`` writes JSON routes when it ends in ``.json`` (one map only),
+else ``.npz``. No command writes over a file it reads: an output that is an
+input (by any path) is refused before any work.
 
 User errors (missing files, invalid input, bad arguments) print one line
 starting with ``armata: error:`` on stderr and return a non-zero status: 2 for
@@ -72,6 +81,9 @@ SOLVERS: dict[str, Callable[[], Callable]] = {
     "greedy": lambda: _policy_solver("greedy"),
     "random": lambda: _policy_solver("random"),
 }
+# The classical solvers (armata_jax.baselines.run.METHODS), run outside jit.
+CLASSICAL = ("ortools", "pyvrp", "exact")
+DEFAULT_SECONDS = 2.0
 
 
 # --------------------------------------------------------------------- arguments
@@ -142,26 +154,32 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("score", help="validate and score solutions",
                        description="Validate every solution against its instance and print each "
                        "instance's total cost and makespan, then the means.")
-    p.add_argument("instances", metavar="INSTANCES.npz")
-    p.add_argument("solutions", metavar="SOLUTIONS.npz")
+    p.add_argument("instances", metavar="MAPS", help="maps: an .npz batch or one map as JSON")
+    p.add_argument("solutions", metavar="PLANS", help="their solutions: .npz, or JSON routes for one map")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
     p.set_defaults(func=cmd_score)
 
-    p = sub.add_parser("solve", help="solve a batch of instances with the model or a heuristic",
+    p = sub.add_parser("solve", help="solve maps with the model, a heuristic or a classical solver",
                        description="Solve every instance and save the solutions with their costs "
                        "and per-instance seconds (the batch's wall time after compilation divided "
                        "by B; compilation is timed and reported separately). By default the "
                        "shipped trained model decodes greedily.")
-    p.add_argument("instances", metavar="INSTANCES.npz")
-    p.add_argument("--out", required=True, metavar="SOLUTIONS.npz", help="output solutions file")
-    p.add_argument("--policy", default=MODEL, choices=[MODEL] + sorted(SOLVERS),
-                   help="'model' (default): a learned model; or a heuristic")
+    p.add_argument("instances", metavar="MAPS", help="maps: an .npz batch or one map as JSON")
+    p.add_argument("--out", required=True, metavar="PLANS",
+                   help="output: JSON routes if it ends in .json (one map only), else .npz solutions")
+    p.add_argument("--policy", default=MODEL, choices=[MODEL] + sorted(SOLVERS) + list(CLASSICAL),
+                   help="'model' (default): a learned model; greedy|random: a heuristic; "
+                   "ortools|pyvrp|exact: a classical solver (costs recomputed by problem.evaluate)")
     p.add_argument("--checkpoint", default=None, metavar="DIR",
                    help="model directory (a run's best_model/; default: the shipped model)")
     p.add_argument("--strategy", default=None,
                    help="decoding of the model: greedy (default), sample:K, augment:8, augment:8+sample:K, "
                    "each optionally followed by +refine or +refine:R (armata_jax.strategies)")
     p.add_argument("--seed", type=_nonnegative_int, default=0, help="PRNG seed for stochastic policies (default 0)")
+    p.add_argument("--seconds", type=_positive_float, default=None,
+                   help=f"time limit per map for ortools/pyvrp (default {DEFAULT_SECONDS:g})")
+    p.add_argument("--workers", type=_positive_int, default=None,
+                   help="processes for ortools/pyvrp/exact (default 1)")
     p.add_argument("--refine", action="store_true",
                    help="improve the solutions of any policy: local search (2-opt, or-opt, exchanges) with "
                    "optimal corners/patterns by dynamic programming (armata_jax.refine)")
@@ -252,11 +270,37 @@ def _evaluate(instances, solution) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(cost, np.float64), np.asarray(span, np.float64)
 
 
+def _same_file(a: str, b: str) -> bool:
+    """Whether two paths name one file (links and hard links included)."""
+    try:
+        return os.path.samefile(a, b)
+    except OSError:  # one of them does not exist (yet)
+        norm = lambda p: os.path.normcase(os.path.realpath(p))  # noqa: E731
+        return norm(a) == norm(b)
+
+
+def refuse_overwrite(inputs: dict[str, str], outputs: dict[str, str]) -> None:
+    """``CLIError`` if an output names an input file, or another output, by any path.
+
+    ``inputs`` and ``outputs`` map what the user gave (``"MAPS"``, ``"--out"``) to paths."""
+    earlier: dict[str, str] = {}
+    for flag, path in outputs.items():
+        for others, kind in ((inputs, "the input"), (earlier, "also the output")):
+            for what, other in others.items():
+                if _same_file(path, other):
+                    raise CLIError(
+                        f"{flag} {path} is {kind} {what} ({other}): choose another path "
+                        "(nothing was computed or written)",
+                        EXIT_INVALID,
+                    )
+        earlier[flag] = path
+
+
 def cmd_score(args) -> int:
     from armata_jax import io
 
-    instances = io.load_instances(args.instances)
-    solution, stored_cost, seconds = io.load_solutions(args.solutions, instances=instances)
+    instances, _ = io.read_instances(args.instances)
+    solution, stored_cost, seconds, _ = io.read_solutions(args.solutions, instances)
     cost, span = _evaluate(instances, solution)
     if stored_cost is not None:
         stored = np.asarray(stored_cost, np.float64)
@@ -311,51 +355,98 @@ def _model_solver(args):
     return fn, variables, f"{name} ({strategy.decoder})", strategy
 
 
+def _check_solve_arguments(args) -> None:
+    """Refuse options that do not apply to ``--policy`` (before any work)."""
+    if args.policy != MODEL and (args.checkpoint or args.strategy):
+        raise CLIError(f"--checkpoint and --strategy apply to --policy model, not {args.policy}",
+                       EXIT_INVALID)
+    if args.seconds is not None and args.policy not in ("ortools", "pyvrp"):
+        raise CLIError(f"--seconds applies to --policy ortools or pyvrp, not {args.policy}", EXIT_INVALID)
+    if args.workers is not None and args.policy not in CLASSICAL:
+        raise CLIError(f"--workers applies to --policy {'|'.join(CLASSICAL)}, not {args.policy}", EXIT_INVALID)
+    outputs = {"--out": args.out}
+    if args.plot is not None:
+        outputs["--plot"] = args.plot
+    inputs = {"MAPS": args.instances}
+    refuse_overwrite(inputs, outputs)
+
+
+def _solve_classical(args, instances):
+    """``(solution, per-map seconds (B,), wall seconds, label)`` of a classical solver."""
+    import time
+
+    from armata_jax.baselines import run
+
+    seconds = DEFAULT_SECONDS if args.seconds is None else args.seconds
+    workers = 1 if args.workers is None else args.workers
+    began = time.perf_counter()
+    try:
+        solution, _, per_map = run.solve_instances(instances, args.policy, seconds, workers)
+    except ValueError as e:  # e.g. too many areas for the exact solver
+        raise CLIError(f"--policy {args.policy}: {e}", EXIT_INVALID) from None
+    except RuntimeError as e:
+        raise CLIError(str(e)) from None
+    label = args.policy if args.policy == "exact" else f"{args.policy} ({seconds:g} s per map)"
+    return solution, np.asarray(per_map, np.float64), time.perf_counter() - began, label
+
+
 def cmd_solve(args) -> int:
     import jax
 
     from armata_jax import io, strategies
     from armata_jax.timing import timed
 
-    if args.policy != MODEL and (args.checkpoint or args.strategy):
-        raise CLIError(f"--checkpoint and --strategy apply to --policy model, not {args.policy}",
-                       EXIT_INVALID)
+    _check_solve_arguments(args)
     refinement = None
     if args.refine:
         refinement = strategies.Refine(args.rounds)
     if args.policy == MODEL:
         fn, variables, label, strategy = _model_solver(args)
         refinement = refinement or strategy.refine
-    else:
+    elif args.policy in SOLVERS:
         solver, label = SOLVERS[args.policy](), args.policy
-    instances = io.load_instances(args.instances)
+    instances, _ = io.read_instances(args.instances)
     count = int(instances.half_sizes.shape[0])
+    as_json = args.out.lower().endswith(".json")
+    if as_json and count != 1:
+        raise CLIError(f"--out {args.out}: JSON routes hold one map's plan, but {args.instances} holds "
+                       f"{count} maps; write .npz solutions instead", EXIT_INVALID)
     if args.plot is not None and args.plot_index >= count:
         raise CLIError(f"--plot-index {args.plot_index} is out of range for {count} instances", EXIT_INVALID)
     key = jax.random.PRNGKey(args.seed)
-    if args.policy == MODEL:
-        run = timed(fn, variables, instances, key, strategies.SAMPLE_TEMPERATURE)
-        solution = run.result[0]
+    compile_seconds = 0.0
+    if args.policy in CLASSICAL:
+        solution, seconds, wall, label = _solve_classical(args, instances)
     else:
-        run = timed(jax.jit(solver), instances, key)
-        solution = run.result
-    compile_seconds, solve_seconds = run.compile_seconds, run.seconds
+        if args.policy == MODEL:
+            run = timed(fn, variables, instances, key, strategies.SAMPLE_TEMPERATURE)
+            solution = run.result[0]
+        else:
+            run = timed(jax.jit(solver), instances, key)
+            solution = run.result
+        compile_seconds, wall = run.compile_seconds, run.seconds
+        seconds = np.full((count,), run.seconds / count)
     if refinement is not None:
         run = timed(refinement.refiner(instances), solution)
         solution = run.result
         compile_seconds += run.compile_seconds
-        solve_seconds += run.seconds
+        wall += run.seconds
+        seconds = seconds + run.seconds / count
         label += f" + refine ({refinement.rounds} rounds)"
-    cost, _ = _evaluate(instances, solution)
-    seconds = np.full((count,), solve_seconds / count)
+    cost, span = _evaluate(instances, solution)
     try:
-        io.save_solutions(args.out, solution, cost, seconds, instances=instances)
+        if as_json:
+            first = jax.tree_util.tree_map(lambda x: x[0], solution)
+            io.save_solution_json(args.out, first, float(cost[0]), float(span[0]),
+                                  num_agents=int(instances.agents.shape[-2]))
+        else:
+            io.save_solutions(args.out, solution, cost, seconds, instances=instances)
     except io.InvalidInputError as e:
         raise CLIError(f"{label} produced an invalid solution: {e}") from None
+    compiled = f" after {compile_seconds:.2f} s compilation" if compile_seconds > 0 else ""
     print(
         f"solved {count} instances with {label}: mean cost {cost.mean():.6f}; "
-        f"{solve_seconds:.3f} s ({solve_seconds / count:.3g} s per instance) after {compile_seconds:.2f} s "
-        f"compilation; wrote {args.out}"
+        f"{wall:.3f} s ({seconds.mean():.3g} s per instance){compiled}; wrote {args.out}"
     )
     if args.plot is not None:
         from armata_jax import plot
@@ -370,6 +461,7 @@ def cmd_solve(args) -> int:
 def cmd_plot_run(args) -> int:
     from armata_jax import plot
 
+    refuse_overwrite({"RUN_DIR": os.path.join(args.run_dir, "metrics.jsonl")}, {"--out": args.out})
     try:
         plot.plot_learning_curves(args.run_dir, args.out)
     except ValueError as e:
@@ -387,6 +479,8 @@ def cmd_compare_runs(args) -> int:
         if not sep or not label or not run_dir:
             raise CLIError(f"{item!r} is not of the form LABEL=RUN_DIR")
         runs[label] = run_dir
+    refuse_overwrite({f"run {label}": os.path.join(d, "metrics.jsonl") for label, d in runs.items()},
+                     {"--out": args.out})
     try:
         plot.plot_runs_against_time(runs, args.out, args.start, until=args.until)
     except ValueError as e:

@@ -1,4 +1,5 @@
-"""Compare methods on the test sets: the learned model, heuristics and classical solvers.
+"""Compare methods on the test sets or on any map file: the learned model,
+heuristics and classical solvers.
 
 Method names (``+refine`` or ``+refine:R`` may follow any of them: local search
 and mode DP with ``R`` rounds, default 10, ``strategies.Refine``):
@@ -128,48 +129,87 @@ def split_statistics(instance: Instance, solution: Solution) -> tuple[jax.Array,
     return share, excess
 
 
+def _source_names(sets: list[str], files: list[str | Path]) -> list[str]:
+    """The sets' names, then one name per file (its stem, made unique)."""
+    names = list(sets)
+    for path in files:
+        stem = re.sub(r"[^A-Za-z0-9_.-]+", "_", Path(path).stem) or "maps"
+        name, k = stem, 2
+        while name in names:
+            name, k = f"{stem}_{k}", k + 1
+        names.append(name)
+    return names
+
+
+def _outputs(out_dir: Path, name: str, parsed: list[Method]) -> list[Path]:
+    return [out_dir / f"{name}__{m.file_stem}.npz" for m in parsed] + [out_dir / f"gaps_{name}.png"]
+
+
 def evaluate(
     sets: list[str],
     methods: list[str],
     out_dir: str | Path,
     *,
-    count: int = 1280,
+    instances: list[str | Path] = (),
+    count: int | None = None,
     solver_count: int | None = None,
     workers: int = 1,
     checkpoint: str | None = None,
     seed: int = 0,
     log=print,
 ) -> dict:
-    """Run every method on every set; write solutions, ``results.json``,
-    ``results.md`` and gap histograms into ``out_dir``; return the results.
+    """Run every method on every set and on the maps of every file in
+    ``instances`` (``io.read_instances``: an ``.npz`` batch or one JSON map);
+    write solutions, ``results.json``, ``results.md`` and gap histograms into
+    ``out_dir``; return the results.
 
-    ``solver_count`` limits the classical solvers to the first instances of each
-    set (they are slow); gaps are computed on the instances a method solved.
+    ``count`` limits every source to its first instances (default: all, 1280
+    per test set); ``solver_count`` the classical solvers further (they are
+    slow). Gaps are computed on the instances every method solved. A file is
+    named in the table by its stem; an output that would overwrite an input
+    file is refused before any work.
     """
     parsed = [parse_method(m) for m in methods]
     parse_sets(sets)
-    if not 1 <= count <= 1280:
-        raise ValueError(f"count must be in 1..1280, got {count}")
-    solver_count = count if solver_count is None else solver_count
-    if not 1 <= solver_count <= count:
-        raise ValueError(f"solver count must be in 1..{count}, got {solver_count}")
+    files = [Path(f) for f in instances]
+    if not sets and not files:
+        raise ValueError("nothing to evaluate: give test sets or instance files")
+    set_size = min([generator.TEST_SETS[name].count for name in sets], default=None)
+    if count is not None and not 1 <= count <= (set_size or count):
+        raise ValueError(f"count must be in 1..{set_size or 'the file sizes'}, got {count}")
+    if solver_count is not None and not 1 <= solver_count <= (count or solver_count):
+        raise ValueError(f"solver count must be in 1..{count or 'count'}, got {solver_count}")
     if workers < 1:
         raise ValueError(f"workers must be >= 1, got {workers}")
+    out_dir = Path(out_dir)
+    names = _source_names(sets, files)
+    written = [out_dir / "results.json", out_dir / "results.md"]
+    written += [p for name in names for p in _outputs(out_dir, name, parsed)]
+    for path in files:
+        for out in written:
+            if out.exists() and path.exists() and path.samefile(out) or out.resolve() == path.resolve():
+                raise ValueError(f"the output {out} would overwrite the input {path}; choose another --out")
+    sources = [(name, lambda name=name: generator.make_test_set(name, count)) for name in sets]
+    for name, path in zip(names[len(sets):], files):
+        loaded = io.read_instances(path)[0]  # read (and validate) every file before any work
+        sources.append((name, lambda x=loaded: x if count is None else _take(x, count)))
     model = None
     if any(p.kind == "model" for p in parsed):
         from armata_jax import inference
 
         model = inference.load_model(checkpoint or inference.SHIPPED_MODEL)
-    out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
 
-    results: dict = {"count": count, "solver_count": solver_count, "checkpoint": checkpoint, "sets": {}}
-    for set_name in sets:
-        instances = generator.make_test_set(set_name, count)
+    results: dict = {"count": count, "solver_count": solver_count, "checkpoint": checkpoint, "sets": {},
+                     "sizes": {}, "files": {name: str(path) for name, path in zip(names[len(sets):], files)}}
+    for set_name, load in sources:
+        instances = load()
+        size = int(instances.half_sizes.shape[0])
+        results["sizes"][set_name] = size
         costs: dict[str, np.ndarray] = {}
         rows: dict[str, dict] = {}
         for method in parsed:
-            b = solver_count if method.kind in ("solver", "exact") else count
+            b = min(solver_count or size, size) if method.kind in ("solver", "exact") else size
             part = _take(instances, b)
             solution, seconds = solve_with(method, part, model, workers, seed)
             io.validate_solutions(part, solution)
@@ -230,7 +270,8 @@ def markdown_table(results: dict) -> str:
             if r is None:
                 cells += ["", "", "", "", ""]
             else:
-                n = "" if r["instances"] == results["count"] else f" ({r['instances']})"
+                size = results.get("sizes", {}).get(s, results["count"])  # older files lack sizes
+                n = "" if r["instances"] == size else f" ({r['instances']})"
                 cells += [f"{r['mean_cost']:.3f}{n}", f"{r['mean_gap_pct']:.2f}", f"{r['mean_makespan']:.3f}",
                           f"{r['mean_seconds']:.3g}", _near(r)]
         lines.append(f"| {m} | " + " | ".join(cells) + " |")

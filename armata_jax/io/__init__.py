@@ -7,6 +7,10 @@ is read in or written out. This package re-exports the public API of both.
 """
 
 from armata_jax.io.formats import (
+    FORMATS,
+    file_format,
+    read_instances,
+    read_solutions,
     load_instance,
     load_instances,
     load_solution_json,
@@ -26,6 +30,10 @@ from armata_jax.io.validation import (
 )
 
 __all__ = [
+    "FORMATS",
+    "file_format",
+    "read_instances",
+    "read_solutions",
     "GEOMETRY_TOLERANCE",
     "InvalidInputError",
     "load_instance",

@@ -36,6 +36,14 @@ Solutions
     ``solution_to_routes(solution, num_agents)`` / ``routes_to_solution(routes)``
         The conversion between decision order and routes on its own.
 
+Either format
+    ``file_format(path) -> "npz" | "json"`` decides by content (a zip archive,
+    or text opening with ``{``), else by suffix; other files are refused with a
+    message naming the formats. ``read_instances(path)`` reads either map
+    format as a batch (a JSON map as a batch of one) and
+    ``read_solutions(path, instances)`` either plan format; the command line
+    uses these.
+
 Loading and saving both validate: nothing invalid is read in or written out.
 Every save writes a temporary file next to the destination and
 ``os.replace``-s it into place; on any failure the temporary file is removed
@@ -392,6 +400,11 @@ def routes_to_solution(routes: Any) -> Solution:
 def load_solution_json(path: PathLike, num_agents: int) -> Solution:
     """One solution from PROBLEM.md's JSON format (decision order, int32),
     validated; ``num_agents`` must equal the number of routes."""
+    return _load_solution_json(path, num_agents)[0]
+
+
+def _load_solution_json(path: PathLike, num_agents: int) -> tuple[Solution, float | None]:
+    """``(solution, stored cost or None)`` of a JSON solution file."""
     data = _read_json(path)
     try:
         _check_json_object(data, "a solution file", _SOLUTION_JSON_KEYS)
@@ -407,7 +420,7 @@ def load_solution_json(path: PathLike, num_agents: int) -> Solution:
         solution = routes_to_solution(routes)
     except InvalidInputError as e:
         raise _prefixed(path, e) from None
-    return solution
+    return solution, (float(data["cost"]) if "cost" in data else None)
 
 
 def save_solution_json(
@@ -426,3 +439,65 @@ def save_solution_json(
     cost, makespan = _finite_number("cost", cost), _finite_number("makespan", makespan)
     text = json.dumps({"routes": routes, "cost": cost, "makespan": makespan}, allow_nan=False) + "\n"
     _atomic_write(path, lambda f: f.write(text), binary=False)
+
+
+# ----------------------------------------------------------------- either format
+
+FORMATS = ("npz", "json")
+
+
+def file_format(path: PathLike) -> str:
+    """``"npz"`` or ``"json"``: by content (a zip archive, or text opening with
+    ``{``), else by suffix (``.npz``, ``.json``), so that a damaged file still
+    gets its format's own error. Anything else is refused, naming the formats;
+    ``OSError`` for a missing file."""
+    with open(os.fspath(path), "rb") as f:
+        head = f.read(64)
+    if head.startswith(b"PK"):
+        return "npz"
+    if head.lstrip(b" \t\r\n").removeprefix(b"\xef\xbb\xbf").lstrip(b" \t\r\n").startswith(b"{"):
+        return "json"
+    suffix = os.path.splitext(os.fspath(path))[1].lower()
+    if suffix in (".npz", ".json"):
+        return suffix[1:]
+    raise InvalidInputError(
+        f"{os.fspath(path)}: neither an .npz archive nor a JSON object; expected PROBLEM.md's formats: "
+        "a batch of maps as .npz, one map as JSON (and for plans: .npz solutions or JSON routes)"
+    )
+
+
+def _batched(tree: Any) -> Any:
+    import jax
+
+    return jax.tree_util.tree_map(lambda x: x[None], tree)
+
+
+def read_instances(path: PathLike) -> tuple[Instance, str]:
+    """``(batched instances, format)`` from either map format (:func:`file_format`):
+    an ``.npz`` batch, or a one-instance JSON map as a batch of one."""
+    kind = file_format(path)
+    if kind == "json":
+        return _batched(load_instance(path)), kind
+    return load_instances(path), kind
+
+
+def read_solutions(
+    path: PathLike, instances: Instance
+) -> tuple[Solution, np.ndarray | None, np.ndarray | None, str]:
+    """``(solution, cost, seconds, format)`` of the batch ``instances`` from either
+    plan format: ``.npz`` solutions (:func:`load_solutions`), or JSON routes
+    (:func:`load_solution_json`) of a batch of one instance (``seconds`` None)."""
+    kind = file_format(path)
+    if kind == "npz":
+        return (*load_solutions(path, instances=instances), kind)
+    count = int(np.shape(instances.half_sizes)[0])
+    if count != 1:
+        raise InvalidInputError(
+            f"{os.fspath(path)}: a JSON plan holds one instance's solution, but there are {count} instances"
+        )
+    solution, cost = _load_solution_json(path, int(np.shape(instances.agents)[-2]))
+    try:
+        validate_solutions(instances, _batched(solution))
+    except InvalidInputError as e:
+        raise _prefixed(path, e) from None
+    return _batched(solution), (None if cost is None else np.array([cost])), None, kind
