@@ -207,3 +207,24 @@ def test_evaluate_any_map_file(tmp_path, capsys, maps):
     assert main(["--instances", str(victim), "--methods", "heuristic:greedy", "--out", str(tmp_path / "in")]) == 2
     assert "would overwrite the input" in capsys.readouterr().err
     assert digest(victim) == before
+
+
+# ------------------------------------------------------------- Gymnasium
+
+
+def test_a_model_episode_in_gymnasium_costs_what_armata_solve_reports(tmp_path, capsys):
+    armata_gym = pytest.importorskip("armata_jax.gym")
+    environment, policy = armata_gym.ArmataEnv(num_agents=3, num_areas=8), armata_gym.ModelPolicy()
+    obs, info = environment.reset(seed=4)
+    terminated, episode_return = False, 0.0
+    while not terminated:
+        obs, reward, terminated, truncated, info = environment.step(policy(obs))
+        episode_return += reward
+    io.save_instance(tmp_path / "map.json", environment.unwrapped.instance)
+    code, stdout, err = run(capsys, "solve", tmp_path / "map.json", "--out", tmp_path / "plan.json")
+    assert code == 0, err
+    reported = float(stdout.split("mean cost ")[1].split(";")[0])
+    np.testing.assert_allclose(-episode_return, reported, rtol=1e-5)
+    np.testing.assert_allclose(info["cost"], reported, rtol=1e-5)
+    plan = json.loads((tmp_path / "plan.json").read_text())["routes"]
+    assert io.solution_to_routes(environment.unwrapped.solution, 3) == plan

@@ -1,0 +1,656 @@
+"""Gymnasium environments over :mod:`armata_jax.env` (optional: ``gymnasium>=1.1``).
+
+- :class:`ArmataEnv`: one map per episode, ``n`` steps, one decision each:
+  the action ``(area, corner, pattern)`` of ``MultiDiscrete([n, 4, 2])`` for
+  agent ``step mod m`` (PROBLEM.md's round-robin order). The reward is minus
+  the decision's cost (``env.step_cost``: the flight to the entry corner, the
+  scan, and the flight home at an agent's last area when ``return_to_start``),
+  so an episode's return is minus the solution's total cost. ``terminated``
+  after the ``n``-th decision; never ``truncated``. An illegal action (area
+  taken, or a value out of range) raises ``ValueError``; a step after the
+  last one raises ``gymnasium.error.ResetNeeded`` (call ``reset``).
+- :class:`ArmataVectorEnv`: ``num_envs`` of them in one ``jax.vmap``, with
+  gymnasium's next-step autoreset.
+- :class:`ModelPolicy`: a trained model's greedy decision from an observation.
+
+Maps come from ``generator.generate`` with a key drawn from ``env.np_random``
+(so ``reset(seed=s)`` is reproducible), or are the ``instance=`` given to the
+constructor or to ``reset(options={"instance": ...})`` (validated by
+``io.validate_instances``; the map carries its own ``swath`` and
+``return_to_start``).
+
+Observation, a dict of numpy values: ``agents`` (m, 2), ``centers`` (n, 2),
+``half_sizes`` (n,), ``swath`` () and ``return_to_start`` (0/1): the map;
+``position`` (m, 2): each agent's current position; ``agent``: the agent to
+move (``step mod m``); ``free`` (n,) int8: areas still free; ``step``:
+decisions made; ``first``, ``last``: the tour's first and latest area,
+``own``: the moving agent's latest area (-1 if none). Coordinate boxes are
+``[0, 1]`` widened by :data:`COORDINATE_SLACK`, the border slack of valid maps
+(``io.GEOMETRY_TOLERANCE`` plus float32 rounding); ``swath`` is in ``(0, 1]``
+(a wider sensor is refused: it covers any area in two lanes anyway).
+``info["action_mask"]`` (n,) int8 marks the legal areas; ``info["cost"]`` is
+the total cost so far. ``env.unwrapped.instance`` and ``.solution`` give the
+map and the decisions so far (``problem`` structures).
+
+A random legal policy passes ``MultiDiscrete.sample`` one int8 mask per
+component (area, corner, pattern), 1 where a value may be drawn::
+
+    import numpy as np
+    from armata_jax.gym import ArmataEnv
+
+    env = ArmataEnv(num_agents=3, num_areas=8)
+    env.action_space.seed(0)
+    obs, info = env.reset(seed=0)
+    terminated, total = False, 0.0
+    while not terminated:
+        mask = (info["action_mask"], np.ones(4, np.int8), np.ones(2, np.int8))
+        obs, reward, terminated, truncated, info = env.step(env.action_space.sample(mask=mask))
+        total -= reward
+    print(total, info["cost"])  # the solution's total cost, twice
+
+An episode with the shipped model, greedy (what ``armata solve`` reports)::
+
+    from armata_jax.gym import ArmataEnv, ModelPolicy
+
+    env, policy = ArmataEnv(num_agents=5, num_areas=40), ModelPolicy()
+    obs, info = env.reset(seed=0)
+    terminated = False
+    while not terminated:
+        obs, reward, terminated, truncated, info = env.step(policy(obs))
+    print(info["cost"])
+
+Importing this module registers :data:`ENV_ID` (``gymnasium.make(ENV_ID, ...)``,
+``gymnasium.make_vec(ENV_ID, num_envs, vectorization_mode="vector_entry_point")``).
+"""
+
+from __future__ import annotations
+
+import collections
+import functools
+import os
+from typing import Any
+
+import gymnasium
+import jax
+import jax.numpy as jnp
+import numpy as np
+from gymnasium import spaces
+from gymnasium.vector import AutoresetMode
+from gymnasium.vector.utils import batch_space
+
+from armata_jax import checks, decoding, env, generator, inference, io, plot, problem
+from armata_jax.problem import Instance, Solution
+
+ENV_ID = "armata_jax/Armata-v0"
+DEFAULT_NUM_AGENTS = 5
+DEFAULT_NUM_AREAS = 40
+# Valid maps reach up to io.GEOMETRY_TOLERANCE past the unit square's border
+# (float32 rounding of c +- r adds ~1e-7): the coordinate boxes allow that much.
+COORDINATE_SLACK = 1e-5
+MAX_SWATH = 1.0
+_RENDER_SIZE = 512
+
+
+# ----------------------------------------------------------------- jitted steps
+
+
+def _start(instance: Instance):
+    state = env.reset(instance)
+    return state, env.observation(state)
+
+
+def _advance(state: env.State, action: env.Action):
+    cost = env.step_cost(state, action)
+    new = env.step(state, action)
+    return new, cost, env.total_cost(new), env.observation(new)
+
+
+def _advance_or_restart(state: env.State, action: env.Action, restart: jax.Array, fresh: Instance):
+    """``_advance``, or where ``restart`` the reset state of ``fresh`` (cost 0)."""
+    new, cost, _, _ = _advance(state, action)
+    new = jax.tree_util.tree_map(lambda a, b: jnp.where(restart, a, b), env.reset(fresh), new)
+    return new, jnp.where(restart, 0.0, cost), env.total_cost(new), env.observation(new)
+
+
+def _restart(state: env.State, restart: jax.Array, fresh: Instance):
+    new = jax.tree_util.tree_map(lambda a, b: jnp.where(restart, a, b), env.reset(fresh), state)
+    return new, env.total_cost(new), env.observation(new)
+
+
+def _generate(key, swath, return_to_start, num_agents, num_areas):
+    return generator.generate_with_status(key, num_agents, num_areas, swath, return_to_start)
+
+
+_start_jit = jax.jit(_start)
+_advance_jit = jax.jit(_advance)
+_generate_jit = jax.jit(_generate, static_argnums=(3, 4))
+_vstart = jax.jit(jax.vmap(_start))
+_vadvance = jax.jit(jax.vmap(_advance_or_restart))
+_vrestart = jax.jit(jax.vmap(_restart))
+_vgenerate = jax.jit(jax.vmap(_generate, in_axes=(0, None, None, None, None)), static_argnums=(3, 4))
+_solution_jit = jax.jit(env.solution)
+_vsolution_jit = jax.jit(jax.vmap(env.solution))
+
+
+# ------------------------------------------------------------- shared helpers
+
+
+def _map_key(rng: np.random.Generator) -> jax.Array:
+    """A JAX key from 64 random bits of ``rng`` (``PRNGKey(int)`` would keep 32)."""
+    return jax.random.wrap_key_data(rng.integers(0, 2**32, size=2, dtype=np.uint32), impl="threefry2x32")
+
+
+def _check_swath(swath: Any) -> float:
+    value = checks.positive_number("swath", swath)
+    if value > MAX_SWATH:
+        raise ValueError(f"swath must be <= {MAX_SWATH} (the map's width), got {swath!r}")
+    return value
+
+
+def _check_instance(instance: Any, num_agents: int | None, num_areas: int | None, what: str) -> Instance:
+    """``instance`` as a float32 unpadded Instance, or ``ValueError``."""
+    if not isinstance(instance, Instance):
+        raise ValueError(f"{what} must be a problem.Instance, got {type(instance).__name__}")
+    half = np.asarray(instance.half_sizes)
+    if half.ndim != 1:
+        raise ValueError(f"{what} must be one unbatched instance (half_sizes (n,)), got half_sizes {half.shape}")
+    if not (np.all(np.asarray(instance.area_mask)) and np.all(np.asarray(instance.agent_mask))):
+        raise ValueError(f"{what} is padded (a mask is False); pass the unpadded instance")
+    agents, centers = np.asarray(instance.agents), np.asarray(instance.centers)
+    swath, rts = np.asarray(instance.swath), np.asarray(instance.return_to_start)
+    try:
+        io.validate_instances(agents, centers, half, swath, rts)
+    except io.InvalidInputError as e:
+        raise ValueError(f"{what}: {e}") from None
+    _check_swath(float(swath))
+    m, n = agents.shape[0], half.shape[0]
+    if (num_agents is not None and m != num_agents) or (num_areas is not None and n != num_areas):
+        raise ValueError(f"{what} has m={m}, n={n}; this environment has m={num_agents}, n={num_areas}")
+    return problem.make_instance(agents.astype(np.float32), centers.astype(np.float32),
+                                 half.astype(np.float32), float(swath), bool(rts))
+
+
+def _resolve(num_agents, num_areas, instance, swath, return_to_start):
+    """``(m, n, swath, return_to_start, fixed instance or None)`` of the constructor arguments."""
+    if num_agents is not None:
+        num_agents = checks.positive_int("num_agents", num_agents)
+    if num_areas is not None:
+        num_areas = checks.positive_int("num_areas", num_areas)
+    if swath is not None:
+        swath = _check_swath(swath)
+    if return_to_start is not None and not isinstance(return_to_start, (bool, np.bool_)):
+        raise ValueError(f"return_to_start must be a bool, got {return_to_start!r}")
+    if instance is None:
+        return (DEFAULT_NUM_AGENTS if num_agents is None else num_agents,
+                DEFAULT_NUM_AREAS if num_areas is None else num_areas,
+                problem.DEFAULT_SWATH if swath is None else swath,
+                True if return_to_start is None else bool(return_to_start), None)
+    fixed = _check_instance(instance, num_agents, num_areas, "instance")
+    map_swath, map_rts = float(fixed.swath), bool(fixed.return_to_start)
+    if swath is not None and np.float32(swath) != np.float32(map_swath):
+        raise ValueError(f"swath={swath} conflicts with the instance's swath {map_swath}")
+    if return_to_start is not None and bool(return_to_start) != map_rts:
+        raise ValueError(f"return_to_start={return_to_start} conflicts with the instance's {map_rts}")
+    return fixed.agents.shape[0], fixed.half_sizes.shape[0], map_swath, map_rts, fixed
+
+
+def _check_render_mode(render_mode: str | None) -> str | None:
+    if render_mode is not None and render_mode not in ("rgb_array",):
+        raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+    return render_mode
+
+
+def _check_options(options: dict[str, Any] | None, allowed: tuple[str, ...]) -> dict[str, Any]:
+    if options is None:
+        return {}
+    if not isinstance(options, dict):
+        raise ValueError(f"options must be a dict, got {type(options).__name__}")
+    unknown = sorted(set(options) - set(allowed))
+    if unknown:
+        raise ValueError(f"unknown reset option(s) {unknown}; known: {list(allowed)}")
+    return options
+
+
+def observation_space(num_agents: int, num_areas: int) -> spaces.Dict:
+    """The observation space of :class:`ArmataEnv` for ``m`` agents and ``n`` areas."""
+    m, n = num_agents, num_areas
+    lo, hi = -COORDINATE_SLACK, 1.0 + COORDINATE_SLACK
+    box = lambda shape, low, high: spaces.Box(low, high, shape, np.float32)
+    index = lambda: spaces.Discrete(n + 1, start=-1)
+    return spaces.Dict({
+        "agents": box((m, 2), lo, hi),
+        "centers": box((n, 2), lo, hi),
+        "half_sizes": box((n,), 0.0, 0.5 + COORDINATE_SLACK),
+        "swath": box((), 0.0, MAX_SWATH),
+        "return_to_start": spaces.Discrete(2),
+        "position": box((m, 2), lo, hi),
+        "agent": spaces.Discrete(m),
+        "free": spaces.MultiBinary(n),
+        "step": spaces.Discrete(n + 1),
+        "first": index(),
+        "last": index(),
+        "own": index(),
+    })
+
+
+def action_space(num_areas: int) -> spaces.MultiDiscrete:
+    """The action space: ``MultiDiscrete([n, 4, 2])`` = (area, corner, pattern)."""
+    return spaces.MultiDiscrete([num_areas, problem.NUM_CORNERS, problem.NUM_PATTERNS])
+
+
+def _observation(space: spaces.Dict, instance: Instance, obs: env.Observation) -> dict[str, Any]:
+    """The observation dict of host arrays (one env, or a leading env axis);
+    every value a new array, in the space's dtypes (Discrete: np.int64 scalars)."""
+    as_int = lambda x: np.array(x, np.int64)[()]  # 0-d -> np.int64 scalar
+    values = {
+        "agents": instance.agents, "centers": instance.centers, "half_sizes": instance.half_sizes,
+        "swath": instance.swath, "return_to_start": as_int(instance.return_to_start),
+        "position": obs.position, "agent": as_int(obs.agent), "free": obs.mask,
+        "step": as_int(obs.step), "first": as_int(obs.first), "last": as_int(obs.last),
+        "own": as_int(obs.own),
+    }
+    out = {}
+    for key, sub in space.spaces.items():
+        value = values[key]
+        out[key] = value if isinstance(value, np.integer) else np.array(value, sub.dtype)
+    return out
+
+
+def _parse_action(action: Any) -> tuple[int, int, int]:
+    a = np.asarray(action)
+    if a.shape != (3,) or not np.issubdtype(a.dtype, np.integer):
+        raise ValueError(f"an action is 3 integers (area, corner, pattern), got {action!r}")
+    return int(a[0]), int(a[1]), int(a[2])
+
+
+def _illegal(action: tuple[int, int, int], free: np.ndarray) -> str | None:
+    """Why ``action`` is illegal given the free areas, or None."""
+    area, corner, pattern = action
+    n = free.shape[0]
+    if not 0 <= area < n:
+        return f"area {area} is out of range 0..{n - 1}"
+    if not 0 <= corner < problem.NUM_CORNERS:
+        return f"corner {corner} is out of range 0..{problem.NUM_CORNERS - 1}"
+    if not 0 <= pattern < problem.NUM_PATTERNS:
+        return f"pattern {pattern} is out of range 0..{problem.NUM_PATTERNS - 1}"
+    if not free[area]:
+        return f"area {area} is already taken"
+    return None
+
+
+def _as_action(actions: np.ndarray) -> env.Action:
+    actions = np.asarray(actions, np.int32)
+    return env.Action(actions[..., 0], actions[..., 1], actions[..., 2])
+
+
+def _no_generation_failure(ok: Any, m: int, n: int) -> None:
+    if not np.all(np.asarray(ok)):
+        raise RuntimeError(
+            f"map generation failed for m={m}, n={n}: an area or agent was rejected "
+            f"{generator.MAX_TRIES} times in a row (the map is too crowded)")
+
+
+# -------------------------------------------------------------------- ArmataEnv
+
+
+class ArmataEnv(gymnasium.Env):
+    """ARMATA's decision process on one map per episode (see the module docstring).
+
+    Args:
+      num_agents, num_areas: ``m`` and ``n`` of the generated maps (default 5
+        and 40); with ``instance``, the instance's (other values: ``ValueError``).
+      instance: an unpadded, unbatched ``problem.Instance`` (e.g. from
+        ``io.load_instance``) used by every episode; it carries its own swath
+        and return_to_start (conflicting explicit values: ``ValueError``).
+      swath, return_to_start: of the generated maps (default 0.01 and True).
+      render_mode: None or ``"rgb_array"`` (``render()`` draws the map and the
+        decisions so far with ``plot.plan_image``).
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
+
+    def __init__(
+        self,
+        num_agents: int | None = None,
+        num_areas: int | None = None,
+        *,
+        instance: Instance | None = None,
+        swath: float | None = None,
+        return_to_start: bool | None = None,
+        render_mode: str | None = None,
+    ) -> None:
+        self.num_agents, self.num_areas, self.swath, self.return_to_start, self._fixed = _resolve(
+            num_agents, num_areas, instance, swath, return_to_start)
+        self.render_mode = _check_render_mode(render_mode)
+        self.observation_space = observation_space(self.num_agents, self.num_areas)
+        self.action_space = action_space(self.num_areas)
+        self._state: env.State | None = None
+        self._host_map: Instance | None = None
+        self._free: np.ndarray | None = None
+        self._step = 0
+        self._done = False
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, Any], dict[str, Any]]:
+        """Start an episode: ``options={"instance": inst}`` sets its map (same m, n),
+        else the constructor's instance, else a map generated from ``np_random``."""
+        options = _check_options(options, ("instance",))
+        instance = options.get("instance")
+        if instance is not None:
+            instance = _check_instance(instance, self.num_agents, self.num_areas, 'options["instance"]')
+        super().reset(seed=seed)
+        if instance is None:
+            instance = self._fixed
+        if instance is None:
+            instance, ok = _generate_jit(_map_key(self.np_random), np.float32(self.swath),
+                                         np.bool_(self.return_to_start), self.num_agents, self.num_areas)
+            _no_generation_failure(ok, self.num_agents, self.num_areas)
+        self._state, obs = _start_jit(instance)
+        self._host_map = jax.device_get(instance)
+        return self._transition(jax.device_get(obs), 0.0)
+
+    def step(self, action: Any) -> tuple[dict[str, Any], float, bool, bool, dict[str, Any]]:
+        """Apply ``(area, corner, pattern)``; reward = minus its cost."""
+        if self._state is None:
+            raise gymnasium.error.ResetNeeded("call reset() before step()")
+        if self._done:
+            raise gymnasium.error.ResetNeeded("the episode has terminated: call reset() before step()")
+        parsed = _parse_action(action)
+        why = _illegal(parsed, self._free)
+        if why is not None:
+            raise ValueError(f"illegal action {list(parsed)} at decision {self._step}: {why}")
+        self._state, cost, total, obs = _advance_jit(self._state, _as_action(np.array(parsed)))
+        cost, total, obs = jax.device_get((cost, total, obs))
+        observation, info = self._transition(obs, float(total))
+        return observation, -float(cost), self._done, False, info
+
+    def _transition(self, obs: env.Observation, total: float):
+        self._free = np.asarray(obs.mask)
+        self._step = int(obs.step)
+        self._done = bool(obs.done)
+        info = {"action_mask": self._free.astype(np.int8), "cost": total}
+        return _observation(self.observation_space, self._host_map, obs), info
+
+    @property
+    def instance(self) -> Instance:
+        """The current episode's map."""
+        if self._state is None:
+            raise gymnasium.error.ResetNeeded("no map before reset()")
+        return self._state.instance
+
+    @property
+    def solution(self) -> Solution:
+        """The decisions so far (rows of decisions not yet made hold -1)."""
+        if self._state is None:
+            raise gymnasium.error.ResetNeeded("no decisions before reset()")
+        return _solution_jit(self._state)
+
+    def render(self) -> np.ndarray | None:
+        """``rgb_array``: the map and the decisions so far, (512, 512, 3) uint8."""
+        if self.render_mode is None:
+            gymnasium.logger.warn("render() without a render_mode; pass render_mode='rgb_array'")
+            return None
+        if self._state is None:
+            raise gymnasium.error.ResetNeeded("call reset() before render()")
+        return plot.plan_image(self._host_map, jax.device_get(self.solution), size=_RENDER_SIZE)
+
+
+# -------------------------------------------------------------- ArmataVectorEnv
+
+
+class ArmataVectorEnv(gymnasium.vector.VectorEnv):
+    """``num_envs`` :class:`ArmataEnv` in one ``jax.vmap`` (next-step autoreset).
+
+    The other arguments are :class:`ArmataEnv`'s. Env ``i`` draws its maps from
+    its own generator: after ``reset(seed=s)`` it sees the maps of
+    ``ArmataEnv(...).reset(seed=s + i)`` and of the resets after it (a list of
+    seeds gives one per env). ``step(actions)`` takes (num_envs, 3); the step
+    after an env terminates resets it and ignores its action (reward 0).
+    ``reset(options=)``: ``"instance"`` (one map for every env, or a batch with
+    a leading ``num_envs`` axis) and ``"reset_mask"`` (num_envs,) bool: reset
+    only those envs, as ``gymnasium.vector.SyncVectorEnv`` does.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 4, "autoreset_mode": AutoresetMode.NEXT_STEP}
+
+    def __init__(
+        self,
+        num_envs: int,
+        num_agents: int | None = None,
+        num_areas: int | None = None,
+        *,
+        instance: Instance | None = None,
+        swath: float | None = None,
+        return_to_start: bool | None = None,
+        render_mode: str | None = None,
+    ) -> None:
+        self.num_envs = checks.positive_int("num_envs", num_envs)
+        self.num_agents, self.num_areas, self.swath, self.return_to_start, self._fixed = _resolve(
+            num_agents, num_areas, instance, swath, return_to_start)
+        self.render_mode = _check_render_mode(render_mode)
+        self.single_observation_space = observation_space(self.num_agents, self.num_areas)
+        self.single_action_space = action_space(self.num_areas)
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
+        self._rngs: list[np.random.Generator | None] = [None] * self.num_envs
+        self._states: env.State | None = None
+        self._host_maps: Instance | None = None
+        self._free = np.zeros((self.num_envs, self.num_areas), bool)
+        self._step = np.zeros(self.num_envs, np.int64)
+        self._autoreset = np.zeros(self.num_envs, bool)
+
+    def _seed(self, seed: int | list[int | None] | None, which: np.ndarray) -> None:
+        if seed is None:
+            seeds = [None] * self.num_envs
+        elif isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
+            seeds = [int(seed) + i for i in range(self.num_envs)]
+        elif isinstance(seed, (list, tuple)) and len(seed) == self.num_envs:
+            seeds = list(seed)
+        else:
+            raise ValueError(f"seed must be None, an int or a list of {self.num_envs} seeds, got {seed!r}")
+        for i in np.flatnonzero(which):
+            if seeds[i] is not None or self._rngs[i] is None:
+                self._rngs[i], _ = gymnasium.utils.seeding.np_random(seeds[i])
+
+    def _fresh(self, which: np.ndarray, given: Instance | None) -> Instance:
+        """(num_envs,) maps: ``given``, the constructor's, or generated for the envs
+        in ``which`` (their generators advance; the other rows are placeholders)."""
+        given = self._fixed if given is None else given
+        if given is not None:
+            if given.half_sizes.ndim == 1:
+                given = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (self.num_envs,) + x.shape), given)
+            return given
+        dummy = np.zeros(2, np.uint32)
+        keys = jnp.stack([_map_key(self._rngs[i]) if which[i]
+                          else jax.random.wrap_key_data(dummy, impl="threefry2x32")
+                          for i in range(self.num_envs)])
+        maps, ok = _vgenerate(keys, np.float32(self.swath), np.bool_(self.return_to_start),
+                              self.num_agents, self.num_areas)
+        _no_generation_failure(np.asarray(ok)[which], self.num_agents, self.num_areas)
+        return maps
+
+    def _given(self, instance: Any) -> Instance:
+        if isinstance(instance, Instance) and np.ndim(instance.half_sizes) == 2:
+            if instance.half_sizes.shape[0] != self.num_envs:
+                raise ValueError(f'options["instance"] holds {instance.half_sizes.shape[0]} maps; '
+                                 f"expected one or num_envs={self.num_envs}")
+            rows = [_check_instance(jax.tree_util.tree_map(lambda x: x[i], instance), self.num_agents,
+                                    self.num_areas, f'options["instance"][{i}]') for i in range(self.num_envs)]
+            return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *rows)
+        return _check_instance(instance, self.num_agents, self.num_areas, 'options["instance"]')
+
+    def reset(
+        self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, Any], dict[str, Any]]:
+        """Reset every env (or those of ``options["reset_mask"]``)."""
+        options = _check_options(options, ("instance", "reset_mask"))
+        which = np.ones(self.num_envs, bool)
+        if "reset_mask" in options:
+            which = options["reset_mask"]
+            if not (isinstance(which, np.ndarray) and which.dtype == np.bool_ and which.shape == (self.num_envs,)):
+                raise ValueError(f'options["reset_mask"] must be a ({self.num_envs},) bool numpy array')
+            if not which.any():
+                raise ValueError('options["reset_mask"] selects no env')
+            if self._states is None and not which.all():
+                raise ValueError('the first reset must reset every env (no "reset_mask")')
+        given = None if options.get("instance") is None else self._given(options["instance"])
+        if isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
+            super().reset(seed=int(seed))
+        self._seed(seed, which)
+        fresh = self._fresh(which, given)
+        if self._states is None or which.all():
+            self._states, obs = _vstart(fresh)
+            total = np.zeros(self.num_envs)
+        else:
+            self._states, total, obs = _vrestart(self._states, jnp.asarray(which), fresh)
+        self._autoreset[which] = False
+        total, obs = jax.device_get((total, obs))
+        return self._transition(obs, total)
+
+    def step(self, actions: Any) -> tuple[dict[str, Any], np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        """One decision in every env; envs that terminated last step restart instead."""
+        if self._states is None:
+            raise gymnasium.error.ResetNeeded("call reset() before step()")
+        acts = np.asarray(actions)
+        if acts.shape != (self.num_envs, 3) or not np.issubdtype(acts.dtype, np.integer):
+            raise ValueError(f"actions must be integers of shape ({self.num_envs}, 3), got {actions!r}")
+        restart = self._autoreset.copy()
+        for i in np.flatnonzero(~restart):
+            why = _illegal(tuple(int(x) for x in acts[i]), self._free[i])
+            if why is not None:
+                raise ValueError(f"env {i}: illegal action {acts[i].tolist()} at decision {self._step[i]}: {why}")
+        # Restarting envs ignore their action; zeros keep the traced step in range.
+        acts = np.where(restart[:, None], 0, acts)
+        fresh = self._fresh(restart, None) if restart.any() else self._states.instance
+        self._states, cost, total, obs = _vadvance(self._states, _as_action(acts), jnp.asarray(restart), fresh)
+        cost, total, obs = jax.device_get((cost, total, obs))
+        observation, info = self._transition(obs, total)
+        terminated = np.asarray(obs.done, bool) & ~restart
+        self._autoreset = terminated.copy()
+        return observation, -np.asarray(cost, np.float64), terminated, np.zeros(self.num_envs, bool), info
+
+    def _transition(self, obs: env.Observation, total: np.ndarray):
+        self._host_maps = jax.device_get(self._states.instance)
+        self._free = np.asarray(obs.mask)
+        self._step = np.asarray(obs.step, np.int64)
+        everywhere = lambda: np.ones(self.num_envs, bool)
+        info = {"action_mask": self._free.astype(np.int8), "_action_mask": everywhere(),
+                "cost": np.asarray(total, np.float64), "_cost": everywhere()}
+        return _observation(self.single_observation_space, self._host_maps, obs), info
+
+    @property
+    def instances(self) -> Instance:
+        """The current maps (leading axis num_envs)."""
+        if self._states is None:
+            raise gymnasium.error.ResetNeeded("no maps before reset()")
+        return self._states.instance
+
+    @property
+    def solutions(self) -> Solution:
+        """The decisions so far in each env (leading axis num_envs; -1 rows not yet made)."""
+        if self._states is None:
+            raise gymnasium.error.ResetNeeded("no decisions before reset()")
+        return _vsolution_jit(self._states)
+
+    def render(self) -> tuple[np.ndarray, ...] | None:
+        """``rgb_array``: one image per env, as :meth:`ArmataEnv.render`."""
+        if self.render_mode is None:
+            gymnasium.logger.warn("render() without a render_mode; pass render_mode='rgb_array'")
+            return None
+        if self._states is None:
+            raise gymnasium.error.ResetNeeded("call reset() before render()")
+        maps, sols = self._host_maps, jax.device_get(self.solutions)
+        take = lambda tree, i: jax.tree_util.tree_map(lambda x: x[i], tree)
+        return tuple(plot.plan_image(take(maps, i), take(sols, i), size=_RENDER_SIZE)
+                     for i in range(self.num_envs))
+
+
+# ------------------------------------------------------------------ ModelPolicy
+
+
+@functools.partial(jax.jit, static_argnames="config")
+def _fold(variables, *, config):
+    return decoding.fold(variables, config)
+
+
+@functools.partial(jax.jit, static_argnames="config")
+def _encode(variables, folded, instance, *, config):
+    return decoding.encode(variables, config, instance, folded)[0]
+
+
+@functools.partial(jax.jit, static_argnames="config")
+def _decide(variables, folded, cache, obs, *, config):
+    action, _, _ = decoding.decide(variables, config, cache, obs, folded=folded)
+    return jnp.stack([action.area, action.corner, action.pattern])
+
+
+class ModelPolicy:
+    """A trained model's greedy decision (eval mode) from an observation alone.
+
+    ``policy(obs)`` rebuilds the map (with the observation's ``swath`` and
+    ``return_to_start``) and the ``env.Observation``, and returns
+    ``decoding.decide``'s action as an int64 array (3,); an episode of these
+    is ``inference.solve(..., "greedy")``'s solution. A batch of observations
+    (from :class:`ArmataVectorEnv`) gives (num_envs, 3), zeros for finished
+    envs (their next action is ignored). Each map is encoded once (the latest
+    ``cache_size`` maps are kept, keyed on their bytes).
+
+    Args:
+      checkpoint: a model directory (``inference.save_model``); None: the
+        shipped model, ``inference.SHIPPED_MODEL``.
+    """
+
+    def __init__(self, checkpoint: str | os.PathLike | None = None, *, cache_size: int = 16) -> None:
+        self.variables, self.config = inference.load_model(
+            inference.SHIPPED_MODEL if checkpoint is None else checkpoint)
+        self._cache_size = checks.positive_int("cache_size", cache_size)
+        self._folded = _fold(self.variables, config=self.config)
+        self._caches: collections.OrderedDict[tuple, Any] = collections.OrderedDict()
+
+    def __call__(self, obs: dict[str, Any]) -> np.ndarray:
+        if np.ndim(obs["half_sizes"]) == 2:
+            rows = [{k: np.asarray(v)[i] for k, v in obs.items()} for i in range(len(obs["half_sizes"]))]
+            return np.stack([self(row) if int(row["step"]) < row["free"].shape[0] else np.zeros(3, np.int64)
+                             for row in rows])
+        n = np.shape(obs["free"])[0]
+        step = int(obs["step"])
+        if step >= n:
+            raise ValueError(f"no decision left: the episode has terminated (step {step} of {n})")
+        cache = self._cache(obs)
+        observation = env.Observation(
+            mask=np.asarray(obs["free"]).astype(bool),
+            step=np.int32(step),
+            agent=np.int32(obs["agent"]),
+            first=np.int32(obs["first"]),
+            last=np.int32(obs["last"]),
+            own=np.int32(obs["own"]),
+            position=np.asarray(obs["position"], np.float32),
+            done=np.bool_(False),
+        )
+        action = _decide(self.variables, self._folded, cache, observation, config=self.config)
+        return np.asarray(action, np.int64)
+
+    def _cache(self, obs: dict[str, Any]):
+        arrays = [np.asarray(obs[k], np.float32) for k in ("agents", "centers", "half_sizes", "swath")]
+        rts = bool(obs["return_to_start"])
+        key = (rts,) + tuple((a.shape, a.tobytes()) for a in arrays)
+        if key in self._caches:
+            self._caches.move_to_end(key)
+            return self._caches[key]
+        instance = problem.make_instance(*arrays[:3], swath=float(arrays[3]), return_to_start=rts)
+        cache = _encode(self.variables, self._folded, instance, config=self.config)
+        self._caches[key] = cache
+        if len(self._caches) > self._cache_size:
+            self._caches.popitem(last=False)
+        return cache
+
+
+if ENV_ID not in gymnasium.registry:
+    gymnasium.register(
+        id=ENV_ID,
+        entry_point="armata_jax.gym:ArmataEnv",
+        vector_entry_point="armata_jax.gym:ArmataVectorEnv",
+    )
+
+__all__ = ["ENV_ID", "ArmataEnv", "ArmataVectorEnv", "ModelPolicy", "observation_space", "action_space"]
