@@ -256,6 +256,13 @@ def _observation(space: spaces.Dict, instance: Instance, obs: env.Observation) -
     return out
 
 
+def _reading(space: spaces.Dict, host_map: Instance, obs: env.Observation, total: Any):
+    """``(free areas, observation dict, info)`` after a reset or a step."""
+    free = np.asarray(obs.mask)
+    info = {"action_mask": free.astype(np.int8), "cost": total}
+    return free, _observation(space, host_map, obs), info
+
+
 def _parse_action(action: Any) -> tuple[int, int, int]:
     a = np.asarray(action)
     if a.shape != (3,) or not np.issubdtype(a.dtype, np.integer):
@@ -290,6 +297,22 @@ def _no_generation_failure(ok: Any, m: int, n: int) -> None:
             f"{generator.MAX_TRIES} times in a row (the map is too crowded)")
 
 
+def _after_reset(state: Any, what: str) -> Any:
+    """``state``, or ``ResetNeeded`` (``what`` exists only after ``reset()``)."""
+    if state is None:
+        raise gymnasium.error.ResetNeeded(f"{what} before reset()")
+    return state
+
+
+def _can_render(render_mode: str | None, state: Any) -> bool:
+    """False (with gymnasium's warning) without a render mode; ``ResetNeeded`` before reset."""
+    if render_mode is None:
+        gymnasium.logger.warn("render() without a render_mode; pass render_mode='rgb_array'")
+        return False
+    _after_reset(state, "nothing to render")
+    return True
+
+
 # -------------------------------------------------------------------- ArmataEnv
 
 
@@ -309,16 +332,9 @@ class ArmataEnv(gymnasium.Env):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
 
-    def __init__(
-        self,
-        num_agents: int | None = None,
-        num_areas: int | None = None,
-        *,
-        instance: Instance | None = None,
-        swath: float | None = None,
-        return_to_start: bool | None = None,
-        render_mode: str | None = None,
-    ) -> None:
+    def __init__(self, num_agents: int | None = None, num_areas: int | None = None, *,
+                 instance: Instance | None = None, swath: float | None = None,
+                 return_to_start: bool | None = None, render_mode: str | None = None) -> None:
         self.num_agents, self.num_areas, self.swath, self.return_to_start, self._fixed = _resolve(
             num_agents, num_areas, instance, swath, return_to_start)
         self.render_mode = _check_render_mode(render_mode)
@@ -366,33 +382,24 @@ class ArmataEnv(gymnasium.Env):
         return observation, -float(cost), self._done, False, info
 
     def _transition(self, obs: env.Observation, total: float):
-        self._free = np.asarray(obs.mask)
-        self._step = int(obs.step)
-        self._done = bool(obs.done)
-        info = {"action_mask": self._free.astype(np.int8), "cost": total}
-        return _observation(self.observation_space, self._host_map, obs), info
+        self._free, observation, info = _reading(self.observation_space, self._host_map, obs, total)
+        self._step, self._done = int(obs.step), bool(obs.done)
+        return observation, info
 
     @property
     def instance(self) -> Instance:
         """The current episode's map."""
-        if self._state is None:
-            raise gymnasium.error.ResetNeeded("no map before reset()")
-        return self._state.instance
+        return _after_reset(self._state, "no map").instance
 
     @property
     def solution(self) -> Solution:
         """The decisions so far (rows of decisions not yet made hold -1)."""
-        if self._state is None:
-            raise gymnasium.error.ResetNeeded("no decisions before reset()")
-        return _solution_jit(self._state)
+        return _solution_jit(_after_reset(self._state, "no decisions"))
 
     def render(self) -> np.ndarray | None:
         """``rgb_array``: the map and the decisions so far, (512, 512, 3) uint8."""
-        if self.render_mode is None:
-            gymnasium.logger.warn("render() without a render_mode; pass render_mode='rgb_array'")
+        if not _can_render(self.render_mode, self._state):
             return None
-        if self._state is None:
-            raise gymnasium.error.ResetNeeded("call reset() before render()")
         return plot.plan_image(self._host_map, jax.device_get(self.solution), size=_RENDER_SIZE)
 
 
@@ -414,17 +421,9 @@ class ArmataVectorEnv(gymnasium.vector.VectorEnv):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 4, "autoreset_mode": AutoresetMode.NEXT_STEP}
 
-    def __init__(
-        self,
-        num_envs: int,
-        num_agents: int | None = None,
-        num_areas: int | None = None,
-        *,
-        instance: Instance | None = None,
-        swath: float | None = None,
-        return_to_start: bool | None = None,
-        render_mode: str | None = None,
-    ) -> None:
+    def __init__(self, num_envs: int, num_agents: int | None = None, num_areas: int | None = None, *,
+                 instance: Instance | None = None, swath: float | None = None,
+                 return_to_start: bool | None = None, render_mode: str | None = None) -> None:
         self.num_envs = checks.positive_int("num_envs", num_envs)
         self.num_agents, self.num_areas, self.swath, self.return_to_start, self._fixed = _resolve(
             num_agents, num_areas, instance, swath, return_to_start)
@@ -532,34 +531,22 @@ class ArmataVectorEnv(gymnasium.vector.VectorEnv):
 
     def _transition(self, obs: env.Observation, total: np.ndarray):
         self._host_maps = jax.device_get(self._states.instance)
-        self._free = np.asarray(obs.mask)
+        self._free, observation, info = _reading(
+            self.single_observation_space, self._host_maps, obs, np.asarray(total, np.float64))
         self._step = np.asarray(obs.step, np.int64)
-        everywhere = lambda: np.ones(self.num_envs, bool)
-        info = {"action_mask": self._free.astype(np.int8), "_action_mask": everywhere(),
-                "cost": np.asarray(total, np.float64), "_cost": everywhere()}
-        return _observation(self.single_observation_space, self._host_maps, obs), info
+        # Gymnasium's vector infos mark with "_key" which envs hold "key": all of them.
+        info.update({f"_{key}": np.ones(self.num_envs, bool) for key in list(info)})
+        return observation, info
 
-    @property
-    def instances(self) -> Instance:
-        """The current maps (leading axis num_envs)."""
-        if self._states is None:
-            raise gymnasium.error.ResetNeeded("no maps before reset()")
-        return self._states.instance
-
-    @property
-    def solutions(self) -> Solution:
-        """The decisions so far in each env (leading axis num_envs; -1 rows not yet made)."""
-        if self._states is None:
-            raise gymnasium.error.ResetNeeded("no decisions before reset()")
-        return _vsolution_jit(self._states)
+    instances = property(lambda self: _after_reset(self._states, "no maps").instance,
+                         doc="The current maps (leading axis num_envs).")
+    solutions = property(lambda self: _vsolution_jit(_after_reset(self._states, "no decisions")),
+                         doc="The decisions so far in each env (leading axis num_envs; -1 rows not yet made).")
 
     def render(self) -> tuple[np.ndarray, ...] | None:
         """``rgb_array``: one image per env, as :meth:`ArmataEnv.render`."""
-        if self.render_mode is None:
-            gymnasium.logger.warn("render() without a render_mode; pass render_mode='rgb_array'")
+        if not _can_render(self.render_mode, self._states):
             return None
-        if self._states is None:
-            raise gymnasium.error.ResetNeeded("call reset() before render()")
         maps, sols = self._host_maps, jax.device_get(self.solutions)
         take = lambda tree, i: jax.tree_util.tree_map(lambda x: x[i], tree)
         return tuple(plot.plan_image(take(maps, i), take(sols, i), size=_RENDER_SIZE)

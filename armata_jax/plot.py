@@ -34,39 +34,52 @@ def _save(fig, path: str | os.PathLike) -> None:
             tmp.unlink()
 
 
-def plot_solution(instance: Instance, solution: Solution, path: str | os.PathLike, title: str | None = None) -> None:
-    """Draw one solved map: areas with their sweeps, each agent's path in its own
-    colour, start positions as stars. ``instance``/``solution``: one, unpadded."""
-    plt = _pyplot()
+def _draw_plan(ax, instance: Instance, area, corner, pattern, steps: int, colours, fill: bool) -> None:
+    """Draw the map and its first ``steps`` decisions on ``ax``: areas (filled in
+    their agent's colour when ``fill``), sweeps, flights, the flight home once an
+    agent's last area is assigned, starts as stars."""
+    from matplotlib.patches import Rectangle
+
     agents = np.asarray(instance.agents)
     centers = np.asarray(instance.centers)
     half = np.asarray(instance.half_sizes)
     swath = float(instance.swath)
-    rts = bool(instance.return_to_start)
     m, n = agents.shape[0], centers.shape[0]
-    area, corner, pattern = (np.asarray(x)[:n] for x in (solution.area, solution.corner, solution.pattern))
     exits = np.asarray(problem.mode_table(instance).exit)
-    cost, span = problem.evaluate(instance, solution)
-    colours = plt.get_cmap("tab10" if m <= 10 else "tab20")
-    fig, ax = plt.subplots(figsize=(7, 7))
+    owner = np.full(n, -1)
+    owner[area[:steps]] = np.arange(steps) % m
     for i in range(n):
-        ax.add_patch(plt.Rectangle(centers[i] - half[i], 2 * half[i], 2 * half[i],
-                                   fill=False, lw=0.6, ec="0.6"))
-    for a, steps in enumerate(problem.agent_decisions(n, m)):
+        owned = fill and owner[i] >= 0
+        ax.add_patch(Rectangle(tuple(centers[i] - half[i]), 2 * half[i], 2 * half[i], lw=0.6, ec="0.6",
+                               fc=colours(owner[i] % colours.N) if owned else "none",
+                               alpha=0.25 if owned else None))
+    for a, decisions in enumerate(problem.agent_decisions(n, m)):
         col = colours(a % colours.N)
         pos = agents[a]
-        for t in steps:
+        done = [t for t in decisions if t < steps]
+        for t in done:
             j, k, z = int(area[t]), int(corner[t]), int(pattern[t])
             sweep = problem.sweep_waypoints(centers[j], half[j], swath, k, z)
             ax.plot([pos[0], sweep[0, 0]], [pos[1], sweep[0, 1]], color=col, lw=1.2)
             ax.plot(sweep[:, 0], sweep[:, 1], color=col, lw=0.5)
             pos = exits[j, k, z]
-        if rts and steps:
+        if bool(instance.return_to_start) and done and len(done) == len(decisions):
             ax.plot([pos[0], agents[a, 0]], [pos[1], agents[a, 1]], color=col, lw=1.2, ls="--")
         ax.plot(*agents[a], marker="*", ms=14, color=col, mec="k", mew=0.6, ls="none")
     ax.set_xlim(0, 1)
     ax.set_ylim(0, 1)
     ax.set_aspect("equal")
+
+
+def plot_solution(instance: Instance, solution: Solution, path: str | os.PathLike, title: str | None = None) -> None:
+    """Draw one solved map: areas with their sweeps, each agent's path in its own
+    colour, start positions as stars. ``instance``/``solution``: one, unpadded."""
+    plt = _pyplot()
+    m, n = instance.agents.shape[0], instance.centers.shape[0]
+    area, corner, pattern = (np.asarray(x)[:n] for x in (solution.area, solution.corner, solution.pattern))
+    cost, span = problem.evaluate(instance, solution)
+    fig, ax = plt.subplots(figsize=(7, 7))
+    _draw_plan(ax, instance, area, corner, pattern, n, plt.get_cmap("tab10" if m <= 10 else "tab20"), fill=False)
     ax.set_title(title or f"m={m}, n={n}: total cost {float(cost):.3f}, makespan {float(span):.3f}")
     _save(fig, path)
     plt.close(fig)
@@ -170,56 +183,27 @@ def plan_image(instance: Instance, solution: Solution, *, size: int = 512, title
         from matplotlib import colormaps
         from matplotlib.backends.backend_agg import FigureCanvasAgg
         from matplotlib.figure import Figure
-        from matplotlib.patches import Rectangle
     except ImportError as e:  # pragma: no cover - matplotlib is in the eval extra
         raise RuntimeError("plotting needs matplotlib: pip install 'armata-jax[eval]'") from e
     if not isinstance(size, int) or isinstance(size, bool) or size < 64:
         raise ValueError(f"size must be an int >= 64 (pixels), got {size!r}")
-    agents = np.asarray(instance.agents)
-    centers = np.asarray(instance.centers)
-    half = np.asarray(instance.half_sizes)
-    swath = float(instance.swath)
-    rts = bool(instance.return_to_start)
-    m, n = agents.shape[0], centers.shape[0]
+    m, n = instance.agents.shape[0], instance.centers.shape[0]
     area, corner, pattern = (np.asarray(x)[:n].astype(np.int64) for x in
                              (solution.area, solution.corner, solution.pattern))
     made = area >= 0
     steps = int(made.sum())
     if not np.all(made[:steps]):
         raise ValueError("decisions not yet made (area -1) must come after the made ones")
-    exits = np.asarray(problem.mode_table(instance).exit)
     # A decision's cost depends only on the agent's decisions before it, so the
     # made prefix's costs are those of any completion of it.
     fill = lambda x: np.where(made, x, 0)
     per_decision = np.asarray(problem.decision_costs(instance, fill(area), fill(corner), fill(pattern)))
     cost = float(np.sum(np.where(made, per_decision, 0.0)))
-    colours = colormaps["tab10" if m <= 10 else "tab20"]
     inches = 6.4  # the figure's size in inches; dpi scales it to `size` pixels
     fig = Figure(figsize=(inches, inches), dpi=size / inches)
     canvas = FigureCanvasAgg(fig)
     ax = fig.add_axes((0.07, 0.05, 0.9, 0.88))
-    owner = np.full(n, -1)
-    owner[area[:steps]] = np.arange(steps) % m
-    for i in range(n):
-        col = "none" if owner[i] < 0 else colours(owner[i] % colours.N)
-        ax.add_patch(Rectangle(tuple(centers[i] - half[i]), 2 * half[i], 2 * half[i],
-                               fc=col, alpha=None if owner[i] < 0 else 0.25, lw=0.6, ec="0.6"))
-    for a, decisions in enumerate(problem.agent_decisions(n, m)):
-        col = colours(a % colours.N)
-        pos = agents[a]
-        done = [t for t in decisions if t < steps]
-        for t in done:
-            j, k, z = int(area[t]), int(corner[t]), int(pattern[t])
-            sweep = problem.sweep_waypoints(centers[j], half[j], swath, k, z)
-            ax.plot([pos[0], sweep[0, 0]], [pos[1], sweep[0, 1]], color=col, lw=1.2)
-            ax.plot(sweep[:, 0], sweep[:, 1], color=col, lw=0.5)
-            pos = exits[j, k, z]
-        if rts and done and len(done) == len(decisions):
-            ax.plot([pos[0], agents[a, 0]], [pos[1], agents[a, 1]], color=col, lw=1.2, ls="--")
-        ax.plot(*agents[a], marker="*", ms=14, color=col, mec="k", mew=0.6, ls="none")
-    ax.set_xlim(0, 1)
-    ax.set_ylim(0, 1)
-    ax.set_aspect("equal")
+    _draw_plan(ax, instance, area, corner, pattern, steps, colormaps["tab10" if m <= 10 else "tab20"], fill=True)
     ax.set_title(title or f"m={m}, n={n}: {steps}/{n} decisions, cost {cost:.3f}")
     canvas.draw()
     image = np.asarray(canvas.buffer_rgba())[..., :3].copy()
