@@ -7,7 +7,7 @@ Subcommands (each also takes ``--help``)::
     armata score MAPS PLANS [--json]
     armata solve MAPS --out PLANS [--policy model|greedy|random|ortools|pyvrp|exact]
                  [--checkpoint DIR] [--strategy S] [--seed S] [--seconds S] [--workers W]
-                 [--refine] [--rounds R] [--plot FILE.png] [--plot-index I]
+                 [--refine] [--rounds R] [--time-limit S] [--plot FILE.png] [--plot-index I]
     armata plot-run RUN_DIR --out FILE.png
     armata compare-runs LABEL=RUN_DIR [LABEL=RUN_DIR ...] --out FILE.png
                  [--start COST] [--until MINUTES]
@@ -19,7 +19,8 @@ optionally followed by ``+refine[:R]``; sampling at
 apply to ``--policy model`` only; ``--seconds`` (the time limit per map,
 default 2) to ``ortools`` and ``pyvrp``; ``--workers`` (processes, default 1)
 to the classical solvers. ``--refine`` (``--rounds R``, default 10) refines
-the solutions of any policy.
+the solutions of any policy; ``--time-limit S`` then iterates the local search
+until the solve has taken about S seconds per map (after compilation).
 
 ``MAPS`` is a batch of maps as ``.npz`` or one map as JSON, ``PLANS`` the
 solutions as ``.npz`` or one map's JSON routes (PROBLEM.md's formats, told
@@ -39,6 +40,7 @@ import argparse
 import json
 import os
 import sys
+import time
 from typing import Callable, Sequence
 
 import numpy as np
@@ -184,6 +186,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="improve the solutions of any policy: local search (2-opt, or-opt, exchanges) with "
                    "optimal corners/patterns by dynamic programming (armata_jax.refine)")
     p.add_argument("--rounds", type=_positive_int, default=10, help="local-search rounds for --refine (default 10)")
+    p.add_argument("--time-limit", type=_positive_float, default=None, metavar="SECONDS",
+                   help="seconds per map (after compilation): --refine, then iterated local search until "
+                   "the solve, decoding included, has taken this long (implies --refine)")
     p.add_argument("--plot", default=None, metavar="FILE.png", help="also draw one solved map")
     p.add_argument("--plot-index", type=_nonnegative_int, default=0, help="which instance --plot draws (default 0)")
     p.set_defaults(func=cmd_solve)
@@ -342,9 +347,9 @@ def _model_solver(args):
         strategy = strategies.parse(args.strategy or "greedy")
     except ValueError as e:
         raise CLIError(str(e), EXIT_INVALID) from None
-    if strategy.refine is not None and args.refine:
-        raise CLIError(f"--refine and the strategy {args.strategy!r} both ask for refinement; give one",
-                       EXIT_INVALID)
+    if strategy.refine is not None and (args.refine or args.time_limit is not None):
+        raise CLIError(f"--refine/--time-limit and the strategy {args.strategy!r} both ask for refinement; "
+                       "give one", EXIT_INVALID)
     path = args.checkpoint or inference.SHIPPED_MODEL
     try:
         variables, model_config = inference.load_model(path)
@@ -373,8 +378,6 @@ def _check_solve_arguments(args) -> None:
 
 def _solve_classical(args, instances):
     """``(solution, per-map seconds (B,), wall seconds, label)`` of a classical solver."""
-    import time
-
     from armata_jax.baselines import run
 
     seconds = DEFAULT_SECONDS if args.seconds is None else args.seconds
@@ -398,8 +401,8 @@ def cmd_solve(args) -> int:
 
     _check_solve_arguments(args)
     refinement = None
-    if args.refine:
-        refinement = strategies.Refine(args.rounds)
+    if args.refine or args.time_limit is not None:
+        refinement = strategies.Refine(args.rounds, args.time_limit)
     if args.policy == MODEL:
         fn, variables, label, strategy = _model_solver(args)
         refinement = refinement or strategy.refine
@@ -426,7 +429,18 @@ def cmd_solve(args) -> int:
             solution = run.result
         compile_seconds, wall = run.compile_seconds, run.seconds
         seconds = np.full((count,), run.seconds / count)
-    if refinement is not None:
+    if refinement is not None and refinement.seconds is not None:
+        # A budget: compile apart, then one run given what the decoding left.
+        began = time.perf_counter()
+        refinement.compile(instances, solution)
+        compile_seconds += time.perf_counter() - began
+        began = time.perf_counter()
+        solution = jax.block_until_ready(refinement.apply(instances, solution, spent=wall))
+        spent = time.perf_counter() - began
+        wall += spent
+        seconds = seconds + spent / count
+        label += f" + refine ({refinement.rounds} rounds, then iterated to {refinement.seconds:g} s per map)"
+    elif refinement is not None:
         run = timed(refinement.refiner(instances), solution)
         solution = run.result
         compile_seconds += run.compile_seconds

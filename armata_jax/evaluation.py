@@ -2,7 +2,9 @@
 heuristics and classical solvers.
 
 Method names (``+refine`` or ``+refine:R`` may follow any of them: local search
-and mode DP with ``R`` rounds, default 10, ``strategies.Refine``):
+and mode DP with ``R`` rounds, default 10, ``strategies.Refine``; ``+refine@S``
+or ``+refine:R@S``: then iterated local search until the method has taken
+about ``S`` seconds per instance):
 
 - ``greedy``, ``sample:K``, ``augment:8``, ``augment:8+sample:K``: the learned
   model (:mod:`armata_jax.strategies`);
@@ -22,6 +24,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import re
+import time
 from pathlib import Path
 
 import jax
@@ -66,7 +69,7 @@ def parse_method(name: str) -> Method:
     raise ValueError(
         f"unknown method {name!r}; use {', '.join(strategies.forms())}, "
         "heuristic:greedy, heuristic:random, ortools:SECONDS, pyvrp:SECONDS or exact, "
-        "optionally followed by +refine or +refine:ROUNDS"
+        "optionally followed by +refine, +refine:ROUNDS, +refine@SECONDS or +refine:ROUNDS@SECONDS"
     )
 
 
@@ -104,7 +107,12 @@ def solve_with(method: Method, instances: Instance, model=None, workers: int = 1
             method.seconds or 1.0, workers,
         )
         seconds = np.asarray(seconds, np.float64)
-    if method.refine is not None:
+    if method.refine is not None and method.refine.seconds is not None:
+        method.refine.compile(instances, solution)  # outside the budget, as every method's compilation
+        began = time.perf_counter()
+        solution = jax.block_until_ready(method.refine.apply(instances, solution, spent=float(np.sum(seconds))))
+        seconds = seconds + (time.perf_counter() - began) / count
+    elif method.refine is not None:
         measured = timed(method.refine.refiner(instances), solution)
         solution, seconds = measured.result, seconds + measured.per_instance(count)
     return solution, seconds

@@ -19,6 +19,7 @@ import functools
 import json
 import os
 import shutil
+import time
 from typing import Any, Callable
 
 import jax
@@ -87,6 +88,9 @@ def solve(
     ``strategies.parse``; a ``+refine`` step runs after the compiled decoding.
     ``key``: randomness of the sampling strategies (None: ``PRNGKey(0)``);
     ``temperature``: theirs (default ``strategies.SAMPLE_TEMPERATURE``).
+    With a time budget (``+refine@S``) the call returns after about ``S * B``
+    seconds, counted from its start (a first call on new shapes spends part
+    of it compiling: call once to compile).
     Returns ``(Solution (B, N), cost (B,))``, costs from ``problem.evaluate``.
     """
     spec = strategies.parse(strategy)  # refuse a bad string before anything else
@@ -101,10 +105,11 @@ def solve(
     checks.positive_int("max_parallel", max_parallel)
     key = jax.random.PRNGKey(0) if key is None else key
     solver = make_solver(model_config, spec.decoder, max_parallel)
-    solution, cost = solver(params, instances, key, float(temperature))
+    began = time.perf_counter()
+    solution, cost = jax.block_until_ready(solver(params, instances, key, float(temperature)))
     if spec.refine is None:
         return solution, cost
-    solution = spec.refine.apply(instances, solution)
+    solution = spec.refine.apply(instances, solution, spent=time.perf_counter() - began)
     return solution, _evaluate_batch(instances, solution)
 
 

@@ -11,7 +11,9 @@ Strategy strings (exact):
   (:class:`Augment`);
 - any of these followed by ``+refine`` or ``+refine:R``: the solutions then
   improved by local search and mode DP in at most R rounds, default 10
-  (:class:`Refine`, :mod:`armata_jax.refine`).
+  (:class:`Refine`, :mod:`armata_jax.refine`); ``+refine@S`` or
+  ``+refine:R@S``: then iterated local search until the solve has taken
+  about S seconds per map.
 
 Each is a small frozen dataclass. :func:`parse` is the one parser: it reads a
 string into a :class:`Strategy`, a decoder from :data:`DECODERS` and an
@@ -187,27 +189,48 @@ DECODERS: tuple[type[Decoder], ...] = (Greedy, Sample, Augment)
 @dataclasses.dataclass(frozen=True)
 class Refine:
     """``+refine`` / ``+refine:R``: ``refine.refine`` (local search, then
-    optimal modes) in at most ``rounds`` rounds; never costlier."""
+    optimal modes) in at most ``rounds`` rounds; never costlier.
+
+    ``+refine@S`` / ``+refine:R@S``: then iterated local search
+    (``refine.refine_within``) until the whole solve, decoding included, has
+    taken about ``seconds`` per map (the batch's wall time over its size)."""
 
     rounds: int = DEFAULT_REFINE_ROUNDS
-    FORM: ClassVar[str] = r"refine(?::(?P<rounds>[1-9][0-9]*))?"
-    USAGE: ClassVar[tuple[str, ...]] = ("+refine", "+refine:R")
+    seconds: float | None = None
+    FORM: ClassVar[str] = r"refine(?::(?P<rounds>[1-9][0-9]*))?(?:@(?P<seconds>[0-9]*\.?[0-9]+))?"
+    USAGE: ClassVar[tuple[str, ...]] = ("+refine", "+refine:R", "+refine@S", "+refine:R@S")
 
     def __post_init__(self) -> None:
         checks.int_at_least("rounds", self.rounds, 1)
+        if self.seconds is not None:
+            object.__setattr__(self, "seconds", checks.positive_number("seconds", self.seconds))
 
     def __str__(self) -> str:
-        return f"refine:{self.rounds}"
+        return f"refine:{self.rounds}" + ("" if self.seconds is None else f"@{self.seconds:g}")
 
-    def refiner(self, instances: Instance) -> Callable[[Solution], Solution]:
+    def refiner(self, instances: Instance, spent: float = 0.0) -> Callable[[Solution], Solution]:
         """``solution -> refined solution`` for the (concrete) batch ``instances``,
-        its route length read once here."""
+        its route length read once here. With ``seconds``, ``spent`` is the
+        batch's wall time so far (the decoding's); the budget is
+        ``seconds * B - spent``."""
         route_len = refine.max_route_length(instances)
-        return lambda solution: refine.refine(instances, solution, self.rounds, route_len=route_len)
+        if self.seconds is None:
+            return lambda solution: refine.refine(instances, solution, self.rounds, route_len=route_len)
+        budget = self.seconds * int(instances.half_sizes.shape[0]) - spent
+        return lambda solution: refine.refine_within(
+            instances, solution, budget, self.rounds, route_len=route_len)[0]
 
-    def apply(self, instances: Instance, solution: Solution) -> Solution:
+    def compile(self, instances: Instance, solution: Solution) -> None:
+        """Compile the refiner's programs for these shapes, outside any time
+        budget: one round without kicks and with one (the round and kick
+        counts are traced, so these are the programs the budget runs)."""
+        route_len = refine.max_route_length(instances)
+        for kicks in (0, 1) if self.seconds is not None else (0,):
+            jax.block_until_ready(refine.refine(instances, solution, 1, kicks=kicks, route_len=route_len))
+
+    def apply(self, instances: Instance, solution: Solution, spent: float = 0.0) -> Solution:
         """The refined ``solution`` of the (concrete) batch ``instances``."""
-        return self.refiner(instances)(solution)
+        return self.refiner(instances, spent)(solution)
 
 
 # --- The parser -----------------------------------------------------------------
@@ -244,16 +267,18 @@ def usage() -> str:
     where = f" ({', '.join(letters)} a positive integer)" if letters else ""
     refines = _either([f"'{f}'" for f in Refine.USAGE])
     return (f"{_either([repr(f) for f in forms()])}{where}, optionally followed by {refines} "
-            f"(R refinement rounds, default {DEFAULT_REFINE_ROUNDS})")
+            f"(R refinement rounds, default {DEFAULT_REFINE_ROUNDS}; S seconds per map, then spent on "
+            "iterated local search)")
 
 
 def split_refine(name: str) -> tuple[str, Refine | None]:
-    """``name`` without a final ``+refine`` / ``+refine:R``, and that :class:`Refine` (None if absent)."""
+    """``name`` without a final ``+refine[:R][@S]``, and that :class:`Refine` (None if absent)."""
     match = re.fullmatch(rf"(?P<base>.*?)\+(?:{Refine.FORM})", name)
     if match is None:
         return name, None
-    rounds = match.group("rounds")
-    return match.group("base"), Refine() if rounds is None else Refine(int(rounds))
+    rounds, seconds = match.group("rounds"), match.group("seconds")
+    return match.group("base"), Refine(DEFAULT_REFINE_ROUNDS if rounds is None else int(rounds),
+                                       None if seconds is None else float(seconds))
 
 
 def parse_decoder(text: str) -> Decoder | None:

@@ -188,7 +188,7 @@ def test_evaluate_any_map_file(tmp_path, capsys, maps):
     main = _evaluate_main()
     out = tmp_path / "res"
     assert main(["--instances", str(maps / "maps.npz"), "--instances", str(maps / "one.json"),
-                 "--methods", "heuristic:greedy,pyvrp:1", "--out", str(out)]) == 0
+                 "--methods", "greedy,pyvrp:1", "--out", str(out)]) == 0
     table = (out / "results.md").read_text()
     assert "maps cost" in table and "one cost" in table and "| pyvrp:1 |" in table
     results = json.loads((out / "results.json").read_text())
@@ -198,7 +198,7 @@ def test_evaluate_any_map_file(tmp_path, capsys, maps):
     instances = io.load_instances(maps / "maps.npz")
     solution, cost, _ = io.load_solutions(out / "maps__pyvrp_1.npz", instances=instances)
     assert rows["pyvrp:1"]["mean_cost"] == pytest.approx(float(np.mean(cost)))
-    assert rows["pyvrp:1"]["mean_cost"] <= rows["heuristic:greedy"]["mean_cost"]
+    assert rows["pyvrp:1"]["mean_cost"] <= rows["greedy"]["mean_cost"]
     # An output that is one of the inputs is refused before any work.
     (tmp_path / "in").mkdir()
     victim = tmp_path / "in" / "results.json"

@@ -4,8 +4,10 @@
   for its current order (:mod:`~armata_jax.refine.mode_dp`: route layout and the DP).
 - :func:`refine` runs a local search over the orders (2-opt, or-opt, inter-agent
   exchanges; :mod:`~armata_jax.refine.moves` generates and prices them), every
-  candidate priced at its mode-optimal cost, then :func:`refine_modes`
+  candidate priced at its mode-optimal cost, optionally iterated (``kicks``:
+  :func:`perturb`, descend again, keep the cheaper), then :func:`refine_modes`
   (:mod:`~armata_jax.refine.search`: the rounds).
+- :func:`refine_within` iterates until a time budget is spent.
 
 Neither ever returns a costlier solution (as :func:`armata_jax.problem.evaluate`
 computes it): an agent keeps its input modes unless the new ones make its tour
@@ -16,6 +18,6 @@ padded decisions (``t >= n``) are returned unchanged.
 """
 
 from armata_jax.refine.mode_dp import max_route_length, refine_modes
-from armata_jax.refine.search import refine
+from armata_jax.refine.search import perturb, refine, refine_within
 
-__all__ = ["max_route_length", "refine", "refine_modes"]
+__all__ = ["max_route_length", "perturb", "refine", "refine_modes", "refine_within"]

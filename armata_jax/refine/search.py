@@ -26,6 +26,8 @@ from armata_jax.refine.mode_dp import Geometry
 # A move is taken only if it gains more than this many ulps of the routes'
 # costs: smaller predicted gains are within the rounding of the min-plus chains.
 _TOLERANCE_ULPS = 64.0
+# Area exchanges per iterated-local-search kick (before its segment reversal).
+PERTURB_EXCHANGES = 2
 
 
 def _pick(gain: jax.Array, r1: jax.Array, r2: jax.Array, cost: jax.Array) -> jax.Array:
@@ -99,8 +101,96 @@ def _search_round(
     return jax.vmap(apply)(routes, slot, put, first, last, gap, reverse), jnp.any(chosen)
 
 
+def _descend(geom, inst, routes, lengths, centre_d, near, table, pool, rounds) -> jax.Array:
+    """Search rounds until ``rounds`` or no move improves."""
+
+    def cond(state):
+        _, done, improved = state
+        return (done < rounds) & improved
+
+    def body(state):
+        routes, done, _ = state
+        routes, improved = _search_round(geom, inst, routes, lengths, centre_d, near, table, pool)
+        return routes, done + 1, improved
+
+    return lax.while_loop(cond, body, (routes, jnp.zeros((), jnp.int32), jnp.ones((), bool)))[0]
+
+
+def flight_cost(geom: Geometry, inst: Instance, routes: jax.Array, lengths: jax.Array) -> jax.Array:
+    """() total flight cost of route-layout orders at their optimal modes (scans excluded: constant)."""
+    tabs = jax.vmap(moves.route_tables, (None, 0, None, 0, 0))(
+        geom, inst.agents, inst.return_to_start, routes, lengths)
+    return jnp.sum(jnp.where(jnp.arange(routes.shape[0]) < inst.num_agents, tabs.cost, 0.0))
+
+
+def perturb(routes: jax.Array, lengths: jax.Array, num_agents: jax.Array, key: jax.Array,
+            exchanges: int = PERTURB_EXCHANGES) -> jax.Array:
+    """A random kick for iterated local search: ``exchanges`` swaps of two random
+    areas on two different random routes (each in the other's place), then one
+    random segment of one route reversed. Every agent keeps its number of areas
+    (``lengths``); routes without areas and a single agent never exchange.
+
+    Kicks this wide found more than local ones (a random area swapped with a
+    near one, a short reversal) for about the same repair work: on 32 (8, 72)
+    maps after ``refine`` of ``augment:8``, 16 kicks of 10 rounds gained 2.0%
+    against 0.4% for local kicks."""
+    num_slots = routes.shape[1]
+    pick = lambda k, size: jnp.minimum(jnp.floor(jax.random.uniform(k) * size).astype(jnp.int32),
+                                       jnp.maximum(size - 1, 0))
+
+    def exchange(routes, k):
+        ka, kb, kp, kq = jax.random.split(k, 4)
+        a = pick(ka, num_agents)
+        b = (a + 1 + pick(kb, num_agents - 1)) % jnp.maximum(num_agents, 1)
+        p, q = pick(kp, lengths[a]), pick(kq, lengths[b])
+        ok = (num_agents > 1) & (lengths[a] > 0) & (lengths[b] > 0)
+        swapped = routes.at[a, p].set(routes[b, q]).at[b, q].set(routes[a, p])
+        return jnp.where(ok, swapped, routes), None
+
+    keys = jax.random.split(key, exchanges + 3)
+    routes, _ = lax.scan(exchange, routes, keys[:exchanges])
+    r = pick(keys[-3], num_agents)
+    i, j = pick(keys[-2], lengths[r]), pick(keys[-1], lengths[r])
+    lo, hi = jnp.minimum(i, j), jnp.maximum(i, j)
+    slot = jnp.arange(num_slots)
+    order = jnp.where((slot >= lo) & (slot <= hi), lo + hi - slot, slot)
+    return routes.at[r].set(routes[r, order])
+
+
+def _iterated(geom, inst, routes, lengths, centre_d, near, table, pool, rounds, kick_rounds, kicks, key):
+    """Descend (at most ``rounds`` rounds), then ``kicks`` times: :func:`perturb`
+    the best orders so far and descend again (at most ``kick_rounds``), keeping
+    the result when its cost is lower. One loop over single search rounds, so
+    the program holds one copy of the round (compiles about as fast as plain
+    ``refine``)."""
+
+    def cond(state):
+        return state[4] <= kicks
+
+    def body(state):
+        routes, best, best_cost, done, kick = state
+        routes, improved = _search_round(geom, inst, routes, lengths, centre_d, near, table, pool)
+        done = done + 1
+        finished = ~improved | (done >= jnp.where(kick == 0, rounds, kick_rounds))
+
+        def next_descent(args):
+            routes, best, best_cost = args
+            cost = flight_cost(geom, inst, routes, lengths)
+            better = cost < best_cost
+            best, best_cost = jnp.where(better, routes, best), jnp.where(better, cost, best_cost)
+            return perturb(best, lengths, inst.num_agents, jax.random.fold_in(key, kick)), best, best_cost
+
+        routes, best, best_cost = lax.cond(finished, next_descent, lambda args: args, (routes, best, best_cost))
+        return routes, best, best_cost, jnp.where(finished, 0, done), kick + finished.astype(kick.dtype)
+
+    zero = jnp.zeros((), jnp.int32)
+    state = (routes, routes, jnp.asarray(jnp.inf, inst.agents.dtype), zero, zero)
+    return lax.while_loop(cond, body, state)[1]
+
+
 def _refine_one(
-    inst: Instance, sol: Solution, rounds: jax.Array, route_len: int, window: int, neighbours: int, pool: int
+    inst: Instance, sol: Solution, rounds: jax.Array, kicks: jax.Array, kick_rounds: jax.Array, key: jax.Array,
+    route_len: int, window: int, neighbours: int, pool: int, iterate: bool,
 ) -> Solution:
     geom = mode_dp.geometry(inst)
     t, real = mode_dp.slots(inst, route_len)
@@ -112,17 +202,10 @@ def _refine_one(
     near, _ = problem.nearest_areas(inst.centers, inst.area_mask, max(1, min(neighbours, n - 1)))
     pool = max(1, min(pool, n))
     table = moves.move_table(route_len, window)
-
-    def cond(state):
-        _, done, improved = state
-        return (done < rounds) & improved
-
-    def body(state):
-        routes, done, _ = state
-        routes, improved = _search_round(geom, inst, routes, lengths, centre_d, near, table, pool)
-        return routes, done + 1, improved
-
-    routes, _, _ = lax.while_loop(cond, body, (routes, jnp.zeros((), jnp.int32), jnp.ones((), bool)))
+    if iterate:  # a program of its own: plain refine compiles as small as before
+        routes = _iterated(geom, inst, routes, lengths, centre_d, near, table, pool, rounds, kick_rounds, kicks, key)
+    else:
+        routes = _descend(geom, inst, routes, lengths, centre_d, near, table, pool, rounds)
 
     # Back to decision order; every area carries its input modes into refine_modes,
     # so an agent whose order did not change keeps them unless the DP is strictly better.
@@ -143,14 +226,16 @@ def _refine_one(
     return jax.tree.map(lambda a, b: jnp.where(keep, a, b), out, sol)
 
 
-@functools.partial(jax.jit, static_argnames=("route_len", "window", "neighbours", "pool", "chunk"))
-def _refine_batch(instances, solution, rounds, route_len, window, neighbours, pool, chunk):
+@functools.partial(jax.jit, static_argnames=("route_len", "window", "neighbours", "pool", "chunk", "iterate"))
+def _refine_batch(instances, solution, rounds, kicks, kick_rounds, keys, route_len, window, neighbours, pool,
+                  chunk, iterate):
     def one(args):
-        inst, sol = args
-        return _refine_one(inst, sol, rounds, route_len, window, neighbours, pool)
+        inst, sol, key = args
+        return _refine_one(inst, sol, rounds, kicks, kick_rounds, key, route_len, window, neighbours, pool,
+                           iterate)
 
     # Chunks bound the memory of the vmapped candidate tables.
-    return lax.map(one, (instances, solution), batch_size=chunk)
+    return lax.map(one, (instances, solution, keys), batch_size=chunk)
 
 
 def refine(
@@ -158,6 +243,9 @@ def refine(
     solution: Solution,
     rounds: int = 10,
     *,
+    kicks: int = 0,
+    kick_rounds: int | None = None,
+    key: jax.Array | None = None,
     route_len: int | None = None,
     window: int = 16,
     neighbours: int = 16,
@@ -167,9 +255,14 @@ def refine(
     """Local search (2-opt, or-opt, exchanges) at mode-optimal cost, then :func:`refine_modes` (batched).
 
     At most ``rounds`` rounds (traced: no recompilation), stopping early when
-    no move improves. Static knobs: ``window`` bounds the reach of 2-opt and
-    or-opt moves, ``neighbours`` the exchange partners of each area, ``pool``
-    the areas each route may take into any gap (others only in place),
+    no move improves. Then ``kicks`` rounds of iterated local search (an int;
+    any positive number runs one compiled program, 0 the plain one):
+    :func:`perturb` the best orders found, descend again in at most
+    ``kick_rounds`` rounds (default ``rounds``), keep what is cheaper; ``key``
+    (default ``PRNGKey(0)``) draws the kicks, one stream per instance.
+    Static knobs: ``window`` bounds the reach of 2-opt and or-opt moves,
+    ``neighbours`` the exchange partners of each area, ``pool`` the areas
+    each route may take into any gap (others only in place),
     ``chunk`` the instances searched at once, vmapped (default: 1 on CPU,
     where a vmapped while-loop only waits for its slowest instance, else 64).
     ``route_len`` (static) overrides :func:`max_route_length`; under an outer
@@ -189,4 +282,53 @@ def refine(
     if chunk is None:
         chunk = 1 if jax.default_backend() == "cpu" else 64
     rounds = jnp.asarray(rounds, jnp.int32)
-    return _refine_batch(instances, solution, rounds, k, window, neighbours, pool, chunk)
+    if isinstance(kicks, bool) or not isinstance(kicks, int) or kicks < 0:
+        raise ValueError(f"kicks must be an integer >= 0, got {kicks!r}")
+    kick_rounds = rounds if kick_rounds is None else jnp.asarray(kick_rounds, jnp.int32)
+    keys = jax.random.split(jax.random.PRNGKey(0) if key is None else key, instances.half_sizes.shape[0])
+    return _refine_batch(instances, solution, rounds, jnp.asarray(kicks, jnp.int32), kick_rounds, keys, k,
+                         window, neighbours, pool, chunk, kicks > 0)
+
+
+def refine_within(
+    instances: Instance,
+    solution: Solution,
+    seconds: float,
+    rounds: int = 10,
+    *,
+    kick_rounds: int | None = None,
+    key: jax.Array | None = None,
+    route_len: int | None = None,
+    **knobs,
+) -> tuple[Solution, int]:
+    """:func:`refine`, then iterated local search until ``seconds`` of wall
+    time (for the whole batch) are spent: ``(solution, kicks made per map)``.
+
+    Calls :func:`refine` repeatedly on its own result, each call with as many
+    kicks as the last call's time per kick says fit in what is left (the
+    first call's estimate: the time of the first descent). It stops when one
+    more kick would not fit, so the batch takes about ``seconds`` (at least
+    one :func:`refine` call). Compile first (any
+    :func:`refine` call on the same shapes), or the first call pays for it.
+    Never costlier than ``solution``; the result depends on the machine's speed.
+    """
+    import time
+
+    began = time.perf_counter()
+    seconds = float(seconds)
+    key = jax.random.PRNGKey(0) if key is None else key
+    k = route_len if route_len is not None else mode_dp.concrete_route_length(instances)
+    run = lambda sol, kicks, i: refine(instances, sol, rounds, kicks=kicks, kick_rounds=kick_rounds,  # noqa: E731
+                                       key=jax.random.fold_in(key, i), route_len=k, **knobs)
+    solution = jax.block_until_ready(run(solution, 0, 0))
+    # A kick repairs with a descent like the first one: its time is the first estimate.
+    per_kick = time.perf_counter() - began
+    made, calls = 0, 1
+    while True:
+        kicks = int((seconds - (time.perf_counter() - began)) / per_kick)
+        if kicks < 1:
+            return solution, made
+        started = time.perf_counter()
+        solution = jax.block_until_ready(run(solution, kicks, calls))
+        per_kick = (time.perf_counter() - started) / kicks
+        made, calls = made + kicks, calls + 1

@@ -1,0 +1,98 @@
+"""Iterated local search and time budgets: ``refine.perturb``, ``refine(kicks=)``,
+``refine.refine_within`` and the ``+refine@S`` / ``--time-limit`` forms."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from armata_jax import cli, generator, io, policies, problem, refine, strategies
+from armata_jax.refine import mode_dp
+
+M, N = 3, 10  # n % m != 0: routes of different lengths
+
+
+@pytest.fixture(scope="module")
+def batch():
+    instances = generator.generate_batch(jax.random.PRNGKey(7), M, N, 4)
+    start = policies.solve_batch(instances, "greedy", jax.random.PRNGKey(0))
+    return instances, start
+
+
+def _costs(instances, solution):
+    return np.asarray(jax.vmap(problem.evaluate)(instances, solution)[0], np.float64)
+
+
+@pytest.mark.parametrize("m,n", [(3, 10), (1, 5), (4, 3)])
+def test_perturb_permutes_areas_and_keeps_every_agents_count(m, n):
+    instance = generator.generate(jax.random.PRNGKey(m * 10 + n), m, n)
+    route_len = -(-n // m)
+    t, real = mode_dp.slots(instance, route_len)
+    routes = mode_dp.to_routes(jnp.arange(n, dtype=jnp.int32), t, real)
+    lengths = jnp.sum(real.astype(jnp.int32), axis=-1)
+    kick = jax.jit(lambda r, k: refine.perturb(r, lengths, instance.num_agents, k))
+    changed = 0
+    for seed in range(20):
+        out = np.asarray(kick(routes, jax.random.PRNGKey(seed)))
+        held = np.asarray(real)
+        # The same areas, each agent holding as many as before, nothing in unreal slots.
+        assert sorted(out[held].tolist()) == list(range(n))
+        np.testing.assert_array_equal(out[~held], np.asarray(routes)[~held])
+        changed += int(np.any(out != np.asarray(routes)))
+        if m == 1:  # one agent: only its own order may change
+            assert sorted(out[0, :n].tolist()) == list(range(n))
+    assert changed > 0
+
+
+def test_kicks_never_cost_more_and_stay_valid(batch):
+    instances, start = batch
+    plain = refine.refine(instances, start, 10)
+    kicked = refine.refine(instances, start, 10, kicks=8, key=jax.random.PRNGKey(1))
+    io.validate_solutions(instances, kicked)
+    assert np.all(_costs(instances, kicked) <= _costs(instances, plain) + 1e-5)
+    assert np.all(_costs(instances, kicked) <= _costs(instances, start) + 1e-5)
+    # Deterministic in its key; kicks of fewer rounds are a program argument, not a new one.
+    again = refine.refine(instances, start, 10, kicks=8, key=jax.random.PRNGKey(1))
+    np.testing.assert_array_equal(np.asarray(again.area), np.asarray(kicked.area))
+    fewer = refine.refine(instances, start, 10, kicks=8, kick_rounds=2, key=jax.random.PRNGKey(1))
+    io.validate_solutions(instances, fewer)
+    with pytest.raises(ValueError, match="kicks must be an integer"):
+        refine.refine(instances, start, 10, kicks=-1)
+
+
+def test_refine_within_is_valid_and_never_costlier(batch):
+    instances, start = batch
+    refine.refine(instances, start, 1, kicks=1)  # compile both programs outside the budget
+    solution, kicks = refine.refine_within(instances, start, 0.5, key=jax.random.PRNGKey(2))
+    io.validate_solutions(instances, solution)
+    assert kicks >= 0
+    assert np.all(_costs(instances, solution) <= _costs(instances, refine.refine(instances, start, 10)) + 1e-5)
+    # A budget already spent still gives one refine pass.
+    solution, kicks = refine.refine_within(instances, start, 0.0)
+    assert kicks == 0
+    np.testing.assert_array_equal(np.asarray(solution.area), np.asarray(refine.refine(instances, start, 10).area))
+
+
+def test_budget_strings_parse():
+    spec = strategies.parse("augment:8+refine@0.05")
+    assert spec.refine == strategies.Refine(10, 0.05) and str(spec) == "augment:8+refine:10@0.05"
+    assert strategies.parse("greedy+refine:3@2").refine == strategies.Refine(3, 2.0)
+    assert strategies.parse(str(strategies.parse("sample:4+refine:3@0.5"))) == strategies.parse("sample:4+refine:3@0.5")
+    for bad in ("greedy+refine@0", "greedy+refine@x", "greedy+refine@"):
+        with pytest.raises(ValueError):
+            strategies.parse(bad)
+
+
+def test_cli_time_limit(tmp_path, capsys, batch):
+    instances, _ = batch
+    maps = tmp_path / "maps.npz"
+    io.save_instances(maps, instances)
+    out = tmp_path / "s.npz"
+    assert cli.main(["solve", str(maps), "--policy", "greedy", "--time-limit", "0.05", "--out", str(out)]) == 0
+    stdout = capsys.readouterr().out
+    assert "iterated to 0.05 s per map" in stdout
+    solution, cost, seconds = io.load_solutions(out, instances=instances)
+    np.testing.assert_allclose(cost, _costs(instances, solution), rtol=1e-6)
+    assert cli.main(["solve", str(maps), "--strategy", "greedy+refine", "--time-limit", "1",
+                     "--out", str(out)]) == 2
+    assert "both ask for refinement" in capsys.readouterr().err
