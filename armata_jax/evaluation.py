@@ -168,7 +168,8 @@ def evaluate(
 ) -> dict:
     """Run every method on every set and on the maps of every file in
     ``instances`` (``io.read_instances``: an ``.npz`` batch or one JSON map);
-    write solutions, ``results.json``, ``results.md`` and gap histograms into
+    write solutions, ``results.json``, ``results.md``, gap histograms and
+    ``front.png`` (mean gap against seconds per map, ``plot.plot_front``) into
     ``out_dir``; return the results.
 
     ``count`` limits every source to its first instances (default: all, 1280
@@ -191,7 +192,7 @@ def evaluate(
         raise ValueError(f"workers must be >= 1, got {workers}")
     out_dir = Path(out_dir)
     names = _source_names(sets, files)
-    written = [out_dir / "results.json", out_dir / "results.md"]
+    written = [out_dir / "results.json", out_dir / "results.md", out_dir / "front.png"]
     written += [p for name in names for p in _outputs(out_dir, name, parsed)]
     for path in files:
         for out in written:
@@ -249,6 +250,12 @@ def evaluate(
                                      f"{set_name}: gap to the best solution found")
         except RuntimeError as e:  # matplotlib missing
             log(f"no histogram: {e}")
+    try:
+        from armata_jax import plot
+
+        plot.plot_front(results["sets"], out_dir / "front.png")
+    except RuntimeError as e:  # matplotlib missing
+        log(f"no front figure: {e}")
     (out_dir / "results.json").write_text(json.dumps(results, indent=2) + "\n")
     (out_dir / "results.md").write_text(markdown_table(results))
     return results

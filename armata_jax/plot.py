@@ -168,6 +168,32 @@ def plot_gap_histograms(gaps: dict[str, np.ndarray], path: str | os.PathLike, ti
     plt.close(fig)
 
 
+def plot_front(rows: dict[str, dict[str, dict]], path: str | os.PathLike) -> None:
+    """Mean gap to the best solution found (%) against mean seconds per map (log
+    scale), one panel per set, one point per method: ``rows[set][method]`` holds
+    ``mean_gap_pct`` and ``mean_seconds`` (``evaluation.evaluate``'s results)."""
+    plt = _pyplot()
+    sets = list(rows)
+    fig, axes = plt.subplots(1, len(sets), figsize=(4.2 * len(sets), 4), squeeze=False)
+    methods = list(dict.fromkeys(m for r in rows.values() for m in r))
+    colours = plt.get_cmap("tab10" if len(methods) <= 10 else "tab20")
+    for ax, name in zip(axes[0], sets):
+        for i, method in enumerate(methods):
+            r = rows[name].get(method)
+            if r is not None:
+                ax.plot(max(r["mean_seconds"], 1e-6), r["mean_gap_pct"], "o", color=colours(i % colours.N),
+                        label=method)
+        ax.set_xscale("log")
+        ax.set_xlabel("seconds per map")
+        ax.set_title(name)
+        ax.grid(alpha=0.3, which="both")
+    axes[0, 0].set_ylabel("mean gap to the best found (%)")
+    handles, labels = axes[0, 0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="upper center", ncol=min(4, len(methods)), bbox_to_anchor=(0.5, 1.12))
+    _save(fig, path)
+    plt.close(fig)
+
+
 def plan_image(instance: Instance, solution: Solution, *, size: int = 512, title: str | None = None) -> np.ndarray:
     """One map and the decisions made so far as an RGB image, ``(size, size, 3)`` uint8.
 

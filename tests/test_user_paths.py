@@ -190,6 +190,7 @@ def test_evaluate_any_map_file(tmp_path, capsys, maps):
     assert main(["--instances", str(maps / "maps.npz"), "--instances", str(maps / "one.json"),
                  "--methods", "greedy,pyvrp:1", "--out", str(out)]) == 0
     table = (out / "results.md").read_text()
+    assert (out / "front.png").stat().st_size > 1000 and (out / "gaps_maps.png").is_file()
     assert "maps cost" in table and "one cost" in table and "| pyvrp:1 |" in table
     results = json.loads((out / "results.json").read_text())
     assert results["sizes"] == {"maps": 2, "one": 1}
