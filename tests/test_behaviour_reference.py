@@ -2,7 +2,9 @@
 
 ``tests/data/behaviour_reference.npz`` was written by
 ``tests/make_behaviour_reference.py`` at commit 605aaf7. Decisions must be
-identical; costs equal to float32 rounding.
+identical; costs equal to float32 rounding. The same script computes the
+current values, most of them on all maps padded to one batch (its docstring):
+padding must not change them either.
 """
 
 from __future__ import annotations

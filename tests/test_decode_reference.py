@@ -26,6 +26,15 @@ from tests import make_decode_reference as ref_maker
 
 PATH = os.path.join(os.path.dirname(__file__), "data", "decode_reference.npz")
 
+# The test programs compile without LLVM optimisation and fusion emitters
+# (XLA:CPU): several times faster to compile, the same decisions, and
+# log-probabilities and gradients well within the tolerances below.
+FAST_COMPILE = (
+    {"xla_backend_optimization_level": 0, "xla_cpu_use_fusion_emitters": False}
+    if jax.default_backend() == "cpu" else {}
+)
+fast_jit = functools.partial(jax.jit, compiler_options=FAST_COMPILE)
+
 
 @pytest.fixture(scope="module")
 def ref():
@@ -62,18 +71,17 @@ def test_parameter_tree_is_the_old_one(ref):
     assert recorded == set(flatten_dict(variables["params"], sep="/"))
 
 
-@pytest.mark.parametrize("model", ["shipped", "paper"])
-@pytest.mark.parametrize("maps", ["m8_n72", "padded"])
-@pytest.mark.parametrize("train", [False, True], ids=["eval", "train"])
-def test_decisions_and_log_probabilities_match_the_unfolded_decoder(ref, model, maps, train):
+@functools.lru_cache(maxsize=None)
+def decoded(model: str, maps: str, train: bool):
+    """``(forced solution, {greedy, sample, forced, scored: RolloutResult})`` of
+    ``model`` on ``maps``, one compiled program (cached: the gradient test
+    differentiates at the sampled solution)."""
     all_models, all_maps = models()
     variables, config = all_models[model]
     instances = all_maps[maps]
-    base = f"{model}/{maps}/{'train' if train else 'eval'}"
     forced = ref_maker.forced_solution(instances, 11)
-    np.testing.assert_array_equal(forced.area, ref[f"{model}/{maps}/forced_area"])
 
-    @jax.jit
+    @fast_jit
     def run(v):
         return {
             "greedy": decoding.rollout(v, config, instances, greedy=True, train=train),
@@ -82,7 +90,18 @@ def test_decisions_and_log_probabilities_match_the_unfolded_decoder(ref, model, 
             "scored": decoding.score(v, config, instances, forced, train=train),
         }
 
-    for name, res in run(variables).items():
+    return forced, run(variables)
+
+
+@pytest.mark.parametrize("model", ["shipped", "paper"])
+@pytest.mark.parametrize("maps", ["m8_n72", "padded"])
+@pytest.mark.parametrize("train", [False, True], ids=["eval", "train"])
+def test_decisions_and_log_probabilities_match_the_unfolded_decoder(ref, model, maps, train):
+    base = f"{model}/{maps}/{'train' if train else 'eval'}"
+    forced, results = decoded(model, maps, train)
+    np.testing.assert_array_equal(forced.area, ref[f"{model}/{maps}/forced_area"])
+
+    for name, res in results.items():
         want = f"{base}/{'forced' if name == 'scored' else name}"
         for field in ("area", "corner", "pattern"):
             np.testing.assert_array_equal(getattr(res.solution, field), ref[f"{want}/{field}"], err_msg=name)
@@ -100,13 +119,19 @@ def test_training_gradient_matches_backprop_through_the_sampling_scan(ref, model
     variables, config = all_models[model]
     instances = all_maps["m8_n72"]
     base = f"{model}/m8_n72/train"
-    sampled = decoding.rollout(variables, config, instances, jax.random.PRNGKey(3), train=True).solution
-    for name, solutions in (("sample", sampled), ("forced", ref_maker.forced_solution(instances, 11))):
-        def total(params):
-            v = {"params": params, "batch_stats": variables["batch_stats"]}
-            return decoding.score(v, config, instances, solutions, train=True).logp.sum()
+    # The train-mode sampling rollout (checked against the reference above).
+    forced, results = decoded(model, "m8_n72", True)
 
-        grads = flatten_dict(jax.jit(jax.grad(total))(variables["params"]), sep="/")
+    def total(params, solutions):
+        v = {"params": params, "batch_stats": variables["batch_stats"]}
+        return decoding.score(v, config, instances, solutions, train=True).logp.sum()
+
+    grad = fast_jit(jax.grad(total))  # one program for both solutions
+    for name, solutions in (("sample", results["sample"].solution), ("forced", forced)):
+        # As host arrays, so that both have one input type (a rollout's output
+        # carries the loaded model's sharding), which compiles once.
+        solutions = jax.tree_util.tree_map(np.asarray, solutions)
+        grads = flatten_dict(grad(variables["params"], solutions), sep="/")
         for path, g in grads.items():
             want = ref[f"{base}/{name}/grad/{path}"]
             if path.endswith("W_1/bias"):

@@ -1,3 +1,4 @@
+import functools
 import json
 
 import jax
@@ -6,30 +7,39 @@ import pytest
 
 from armata_jax import evaluation, inference, io, generator, problem
 from armata_jax.cli import main as armata_main
-from armata_jax.nn.model import ModelConfig, init_params
+
+# Every test takes its m4_n24 maps from the first COUNT of the set (what
+# evaluate(count=COUNT) solves), so that the programs compiled for one batch
+# (generation, the shipped model's greedy decoding, the random policy) serve
+# them all.
+COUNT = 6
 
 
-@pytest.fixture(scope="module")
-def random_model(tmp_path_factory):
-    path = tmp_path_factory.mktemp("model") / "random"
-    cfg = ModelConfig(d=16, layers=1, heads=2, d_corner=16, d_pattern=16, k=4)
-    variables = init_params(jax.random.PRNGKey(0), cfg, generator.make_test_set("m4_n24", 1))
-    inference.save_model(path, variables, cfg)
-    return str(path)
+@functools.lru_cache(maxsize=None)
+def _m4_n24():
+    return generator.make_test_set("m4_n24", COUNT)
 
 
-def test_evaluate_writes_consistent_results(tmp_path, random_model):
+def m4_n24(count: int = COUNT):
+    """The first ``count`` maps of the m4_n24 test set (``make_test_set("m4_n24", count)``)."""
+    return jax.tree_util.tree_map(lambda x: x[:count], _m4_n24())
+
+
+def test_evaluate_writes_consistent_results(tmp_path):
     methods = ["greedy", "augment:8", "heuristic:greedy", "heuristic:random+refine:2", "ortools:0.3", "pyvrp:0.3"]
-    res = evaluation.evaluate(["m4_n24"], methods, tmp_path, count=6, solver_count=3,
-                              checkpoint=random_model, log=lambda s: None)
+    # A checkpoint given explicitly (the shipped model: the CLI test below
+    # decodes the same batch with it, one compiled program for both).
+    res = evaluation.evaluate(["m4_n24"], methods, tmp_path, count=COUNT, solver_count=3,
+                              checkpoint=inference.SHIPPED_MODEL, log=lambda s: None)
     rows = res["sets"]["m4_n24"]
+    assert res["checkpoint"] == inference.SHIPPED_MODEL
     assert json.loads((tmp_path / "results.json").read_text()) == res
     table = (tmp_path / "results.md").read_text()
-    instances = generator.make_test_set("m4_n24", 6)
+    instances = m4_n24()
     for m in methods:
         method = evaluation.parse_method(m)
         path = tmp_path / f"m4_n24__{method.file_stem}.npz"
-        n = 3 if method.kind == "solver" else 6
+        n = 3 if method.kind == "solver" else COUNT
         part = jax.tree_util.tree_map(lambda x: x[:n], instances)
         assert armata_main(["score", str(_save(tmp_path, part)), str(path)]) == 0
         sol, cost, seconds = io.load_solutions(path, instances=part)
@@ -73,7 +83,7 @@ def test_missing_checkpoint_fails_before_work(tmp_path):
 
 
 def test_cli_solves_with_the_shipped_model_by_default(tmp_path, capsys):
-    inst = _save(tmp_path, generator.make_test_set("m4_n24", 3))
+    inst = _save(tmp_path, m4_n24())
     out = tmp_path / "sol.npz"
     assert armata_main(["solve", str(inst), "--out", str(out), "--plot", str(tmp_path / "r.png")]) == 0
     assert "shipped model" in capsys.readouterr().out
@@ -104,7 +114,7 @@ def test_cli_solves_with_the_shipped_model_by_default(tmp_path, capsys):
 
 
 def test_cli_refuses_model_options_for_heuristics(tmp_path, capsys):
-    inst = _save(tmp_path, generator.make_test_set("m4_n24", 2))
+    inst = _save(tmp_path, m4_n24(2))
     code = armata_main(["solve", str(inst), "--out", str(tmp_path / "s.npz"), "--policy", "greedy",
                         "--strategy", "augment:8"])
     assert code == 2 and "apply to --policy model" in capsys.readouterr().err
@@ -130,10 +140,10 @@ def test_split_statistics_against_a_hand_count():
 def test_split_statistics_match_a_loop_on_a_test_set():
     from armata_jax import policies
 
-    instances = generator.make_test_set("m4_n24", 4)
+    instances = m4_n24()
     sol = policies.solve_batch(instances, "random", jax.random.PRNGKey(0))
     share, excess = jax.vmap(evaluation.split_statistics)(instances, sol)
-    for b in range(4):
+    for b in range(COUNT):
         c, h = np.asarray(instances.centers[b]), np.asarray(instances.agents[b])
         near, extra = [], []
         for t in range(c.shape[0]):
