@@ -6,7 +6,7 @@ Subcommands (each also takes ``--help``)::
     armata testsets --out DIR [--only NAME ...]
     armata score MAPS PLANS [--json]
     armata solve MAPS --out PLANS [--policy model|greedy|random|ortools|pyvrp|exact]
-                 [--checkpoint DIR] [--strategy S] [--seed S] [--seconds S] [--workers W]
+                 [--checkpoint DIR] [--strategy S] [--raw-modes] [--seed S] [--seconds S] [--workers W]
                  [--refine] [--rounds R] [--time-limit S] [--plot FILE.png] [--plot-index I]
     armata plot-run RUN_DIR --out FILE.png
     armata compare-runs LABEL=RUN_DIR [LABEL=RUN_DIR ...] --out FILE.png
@@ -37,6 +37,7 @@ bad arguments and invalid input, 1 for other failures (I/O, generation).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import sys
@@ -177,6 +178,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--strategy", default=None,
                    help="decoding of the model: greedy (default), sample:K, augment:8, augment:8+sample:K, "
                    "each optionally followed by +refine or +refine:R (armata_jax.strategies)")
+    p.add_argument("--raw-modes", action="store_true",
+                   help="keep the network's own corners and patterns (the paper's numbers; the same as a "
+                   "strategy ending in +raw); by default the model's area orders get optimal ones by DP")
     p.add_argument("--seed", type=_nonnegative_int, default=0, help="PRNG seed for stochastic policies (default 0)")
     p.add_argument("--seconds", type=_positive_float, default=None,
                    help=f"time limit per map for ortools/pyvrp (default {DEFAULT_SECONDS:g})")
@@ -345,8 +349,13 @@ def _model_solver(args):
 
     try:
         strategy = strategies.parse(args.strategy or "greedy")
+        if args.raw_modes:
+            strategy = dataclasses.replace(strategy, raw=True)
     except ValueError as e:
         raise CLIError(str(e), EXIT_INVALID) from None
+    if strategy.raw and (args.refine or args.time_limit is not None):
+        raise CLIError("--raw-modes keeps the network's corners and patterns, --refine/--time-limit replace "
+                       "them: give one", EXIT_INVALID)
     if strategy.refine is not None and (args.refine or args.time_limit is not None):
         raise CLIError(f"--refine/--time-limit and the strategy {args.strategy!r} both ask for refinement; "
                        "give one", EXIT_INVALID)
@@ -362,8 +371,8 @@ def _model_solver(args):
 
 def _check_solve_arguments(args) -> None:
     """Refuse options that do not apply to ``--policy`` (before any work)."""
-    if args.policy != MODEL and (args.checkpoint or args.strategy):
-        raise CLIError(f"--checkpoint and --strategy apply to --policy model, not {args.policy}",
+    if args.policy != MODEL and (args.checkpoint or args.strategy or args.raw_modes):
+        raise CLIError(f"--checkpoint, --strategy and --raw-modes apply to --policy model, not {args.policy}",
                        EXIT_INVALID)
     if args.seconds is not None and args.policy not in ("ortools", "pyvrp"):
         raise CLIError(f"--seconds applies to --policy ortools or pyvrp, not {args.policy}", EXIT_INVALID)
@@ -403,9 +412,11 @@ def cmd_solve(args) -> int:
     refinement = None
     if args.refine or args.time_limit is not None:
         refinement = strategies.Refine(args.rounds, args.time_limit)
+    modes = False
     if args.policy == MODEL:
         fn, variables, label, strategy = _model_solver(args)
         refinement = refinement or strategy.refine
+        modes = refinement is None and strategy.optimal_modes
     elif args.policy in SOLVERS:
         solver, label = SOLVERS[args.policy](), args.policy
     instances, _ = io.read_instances(args.instances)
@@ -429,6 +440,13 @@ def cmd_solve(args) -> int:
             solution = run.result
         compile_seconds, wall = run.compile_seconds, run.seconds
         seconds = np.full((count,), run.seconds / count)
+    if modes:
+        run = timed(lambda sol: strategies.optimal_modes(instances, sol), solution)
+        solution = run.result
+        compile_seconds += run.compile_seconds
+        wall += run.seconds
+        seconds = seconds + run.seconds / count
+        label += " + optimal modes"
     if refinement is not None and refinement.seconds is not None:
         # A budget: compile apart, then one run given what the decoding left.
         began = time.perf_counter()

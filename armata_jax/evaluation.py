@@ -7,7 +7,8 @@ or ``+refine:R@S``: then iterated local search until the method has taken
 about ``S`` seconds per instance):
 
 - ``greedy``, ``sample:K``, ``augment:8``, ``augment:8+sample:K``: the learned
-  model (:mod:`armata_jax.strategies`);
+  model (:mod:`armata_jax.strategies`), its area orders with DP-optimal
+  corners and patterns; ``greedy+raw`` etc.: with the network's own;
 - ``heuristic:greedy``, ``heuristic:random``: the simple policies;
 - ``ortools:SECONDS``, ``pyvrp:SECONDS``: classical solvers with a time limit
   per instance; ``exact``: the exact solver (small maps only).
@@ -47,6 +48,7 @@ class Method:
     arg: str  # strategy (a decoder), policy name or solver name
     seconds: float = 0.0
     refine: strategies.Refine | None = None
+    raw: bool = False  # a model's own corners and patterns, not the DP's
 
     @property
     def file_stem(self) -> str:
@@ -56,9 +58,14 @@ class Method:
 def parse_method(name: str) -> Method:
     """Parse a method name (module docstring); ``ValueError`` naming it otherwise."""
     base, refinement = strategies.split_refine(name)
-    decoder = strategies.parse_decoder(base)
+    model_base, raw = strategies.split_raw(base)
+    decoder = strategies.parse_decoder(model_base)
     if decoder is not None:
-        return Method(name, "model", str(decoder), refine=refinement)
+        try:
+            strategies.Strategy(decoder, refinement, raw)
+        except ValueError as e:
+            raise ValueError(f"method {name!r}: {e}") from None
+        return Method(name, "model", str(decoder), refine=refinement, raw=raw)
     if base in ("heuristic:greedy", "heuristic:random"):
         return Method(name, "heuristic", base.split(":")[1], refine=refinement)
     s = SOLVER.match(base)
@@ -94,6 +101,9 @@ def solve_with(method: Method, instances: Instance, model=None, workers: int = 1
         variables, model_config = model
         measured = timed(inference.make_solver(model_config, method.arg), variables, instances, key, strategies.SAMPLE_TEMPERATURE)
         solution, seconds = measured.result[0], measured.per_instance(count)
+        if method.refine is None and not method.raw:
+            measured = timed(lambda sol: strategies.optimal_modes(instances, sol), solution)
+            solution, seconds = measured.result, seconds + measured.per_instance(count)
     elif method.kind == "heuristic":
         from armata_jax import policies
 

@@ -48,7 +48,7 @@ component (area, corner, pattern), 1 where a value may be drawn::
         total -= reward
     print(total, info["cost"])  # the solution's total cost, twice
 
-An episode with the shipped model, greedy (what ``armata solve`` reports)::
+An episode with the shipped model, greedy (what ``armata solve --raw-modes`` reports)::
 
     from armata_jax.gym import ArmataEnv, ModelPolicy
 
@@ -578,7 +578,7 @@ class ModelPolicy:
     ``policy(obs)`` rebuilds the map (with the observation's ``swath`` and
     ``return_to_start``) and the ``env.Observation``, and returns
     ``decoding.decide``'s action as an int64 array (3,); an episode of these
-    is ``inference.solve(..., "greedy")``'s solution. A batch of observations
+    is ``inference.solve(..., "greedy+raw")``'s solution. A batch of observations
     (from :class:`ArmataVectorEnv`) gives (num_envs, 3), zeros for finished
     envs (their next action is ignored). Each map is encoded once (the latest
     ``cache_size`` maps are kept, keyed on their bytes).

@@ -5,7 +5,9 @@
 optionally followed by ``+refine`` or ``+refine:R``); :func:`make_solver`
 compiles the decoding alone (no ``+refine``). Every returned solution is a
 solution of the instance given, and its cost is recomputed on it with
-``problem.evaluate``. Decoding runs in eval mode (batch norm with running
+``problem.evaluate``. Unless the strategy ends in ``+raw``, :func:`solve`
+gives every solution DP-optimal corners and patterns for its area orders.
+Decoding runs in eval mode (batch norm with running
 averages), so an instance's result does not depend on the other instances of
 the batch or on padding.
 
@@ -85,7 +87,9 @@ def solve(
 
     ``params``: the model variables ``{"params", "batch_stats"}`` (as returned
     by :func:`init_params` / :func:`load_model`). ``strategy``: see
-    ``strategies.parse``; a ``+refine`` step runs after the compiled decoding.
+    ``strategies.parse``; the decoded orders then get optimal corners and
+    patterns (``strategies.optimal_modes``; ``+raw``: the network's own), or
+    a ``+refine`` step runs after the compiled decoding.
     ``key``: randomness of the sampling strategies (None: ``PRNGKey(0)``);
     ``temperature``: theirs (default ``strategies.SAMPLE_TEMPERATURE``).
     With a time budget (``+refine@S``) the call returns after about ``S * B``
@@ -107,9 +111,12 @@ def solve(
     solver = make_solver(model_config, spec.decoder, max_parallel)
     began = time.perf_counter()
     solution, cost = jax.block_until_ready(solver(params, instances, key, float(temperature)))
-    if spec.refine is None:
+    if spec.refine is not None:
+        solution = spec.refine.apply(instances, solution, spent=time.perf_counter() - began)
+    elif spec.optimal_modes:
+        solution = strategies.optimal_modes(instances, solution)
+    else:
         return solution, cost
-    solution = spec.refine.apply(instances, solution, spent=time.perf_counter() - began)
     return solution, _evaluate_batch(instances, solution)
 
 

@@ -9,6 +9,10 @@ Strategy strings (exact):
   (:mod:`armata_jax.symmetries`), mapped back to the instance, the cheapest
   kept; ``augment:8+sample:K``: K samples on each symmetry, 8K candidates
   (:class:`Augment`);
+- each of these returns its solutions with DP-optimal corners and patterns
+  for the decoded area orders (:func:`optimal_modes`, about 0.1 ms per map);
+  followed by ``+raw`` (``greedy+raw``, ...) it keeps the network's own
+  corners and patterns (the paper's numbers);
 - any of these followed by ``+refine`` or ``+refine:R``: the solutions then
   improved by local search and mode DP in at most R rounds, default 10
   (:class:`Refine`, :mod:`armata_jax.refine`); ``+refine@S`` or
@@ -236,20 +240,43 @@ class Refine:
 # --- The parser -----------------------------------------------------------------
 
 
+RAW = "raw"  # the suffix that keeps the network's own corners and patterns
+
+
 @dataclasses.dataclass(frozen=True)
 class Strategy:
-    """A parsed strategy string: a decoder, then optionally a refinement."""
+    """A parsed strategy string: a decoder, then optimal modes (unless ``raw``)
+    or a refinement (which ends with optimal modes)."""
 
     decoder: Decoder
     refine: Refine | None = None
+    raw: bool = False
+
+    def __post_init__(self) -> None:
+        if self.raw and self.refine is not None:
+            raise ValueError(f"'+{RAW}' keeps the network's corners and patterns and '+refine' replaces "
+                             "them: give one")
 
     def __str__(self) -> str:
-        return str(self.decoder) + ("" if self.refine is None else f"+{self.refine}")
+        return (str(self.decoder) + (f"+{RAW}" if self.raw else "")
+                + ("" if self.refine is None else f"+{self.refine}"))
 
     @property
     def candidates(self) -> int:
         """Solutions decoded per instance."""
         return self.decoder.candidates
+
+    @property
+    def optimal_modes(self) -> bool:
+        """Whether the decoded solutions get :func:`optimal_modes` (neither
+        ``raw`` nor refined, whose last step is the same DP)."""
+        return not self.raw and self.refine is None
+
+
+def optimal_modes(instances: Instance, solution: Solution) -> Solution:
+    """Every area's DP-optimal corner and pattern for the agents' orders
+    (``refine.refine_modes``; never costlier): the default finish of a decode."""
+    return refine.refine_modes(instances, solution, route_len=refine.max_route_length(instances))
 
 
 def forms() -> list[str]:
@@ -266,7 +293,8 @@ def usage() -> str:
     letters = sorted({x for f in forms() for x in re.findall(r":([A-Z]+)", f)})
     where = f" ({', '.join(letters)} a positive integer)" if letters else ""
     refines = _either([f"'{f}'" for f in Refine.USAGE])
-    return (f"{_either([repr(f) for f in forms()])}{where}, optionally followed by {refines} "
+    return (f"{_either([repr(f) for f in forms()])}{where}, optionally followed by '+{RAW}' (the "
+            f"network's own corners and patterns) or by {refines} "
             f"(R refinement rounds, default {DEFAULT_REFINE_ROUNDS}; S seconds per map, then spent on "
             "iterated local search)")
 
@@ -302,10 +330,17 @@ def parse(strategy: str | Strategy | Decoder) -> Strategy:
     decoder = None
     if isinstance(strategy, str):
         base, refinement = split_refine(strategy)
+        base, raw = split_raw(base)
         decoder = parse_decoder(base)
     if decoder is None:
         raise ValueError(f"unknown strategy {strategy!r}; use {usage()}")
-    return Strategy(decoder, refinement)
+    return Strategy(decoder, refinement, raw)
+
+
+def split_raw(name: str) -> tuple[str, bool]:
+    """``name`` without a final ``+raw``, and whether it had one."""
+    suffix = f"+{RAW}"
+    return (name[: -len(suffix)], True) if name.endswith(suffix) else (name, False)
 
 
 # --- Best of K samples and/or the 8 symmetries ----------------------------------

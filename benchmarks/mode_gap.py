@@ -33,7 +33,7 @@ def main() -> None:
         inst = generator.make_test_set(name, args.count)
         route_len = refine.max_route_length(inst)
         row = [name]
-        for sol in (inference.solve(inst, variables, config, "greedy")[0],
+        for sol in (inference.solve(inst, variables, config, "greedy+raw")[0],
                     policies.solve_batch(inst, "greedy", jax.random.PRNGKey(0))):
             before = cost(inst, sol)
             after = cost(inst, refine.refine_modes(inst, sol, route_len=route_len))

@@ -28,13 +28,13 @@ def main() -> None:
     args = ap.parse_args()
     temperatures = [float(t) for t in args.temperatures.split(",")]
     variables, config = inference.load_model(args.model)
-    strategy = f"sample:{args.samples}"
+    strategy = f"sample:{args.samples}+raw"  # the network's own modes, as when tuned
     print(f"| (m, n) | greedy | " + " | ".join(f"{strategy} T={t:g}" for t in temperatures) + " |")
     print("|---|---:|" + "---:|" * len(temperatures))
     for spec in generator.TEST_SETS.values():
         m, n = spec.num_agents, spec.num_areas
         maps = generator.generate_batch(jax.random.PRNGKey(args.seed + m + n), m, n, args.count)
-        _, greedy = inference.solve(maps, variables, config, "greedy")
+        _, greedy = inference.solve(maps, variables, config, "greedy+raw")
         greedy = float(np.mean(greedy))
         cells = []
         for t in temperatures:

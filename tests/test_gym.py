@@ -304,7 +304,9 @@ def test_model_policy_equals_greedy_solve():
             actions.append(action)
             obs, reward, terminated, _, info = env.step(action)
             ret += reward
-        solution, cost = inference.solve(jax.tree_util.tree_map(lambda x: x[None], inst), variables, config, "greedy")
+        # The network's own corners and patterns: what the episode's actions are.
+        solution, cost = inference.solve(jax.tree_util.tree_map(lambda x: x[None], inst), variables, config,
+                                         "greedy+raw")
         expected = np.stack([np.asarray(solution.area[0]), np.asarray(solution.corner[0]),
                              np.asarray(solution.pattern[0])], axis=1)
         np.testing.assert_array_equal(np.stack(actions), expected)

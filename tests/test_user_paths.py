@@ -214,6 +214,7 @@ def test_evaluate_any_map_file(tmp_path, capsys, maps):
 
 
 def test_a_model_episode_in_gymnasium_costs_what_armata_solve_reports(tmp_path, capsys):
+    """The episode is the network's own decisions: ``armata solve --raw-modes``."""
     armata_gym = pytest.importorskip("armata_jax.gym")
     environment, policy = armata_gym.ArmataEnv(num_agents=3, num_areas=8), armata_gym.ModelPolicy()
     obs, info = environment.reset(seed=4)
@@ -222,10 +223,17 @@ def test_a_model_episode_in_gymnasium_costs_what_armata_solve_reports(tmp_path, 
         obs, reward, terminated, truncated, info = environment.step(policy(obs))
         episode_return += reward
     io.save_instance(tmp_path / "map.json", environment.unwrapped.instance)
-    code, stdout, err = run(capsys, "solve", tmp_path / "map.json", "--out", tmp_path / "plan.json")
+    code, stdout, err = run(capsys, "solve", tmp_path / "map.json", "--raw-modes", "--out", tmp_path / "plan.json")
     assert code == 0, err
     reported = float(stdout.split("mean cost ")[1].split(";")[0])
     np.testing.assert_allclose(-episode_return, reported, rtol=1e-5)
+    # By default the same area orders get optimal corners and patterns: never costlier.
+    code, stdout, err = run(capsys, "solve", tmp_path / "map.json", "--out", tmp_path / "dp.json")
+    assert code == 0 and "+ optimal modes" in stdout
+    assert float(stdout.split("mean cost ")[1].split(";")[0]) <= reported + 1e-5
+    dp_routes = json.loads((tmp_path / "dp.json").read_text())["routes"]
+    raw_routes = json.loads((tmp_path / "plan.json").read_text())["routes"]
+    assert [[e[0] for e in r] for r in dp_routes] == [[e[0] for e in r] for r in raw_routes]
     np.testing.assert_allclose(info["cost"], reported, rtol=1e-5)
     plan = json.loads((tmp_path / "plan.json").read_text())["routes"]
     assert io.solution_to_routes(environment.unwrapped.solution, 3) == plan

@@ -1,0 +1,55 @@
+"""Optimal modes by default: the model's area orders get DP-optimal corners and
+patterns unless ``+raw`` / ``--raw-modes`` keeps the network's own."""
+
+import jax
+import numpy as np
+import pytest
+
+from armata_jax import cli, evaluation, generator, inference, io, problem, refine, strategies
+
+
+@pytest.fixture(scope="module")
+def shipped():
+    return inference.load_model(inference.SHIPPED_MODEL)
+
+
+def test_raw_strings_parse():
+    S = strategies
+    assert S.parse("greedy+raw") == S.Strategy(S.Greedy(), None, True)
+    assert str(S.parse("augment:8+sample:2+raw")) == "augment:8+sample:2+raw"
+    assert S.parse("greedy").optimal_modes and not S.parse("greedy+raw").optimal_modes
+    assert not S.parse("greedy+refine").optimal_modes  # refine ends with the same DP
+    with pytest.raises(ValueError, match="give one"):
+        S.parse("greedy+raw+refine")
+    with pytest.raises(ValueError, match="unknown strategy"):
+        S.parse("greedy+refine+raw")
+    assert evaluation.parse_method("sample:4+raw").raw and not evaluation.parse_method("sample:4").raw
+    with pytest.raises(ValueError, match="unknown method"):
+        evaluation.parse_method("heuristic:greedy+raw")
+
+
+def test_solve_gives_the_decoded_orders_optimal_modes(shipped):
+    variables, config = shipped
+    instances = generator.make_test_set("m4_n24", 4)
+    raw, raw_cost = inference.solve(instances, variables, config, "greedy+raw")
+    dp, dp_cost = inference.solve(instances, variables, config, "greedy")
+    np.testing.assert_array_equal(np.asarray(dp.area), np.asarray(raw.area))
+    io.validate_solutions(instances, dp)
+    expected = refine.refine_modes(instances, raw)
+    for field in ("corner", "pattern"):
+        np.testing.assert_array_equal(np.asarray(getattr(dp, field)), np.asarray(getattr(expected, field)))
+    np.testing.assert_allclose(dp_cost, jax.vmap(problem.evaluate)(instances, dp)[0], rtol=1e-6)
+    assert np.all(np.asarray(dp_cost) <= np.asarray(raw_cost) + 1e-5)
+    assert float(np.mean(dp_cost)) < float(np.mean(raw_cost))  # the DP finds something on 4 maps
+
+
+def test_cli_raw_modes_is_checked(tmp_path, capsys):
+    maps = tmp_path / "maps.npz"
+    io.save_instances(maps, generator.make_test_set("m4_n24", 2))
+    out = str(tmp_path / "s.npz")
+    assert cli.main(["solve", str(maps), "--raw-modes", "--refine", "--out", out]) == 2
+    assert "give one" in capsys.readouterr().err
+    assert cli.main(["solve", str(maps), "--policy", "greedy", "--raw-modes", "--out", out]) == 2
+    assert "apply to --policy model" in capsys.readouterr().err
+    assert cli.main(["solve", str(maps), "--strategy", "greedy+raw", "--refine", "--out", out]) == 2
+    assert "give one" in capsys.readouterr().err
