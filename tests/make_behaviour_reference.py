@@ -38,6 +38,12 @@ SETS = ("m4_n24", "m8_n72", "m12_n120")
 STRATEGIES = ("greedy", "sample:4", "augment:8")
 SAMPLED = ("sample:4",)  # run per map, unpadded: the noise depends on n
 COUNT = 2
+
+
+def raw(strategy: str) -> str:
+    """``strategy`` with the network's own corners and patterns: what solving
+    returned when the reference was recorded (optimal modes came later)."""
+    return f"{strategy}+raw"
 EXACT = "exact_m3_n7"
 EXACT_SIZE, EXACT_SEED = (3, 7), 5  # generate_batch(PRNGKey(5), 3, 7, 1)
 MAX_AGENTS, MAX_AREAS = 12, 120  # the padded size of every map
@@ -108,7 +114,8 @@ def record() -> dict[str, np.ndarray]:
     for name in tours:
         inst = unpadded[name]
         for strategy in SAMPLED:
-            sol, cost = inference.solve(inst, variables, config, strategy, jax.random.PRNGKey(3), temperature=1.0)
+            sol, cost = inference.solve(inst, variables, config, raw(strategy), jax.random.PRNGKey(3),
+                                        temperature=1.0)
             for field in FIELDS:
                 out[f"{name}/{strategy}/{field}"] = np.asarray(getattr(sol, field))
             out[f"{name}/{strategy}/cost"] = np.asarray(cost)
@@ -126,7 +133,7 @@ def record() -> dict[str, np.ndarray]:
     for strategy in STRATEGIES:
         if strategy not in SAMPLED:
             # Temperature 1: the default when the reference was recorded.
-            solutions[strategy] = inference.solve(batch, variables, config, strategy, jax.random.PRNGKey(3),
+            solutions[strategy] = inference.solve(batch, variables, config, raw(strategy), jax.random.PRNGKey(3),
                                                   temperature=1.0)
     greedy_sol = solutions["greedy"][0]
     decision_costs = per_decision(batch, greedy_sol)
