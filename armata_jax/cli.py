@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import json
 import os
 import sys
@@ -269,13 +270,18 @@ def cmd_testsets(args) -> int:
     return 0
 
 
-def _evaluate(instances, solution) -> tuple[np.ndarray, np.ndarray]:
-    """(cost (B,), makespan (B,)) with problem.evaluate, vmapped and jitted."""
+@functools.lru_cache(maxsize=1)
+def _evaluator():
     import jax
 
     from armata_jax import problem
 
-    cost, span = jax.jit(jax.vmap(problem.evaluate))(instances, solution)
+    return jax.jit(jax.vmap(problem.evaluate))  # one program per shape, shared by every command
+
+
+def _evaluate(instances, solution) -> tuple[np.ndarray, np.ndarray]:
+    """(cost (B,), makespan (B,)) with problem.evaluate, vmapped and jitted."""
+    cost, span = _evaluator()(instances, solution)
     return np.asarray(cost, np.float64), np.asarray(span, np.float64)
 
 

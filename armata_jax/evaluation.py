@@ -163,6 +163,10 @@ def _outputs(out_dir: Path, name: str, parsed: list[Method]) -> list[Path]:
     return [out_dir / f"{name}__{m.file_stem}.npz" for m in parsed] + [out_dir / f"gaps_{name}.png"]
 
 
+_evaluate_batch = jax.jit(jax.vmap(problem.evaluate))
+_split_batch = jax.jit(jax.vmap(split_statistics))
+
+
 def evaluate(
     sets: list[str],
     methods: list[str],
@@ -232,9 +236,9 @@ def evaluate(
             part = _take(instances, b)
             solution, seconds = solve_with(method, part, model, workers, seed)
             io.validate_solutions(part, solution)
-            cost, span = jax.vmap(problem.evaluate)(part, solution)
+            cost, span = _evaluate_batch(part, solution)
             cost, span = np.asarray(cost, np.float64), np.asarray(span, np.float64)
-            share, excess = (np.asarray(x, np.float64) for x in jax.vmap(split_statistics)(part, solution))
+            share, excess = (np.asarray(x, np.float64) for x in _split_batch(part, solution))
             io.save_solutions(out_dir / f"{set_name}__{method.file_stem}.npz", solution, cost, seconds,
                               instances=part)
             costs[method.name] = cost
