@@ -49,6 +49,8 @@ __all__ = ["SCALE", "initial_routes", "solve_graph", "solve"]
 
 SCALE = 1_000_000
 FIRST_SOLUTION = None
+# The least time the start-routes fallback gets (seconds), even past the limit.
+MIN_FALLBACK_SECONDS = 0.05
 
 
 def _node_matrix(graph: ModeGraph, scale: float) -> np.ndarray:
@@ -149,8 +151,10 @@ def solve_graph(
     if first_solution is not None:
         solution = routing.SolveWithParameters(params)
     if solution is None:
-        remaining = seconds - (time.perf_counter() - began)
-        params.time_limit.FromNanoseconds(max(1, int(remaining * 1e9)))
+        # With (almost) nothing left OR-Tools cannot even accept the start routes:
+        # give the fallback a floor, so that tiny limits still return a solution.
+        remaining = max(seconds - (time.perf_counter() - began), MIN_FALLBACK_SECONDS)
+        params.time_limit.FromNanoseconds(int(remaining * 1e9))
         start = [[manager.NodeToIndex(v) for v in route] for route in initial_routes(graph)]
         routing.CloseModelWithParameters(params)
         initial = routing.ReadAssignmentFromRoutes(start, True)
