@@ -24,6 +24,15 @@ from tests.conftest import random_batch, take
 
 CONFIG = ModelConfig(d=32, layers=2, heads=4, d_corner=16, d_pattern=16, k=4)
 
+# The test programs below compile without LLVM optimisation and fusion emitters
+# (XLA:CPU): several times faster, the same results up to rounding (see
+# tests/test_train.py). The inference solvers compile as they ship.
+FAST_COMPILE = (
+    {"xla_backend_optimization_level": 0, "xla_cpu_use_fusion_emitters": False}
+    if jax.default_backend() == "cpu" else {}
+)
+fast_jit = functools.partial(jax.jit, compiler_options=FAST_COMPILE)
+
 
 def concat(*trees):
     return jax.tree_util.tree_map(lambda *a: jnp.concatenate(a), *trees)
@@ -34,7 +43,7 @@ def variables():
     return init_params(jax.random.PRNGKey(1), CONFIG, random_batch(0, 2, 3, 1))
 
 
-@jax.jit
+@fast_jit
 def evaluate(instances, solutions):
     return jax.vmap(lambda i, s: problem.evaluate(i, s)[0])(instances, solutions)
 
@@ -78,7 +87,7 @@ def solve_greedy(instances):
     return inference.solve(instances, variables(), CONFIG, "greedy")
 
 
-@functools.partial(jax.jit, static_argnums=1)
+@functools.partial(fast_jit, static_argnums=1)
 def sample_and_rescore(variables, config, instances, greedy_solution, key):
     """A sampled rollout, then the greedy and sampled solutions re-scored by
     teacher forcing (one scan over the doubled batch)."""
@@ -150,7 +159,6 @@ def test_greedy_is_deterministic_and_ignores_the_key():
     np.testing.assert_array_equal(g_again.logp, g_other.logp)
 
 
-@jax.jit
 def step_logits(v, instance, solution, steps):
     """Logits of Networks I-III at each decision in ``steps`` after forcing the
     decisions before it (eval mode, one instance)."""
@@ -173,7 +181,7 @@ def test_padding_does_not_change_first_or_later_step_logits():
     pad_sol = take(g_sol, 0)  # a solution of map 1 of U, padded with -1 rows
     sol = jax.tree_util.tree_map(lambda x: x[:10], pad_sol)
     steps = jnp.array([0, 1, 4, 9])
-    both = jax.jit(lambda v, a, b: (step_logits(v, a, sol, steps), step_logits(v, b, pad_sol, steps)))
+    both = fast_jit(lambda v, a, b: (step_logits(v, a, sol, steps), step_logits(v, b, pad_sol, steps)))
     ref, got = both(variables(), take(unpadded_batch(), 1), take(padded_batch(), 0))
     for x, y in zip(ref, got):
         np.testing.assert_allclose(np.asarray(y)[:, : x.shape[1]], x, rtol=1e-4, atol=1e-4)
@@ -181,7 +189,7 @@ def test_padding_does_not_change_first_or_later_step_logits():
 
 def test_training_statistics_ignore_padding():
     v = variables()
-    encode = jax.jit(lambda i: decoding.encode_batch(v, CONFIG, i, train=True, update_stats=True))
+    encode = fast_jit(lambda i: decoding.encode_batch(v, CONFIG, i, train=True, update_stats=True))
     batch = unpadded_batch()
     cache, stats = encode(batch)
     cache_pad, stats_pad = encode(problem.pad_instance(batch, 13, 4))
@@ -199,7 +207,7 @@ def test_training_rollout_gradients_are_finite_on_a_padded_batch():
     v = variables()
     instances = padded_batch()
 
-    @jax.jit
+    @fast_jit
     def loss_and_grad(params, key):
         def loss(p):
             res = decoding.rollout({"params": p, "batch_stats": v["batch_stats"]}, CONFIG,
@@ -243,7 +251,7 @@ def test_each_augmented_solution_is_valid_with_the_transformed_cost():
         res = decoding.rollout(v, CONFIG, image, greedy=True)
         return res.cost, symmetries.restore_solution(res.solution, t)
 
-    @jax.jit
+    @fast_jit
     def run(v):  # one program: every symmetry's solution, and what augment:8 keeps
         every = jax.vmap(per_symmetry, in_axes=(None, 0))(v, jnp.arange(8))
         return every, strategies.best_of(v, CONFIG, instances, jax.random.PRNGKey(0), augment=8)
@@ -318,7 +326,8 @@ def test_strategy_strings():
                                       "greedy+refine+refine", "greedy+Refine"])
 def test_bad_strategy_is_refused(strategy):
     valid = (r"use 'greedy', 'sample:K', 'augment:8' or 'augment:8\+sample:K' \(K a positive integer\), "
-             r"optionally followed by '\+refine' or '\+refine:R'")
+             r"optionally followed by '\+raw' \(the network's own corners and patterns\) or by '\+refine', "
+             r"'\+refine:R', '\+refine@S' or '\+refine:R@S'")
     with pytest.raises(ValueError, match=f"unknown strategy {re.escape(repr(strategy))}; {valid}"):
         inference.solve(unpadded_batch(), variables(), CONFIG, strategy)
 
@@ -332,7 +341,7 @@ def test_samples_share_one_encoding_and_equal_repeated_instances(train):
     v, inst, k = variables(), padded_batch(), 3
     key = jax.random.PRNGKey(2)
 
-    @jax.jit
+    @fast_jit
     def both(v):
         shared = decoding.rollout(v, CONFIG, inst, key, train=train, update_stats=train, samples=k)
         repeated = decoding.rollout(v, CONFIG, decoding.repeat(inst, k), key, train=train, update_stats=train)

@@ -20,6 +20,15 @@ from tests.conftest import random_batch, take
 # Same as tests/test_decoding.py, so that a session running both shares compiled solvers.
 CONFIG = ModelConfig(d=32, layers=2, heads=4, d_corner=16, d_pattern=16, k=4)
 
+# The test programs below compile without LLVM optimisation and fusion emitters
+# (XLA:CPU): several times faster, the same results up to rounding (see
+# tests/test_train.py). init_params and the inference solvers compile as they ship.
+FAST_COMPILE = (
+    {"xla_backend_optimization_level": 0, "xla_cpu_use_fusion_emitters": False}
+    if jax.default_backend() == "cpu" else {}
+)
+fast_jit = functools.partial(jax.jit, compiler_options=FAST_COMPILE)
+
 
 @functools.lru_cache(maxsize=None)
 def variables():
@@ -128,14 +137,14 @@ def test_encoder_ignores_padded_nodes(graph, aggregation, gate_norm):
     inst = take(random_batch(3, 2, 7, 1), 0)
     padded = problem.pad_instance(inst, 10, 2)
     feats = lambda i: problem.area_features(i)
-    variables = jax.jit(lambda k: enc.init(k, feats(inst), inst.centers, inst.area_mask, train=False))(
+    variables = fast_jit(lambda k: enc.init(k, feats(inst), inst.centers, inst.area_mask, train=False))(
         jax.random.PRNGKey(0)
     )
     # Non-trivial running statistics, as after training.
     variables = {**variables, "batch_stats": jax.tree_util.tree_map(
         lambda s: s + 0.3, variables["batch_stats"])}
 
-    @jax.jit
+    @fast_jit
     def run(i):
         f = lambda train: enc.apply(variables, feats(i), i.centers, i.area_mask, train=train)
         return f(False), f(True)
@@ -158,7 +167,7 @@ def test_agents_encoder_can_be_switched_off():
     }
     assert "agents_encoder" not in v["params"] and "agents_embed" in v["params"]
 
-    @jax.jit
+    @fast_jit
     def first_decisions(v, instances):  # encode, then two decisions (no full rollout: compile time)
         cache, _ = decoding.encode_batch(v, cfg, instances)
         state = jax.vmap(decoding.env.reset)(instances)
@@ -184,7 +193,8 @@ def test_save_and_load_round_trip(tmp_path):
         np.testing.assert_array_equal(x, y)
     assert jax.tree_util.tree_structure(v) == jax.tree_util.tree_structure(loaded)
     batch = random_batch(1, 3, 10, 3)  # the shape test_decoding compiles
-    sol_a, cost_a = inference.solve(batch, v, CONFIG)
+    # Committed to the device as loaded arrays are: one solver program for both.
+    sol_a, cost_a = inference.solve(batch, jax.device_put(v, jax.tree_util.tree_leaves(loaded)[0].sharding), CONFIG)
     sol_b, cost_b = inference.solve(batch, loaded, cfg)
     np.testing.assert_array_equal(cost_a, cost_b)
     np.testing.assert_array_equal(sol_a.area, sol_b.area)
@@ -234,7 +244,7 @@ def test_mode_context_feeds_networks_2_and_3_and_starts_as_a_no_op():
     plain = {"params": {k: ({kk: vv for kk, vv in p.items() if kk != "W_X"} if k.startswith("network_") else p)
                         for k, p in v["params"].items()}, "batch_stats": v["batch_stats"]}
 
-    @functools.partial(jax.jit, static_argnums=1)
+    @functools.partial(fast_jit, static_argnums=1)
     def decide(variables, config):
         cache, _ = decoding.encode_batch(variables, config, inst)
         state = jax.vmap(decoding.env.reset)(inst)
@@ -253,8 +263,10 @@ def test_mode_context_feeds_networks_2_and_3_and_starts_as_a_no_op():
 
 
 def test_dynamic_features_match_a_loop():
-    from armata_jax.nn.decoder import area_dynamics, home_dynamics
+    from armata_jax.nn import decoder
 
+    # Jitted, as the decoder runs them (eagerly every op compiles on its own).
+    area_dynamics, home_dynamics = fast_jit(decoder.area_dynamics), fast_jit(decoder.home_dynamics)
     inst = problem.pad_instance(take(random_batch(5, 3, 6, 1), 0), 8, 5)  # 3 real agents of 5
     rng = np.random.default_rng(0)
     position = np.asarray(inst.agents) + rng.uniform(-0.2, 0.2, (5, 2))
@@ -287,8 +299,8 @@ def test_dynamic_features_start_as_a_no_op_and_score_like_the_decode():
     assert embed.shape == (8, 16) and not np.asarray(embed).any()
     plain = {"params": {k: ({kk: vv for kk, vv in p.items() if kk != "dynamic_embed"} if k == "network_1" else p)
                         for k, p in v["params"].items()}, "batch_stats": v["batch_stats"]}
-    sample = jax.jit(lambda v, c: decoding.sample(v, c, inst, jax.random.PRNGKey(1), samples=2),
-                     static_argnums=1)
+    sample = fast_jit(lambda v, c: decoding.sample(v, c, inst, jax.random.PRNGKey(1), samples=2),
+                      static_argnums=1)
     a, b = sample(v, cfg), sample(plain, base)
     np.testing.assert_array_equal(a.solution.area, b.solution.area)
     np.testing.assert_allclose(a.logp, b.logp, rtol=1e-6)
@@ -298,6 +310,6 @@ def test_dynamic_features_start_as_a_no_op_and_score_like_the_decode():
         if "dynamic_embed" in jax.tree_util.keystr(p) else x, v)
     c = sample(bumped, cfg)
     assert np.abs(np.asarray(c.logp) - np.asarray(a.logp)).max() > 1e-3
-    scored = jax.jit(lambda v: decoding.score(v, cfg, inst, c.solution, samples=2))(bumped)
+    scored = fast_jit(lambda v: decoding.score(v, cfg, inst, c.solution, samples=2))(bumped)
     np.testing.assert_allclose(scored.logp, c.logp, rtol=1e-4, atol=1e-3)
     np.testing.assert_allclose(scored.cost, c.cost, rtol=1e-6)

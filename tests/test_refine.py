@@ -21,6 +21,17 @@ ROUNDS = 20
 CHUNK = 4  # vmapped chunks of 4 instances (and a remainder of 2) in the consistency test
 FIELDS = ("agent", "area", "corner", "pattern")
 
+# The tests' own pricing and brute-force programs compile without LLVM
+# optimisation and fusion emitters (XLA:CPU): several times faster, the same
+# results up to rounding (see tests/test_train.py). The maps, the costs that
+# "never costlier" is measured with, refine and the policies compile as they
+# ship (bit-exact comparisons).
+FAST_COMPILE = (
+    {"xla_backend_optimization_level": 0, "xla_cpu_use_fusion_emitters": False}
+    if jax.default_backend() == "cpu" else {}
+)
+fast_jit = functools.partial(jax.jit, compiler_options=FAST_COMPILE)
+
 
 def _concat(trees):
     return jax.tree.map(lambda *xs: jnp.concatenate(xs), *trees)
@@ -50,7 +61,8 @@ def _unpadded(insts, b, m, n):
     return jax.tree.map(lambda x: x[None], inst)
 
 
-_all_agent_costs = jax.jit(jax.vmap(problem.agent_costs, (None, None, 0, 0)))
+_all_agent_costs = fast_jit(jax.vmap(problem.agent_costs, (None, None, 0, 0)))
+_agent_costs = jax.jit(problem.agent_costs)  # eagerly every op compiles on its own
 _evaluate = jax.jit(jax.vmap(problem.evaluate))
 
 
@@ -112,8 +124,8 @@ def test_refine_modes_equals_brute_force(rts):
     for b, (m, n) in enumerate(BRUTE):
         inst, before, after = take(insts, b), take(sol, b), take(out, b)
         want = _brute_force_agent_costs(inst, before, m, n)
-        got = np.asarray(problem.agent_costs(inst, after.area, after.corner, after.pattern))[:m]
-        old = np.asarray(problem.agent_costs(inst, before.area, before.corner, before.pattern))[:m]
+        got = np.asarray(_agent_costs(inst, after.area, after.corner, after.pattern))[:m]
+        old = np.asarray(_agent_costs(inst, before.area, before.corner, before.pattern))[:m]
         np.testing.assert_allclose(got, want, rtol=2e-6)
         assert np.all(got <= old)
         _assert_same(after, before, ("agent", "area"))
@@ -129,13 +141,13 @@ def test_route_dp_cost_equals_brute_force():
     none = jnp.full((MAX_N - 4,), -1, jnp.int32)
     zeros = jnp.concatenate([jnp.zeros(4, jnp.int32), none])
     sol = problem.Solution(zeros, jnp.concatenate([order, none]), zeros, zeros)
-    dp = jax.jit(mode_dp.route_modes)
+    dp = fast_jit(mode_dp.route_modes)
     for rts in (True, False):
         inst_r = inst.replace(return_to_start=jnp.asarray(rts))
         cost, modes = dp(geom, inst.agents[0], inst_r.return_to_start, route, real)
         want = _brute_force_agent_costs(inst_r, sol, 1, 4)[0]
         np.testing.assert_allclose(float(cost), want, rtol=2e-6)
-        at_modes = problem.agent_costs(inst_r, order, modes[:4] // 2, modes[:4] % 2)[0]
+        at_modes = _agent_costs(inst_r, order, modes[:4] // 2, modes[:4] % 2)[0]
         np.testing.assert_allclose(float(at_modes), want, rtol=2e-6)
 
 
@@ -144,7 +156,7 @@ def test_route_dp_cost_equals_brute_force():
 # --------------------------------------------------------------------------
 
 
-@jax.jit
+@fast_jit
 def _pricing(inst, row, length):
     """Priced and DP-recomputed flight costs of every intra-route move and every
     exchange half-move (a node leaves, an area enters at the best gap)."""

@@ -5,14 +5,14 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from armata_jax import generator, io, policies, problem, symmetries
+from armata_jax import decoding, generator, io, policies, problem, symmetries
 from armata_jax.train import algorithms, loop
-from tests.test_train import leaves_equal, tiny
+from tests.test_train import FAST_COMPILE, leaves_equal, tiny, train
 
 # Jitted as the training program runs them: eagerly, every op compiles on its own.
-_costs = jax.jit(jax.vmap(lambda inst, sol: problem.evaluate(inst, sol)[0]))
-_augment = jax.jit(algorithms.augment_labels, static_argnums=3)
-_renumbering = jax.jit(problem.agent_renumbering)
+_costs = jax.jit(jax.vmap(lambda inst, sol: problem.evaluate(inst, sol)[0]), compiler_options=FAST_COMPILE)
+_augment = jax.jit(algorithms.augment_labels, static_argnums=3, compiler_options=FAST_COMPILE)
+_renumbering = jax.jit(problem.agent_renumbering, compiler_options=FAST_COMPILE)
 
 
 def _routes(sol: problem.Solution, b: int, m: int) -> set:
@@ -70,11 +70,13 @@ def test_labels_are_valid_and_never_costlier_than_the_candidates(sample_batch):
                   "self_improve.refine_rounds": 2})
     ts = loop.init_train_state(cfg, algorithms.make_optimizer(cfg))
     instances, _ = sample_batch(jax.random.PRNGKey(5), cfg.data, 8)
-    labels, label_cost, res = jax.jit(
-        lambda ts, i, k: algorithms.improved_labels(cfg, cfg.model, ts, i, k))(ts, instances, jax.random.PRNGKey(6))
+    # The labels and the greedy costs (what validation computes) in one program.
+    (labels, label_cost, res), greedy = jax.jit(
+        lambda ts, i, k: (algorithms.improved_labels(cfg, cfg.model, ts, i, k),
+                          decoding.greedy(ts.variables, cfg.model, i).cost),
+        compiler_options=FAST_COMPILE)(ts, instances, jax.random.PRNGKey(6))
     io.validate_solutions(instances, labels)
     np.testing.assert_allclose(label_cost, _costs(instances, labels), rtol=1e-5)
-    greedy = loop._greedy_costs(ts.variables, cfg.model, instances)
     best = jnp.minimum(jnp.min(res.cost.reshape(8, 4), axis=1), greedy)
     assert bool(jnp.all(label_cost <= best + 1e-5))
     assert bool(jnp.any(label_cost < best - 1e-4))  # the local search found something
@@ -92,7 +94,8 @@ def test_self_improve_loss_falls_on_a_fixed_batch(extra, ratio, sample_batch):
     optimizer = algorithms.make_optimizer(cfg)
     ts = loop.init_train_state(cfg, optimizer)
     instances, _ = sample_batch(jax.random.PRNGKey(7), cfg.data, 16)
-    step = jax.jit(lambda ts, i, k: algorithms.self_improve_step(cfg, cfg.model, optimizer, ts, i, k))
+    step = jax.jit(lambda ts, i, k: algorithms.self_improve_step(cfg, cfg.model, optimizer, ts, i, k),
+                   compiler_options=FAST_COMPILE)
     ce = []
     for _ in range(20):
         ts, metrics, finite = step(ts, instances, jax.random.PRNGKey(8))
@@ -104,9 +107,9 @@ def test_self_improve_loss_falls_on_a_fixed_batch(extra, ratio, sample_batch):
 @pytest.mark.slow
 def test_self_improve_run_resumes_to_the_same_parameters(tmp_path):
     cfg = tiny(**{"train.algorithm": "self_improve", "self_improve.num_samples": 2, "train.epochs": 2})
-    full = loop.train(cfg, tmp_path / "full", log=lambda s: None)
-    loop.train(cfg, tmp_path / "cut", stop_after_epochs=1, log=lambda s: None)
-    resumed = loop.train(cfg, tmp_path / "cut", resume=True, log=lambda s: None)
+    full = train(cfg, tmp_path / "full")  # (the three runs share one compiled epoch program)
+    train(cfg, tmp_path / "cut", stop_after_epochs=1)
+    resumed = train(cfg, tmp_path / "cut", resume=True)
     assert int(resumed.epoch) == 2
     assert leaves_equal(resumed.params, full.params)
     assert leaves_equal(resumed.opt_state, full.opt_state)

@@ -1,3 +1,4 @@
+import hashlib
 import json
 import os
 import shutil
@@ -8,10 +9,21 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import numpy as np
+import orbax.checkpoint as ocp
 import pytest
+from jax.sharding import NamedSharding, PartitionSpec
 
 from armata_jax import inference, symmetries
 from armata_jax.train import algorithms, config as config_lib, loop
+
+# Compile options for the programs these tests compile (XLA:CPU): without LLVM
+# optimisation and fusion emitters a training program compiles about four times
+# faster and computes the same up to rounding; at these sizes it runs about as
+# fast. (Other backends: their defaults.)
+FAST_COMPILE = (
+    {"xla_backend_optimization_level": 0, "xla_cpu_use_fusion_emitters": False}
+    if jax.default_backend() == "cpu" else {}
+)
 
 TINY = {
     "seed": 3,
@@ -36,6 +48,36 @@ def leaves_equal(a, b):
     )
 
 
+# Each ``loop.train`` call builds a new jitted epoch program, so runs of the same
+# config would compile the same program again: the tests' runs share one
+# executable per distinct lowered program (the identical StableHLO text, as a
+# persistent compilation cache would), compiled with FAST_COMPILE.
+_make_train_epoch = loop.make_train_epoch
+_EPOCH_EXECUTABLES = {}
+
+
+def _shared_make_train_epoch(config, mesh, progress=None):
+    jitted = _make_train_epoch(config, mesh, progress)
+    if config.train.progress_updates:  # a host callback: not shared
+        return jitted
+
+    def train_epoch(ts):
+        lowered = jitted.lower(ts)
+        key = (hashlib.sha256(lowered.as_text().encode()).hexdigest(), tuple(d.id for d in mesh.devices.flat))
+        if key not in _EPOCH_EXECUTABLES:
+            _EPOCH_EXECUTABLES[key] = lowered.compile(FAST_COMPILE)
+        return _EPOCH_EXECUTABLES[key](ts)
+
+    return train_epoch
+
+
+def train(config, run_dir, **kwargs):
+    """``loop.train`` without log lines, its epoch programs shared as above."""
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(loop, "make_train_epoch", _shared_make_train_epoch)
+        return loop.train(config, run_dir, log=lambda s: None, **kwargs)
+
+
 def read_metrics(run):
     return [json.loads(line) for line in (Path(run) / "metrics.jsonl").read_text().splitlines()]
 
@@ -54,7 +96,7 @@ def tiny_run(tmp_path_factory):
     that modify a run work on a copy of its directory."""
     cfg = tiny()
     run = tmp_path_factory.mktemp("tiny_run") / "full"
-    final = loop.train(cfg, run, log=lambda s: None)
+    final = train(cfg, run)
     return cfg, run, final
 
 
@@ -70,6 +112,8 @@ def test_short_run_lowers_validation_cost(tiny_run):
     init = loop.init_train_state(cfg, algorithms.make_optimizer(cfg))
     ev = cfg.eval
     val = loop.data.validation_set(ev.val_agents, ev.val_areas, ev.val_size, ev.val_seed, 0.01)
+    # Placed as the run places its state: the validation program the run compiled.
+    init = jax.device_put(init, NamedSharding(loop.make_mesh(), PartitionSpec()))
     before = float(jnp.mean(loop._greedy_costs(init.variables, cfg.model, val)))
     assert rows[-1]["val_greedy_cost"] < before - 0.05
     for key in ("train_cost", "baseline_cost", "loss", "entropy", "grad_norm", "samples_per_s", "wall_s"):
@@ -83,11 +127,11 @@ def test_short_run_lowers_validation_cost(tiny_run):
 def test_resume_matches_the_uninterrupted_run(tiny_run, tmp_path):
     cfg, run, full = tiny_run
     # Interrupted after epoch 1, resumed: the same parameters as uninterrupted.
-    loop.train(cfg, tmp_path / "cut", stop_after_epochs=1, log=lambda s: None)
+    train(cfg, tmp_path / "cut", stop_after_epochs=1)
     manager = loop._checkpoint_manager(tmp_path / "cut", cfg)
     assert manager.all_steps() == [1]
     manager.close()
-    resumed = loop.train(cfg, tmp_path / "cut", resume=True, log=lambda s: None)
+    resumed = train(cfg, tmp_path / "cut", resume=True)
     assert int(resumed.epoch) == 3
     assert leaves_equal(resumed.params, full.params)
     assert leaves_equal(resumed.opt_state, full.opt_state)
@@ -95,7 +139,7 @@ def test_resume_matches_the_uninterrupted_run(tiny_run, tmp_path):
         [r["val_greedy_cost"] for r in read_metrics(run)]
     # A resumed run may be extended, but not changed otherwise.
     with pytest.raises(config_lib.ConfigError, match="differs from the run's saved"):
-        loop.train(tiny(**{"optim.learning_rate": 1e-2}), tmp_path / "cut", resume=True, log=lambda s: None)
+        train(tiny(**{"optim.learning_rate": 1e-2}), tmp_path / "cut", resume=True)
 
 
 def test_non_finite_loss_stops_and_keeps_last_checkpoint(tiny_run, tmp_path, monkeypatch):
@@ -105,9 +149,17 @@ def test_non_finite_loss_stops_and_keeps_last_checkpoint(tiny_run, tmp_path, mon
     manager = loop._checkpoint_manager(run, cfg)
     assert manager.all_steps() == [1, 2, 3]
     manager.close()
-    monkeypatch.setattr(algorithms, "reinforce_loss", lambda cost, b, logp: jnp.mean(logp) * jnp.nan)
+    # The resumed parameters turned NaN (as by an overflow): a NaN loss and
+    # gradient, from the very program the run trained with.
+    restore = ocp.CheckpointManager.restore
+
+    def restore_nan(self, *args, **kwargs):
+        ts = restore(self, *args, **kwargs)
+        return ts.replace(params=jax.tree_util.tree_map(lambda x: x * jnp.nan, ts.params))
+
+    monkeypatch.setattr(ocp.CheckpointManager, "restore", restore_nan)
     with pytest.raises(loop.TrainingDiverged, match="non-finite loss or gradient in epoch 4"):
-        loop.train(cfg, run, resume=True, log=lambda s: None)
+        train(cfg, run, resume=True)
     # No checkpoint written (with keep_last 3 one would have replaced step 1), none lost.
     manager = loop._checkpoint_manager(run, cfg)
     assert manager.all_steps() == [1, 2, 3]
@@ -136,7 +188,7 @@ def test_ppo_ratio_is_one_before_the_first_update(sample_batch):
     ts = loop.init_train_state(cfg, optimizer)
     insts, _ = sample_batch(jax.random.PRNGKey(0), cfg.data, 8)
     new, metrics, finite = jax.jit(
-        lambda ts, i, k: algorithms.ppo_step(cfg, cfg.model, optimizer, ts, i, k)
+        lambda ts, i, k: algorithms.ppo_step(cfg, cfg.model, optimizer, ts, i, k), compiler_options=FAST_COMPILE
     )(ts, insts, jax.random.PRNGKey(1))
     assert bool(finite)
     assert float(metrics["first_ratio"]) == 1.0
@@ -184,7 +236,7 @@ print(json.dumps(_device_run(sys.argv[1])))
 
 
 def _device_run(run_dir):
-    ts = loop.train(tiny(**_DEVICE_RUN), run_dir, log=lambda s: None)
+    ts = train(tiny(**_DEVICE_RUN), run_dir)
     metrics = read_metrics(run_dir)[0]
     return {"devices": jax.device_count(), "metrics": metrics,
             "leaves": [np.asarray(x).ravel().tolist() for x in jax.tree_util.tree_leaves(ts.params)]}
@@ -280,12 +332,12 @@ def test_bucketed_cosine_run(tmp_path):
     schedule = algorithms.learning_rate(cfg)
     updates = 2 * 64 // 16
     np.testing.assert_allclose([schedule(0), schedule(updates)], [3e-3, 1.5e-3], rtol=1e-6)
-    first = loop.train(cfg, tmp_path / "a", log=lambda s: None)
+    first = train(cfg, tmp_path / "a")
     rows = read_metrics(tmp_path / "a")
     assert len(rows) == 2 and all(np.isfinite(r["loss"]) for r in rows)
     # The cosine schedule spans train.epochs, so a resume may not change it.
     with pytest.raises(config_lib.ConfigError, match="differs from the run's saved"):
-        loop.train(tiny(**bucketed_cosine, **{"train.epochs": 4}), tmp_path / "a", resume=True, log=lambda s: None)
+        train(tiny(**bucketed_cosine, **{"train.epochs": 4}), tmp_path / "a", resume=True)
     assert int(first.epoch) == 2
 
 
@@ -314,9 +366,11 @@ def test_validation_measures_the_objective_the_run_trains_on():
     """Validation maps (and the rollout baseline's held-out maps) take the run's
     ``data.return_to_start``: all true, all false, or both for ``mixed``; the
     maps themselves do not change."""
-    plain = loop.data.validation_set(2, 8, 6, 0, 0.01)
+    ev = TINY["eval"]  # the tiny runs' validation shapes: a compiled generator
+    shape = ev["val_agents"], ev["val_areas"], ev["val_size"]
+    plain = loop.data.validation_set(*shape, 0, 0.01)
     for setting, want in (("true", {True}), ("false", {False}), ("mixed", {True, False}), (False, {False})):
-        val = loop.data.validation_set(2, 8, 6, 0, 0.01, setting)
+        val = loop.data.validation_set(*shape, 0, 0.01, setting)
         assert set(np.asarray(val.return_to_start).tolist()) == want
         np.testing.assert_array_equal(val.centers, plain.centers)
         np.testing.assert_array_equal(val.agents, plain.agents)
@@ -327,9 +381,9 @@ def test_validation_measures_the_objective_the_run_trains_on():
 @pytest.mark.slow
 def test_symmetric_reinforce_samples_each_map_under_its_views(sample_batch):
     cfg = tiny(**{"reinforce.symmetries": 4, "reinforce.num_samples": 8})
-    instances, _ = sample_batch(jax.random.PRNGKey(2), cfg.data, 4)
+    instances, _ = sample_batch(jax.random.PRNGKey(2), cfg.data, 8)  # the PPO test's sampler
     views = algorithms.symmetric_views(instances, 4)
-    for b in range(4):
+    for b in range(8):
         for t in range(4):
             want = symmetries.transform_instance(jax.tree_util.tree_map(lambda x: x[b], instances), t)
             got = jax.tree_util.tree_map(lambda x: x[b * 4 + t], views)
@@ -337,8 +391,8 @@ def test_symmetric_reinforce_samples_each_map_under_its_views(sample_batch):
     optimizer = algorithms.make_optimizer(cfg)
     ts = loop.init_train_state(cfg, optimizer)
     new, metrics, finite = jax.jit(
-        lambda ts, i, k: algorithms.reinforce_step(cfg, cfg.model, optimizer, ts, i, k))(
-        ts, instances, jax.random.PRNGKey(3))
+        lambda ts, i, k: algorithms.reinforce_step(cfg, cfg.model, optimizer, ts, i, k),
+        compiler_options=FAST_COMPILE)(ts, instances, jax.random.PRNGKey(3))
     assert bool(finite) and not leaves_equal(new.params, ts.params)
     # The shared baseline is the mean over each map's 8 solutions (from 4 views).
     np.testing.assert_allclose(metrics["baseline_cost"], metrics["train_cost"], rtol=1e-5)
