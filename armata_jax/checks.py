@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 import numbers
+import os
 from typing import Any
 
 
@@ -38,3 +39,13 @@ def positive_number(name: str, value: Any) -> float:
     ):
         raise ValueError(f"{name} must be a positive finite number, got {value!r}")
     return float(value)
+
+
+def same_file(a: str | os.PathLike, b: str | os.PathLike) -> bool:
+    """Whether two paths name one file (links and hard links included); for a
+    path that does not exist yet, whether both resolve to the same place."""
+    try:
+        return os.path.samefile(a, b)
+    except OSError:  # one of them does not exist (yet)
+        norm = lambda p: os.path.normcase(os.path.realpath(p))  # noqa: E731
+        return norm(a) == norm(b)

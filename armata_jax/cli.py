@@ -47,6 +47,8 @@ from typing import Callable, Sequence
 
 import numpy as np
 
+from armata_jax import checks
+
 PROG = "armata"
 EXIT_FAILURE = 1
 EXIT_INVALID = 2
@@ -285,15 +287,6 @@ def _evaluate(instances, solution) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(cost, np.float64), np.asarray(span, np.float64)
 
 
-def _same_file(a: str, b: str) -> bool:
-    """Whether two paths name one file (links and hard links included)."""
-    try:
-        return os.path.samefile(a, b)
-    except OSError:  # one of them does not exist (yet)
-        norm = lambda p: os.path.normcase(os.path.realpath(p))  # noqa: E731
-        return norm(a) == norm(b)
-
-
 def refuse_overwrite(inputs: dict[str, str], outputs: dict[str, str]) -> None:
     """``CLIError`` if an output names an input file, or another output, by any path.
 
@@ -302,7 +295,7 @@ def refuse_overwrite(inputs: dict[str, str], outputs: dict[str, str]) -> None:
     for flag, path in outputs.items():
         for others, kind in ((inputs, "the input"), (earlier, "also the output")):
             for what, other in others.items():
-                if _same_file(path, other):
+                if checks.same_file(path, other):
                     raise CLIError(
                         f"{flag} {path} is {kind} {what} ({other}): choose another path "
                         "(nothing was computed or written)",
@@ -446,31 +439,20 @@ def cmd_solve(args) -> int:
             solution = run.result
         compile_seconds, wall = run.compile_seconds, run.seconds
         seconds = np.full((count,), run.seconds / count)
+    finish = None  # the step after decoding: optimal modes, or a refinement
     if modes:
-        run = timed(lambda sol: strategies.optimal_modes(instances, sol), solution)
-        solution = run.result
-        compile_seconds += run.compile_seconds
-        wall += run.seconds
-        seconds = seconds + run.seconds / count
-        label += " + optimal modes"
-    if refinement is not None and refinement.seconds is not None:
-        # A budget: compile apart, then one run given what the decoding left.
-        began = time.perf_counter()
-        refinement.compile(instances, solution)
-        compile_seconds += time.perf_counter() - began
-        began = time.perf_counter()
-        solution = jax.block_until_ready(refinement.apply(instances, solution, spent=wall))
-        spent = time.perf_counter() - began
-        wall += spent
-        seconds = seconds + spent / count
-        label += f" + refine ({refinement.rounds} rounds, then iterated to {refinement.seconds:g} s per map)"
+        finish = timed(lambda sol: strategies.optimal_modes(instances, sol), solution), " + optimal modes"
     elif refinement is not None:
-        run = timed(refinement.refiner(instances), solution)
+        budget = "" if refinement.seconds is None else f", then iterated to {refinement.seconds:g} s per map"
+        finish = (refinement.timed(instances, solution, spent=wall),
+                  f" + refine ({refinement.rounds} rounds{budget})")
+    if finish is not None:
+        run, step = finish
         solution = run.result
         compile_seconds += run.compile_seconds
         wall += run.seconds
         seconds = seconds + run.seconds / count
-        label += f" + refine ({refinement.rounds} rounds)"
+        label += step
     cost, span = _evaluate(instances, solution)
     try:
         if as_json:

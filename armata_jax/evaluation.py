@@ -25,14 +25,13 @@ from __future__ import annotations
 import dataclasses
 import json
 import re
-import time
 from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from armata_jax import generator, io, problem, strategies
+from armata_jax import checks, generator, io, problem, strategies
 from armata_jax.problem import Instance, Solution
 from armata_jax.timing import timed
 
@@ -117,13 +116,8 @@ def solve_with(method: Method, instances: Instance, model=None, workers: int = 1
             method.seconds or 1.0, workers,
         )
         seconds = np.asarray(seconds, np.float64)
-    if method.refine is not None and method.refine.seconds is not None:
-        method.refine.compile(instances, solution)  # outside the budget, as every method's compilation
-        began = time.perf_counter()
-        solution = jax.block_until_ready(method.refine.apply(instances, solution, spent=float(np.sum(seconds))))
-        seconds = seconds + (time.perf_counter() - began) / count
-    elif method.refine is not None:
-        measured = timed(method.refine.refiner(instances), solution)
+    if method.refine is not None:
+        measured = method.refine.timed(instances, solution, spent=float(np.sum(seconds)))
         solution, seconds = measured.result, seconds + measured.per_instance(count)
     return solution, seconds
 
@@ -210,7 +204,7 @@ def evaluate(
     written += [p for name in names for p in _outputs(out_dir, name, parsed)]
     for path in files:
         for out in written:
-            if out.exists() and path.exists() and path.samefile(out) or out.resolve() == path.resolve():
+            if checks.same_file(path, out):
                 raise ValueError(f"the output {out} would overwrite the input {path}; choose another --out")
     sources = [(name, lambda name=name: generator.make_test_set(name, count)) for name in sets]
     for name, path in zip(names[len(sets):], files):

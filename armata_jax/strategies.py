@@ -56,12 +56,13 @@ from __future__ import annotations
 import abc
 import dataclasses
 import re
+import time
 from typing import Any, Callable, ClassVar
 
 import jax
 import jax.numpy as jnp
 
-from armata_jax import checks, decoding, refine, symmetries
+from armata_jax import checks, decoding, refine, symmetries, timing
 from armata_jax.decoding import Variables
 from armata_jax.nn.model import ModelConfig
 from armata_jax.problem import Instance, Solution
@@ -231,6 +232,17 @@ class Refine:
         route_len = refine.max_route_length(instances)
         for kicks in (0, 1) if self.seconds is not None else (0,):
             jax.block_until_ready(refine.refine(instances, solution, 1, kicks=kicks, route_len=route_len))
+
+    def timed(self, instances: Instance, solution: Solution, spent: float = 0.0) -> timing.Timed:
+        """:meth:`apply`, compiled apart and then timed (``timing.Timed``). A
+        budget runs once, after :meth:`compile`: its time is what it spends."""
+        if self.seconds is None:
+            return timing.timed(self.refiner(instances), solution)
+        began = time.perf_counter()
+        self.compile(instances, solution)
+        compiled = time.perf_counter()
+        result = jax.block_until_ready(self.apply(instances, solution, spent))
+        return timing.Timed(result, compiled - began, time.perf_counter() - compiled)
 
     def apply(self, instances: Instance, solution: Solution, spent: float = 0.0) -> Solution:
         """The refined ``solution`` of the (concrete) batch ``instances``."""
