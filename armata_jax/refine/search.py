@@ -131,9 +131,9 @@ def perturb(routes: jax.Array, lengths: jax.Array, num_agents: jax.Array, key: j
     (``lengths``); routes without areas and a single agent never exchange.
 
     Kicks this wide found more than local ones (a random area swapped with a
-    near one, a short reversal) for about the same repair work: on 32 (8, 72)
-    maps after ``refine`` of ``augment:8``, 16 kicks of 10 rounds gained 2.0%
-    against 0.4% for local kicks."""
+    near one, a short reversal) for about the same repair work, in a one-off
+    trial on 32 (8, 72) maps (issue 12's note: 2.0% against 0.4% from 16
+    kicks after ``augment:8+refine``; the local variant is not kept)."""
     num_slots = routes.shape[1]
     pick = lambda k, size: jnp.minimum(jnp.floor(jax.random.uniform(k) * size).astype(jnp.int32),
                                        jnp.maximum(size - 1, 0))
