@@ -286,8 +286,13 @@ def test_identity_when_nothing_improves(mixed):
     again = _concat([refine.refine_modes(jax.tree.map(lambda x: x[s], insts), jax.tree.map(lambda x: x[s], mixed["modes"]))
                      for s in (slice(0, half), slice(half, None))])
     _assert_same(again, mixed["modes"])
-    # rounds = 0 is refine_modes with the input as the fallback.
-    _assert_same(refine.refine(insts, mixed["input"], 0, chunk=1), mixed["modes"])
+    # rounds = 0 is refine_modes with the input as the fallback: the same orders
+    # at the same cost. Modes may differ where two are exactly as good (a
+    # one-area route entered at either end of its sweep): another program
+    # rounds the tie another way on another CPU.
+    zero = refine.refine(insts, mixed["input"], 0, chunk=1)
+    _assert_same(zero, mixed["modes"], ("agent", "area"))
+    np.testing.assert_allclose(_costs(insts, zero), _costs(insts, mixed["modes"]), rtol=1e-6)
 
 
 def test_padded_equals_unpadded(mixed):
