@@ -1,4 +1,6 @@
 import os
+import subprocess
+import sys
 from pathlib import Path
 
 import jax
@@ -13,6 +15,21 @@ import pytest
 # a warm run recompiles next to nothing. Subprocesses inherit both settings
 # through the environment.
 _ROOT = Path(__file__).resolve().parents[1]
+
+# The suite compiles with XLA's quick settings (no LLVM optimisation, no CPU
+# fusion emitters): the same programs, the same results up to float rounding,
+# compiled 2-3x faster. Tie-breaks can then differ from the shipped settings
+# (an exact solver's equally good route, a local-search path), so the one test
+# that pins the shipped numerics bit for bit, test_behaviour_reference.py,
+# records its values in a subprocess with SHIPPED_XLA_FLAGS (the flags as
+# they were before this file added its own). Must run before JAX starts a
+# backend, which reads XLA_FLAGS once; subprocesses inherit it.
+QUICK_XLA_FLAGS = "--xla_backend_optimization_level=0 --xla_cpu_use_fusion_emitters=false"
+SHIPPED_XLA_FLAGS = os.environ.get("ARMATA_SHIPPED_XLA_FLAGS", os.environ.get("XLA_FLAGS", ""))
+os.environ["ARMATA_SHIPPED_XLA_FLAGS"] = SHIPPED_XLA_FLAGS
+# ARMATA_QUICK_XLA=0 runs the whole suite with the shipped settings instead.
+if os.environ.get("ARMATA_QUICK_XLA", "1") != "0" and QUICK_XLA_FLAGS not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = f"{SHIPPED_XLA_FLAGS} {QUICK_XLA_FLAGS}".strip()
 os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(_ROOT / ".cache" / "jax-tests"))
 _CACHE = os.environ["JAX_COMPILATION_CACHE_DIR"]
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
@@ -84,3 +101,20 @@ def assert_valid_solution(solution, m, n):
     assert np.all(agent == np.arange(n) % m)
     assert np.all((np.asarray(solution.corner)[..., :n] >= 0) & (np.asarray(solution.corner)[..., :n] < 4))
     assert np.all((np.asarray(solution.pattern)[..., :n] >= 0) & (np.asarray(solution.pattern)[..., :n] < 2))
+
+
+def rerun_with_shipped_xla(request) -> bool:
+    """Run the calling test again in a pytest subprocess compiled with the
+    shipped XLA settings, and return True (the caller then returns), unless
+    this process already compiles that way (then False: go on). For the few
+    checks whose tolerances are set by the shipped numerics: a gradient summed
+    from terms that nearly cancel moves by more than the quick settings'
+    rounding suggests."""
+    if os.environ.get("ARMATA_QUICK_XLA") == "0":
+        return False
+    env = dict(os.environ, ARMATA_QUICK_XLA="0", XLA_FLAGS=SHIPPED_XLA_FLAGS)
+    done = subprocess.run(
+        [sys.executable, "-m", "pytest", "-q", "-n", "0", "-p", "no:cacheprovider", request.node.nodeid],
+        cwd=_ROOT, env=env, capture_output=True, text=True)
+    assert done.returncode == 0, done.stdout[-4000:] + done.stderr[-2000:]
+    return True

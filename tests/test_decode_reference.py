@@ -16,13 +16,14 @@ import functools
 import os
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 from flax.traverse_util import flatten_dict
 
 from armata_jax import decoding, inference
 from armata_jax.nn import init_params
-from tests import make_decode_reference as ref_maker
+from tests import conftest, make_decode_reference as ref_maker
 
 PATH = os.path.join(os.path.dirname(__file__), "data", "decode_reference.npz")
 
@@ -41,10 +42,18 @@ def ref():
     return np.load(PATH)
 
 
+MAP_FIELDS = ("agents", "centers", "half_sizes", "return_to_start", "area_mask", "agent_mask")
+
+
 @functools.lru_cache(maxsize=None)
 def models():
     shipped, shipped_config = inference.load_model(ref_maker.STAGE2_MODEL)
-    maps = ref_maker.maps()
+    # The recorded maps themselves: the suite's quick XLA settings (conftest.py)
+    # generate them to within float32 rounding, not bit for bit, and a map one
+    # ulp off could flip a near-tie of the decoder.
+    with np.load(PATH) as ref:
+        maps = {name: inst.replace(**{f: jnp.asarray(ref[f"maps/{name}/{f}"]) for f in MAP_FIELDS})
+                for name, inst in ref_maker.maps().items()}
     paper = init_params(jax.random.PRNGKey(0), ref_maker.PAPER_SMALL, maps["m8_n72"])
     return {"shipped": (shipped, shipped_config), "paper": (paper, ref_maker.PAPER_SMALL)}, maps
 
@@ -58,10 +67,15 @@ def close_logp(got, want):
 
 
 def test_maps_are_the_recorded_ones(ref):
-    _, maps = models()
-    for name, instances in maps.items():
-        for field in ("agents", "centers", "half_sizes", "return_to_start", "area_mask", "agent_mask"):
-            np.testing.assert_array_equal(getattr(instances, field), ref[f"maps/{name}/{field}"])
+    # The generator still makes the recorded maps (to float32 rounding; bit for
+    # bit under the shipped XLA settings, which test_behaviour_reference pins).
+    for name, instances in ref_maker.maps().items():
+        for field in MAP_FIELDS:
+            got, want = np.asarray(getattr(instances, field)), ref[f"maps/{name}/{field}"]
+            if np.issubdtype(want.dtype, np.floating):
+                np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-7)
+            else:
+                np.testing.assert_array_equal(got, want)
 
 
 def test_parameter_tree_is_the_old_one(ref):
@@ -113,10 +127,15 @@ def test_decisions_and_log_probabilities_match_the_unfolded_decoder(ref, model, 
 
 
 @pytest.mark.parametrize("model", ["shipped", "paper"])
-def test_training_gradient_matches_backprop_through_the_sampling_scan(ref, model):
+def test_training_gradient_matches_backprop_through_the_sampling_scan(ref, model, request):
     """The gradient of the summed log-probabilities of the sampled and of the
     forced solutions (train mode), now from the parallel scorer, equals the old
-    gradient through the decode scan."""
+    gradient through the decode scan. Compiled as shipped (a subprocess): under
+    the suite's quick XLA settings one bias of the paper model's agents encoder
+    differs by 10% (relative L2), every decision and log-probability still the
+    recorded ones."""
+    if conftest.rerun_with_shipped_xla(request):
+        return
     all_models, all_maps = models()
     variables, config = all_models[model]
     instances = all_maps["m8_n72"]

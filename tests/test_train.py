@@ -244,7 +244,8 @@ def _device_run(run_dir):
 
 def _start_devices(tmp_path, count):
     """A process that trains on ``count`` host CPU devices; :func:`_result` waits for it."""
-    env = dict(os.environ, XLA_FLAGS=f"--xla_force_host_platform_device_count={count}", JAX_PLATFORMS="cpu")
+    flags = f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count={count}".strip()
+    env = dict(os.environ, XLA_FLAGS=flags, JAX_PLATFORMS="cpu")
     root = str(Path(__file__).resolve().parents[1])
     # Output to files, not pipes: a full pipe would stall it while this process works.
     out, err = (open(tmp_path / f"run{count}.{name}", "w+") for name in ("out", "err"))
