@@ -56,6 +56,8 @@ class RolloutResult:
         (for corner/pattern, of the distributions given the chosen area/corner).
       step_logp, step_entropy: (B, N) the same per decision (0 for ``t >= n``).
       batch_stats: updated running averages when ``update_stats``, else the input's.
+      step_regret: (B, N) expected mode regret per decision (:func:`decide`),
+        when :func:`score` was given ``mode_regret``; else None.
     """
 
     solution: Solution
@@ -65,6 +67,7 @@ class RolloutResult:
     step_logp: jax.Array
     step_entropy: jax.Array
     batch_stats: Any
+    step_regret: jax.Array | None = None
 
 
 @struct.dataclass
@@ -206,7 +209,8 @@ def decide(
     temperature: float | jax.Array = 1.0,
     train: bool = False,
     axis_name: str | tuple[str, ...] | None = None,
-) -> tuple[env.Action, jax.Array, jax.Array]:
+    mode_regret: jax.Array | None = None,
+) -> tuple[env.Action, jax.Array, jax.Array] | tuple[env.Action, jax.Array, jax.Array, jax.Array]:
     """One decision of one instance from its observation: ``(action, logp, entropy)``.
 
     Mode: ``action`` given: teacher forcing (score it); else ``noise`` given: a
@@ -215,7 +219,12 @@ def decide(
     log-probability of the action (sum over area, corner, pattern; about -1e9
     for a forced illegal area); ``logp`` and ``entropy`` are 0 on a finished
     state. ``folded``: :func:`fold` of ``variables`` (computed here if None;
-    pass it when deciding many times).
+    pass it when deciding many times). ``mode_regret`` (8,):
+    the regret of each mode (``corner * 2 + pattern``) here; given, a fourth
+    value is returned, the expected regret of the untempered mode choice:
+    ``sum_c p(c) min_q R(c, q) + sum_q p(q | c*) (R(c*, q) - min_q R(c*, q))``
+    with ``c*`` the chosen corner (the second sum is the pattern's share,
+    exact in expectation over ``c*`` when ``c*`` is sampled from the policy).
     """
     folded = fold(variables, config) if folded is None else folded
     forced = (None, None, None) if action is None else (action.area, action.corner, action.pattern)
@@ -229,7 +238,13 @@ def decide(
     pattern, lp_pattern, h_pattern = _choose(pattern_logits, noise[2], forced[2], temperature)
     logp = jnp.where(obs.done, 0.0, lp_area + lp_corner + lp_pattern)
     entropy = jnp.where(obs.done, 0.0, h_area + h_corner + h_pattern)
-    return env.Action(area, corner, pattern), logp, entropy
+    if mode_regret is None:
+        return env.Action(area, corner, pattern), logp, entropy
+    regret = mode_regret.reshape(problem.NUM_CORNERS, problem.NUM_PATTERNS)
+    per_corner = jnp.min(regret, axis=1)
+    expected = (jnp.sum(jax.nn.softmax(corner_logits) * per_corner)
+                + jnp.sum(jax.nn.softmax(pattern_logits) * (regret[corner] - per_corner[corner])))
+    return env.Action(area, corner, pattern), logp, entropy, jnp.where(obs.done, 0.0, expected)
 
 
 def decode_step(
@@ -452,6 +467,7 @@ def sample(
 def score(
     variables: Variables, config: ModelConfig, instances: Instance, solutions: Solution, *,
     train: bool = False, remat: bool = False, samples: int = 1,
+    mode_regret: jax.Array | None = None,
 ) -> RolloutResult:
     """Teacher-forced re-scoring of given ``solutions``, all decisions at once.
 
@@ -463,7 +479,9 @@ def score(
     gradient needs no backward pass through a loop. ``samples``: ``solutions``
     has ``B * samples`` rows, ``samples`` per instance in a row (one encoding
     per instance). ``remat``: recompute the per-decision activations in the
-    backward pass instead of storing them.
+    backward pass instead of storing them. ``mode_regret``
+    (B * samples, N, 8): each decision's regret of every mode; the result's
+    ``step_regret`` then holds the expected regret of each decision.
     """
     folded = fold(variables, config)
     cache, stats = encode_batch(variables, config, instances, train=train, folded=folded)
@@ -473,21 +491,24 @@ def score(
         env.Action(solutions.area, solutions.corner, solutions.pattern))
     axis = (BATCH_AXIS, SAMPLE_AXIS) if train else None
 
-    def one(c, inst, a):
-        def each(aa):
+    regret = None if mode_regret is None else mode_regret.reshape((batch, samples) + mode_regret.shape[1:])
+
+    def one(c, inst, a, r):
+        def each(aa, rr):
             obs = env.trajectory(inst, aa)
-            step = lambda o, act: decide(
-                variables, config, c, o, None, act, folded=folded, train=train, axis_name=axis)
+            step = lambda o, act, reg: decide(
+                variables, config, c, o, None, act, folded=folded, train=train, axis_name=axis,
+                mode_regret=reg)
             if remat:
                 step = jax.checkpoint(step)
-            _, logp, entropy = jax.vmap(step)(obs, aa)
-            return logp, entropy
+            return jax.vmap(step)(obs, aa, rr)[1:]
 
-        return jax.vmap(each, axis_name=SAMPLE_AXIS)(a)
+        return jax.vmap(each, axis_name=SAMPLE_AXIS)(a, r)
 
-    logp, entropy = jax.tree_util.tree_map(
+    per_step = jax.tree_util.tree_map(
         lambda x: x.reshape((batch * samples,) + x.shape[2:]),
-        jax.vmap(one, axis_name=BATCH_AXIS)(cache, instances, acts))
+        jax.vmap(one, axis_name=BATCH_AXIS)(cache, instances, acts, regret))
+    logp, entropy = per_step[:2]
     instances = repeat(instances, samples)
     real = jnp.arange(solutions.area.shape[-1])[None] < instances.num_areas[:, None]
     sol = jax.vmap(env.as_solution)(
@@ -500,6 +521,7 @@ def score(
         step_logp=logp,
         step_entropy=entropy,
         batch_stats=stats,
+        step_regret=per_step[2] if mode_regret is not None else None,
     )
 
 

@@ -116,6 +116,41 @@ def _brute_force_agent_costs(inst, sol, m, n):
     return np.array(best)
 
 
+def _brute_force_regret(inst, sol, m, n):
+    """(n, 8) per decision: the agent's cheapest tour with its earlier modes as
+    in ``sol``, mode x at this decision and any later ones, less the same
+    minimised over x."""
+    out = np.zeros((n, 8))
+    for a in range(m):
+        steps = np.arange(a, n, m)
+        for i, t in enumerate(steps):
+            later = steps[i + 1:]
+            tails = np.array(list(itertools.product(range(8), repeat=len(later))), np.int32)
+            tails = tails.reshape(len(tails), len(later))  # one empty tail for the last area
+            best = []
+            for x in range(8):
+                corner = np.tile(np.asarray(sol.corner), (len(tails), 1))
+                pattern = np.tile(np.asarray(sol.pattern), (len(tails), 1))
+                corner[:, t], pattern[:, t] = x // 2, x % 2
+                corner[:, later], pattern[:, later] = tails // 2, tails % 2
+                best.append(float(jnp.min(_all_agent_costs(inst, sol.area, corner, pattern)[:, a])))
+            out[t] = np.array(best) - min(best)
+    return out
+
+
+@pytest.mark.parametrize("rts", [True, False])
+def test_mode_regret_equals_brute_force(rts):
+    insts = _with_rts(_padded_batch(tuple(BRUTE), 100), rts)
+    sol = _random_modes(policies.solve_batch(insts, "random", jax.random.PRNGKey(1)), seed=3)
+    regret = fast_jit(jax.vmap(lambda i, s: mode_dp.mode_regret_one(i, s, ROUTE_LEN)))(insts, sol)
+    for b, (m, n) in enumerate(BRUTE[4:7], start=4):  # routes of 2-4 areas, some uneven
+        want = _brute_force_regret(take(insts, b), take(sol, b), m, n)
+        got = np.asarray(regret[b])
+        np.testing.assert_allclose(got[:n], want, rtol=1e-5, atol=2e-6)
+        np.testing.assert_array_equal(got[n:], 0.0)
+        assert np.all(got >= 0) and np.all(got[:n].min(axis=1) == 0)
+
+
 @pytest.mark.parametrize("rts", [True, False])
 def test_refine_modes_equals_brute_force(rts):
     insts = _with_rts(_padded_batch(tuple(BRUTE), 100), rts)

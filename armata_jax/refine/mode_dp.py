@@ -108,6 +108,50 @@ def route_modes(
     return jnp.where(length > 0, jnp.min(total) + scans, 0.0), modes
 
 
+def route_mode_regret(
+    geom: Geometry, start: jax.Array, rts: jax.Array, areas: jax.Array, real: jax.Array, modes: jax.Array
+) -> jax.Array:
+    """(K, 8) regret of each mode at each position of one route with modes ``modes``.
+
+    At position ``i`` the agent leaves area ``i - 1`` as ``modes`` say (its
+    start for ``i = 0``). The regret of mode ``x`` there is the route's
+    remaining length with ``x`` at ``i`` and the optimal modes after ``i``,
+    less the same with the best mode at ``i``: 0 for the best mode, and never
+    negative. Unreal positions hold 0.
+    """
+    ent, ext = geom.entry[areas], geom.exit[areas]  # (K, 8, 2)
+    length = jnp.sum(real.astype(jnp.int32))
+    home = problem.home_flight(ext, start, rts)  # (K, 8): from each exit, were it the last
+    steps = problem.distance(ext[:-1, :, None, :], ent[1:, None, :, :])  # (K-1, 8, 8)
+    last = jnp.arange(areas.shape[0] - 1) == length - 1
+
+    def backward(after, xs):
+        flight, home_i, is_last = xs
+        value = jnp.where(is_last, home_i, jnp.min(flight + after[None, :], axis=1))
+        return value, value
+
+    _, values = lax.scan(backward, home[-1], (steps, home[:-1], last), reverse=True)
+    values = jnp.concatenate([values, home[-1:]])  # (K, 8): the length after leaving area i in each mode
+    taken = jnp.take_along_axis(ext, modes[:, None, None].clip(0, NUM_MODES - 1), axis=1)[:, 0]  # (K, 2)
+    origin = jnp.concatenate([start[None], taken[:-1]])
+    q = problem.distance(origin[:, None, :], ent) + values
+    return jnp.where(real[:, None], q - jnp.min(q, axis=1, keepdims=True), 0.0)
+
+
+def mode_regret_one(inst: Instance, sol: Solution, route_len: int) -> jax.Array:
+    """(N, 8) :func:`route_mode_regret` of every decision of one solution, in
+    decision order (``mode = corner * 2 + pattern``; 0 for ``t >= n``)."""
+    geom = geometry(inst)
+    t, real = slots(inst, route_len)
+    areas = to_routes(sol.area, t, real)
+    modes = to_routes(sol.corner * problem.NUM_PATTERNS + sol.pattern, t, real)
+    regret = jax.vmap(route_mode_regret, (None, 0, None, 0, 0, 0))(
+        geom, inst.agents, inst.return_to_start, areas, real, modes
+    )
+    out = jnp.zeros(sol.area.shape + (NUM_MODES,), regret.dtype)
+    return out.at[jnp.where(real, t, out.shape[0])].set(regret, mode="drop")
+
+
 def _keep_cheaper_agents(inst: Instance, old: Solution, corner: jax.Array, pattern: jax.Array) -> Solution:
     """``old`` with each agent's modes replaced by the new ones iff its tour gets strictly shorter."""
     before = problem.agent_costs(inst, old.area, old.corner, old.pattern)

@@ -15,6 +15,12 @@ Both minimise the expected total tour length ``L(pi)``:
   label (areas, corners and patterns), seen under a random symmetry of the unit
   square and a random renumbering of the agents (same plan, same cost);
   ``self_improve.rl_weight`` adds the REINFORCE loss of the samples.
+- mode regret (``reinforce.mode_weight`` > 0, added to REINFORCE): at every
+  sampled decision, the expected regret of the policy's corner and pattern
+  distribution, each mode's regret being the extra tour length of taking it
+  there given the agent's actual position and the best modes for the rest of
+  its route (``refine.mode_dp.route_mode_regret``, exact). The policy's own
+  states, no sampling noise for the modes, and a loss in the units of the cost.
 
 Baselines ``b(s)``: ``rollout`` (greedy decode of a frozen copy of the policy,
 replaced between epochs when the policy is significantly better), ``shared``
@@ -32,6 +38,7 @@ import optax
 from flax import struct
 
 from armata_jax import decoding, problem, refine, symmetries
+from armata_jax.refine import mode_dp
 from armata_jax.nn.model import ModelConfig
 from armata_jax.problem import Instance, Solution
 from armata_jax.train.config import Config
@@ -189,15 +196,26 @@ def reinforce_step(
     views, per_view = sampling_views(config, instances)
     res = decoding.rollout(ts.variables, model, views, key, train=True, update_stats=True, samples=per_view)
     b = baseline_value(config, model, ts, decoding.repeat(instances, k), res.cost)
+    weight = config.reinforce.mode_weight
+    regret = None
+    if weight:
+        route_len = _route_length_bound(config, instances)
+        regret = jax.vmap(lambda i, s: mode_dp.mode_regret_one(i, s, route_len))(
+            decoding.repeat(views, per_view), res.solution)
 
     def loss_fn(params):
         scored = decoding.score(
             {"params": params, "batch_stats": ts.batch_stats}, model, views, res.solution,
-            train=True, remat=config.train.remat, samples=per_view,
+            train=True, remat=config.train.remat, samples=per_view, mode_regret=regret,
         )
-        return reinforce_loss(res.cost, b, scored.logp), (res, b)
+        loss = reinforce_loss(res.cost, b, scored.logp)
+        mode_regret = jnp.zeros(())
+        if weight:
+            mode_regret = jnp.mean(jnp.sum(scored.step_regret, axis=-1))
+            loss = loss + weight * mode_regret
+        return loss, mode_regret
 
-    (loss, (res, b)), grads = jax.value_and_grad(loss_fn, has_aux=True)(ts.params)
+    (loss, mode_regret), grads = jax.value_and_grad(loss_fn, has_aux=True)(ts.params)
     new = _apply_gradients(config, optimizer, ts, grads, res)
     metrics = {
         "train_cost": jnp.mean(res.cost),
@@ -206,6 +224,8 @@ def reinforce_step(
         "entropy": jnp.mean(res.entropy),
         "grad_norm": optax.global_norm(grads),
     }
+    if weight:
+        metrics["mode_regret"] = mode_regret
     return new, metrics, _finite((loss, grads))
 
 

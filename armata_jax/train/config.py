@@ -158,6 +158,8 @@ def validate(config: Config) -> Config:
     if si.rl_weight > 0 and si.num_samples < 2:
         raise ConfigError("config key 'self_improve.rl_weight' needs self_improve.num_samples >= 2 "
                           "(the REINFORCE baseline is the mean over a map's samples)")
+    if r.mode_weight < 0:
+        raise ConfigError("config key 'reinforce.mode_weight' must be >= 0")
     if not 0.0 <= config.reinforce.ema_decay < 1.0:
         raise ConfigError("config key 'reinforce.ema_decay' must be in [0, 1)")
     return config

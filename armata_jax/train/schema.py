@@ -59,6 +59,9 @@ class ReinforceSection:
     # Rollout baseline: replaced when the policy is better with one-sided p < this.
     significance: float = 0.05
     baseline_eval_size: int = 512
+    # Weight of the expected mode regret of the sampled decisions (0: off): the
+    # extra length each corner/pattern costs there, given the best later modes.
+    mode_weight: float = 0.0
 
 
 @dataclass(frozen=True)
