@@ -35,9 +35,10 @@ from armata_jax.problem import Instance, Solution
 CONFIG_FILE = "model_config.json"
 VARIABLES_DIR = "variables"
 # The model shipped with the package, the default of ``armata solve`` and
-# ``evaluate.py``: trained with configs/cpu_dynamic.yaml, starting from
-# models/armata_cpu.
-SHIPPED_MODEL = os.path.join(os.path.dirname(os.path.abspath(__file__)), "models", "armata_cpu_dynamic")
+# ``evaluate.py``: configs/cpu_dynamic.yaml's recipe continued under a cosine
+# learning-rate decay from models/armata_cpu_dynamic (docs/cpu_dynamic_decay_run/,
+# README "Results"). The earlier stages stay in models/ for comparison.
+SHIPPED_MODEL = os.path.join(os.path.dirname(os.path.abspath(__file__)), "models", "armata_cpu_dynamic_decay")
 DEFAULT_MAX_PARALLEL = 4096
 
 

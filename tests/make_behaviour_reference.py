@@ -4,7 +4,7 @@
 
 Written once before the rules moved into ``problem.py`` (issue 11, from commit
 605aaf7), so the test checks that the rebuilt code computes what the old code
-did: the shipped model's decisions and costs (greedy, sampled, augmented),
+did: the then shipped model's (``STAGE3_MODEL``) decisions and costs (greedy, sampled, augmented),
 the nearest-entry heuristic, ``refine_modes`` and ``refine``, the per-decision
 costs, the mode graphs the baselines build and the exact solver's optimum.
 Maps: the first two of ``m4_n24``, ``m8_n72`` and ``m12_n120``, the ``m8_n72``
@@ -25,6 +25,7 @@ baselines' mode graphs (they refuse padded maps).
 from __future__ import annotations
 
 import functools
+import os
 import sys
 
 import jax
@@ -34,6 +35,9 @@ import numpy as np
 from armata_jax import generator, inference, policies, problem, refine
 from armata_jax.baselines import exact, modes
 
+# The model shipped when the reference was recorded (stage 3), kept in the
+# package after a later one became the default.
+STAGE3_MODEL = os.path.join(os.path.dirname(inference.__file__), "models", "armata_cpu_dynamic")
 SETS = ("m4_n24", "m8_n72", "m12_n120")
 STRATEGIES = ("greedy", "sample:4", "augment:8")
 SAMPLED = ("sample:4",)  # run per map, unpadded: the noise depends on n
@@ -97,7 +101,7 @@ def maps() -> dict[str, problem.Instance]:
 
 def record() -> dict[str, np.ndarray]:
     """Every recorded array, by ``map/what`` name."""
-    variables, config = inference.load_model(inference.SHIPPED_MODEL)
+    variables, config = inference.load_model(STAGE3_MODEL)
     out: dict[str, np.ndarray] = {}
     evaluate = jax.jit(jax.vmap(problem.evaluate))
     per_decision = jax.jit(jax.vmap(lambda i, s: problem.decision_costs(i, s.area, s.corner, s.pattern)))

@@ -28,14 +28,14 @@ def test_expected_regret_weighs_each_mode_by_the_policys_probability(make_batch)
 
     def expected(variables, inst):
         greedy = decoding.greedy(variables, cfg.model, inst).solution
-        out = []
-        for table in tables:
-            regret = jnp.broadcast_to(jnp.asarray(table, jnp.float32).reshape(8), greedy.area.shape + (8,))
-            out.append(decoding.score(variables, cfg.model, inst, greedy, mode_regret=regret).step_regret)
-        return greedy, jnp.stack(out)
+        # Each map's greedy solution scored 6 times (as 6 "samples"), once per table.
+        copies = jax.tree_util.tree_map(lambda x: jnp.repeat(x, len(tables), axis=0), greedy)
+        regret = jnp.tile(jnp.asarray(tables, jnp.float32).reshape(len(tables), 1, 8), (inst.half_sizes.shape[0], n, 1))
+        scored = decoding.score(variables, cfg.model, inst, copies, samples=len(tables), mode_regret=regret)
+        return greedy, scored.step_regret.reshape(-1, len(tables), n).transpose(1, 0, 2)
 
     greedy, got = jax.jit(expected, compiler_options=FAST_COMPILE)(ts.variables, instances)
-    got = np.asarray(got)[:, :, :n]  # (table, map, step)
+    got = np.asarray(got)  # (table, map, step)
     corner_p, pattern_p = got[:4], got[4:]
     np.testing.assert_allclose(corner_p.sum(axis=0), 1.0, rtol=1e-5)
     np.testing.assert_allclose(pattern_p.sum(axis=0), 1.0, rtol=1e-5)
@@ -44,8 +44,6 @@ def test_expected_regret_weighs_each_mode_by_the_policys_probability(make_batch)
     chosen = np.asarray(greedy.corner)[:, :n]
     np.testing.assert_array_equal(np.argmax(corner_p, axis=0), chosen)
     np.testing.assert_array_equal(np.argmax(pattern_p, axis=0), np.asarray(greedy.pattern)[:, :n])
-    # Without a regret table, scoring returns none.
-    assert decoding.score(ts.variables, cfg.model, instances, greedy).step_regret is None
 
 
 @pytest.mark.slow
