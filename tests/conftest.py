@@ -1,6 +1,4 @@
 import os
-import subprocess
-import sys
 from pathlib import Path
 
 import jax
@@ -103,18 +101,14 @@ def assert_valid_solution(solution, m, n):
     assert np.all((np.asarray(solution.pattern)[..., :n] >= 0) & (np.asarray(solution.pattern)[..., :n] < 2))
 
 
-def rerun_with_shipped_xla(request) -> bool:
-    """Run the calling test again in a pytest subprocess compiled with the
-    shipped XLA settings, and return True (the caller then returns), unless
-    this process already compiles that way (then False: go on). For the few
-    checks whose tolerances are set by the shipped numerics: a gradient summed
-    from terms that nearly cancel moves by more than the quick settings'
-    rounding suggests."""
-    if os.environ.get("ARMATA_QUICK_XLA") == "0":
-        return False
-    env = dict(os.environ, ARMATA_QUICK_XLA="0", XLA_FLAGS=SHIPPED_XLA_FLAGS)
-    done = subprocess.run(
-        [sys.executable, "-m", "pytest", "-q", "-n", "0", "-p", "no:cacheprovider", request.node.nodeid],
-        cwd=_ROOT, env=env, capture_output=True, text=True)
-    assert done.returncode == 0, done.stdout[-4000:] + done.stderr[-2000:]
-    return True
+
+# The heaviest files first (by their time in a cold run): xdist hands out whole
+# files (--dist loadfile), so a heavy one started last would leave the other
+# worker idle while it runs. Other files keep their order.
+_HEAVY_FIRST = ("test_train.py", "test_decode_reference.py", "test_self_improve.py",
+                "test_behaviour_reference.py", "test_decoding.py", "test_evaluate.py")
+
+
+def pytest_collection_modifyitems(config, items):
+    rank = {name: i for i, name in enumerate(_HEAVY_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))

@@ -19,13 +19,20 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from flax.traverse_util import flatten_dict
+from flax.traverse_util import flatten_dict, unflatten_dict
 
 from armata_jax import decoding, inference
 from armata_jax.nn import init_params
-from tests import conftest, make_decode_reference as ref_maker
+from tests import make_decode_reference as ref_maker
 
 PATH = os.path.join(os.path.dirname(__file__), "data", "decode_reference.npz")
+# The fresh paper-size model's variables, init_params(PRNGKey(0), PAPER_SMALL,
+# maps["m8_n72"]) as the shipped XLA settings compute them (the recording's).
+# The suite's quick settings (conftest.py) round the init differently in the
+# last bit, and one bias gradient of the agents encoder, a sum of terms that
+# nearly cancel, then moves by 10% (relative L2): the gradients are checked at
+# these exact values, and the init against them to float32 rounding.
+PAPER_INIT = os.path.join(os.path.dirname(__file__), "data", "decode_reference_paper_init.npz")
 
 # The test programs compile without LLVM optimisation and fusion emitters
 # (XLA:CPU): several times faster to compile, the same decisions, and
@@ -54,7 +61,7 @@ def models():
     with np.load(PATH) as ref:
         maps = {name: inst.replace(**{f: jnp.asarray(ref[f"maps/{name}/{f}"]) for f in MAP_FIELDS})
                 for name, inst in ref_maker.maps().items()}
-    paper = init_params(jax.random.PRNGKey(0), ref_maker.PAPER_SMALL, maps["m8_n72"])
+    paper = unflatten_dict(dict(np.load(PAPER_INIT)), sep="/")
     return {"shipped": (shipped, shipped_config), "paper": (paper, ref_maker.PAPER_SMALL)}, maps
 
 
@@ -76,6 +83,14 @@ def test_maps_are_the_recorded_ones(ref):
                 np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-7)
             else:
                 np.testing.assert_array_equal(got, want)
+
+
+def test_paper_init_is_the_stored_one():
+    got = flatten_dict(init_params(jax.random.PRNGKey(0), ref_maker.PAPER_SMALL, ref_maker.maps()["m8_n72"]), sep="/")
+    with np.load(PAPER_INIT) as want:
+        assert set(got) == set(want.files)
+        for name, value in got.items():
+            np.testing.assert_allclose(value, want[name], rtol=1e-6, atol=1e-6, err_msg=name)
 
 
 def test_parameter_tree_is_the_old_one(ref):
@@ -127,15 +142,10 @@ def test_decisions_and_log_probabilities_match_the_unfolded_decoder(ref, model, 
 
 
 @pytest.mark.parametrize("model", ["shipped", "paper"])
-def test_training_gradient_matches_backprop_through_the_sampling_scan(ref, model, request):
+def test_training_gradient_matches_backprop_through_the_sampling_scan(ref, model):
     """The gradient of the summed log-probabilities of the sampled and of the
     forced solutions (train mode), now from the parallel scorer, equals the old
-    gradient through the decode scan. Compiled as shipped (a subprocess): under
-    the suite's quick XLA settings one bias of the paper model's agents encoder
-    differs by 10% (relative L2), every decision and log-probability still the
-    recorded ones."""
-    if conftest.rerun_with_shipped_xla(request):
-        return
+    gradient through the decode scan."""
     all_models, all_maps = models()
     variables, config = all_models[model]
     instances = all_maps["m8_n72"]
