@@ -9,7 +9,7 @@ import pytest
 
 from armata_jax import decoding
 from armata_jax.train import algorithms, config as config_lib, loop
-from tests.test_train import FAST_COMPILE, tiny
+from tests.test_train import FAST_COMPILE, metric_over_steps, tiny
 
 
 def test_expected_regret_weighs_each_mode_by_the_policys_probability(make_batch):
@@ -52,16 +52,8 @@ def test_mode_regret_falls_on_a_fixed_batch(sample_batch):
     # "the corner nearest the agent" (README, "Why mode_context"), and indeed
     # their regret does not fall.
     cfg = tiny(**{"reinforce.mode_weight": 10.0, "model.mode_context": True})
-    optimizer = algorithms.make_optimizer(cfg)
-    ts = loop.init_train_state(cfg, optimizer)
     instances, _ = sample_batch(jax.random.PRNGKey(14), cfg.data, 16)
-    step = jax.jit(lambda ts, i, k: algorithms.reinforce_step(cfg, cfg.model, optimizer, ts, i, k),
-                   compiler_options=FAST_COMPILE)
-    regret = []
-    for _ in range(12):
-        ts, metrics, finite = step(ts, instances, jax.random.PRNGKey(15))
-        assert bool(finite)
-        regret.append(float(metrics["mode_regret"]))
+    regret = metric_over_steps(cfg, algorithms.reinforce_step, instances, jax.random.PRNGKey(15), 12, "mode_regret")
     assert regret[0] > 0 and regret[-1] < 0.65 * regret[0]
 
 

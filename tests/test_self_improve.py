@@ -7,7 +7,7 @@ import pytest
 
 from armata_jax import decoding, generator, io, policies, problem, symmetries
 from armata_jax.train import algorithms, loop
-from tests.test_train import FAST_COMPILE, leaves_equal, tiny, train
+from tests.test_train import FAST_COMPILE, leaves_equal, metric_over_steps, tiny, train
 
 # Jitted as the training program runs them: eagerly, every op compiles on its own.
 _costs = jax.jit(jax.vmap(lambda inst, sol: problem.evaluate(inst, sol)[0]), compiler_options=FAST_COMPILE)
@@ -91,16 +91,8 @@ def test_self_improve_loss_falls_on_a_fixed_batch(extra, ratio, sample_batch):
     # Near-greedy candidates, so that the labels settle as the policy sharpens.
     cfg = tiny(**{"train.algorithm": "self_improve", "self_improve.num_samples": 4,
                   "self_improve.temperature": 0.1, **extra})
-    optimizer = algorithms.make_optimizer(cfg)
-    ts = loop.init_train_state(cfg, optimizer)
     instances, _ = sample_batch(jax.random.PRNGKey(7), cfg.data, 16)
-    step = jax.jit(lambda ts, i, k: algorithms.self_improve_step(cfg, cfg.model, optimizer, ts, i, k),
-                   compiler_options=FAST_COMPILE)
-    ce = []
-    for _ in range(20):
-        ts, metrics, finite = step(ts, instances, jax.random.PRNGKey(8))
-        assert bool(finite)
-        ce.append(float(metrics["cross_entropy"]))
+    ce = metric_over_steps(cfg, algorithms.self_improve_step, instances, jax.random.PRNGKey(8), 20, "cross_entropy")
     assert ce[-1] < ratio * ce[0]
 
 

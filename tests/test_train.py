@@ -41,6 +41,21 @@ def tiny(**overrides):
     return config_lib.from_dict(raw)
 
 
+def metric_over_steps(cfg, step_fn, instances, key, steps: int, name: str) -> list[float]:
+    """Metric ``name`` after each of ``steps`` jitted updates ``step_fn(cfg,
+    model, optimizer, state, batch, key)`` from a fresh state, on one fixed
+    batch and key; every update must be finite."""
+    optimizer = algorithms.make_optimizer(cfg)
+    ts = loop.init_train_state(cfg, optimizer)
+    step = jax.jit(lambda ts, i, k: step_fn(cfg, cfg.model, optimizer, ts, i, k), compiler_options=FAST_COMPILE)
+    values = []
+    for _ in range(steps):
+        ts, metrics, finite = step(ts, instances, key)
+        assert bool(finite)
+        values.append(float(metrics[name]))
+    return values
+
+
 def leaves_equal(a, b):
     return all(
         np.array_equal(np.asarray(x), np.asarray(y))
