@@ -5,15 +5,6 @@ import jax
 import numpy as np
 import pytest
 
-# Most of the suite's time is XLA compilation, and many tests compile the same
-# programs (a resumed run, a second process, the next run of the suite): keep a
-# persistent compilation cache in the repository (.cache/jax-tests/, ignored by
-# git; delete it to start cold), or wherever JAX_COMPILATION_CACHE_DIR points
-# (empty: no cache). Every program is cached, however quick to compile, so that
-# a warm run recompiles next to nothing. Subprocesses inherit both settings
-# through the environment.
-_ROOT = Path(__file__).resolve().parents[1]
-
 # The suite compiles with XLA's quick settings (no LLVM optimisation, no CPU
 # fusion emitters): the same programs, the same results up to float rounding,
 # compiled 2-3x faster. Tie-breaks can then differ from the shipped settings
@@ -28,6 +19,15 @@ os.environ["ARMATA_SHIPPED_XLA_FLAGS"] = SHIPPED_XLA_FLAGS
 # ARMATA_QUICK_XLA=0 runs the whole suite with the shipped settings instead.
 if os.environ.get("ARMATA_QUICK_XLA", "1") != "0" and QUICK_XLA_FLAGS not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = f"{SHIPPED_XLA_FLAGS} {QUICK_XLA_FLAGS}".strip()
+
+# Most of the suite's time is XLA compilation, and many tests compile the same
+# programs (a resumed run, a second process, the next run of the suite): keep a
+# persistent compilation cache in the repository (.cache/jax-tests/, ignored by
+# git; delete it to start cold), or wherever JAX_COMPILATION_CACHE_DIR points
+# (empty: no cache). Every program is cached, however quick to compile, so that
+# a warm run recompiles next to nothing. Subprocesses inherit both settings
+# through the environment.
+_ROOT = Path(__file__).resolve().parents[1]
 os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(_ROOT / ".cache" / "jax-tests"))
 _CACHE = os.environ["JAX_COMPILATION_CACHE_DIR"]
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
@@ -99,7 +99,6 @@ def assert_valid_solution(solution, m, n):
     assert np.all(agent == np.arange(n) % m)
     assert np.all((np.asarray(solution.corner)[..., :n] >= 0) & (np.asarray(solution.corner)[..., :n] < 4))
     assert np.all((np.asarray(solution.pattern)[..., :n] >= 0) & (np.asarray(solution.pattern)[..., :n] < 2))
-
 
 
 # The heaviest files first (by their time in a cold run): xdist hands out whole

@@ -102,18 +102,20 @@ def test_corner_reach_is_symmetric():
     np.testing.assert_array_equal(np.sum(reach == 0, axis=-1), [[2] * 4, [1] * 4, [2] * 4, [1] * 4])
 
 
+def _agent_cost_over_modes(inst, sol, agent, steps):
+    """Agent ``agent``'s tour length under every assignment of the 8 modes to
+    the decisions ``steps`` (the others as in ``sol``), in itertools.product order."""
+    modes = np.array(list(itertools.product(range(8), repeat=len(steps))), np.int32)
+    modes = modes.reshape(len(modes), len(steps))  # one empty assignment when steps is empty
+    corner = np.tile(np.asarray(sol.corner), (len(modes), 1))
+    pattern = np.tile(np.asarray(sol.pattern), (len(modes), 1))
+    corner[:, steps], pattern[:, steps] = modes // 2, modes % 2
+    return np.asarray(_all_agent_costs(inst, sol.area, corner, pattern))[:, agent]
+
+
 def _brute_force_agent_costs(inst, sol, m, n):
     """(m,) each agent's cheapest tour over all 8^k modes of its k areas, others fixed."""
-    best = []
-    for a in range(m):
-        steps = np.arange(a, n, m)
-        modes = np.array(list(itertools.product(range(8), repeat=len(steps))), np.int32)
-        corner = np.tile(np.asarray(sol.corner), (len(modes), 1))
-        pattern = np.tile(np.asarray(sol.pattern), (len(modes), 1))
-        corner[:, steps], pattern[:, steps] = modes // 2, modes % 2
-        costs = _all_agent_costs(inst, sol.area, corner, pattern)
-        best.append(float(jnp.min(costs[:, a])))
-    return np.array(best)
+    return np.array([float(np.min(_agent_cost_over_modes(inst, sol, a, np.arange(a, n, m)))) for a in range(m)])
 
 
 def _brute_force_regret(inst, sol, m, n):
@@ -124,17 +126,10 @@ def _brute_force_regret(inst, sol, m, n):
     for a in range(m):
         steps = np.arange(a, n, m)
         for i, t in enumerate(steps):
-            later = steps[i + 1:]
-            tails = np.array(list(itertools.product(range(8), repeat=len(later))), np.int32)
-            tails = tails.reshape(len(tails), len(later))  # one empty tail for the last area
-            best = []
-            for x in range(8):
-                corner = np.tile(np.asarray(sol.corner), (len(tails), 1))
-                pattern = np.tile(np.asarray(sol.pattern), (len(tails), 1))
-                corner[:, t], pattern[:, t] = x // 2, x % 2
-                corner[:, later], pattern[:, later] = tails // 2, tails % 2
-                best.append(float(jnp.min(_all_agent_costs(inst, sol.area, corner, pattern)[:, a])))
-            out[t] = np.array(best) - min(best)
+            # Rows x * 8^k + tail: mode x at t, then each tail of the k later decisions.
+            costs = _agent_cost_over_modes(inst, sol, a, steps[i:]).reshape(8, -1)
+            best = costs.min(axis=1)
+            out[t] = best - best.min()
     return out
 
 
