@@ -414,3 +414,19 @@ def test_symmetric_reinforce_samples_each_map_under_its_views(sample_batch):
     np.testing.assert_allclose(metrics["baseline_cost"], metrics["train_cost"], rtol=1e-5)
     with pytest.raises(config_lib.ConfigError, match="reinforce.symmetries"):
         tiny(**{"reinforce.symmetries": 3, "reinforce.num_samples": 8})
+
+
+def test_mode_lr_scale_scales_only_the_mode_networks_steps():
+    cfg = tiny()
+    assert set(algorithms.MODE_NETWORKS) < set(loop.init_train_state(cfg, algorithms.make_optimizer(cfg)).params)
+    params = {name: {"kernel": jnp.ones((2, 3))} for name in ("network_1", "network_2", "network_3")}
+    grads = jax.tree_util.tree_map(lambda x: 0.01 * x, params)
+    steps = {}
+    for scale in (1.0, 10.0):
+        optimizer = algorithms.make_optimizer(tiny(**{"optim.mode_lr_scale": scale}))
+        steps[scale], _ = optimizer.update(grads, optimizer.init(params), params)
+    np.testing.assert_allclose(steps[10.0]["network_1"]["kernel"], steps[1.0]["network_1"]["kernel"])
+    for name in algorithms.MODE_NETWORKS:
+        np.testing.assert_allclose(steps[10.0][name]["kernel"], 10 * steps[1.0][name]["kernel"], rtol=1e-6)
+    with pytest.raises(config_lib.ConfigError, match="optim.mode_lr_scale"):
+        tiny(**{"optim.mode_lr_scale": 0})

@@ -83,12 +83,19 @@ def learning_rate(config: Config) -> optax.Schedule | float:
     return optax.cosine_decay_schedule(o.learning_rate, updates, alpha=o.final_lr_fraction)
 
 
+MODE_NETWORKS = ("network_2", "network_3")
+
+
 def make_optimizer(config: Config) -> optax.GradientTransformation:
-    """Adam after gradient-norm clipping."""
-    return optax.chain(
-        optax.clip_by_global_norm(config.optim.grad_clip_norm),
-        optax.adam(learning_rate(config)),
-    )
+    """Adam after gradient-norm clipping; the mode networks' steps scaled by
+    ``optim.mode_lr_scale`` (Adam is scale-free, so that is their learning rate)."""
+    parts = [optax.clip_by_global_norm(config.optim.grad_clip_norm), optax.adam(learning_rate(config))]
+    if config.optim.mode_lr_scale != 1.0:
+        # Only when set: the optimiser state of runs without it keeps its structure.
+        mask = lambda params: {name: jax.tree_util.tree_map(lambda _: name in MODE_NETWORKS, sub)
+                               for name, sub in params.items()}
+        parts.append(optax.masked(optax.scale(config.optim.mode_lr_scale), mask))
+    return optax.chain(*parts)
 
 
 def _num_samples(config: Config) -> int:

@@ -45,7 +45,7 @@ _CHOICES = {
 }
 _POSITIVE = {
     "data.min_agents", "data.min_areas", "data.swath", "data.size_buckets",
-    "optim.learning_rate", "optim.grad_clip_norm",
+    "optim.learning_rate", "optim.grad_clip_norm", "optim.mode_lr_scale",
     "reinforce.num_samples", "reinforce.baseline_eval_size", "reinforce.significance",
     "ppo.clip_eps", "ppo.update_epochs", "ppo.num_minibatches", "ppo.num_samples",
     "self_improve.num_samples", "self_improve.temperature",

@@ -45,6 +45,10 @@ class OptimSection:
     # "constant", or "cosine": decay to final_lr_fraction * learning_rate over the run.
     schedule: str = "constant"
     final_lr_fraction: float = 0.1
+    # Learning rate of the mode networks (Networks II and III), as a multiple
+    # of learning_rate: their signal (reinforce.mode_weight) is small next to
+    # the area policy's, which tolerates no larger step.
+    mode_lr_scale: float = 1.0
 
 
 @dataclass(frozen=True)
