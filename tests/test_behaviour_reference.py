@@ -4,24 +4,28 @@
 ``tests/make_behaviour_reference.py`` at commit 605aaf7. Decisions must be
 identical; costs equal to float32 rounding. The same script computes the
 current values, most of them on all maps padded to one batch (its docstring):
-padding must not change them either. It runs in a subprocess compiled with
-the shipped XLA settings, not the suite's quick ones (``conftest.py``).
+padding must not change them either.
+
+Under the suite's quick XLA settings (``conftest.py``) two searches can break
+an exact tie the other way: local search (``refine``) and the exact solver
+may return a different plan of the same cost. Only there, and only under
+those settings, a differing plan passes if it is valid and costs what the
+recorded one did; ``ARMATA_QUICK_XLA=0`` checks them bit for bit too.
 """
 
 from __future__ import annotations
 
 import functools
 import os
-import subprocess
-import sys
 
 import jax
 import numpy as np
 import pytest
 
+from armata_jax import io, problem
+from armata_jax.baselines import modes
 from tests import conftest, make_behaviour_reference as maker
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 PATH = os.path.join(os.path.dirname(__file__), "data", "behaviour_reference.npz")
 
 
@@ -31,17 +35,15 @@ def recorded() -> dict[str, np.ndarray]:
         return dict(data)
 
 
+QUICK = conftest.QUICK_XLA_FLAGS in os.environ.get("XLA_FLAGS", "")
+# The plans of a search, which may break an exact tie the other way under QUICK.
+TIE_BROKEN = ("refine", "exact_routes")
+
+
 @pytest.fixture(scope="module")
-def current(tmp_path_factory) -> dict[str, np.ndarray]:
-    """The values today's code records, computed in a subprocess compiled with
-    the shipped XLA settings (the suite's quick ones round ties differently)."""
-    out = tmp_path_factory.mktemp("behaviour") / "current.npz"
-    env = dict(os.environ, XLA_FLAGS=conftest.SHIPPED_XLA_FLAGS, PYTHONPATH=ROOT)
-    done = subprocess.run([sys.executable, maker.__file__, str(out)], env=env, cwd=ROOT,
-                          capture_output=True, text=True)
-    assert done.returncode == 0, done.stderr[-3000:]
-    with np.load(out) as data:
-        return dict(data)
+def current() -> dict[str, np.ndarray]:
+    """The values today's code records."""
+    return maker.record()
 
 
 def _keys(kind: str) -> list[str]:
@@ -57,11 +59,38 @@ def _check(name: str, current: dict[str, np.ndarray]) -> None:
         np.testing.assert_allclose(got, want, rtol=2e-6, atol=1e-6, err_msg=name)
 
 
+def _plan_keys(map_name: str, what: str) -> list[str]:
+    if what == "exact_routes":
+        return [f"{map_name}/exact_routes"]
+    return [f"{map_name}/{what}/{f}" for f in maker.FIELDS]
+
+
+def _check_equally_good(map_name: str, what: str, current: dict[str, np.ndarray]) -> None:
+    """A search's plan that differs from the recorded one: valid, and as cheap."""
+    if what == "exact_routes":
+        graph = next(modes.iter_mode_graphs(maker.maps()[map_name]))
+        flat, ends = [int(v) for v in current[f"{map_name}/exact_routes"]], np.cumsum(graph.counts)
+        routes = [flat[e - c:e] for c, e in zip(graph.counts, ends)]
+        cost = modes.route_cost(graph, routes)  # raises unless the routes are valid
+        np.testing.assert_allclose(cost, recorded()[f"{map_name}/exact_cost"], rtol=2e-6)
+    else:
+        name, instances = f"{map_name}/{what}", maker.maps()[map_name]
+        plan = problem.Solution(**{f: current[f"{name}/{f}"] for f in maker.FIELDS})
+        io.validate_solutions(instances, plan)
+        cost = jax.jit(jax.vmap(problem.evaluate))(instances, plan)[0]
+        np.testing.assert_allclose(cost, recorded()[f"{name}/cost"], rtol=2e-6, atol=1e-6, err_msg=name)
+
+
 @pytest.mark.parametrize("map_name", sorted({k.split("/")[0] for k in recorded()}))
 def test_same_decisions_and_costs(map_name, current):
-    names = [k for k in recorded() if k.startswith(map_name + "/")]
+    names = {k for k in recorded() if k.startswith(map_name + "/")}
     assert names
-    for name in names:
+    for what in TIE_BROKEN if QUICK else ():
+        keys = _plan_keys(map_name, what)
+        if keys[0] in names and not all(np.array_equal(current[k], recorded()[k]) for k in keys):
+            _check_equally_good(map_name, what, current)
+            names -= set(keys)
+    for name in sorted(names):
         _check(name, current)
 
 

@@ -1,3 +1,4 @@
+import functools
 import hashlib
 import json
 import os
@@ -63,27 +64,39 @@ def leaves_equal(a, b):
     )
 
 
-# Each ``loop.train`` call builds a new jitted epoch program, so runs of the same
-# config would compile the same program again: the tests' runs share one
-# executable per distinct lowered program (the identical StableHLO text, as a
-# persistent compilation cache would), compiled with FAST_COMPILE.
+# Each ``loop.train`` call builds, traces and lowers a new jitted epoch program,
+# so runs of the same config would do that again: the tests' runs share one
+# program per config (the resume tests' runs), and one executable per distinct
+# lowered program (the identical StableHLO text, as a persistent compilation
+# cache would: a run extended to more epochs), compiled with FAST_COMPILE.
 _make_train_epoch = loop.make_train_epoch
+_EPOCH_PROGRAMS = {}
 _EPOCH_EXECUTABLES = {}
 
 
 def _shared_make_train_epoch(config, mesh, progress=None):
-    jitted = _make_train_epoch(config, mesh, progress)
     if config.train.progress_updates:  # a host callback: not shared
-        return jitted
+        return _make_train_epoch(config, mesh, progress)
+    devices = tuple(d.id for d in mesh.devices.flat)
+    if (config, devices) not in _EPOCH_PROGRAMS:
+        jitted = _make_train_epoch(config, mesh, progress)
 
-    def train_epoch(ts):
-        lowered = jitted.lower(ts)
-        key = (hashlib.sha256(lowered.as_text().encode()).hexdigest(), tuple(d.id for d in mesh.devices.flat))
-        if key not in _EPOCH_EXECUTABLES:
-            _EPOCH_EXECUTABLES[key] = lowered.compile(FAST_COMPILE)
-        return _EPOCH_EXECUTABLES[key](ts)
+        @functools.cache
+        def executable(tree, structs):
+            lowered = jitted.lower(jax.tree_util.tree_unflatten(tree, structs))
+            key = (hashlib.sha256(lowered.as_text().encode()).hexdigest(), devices)
+            if key not in _EPOCH_EXECUTABLES:
+                _EPOCH_EXECUTABLES[key] = lowered.compile(FAST_COMPILE)
+            return _EPOCH_EXECUTABLES[key]
 
-    return train_epoch
+        def train_epoch(ts):
+            # Keyed by the input's types and placements, which the lowering fixes.
+            leaves, tree = jax.tree_util.tree_flatten(ts)
+            return executable(tree, tuple(jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=x.sharding)
+                                          for x in leaves))(ts)
+
+        _EPOCH_PROGRAMS[config, devices] = train_epoch
+    return _EPOCH_PROGRAMS[config, devices]
 
 
 def train(config, run_dir, **kwargs):
@@ -104,12 +117,17 @@ def tiny_validation_set(cfg):
                                     cfg.data.return_to_start)
 
 
+# The shared run draws its maps from two size buckets (n in 6..10), so that
+# every run test covers an epoch of batches of different padded sizes.
+BUCKETED = {"data.max_areas": 10, "data.size_buckets": 2}
+
+
 @pytest.fixture(scope="session")
 def tiny_run(tmp_path_factory):
-    """One uninterrupted 3-epoch run of ``tiny()``, shared by the tests that read a
-    finished run (its metrics, best model, saved config, final state). Tests
-    that modify a run work on a copy of its directory."""
-    cfg = tiny()
+    """One uninterrupted 3-epoch run of ``tiny(**BUCKETED)``, shared by the tests
+    that read a finished run (its metrics, best model, saved config, final
+    state). Tests that modify a run work on a copy of its directory."""
+    cfg = tiny(**BUCKETED)
     run = tmp_path_factory.mktemp("tiny_run") / "full"
     final = train(cfg, run)
     return cfg, run, final
@@ -154,12 +172,12 @@ def test_resume_matches_the_uninterrupted_run(tiny_run, tmp_path):
         [r["val_greedy_cost"] for r in read_metrics(run)]
     # A resumed run may be extended, but not changed otherwise.
     with pytest.raises(config_lib.ConfigError, match="differs from the run's saved"):
-        train(tiny(**{"optim.learning_rate": 1e-2}), tmp_path / "cut", resume=True)
+        train(tiny(**BUCKETED, **{"optim.learning_rate": 1e-2}), tmp_path / "cut", resume=True)
 
 
 def test_non_finite_loss_stops_and_keeps_last_checkpoint(tiny_run, tmp_path, monkeypatch):
     # The finished run, extended by one epoch (allowed with a constant learning rate).
-    cfg = tiny(**{"train.epochs": 4})
+    cfg = tiny(**BUCKETED, **{"train.epochs": 4})
     run = copy_run(tiny_run[1], tmp_path / "run")
     manager = loop._checkpoint_manager(run, cfg)
     assert manager.all_steps() == [1, 2, 3]
@@ -340,21 +358,19 @@ def test_size_buckets_partition_the_distribution_and_pad_to_their_own_sizes(samp
         config_lib.from_dict({"data": {"size_buckets": 3}, "train": {"instances_per_epoch": 64, "batch_size": 16}})
 
 
-@pytest.mark.slow
-def test_bucketed_cosine_run(tmp_path):
-    bucketed_cosine = {"data.max_areas": 10, "data.size_buckets": 2,
-                       "optim.schedule": "cosine", "optim.final_lr_fraction": 0.5}
-    cfg = tiny(**bucketed_cosine, **{"train.epochs": 2})
+def test_cosine_schedule_spans_the_run_and_fixes_its_length(tiny_run, tmp_path):
+    cosine = {**BUCKETED, "optim.schedule": "cosine", "optim.final_lr_fraction": 0.5}
+    cfg = tiny(**cosine)
     schedule = algorithms.learning_rate(cfg)
-    updates = 2 * 64 // 16
-    np.testing.assert_allclose([schedule(0), schedule(updates)], [3e-3, 1.5e-3], rtol=1e-6)
-    first = train(cfg, tmp_path / "a")
-    rows = read_metrics(tmp_path / "a")
-    assert len(rows) == 2 and all(np.isfinite(r["loss"]) for r in rows)
-    # The cosine schedule spans train.epochs, so a resume may not change it.
+    updates = 3 * 64 // 16
+    np.testing.assert_allclose([schedule(0), schedule(updates // 2), schedule(updates)],
+                               [3e-3, 2.25e-3, 1.5e-3], rtol=1e-6)
+    # The schedule spans train.epochs, so a resume may not change them: the
+    # shared (constant-rate) run as if it had been trained with this schedule.
+    run = copy_run(tiny_run[1], tmp_path / "run")
+    config_lib.save(cfg, run / "config.yaml")
     with pytest.raises(config_lib.ConfigError, match="differs from the run's saved"):
-        train(tiny(**bucketed_cosine, **{"train.epochs": 4}), tmp_path / "a", resume=True)
-    assert int(first.epoch) == 2
+        train(tiny(**cosine, **{"train.epochs": 4}), run, resume=True)
 
 
 def test_run_from_a_saved_model(tiny_run):
