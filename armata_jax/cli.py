@@ -13,7 +13,7 @@ Subcommands (each also takes ``--help``)::
                  [--start COST] [--until MINUTES]
 
 ``solve --strategy`` takes the strings of :mod:`armata_jax.strategies`
-(``greedy``, ``sample:K``, ``augment:8``, ``augment:8+sample:K``, each
+(``greedy``, ``sample:K``, ``augment:8``, ``augment:8+sample:K``, ``starts:K``, each
 optionally followed by ``+refine[:R]``; sampling at
 ``strategies.SAMPLE_TEMPERATURE``); ``--checkpoint`` and ``--strategy``
 apply to ``--policy model`` only; ``--seconds`` (the time limit per map,
@@ -180,7 +180,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="model directory (a run's best_model/; default: the shipped model)")
     p.add_argument("--strategy", default=None,
                    help="decoding of the model: greedy (default), sample:K, augment:8, augment:8+sample:K, "
-                   "each optionally followed by +refine or +refine:R (armata_jax.strategies)")
+                   "starts:K, each optionally followed by +refine or +refine:R (armata_jax.strategies)")
     p.add_argument("--raw-modes", action="store_true",
                    help="keep the network's own corners and patterns (the paper's numbers; the same as a "
                    "strategy ending in +raw); by default the model's area orders get optimal ones by DP")

@@ -278,11 +278,13 @@ def decode(
     train: bool = False,
     axis_name: str | tuple[str, ...] | None = None,
     remat: bool = False,
+    noise: StepNoise | None = None,
 ) -> tuple[env.State, jax.Array, jax.Array]:
     """All decisions of one encoded instance as one ``lax.scan``.
 
     ``actions``: (N,) arrays to teacher-force (rows ``t >= n`` are ignored);
-    else greedy, else sampled with noise drawn from ``key``.
+    else greedy, else sampled with ``noise`` (leading axis: step), by default
+    drawn from ``key`` (:func:`episode_noise`).
     Returns ``(final_state, step_logp (N,), step_entropy (N,))``.
     """
     folded = fold(variables, config) if folded is None else folded
@@ -299,7 +301,8 @@ def decode(
     if remat:  # trade compute for memory when differentiating long episodes
         body = jax.checkpoint(body)
     sampling = actions is None and not greedy
-    noise = episode_noise(key, env.num_steps(instance)) if sampling else None
+    if sampling and noise is None:
+        noise = episode_noise(key, env.num_steps(instance))
     init = env.reset(instance).replace(instance=None)
     final, (logp, entropy) = jax.lax.scan(body, init, (noise, actions), length=env.num_steps(instance))
     return final.replace(instance=instance), logp, entropy
@@ -369,13 +372,15 @@ def decode_batch(
     row_keys: jax.Array | None = None,
     folded: Fold | None = None,
     samples: int = 1,
+    row_noise: StepNoise | None = None,
 ) -> RolloutResult:
     """Batched :func:`decode` of an encoded batch of B instances, ``samples``
     decodes of each (result rows ``b * samples + s``).
 
     Row ``r`` samples with ``split(key, B * samples)[r]``, or with
-    ``row_keys[r]`` when given (then ``key`` is unused); ``actions`` has
-    ``B * samples`` rows. The samples of an instance share its cache: each
+    ``row_keys[r]`` when given (then ``key`` is unused), or with the noise
+    ``row_noise`` (leading ``B * samples``, then step) when given; ``actions``
+    has ``B * samples`` rows. The samples of an instance share its cache: each
     decision reads the instance's tables once for all its samples (a matrix
     product, not one matrix-vector product per sample).
     """
@@ -386,19 +391,20 @@ def decode_batch(
     keys = per_row(keys)
     acts = None if actions is None else jax.tree_util.tree_map(
         per_row, env.Action(actions.area, actions.corner, actions.pattern))
+    noise = None if row_noise is None else jax.tree_util.tree_map(per_row, row_noise)
     axis = (BATCH_AXIS, SAMPLE_AXIS) if train else None
 
-    def one(c, inst, ks, a):
-        def each(k, aa):
+    def one(c, inst, ks, a, z):
+        def each(k, aa, zz):
             final, logp, entropy = decode(
                 variables, config, c, inst, k, aa, folded=folded, greedy=greedy, temperature=temperature,
-                train=train, axis_name=axis, remat=remat,
+                train=train, axis_name=axis, remat=remat, noise=zz,
             )
             return env.solution(final), env.total_cost(final), logp, entropy
 
-        return jax.vmap(each, axis_name=SAMPLE_AXIS)(ks, a)
+        return jax.vmap(each, axis_name=SAMPLE_AXIS)(ks, a, z)
 
-    out = jax.vmap(one, axis_name=BATCH_AXIS)(cache, instances, keys, acts)
+    out = jax.vmap(one, axis_name=BATCH_AXIS)(cache, instances, keys, acts, noise)
     solution, cost, logp, entropy = jax.tree_util.tree_map(
         lambda x: x.reshape((batch * samples,) + x.shape[2:]), out)
     return RolloutResult(

@@ -6,7 +6,7 @@ and mode DP with ``R`` rounds, default 10, ``strategies.Refine``; ``+refine@S``
 or ``+refine:R@S``: then iterated local search until the method has taken
 about ``S`` seconds per instance):
 
-- ``greedy``, ``sample:K``, ``augment:8``, ``augment:8+sample:K``: the learned
+- ``greedy``, ``sample:K``, ``augment:8``, ``augment:8+sample:K``, ``starts:K``: the learned
   model (:mod:`armata_jax.strategies`), its area orders with DP-optimal
   corners and patterns; ``greedy+raw`` etc.: with the network's own;
 - ``heuristic:greedy``, ``heuristic:random``: the simple policies;

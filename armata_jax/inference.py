@@ -1,7 +1,7 @@
 """Solving instances with a trained ARMATA model, and saving/loading models.
 
 :func:`solve` takes any strategy string of :mod:`armata_jax.strategies`
-(``greedy``, ``sample:K``, ``augment:8``, ``augment:8+sample:K``, each
+(``greedy``, ``sample:K``, ``augment:8``, ``augment:8+sample:K``, ``starts:K``, each
 optionally followed by ``+refine`` or ``+refine:R``); :func:`make_solver`
 compiles the decoding alone (no ``+refine``). Every returned solution is a
 solution of the instance given, and its cost is recomputed on it with

@@ -9,6 +9,8 @@ Strategy strings (exact):
   (:mod:`armata_jax.symmetries`), mapped back to the instance, the cheapest
   kept; ``augment:8+sample:K``: K samples on each symmetry, 8K candidates
   (:class:`Augment`);
+- ``starts:K``: multi-start greedy, the first decision forced to each of the
+  K areas the policy ranks highest there (:class:`Starts`);
 - each of these returns its solutions with DP-optimal corners and patterns
   for the decoded area orders (:func:`optimal_modes`, about 0.1 ms per map);
   followed by ``+raw`` (``greedy+raw``, ...) it keeps the network's own
@@ -46,7 +48,7 @@ asks, a subclass of :class:`Sample`::
         def decode(self, variables, config, instances, key, temperature, max_parallel):
             return super().decode(variables, config, instances, key, 1.0, max_parallel)
 
-    DECODERS = (Greedy, Sample, Augment, Hot)
+    DECODERS = (Greedy, Sample, Augment, Starts, Hot)
 
 :func:`best_of` is the engine of ``sample`` and ``augment``.
 """
@@ -62,7 +64,7 @@ from typing import Any, Callable, ClassVar
 import jax
 import jax.numpy as jnp
 
-from armata_jax import checks, decoding, refine, symmetries, timing
+from armata_jax import checks, decoding, env, problem, refine, symmetries, timing
 from armata_jax.decoding import Variables
 from armata_jax.nn.model import ModelConfig
 from armata_jax.problem import Instance, Solution
@@ -184,8 +186,37 @@ class Augment(Decoder):
                        max_parallel=max_parallel)
 
 
+@dataclasses.dataclass(frozen=True)
+class Starts(Decoder):
+    """``starts:K``: multi-start greedy (as POMO starts from every node): the
+    first decision, agent 0's first area, forced to each of the K areas the
+    policy ranks highest there, every later one greedy; the cheapest kept.
+    Start 0 is the greedy decode itself, so it is never worse than ``greedy``;
+    a map with fewer than K areas repeats its greedy decode."""
+
+    starts: int
+    FORM: ClassVar[str] = r"starts:(?P<starts>[1-9][0-9]*)"
+    USAGE: ClassVar[tuple[str, ...]] = ("starts:K",)
+
+    def __post_init__(self) -> None:
+        checks.int_at_least("starts", self.starts, 1)
+
+    def __str__(self) -> str:
+        return f"starts:{self.starts}"
+
+    @property
+    def candidates(self) -> int:
+        return self.starts
+
+    def decode(
+        self, variables: Variables, config: ModelConfig, instances: Instance, key: jax.Array,
+        temperature: float | jax.Array, max_parallel: int,
+    ) -> tuple[Solution, jax.Array]:
+        return multi_start(variables, config, instances, self.starts, max_parallel)
+
+
 # The registry: every decoder a strategy string may name.
-DECODERS: tuple[type[Decoder], ...] = (Greedy, Sample, Augment)
+DECODERS: tuple[type[Decoder], ...] = (Greedy, Sample, Augment, Starts)
 
 
 # --- Refinement -----------------------------------------------------------------
@@ -476,3 +507,48 @@ def best_of(
     return _best_over(
         symmetries_, (jnp.arange(augment, dtype=jnp.int32), keys), per_symmetry, template
     )
+
+
+# Added to the first area's logit to force it: far above the logits' range
+# (|logit| <= clip), far below the masked logits' distance (decoder.MASKED_LOGIT).
+_FORCE = 1e4
+
+
+def multi_start(
+    variables: Variables, config: ModelConfig, instances: Instance, starts: int, max_parallel: int = 4096,
+) -> tuple[Solution, jax.Array]:
+    """Cheapest of ``starts`` greedy decodes per instance, the first decision
+    of decode ``s`` forced to the policy's ``s``-th choice there (``s = 0``:
+    plain greedy). Sampling noise that is 0 everywhere but the forced area
+    does the forcing, so it is the sampling program. ``(solution, cost)``."""
+    batch, n = instances.half_sizes.shape
+    folded = decoding.fold(variables, config)
+    cache, _ = decoding.encode_batch(variables, config, instances, folded=folded)
+    first = jax.vmap(lambda c, inst: decoding.step_logits(
+        variables, config, c, env.observation(env.reset(inst)), jnp.int32(0), jnp.int32(0), folded=folded)[0]
+    )(cache, instances)  # (B, N)
+    k = min(starts, n)
+    order = jax.lax.top_k(first, k)[1]  # (B, k); past the legal areas: masked ones
+    order = jnp.concatenate([order, jnp.broadcast_to(order[:, :1], (batch, starts - k))], axis=1)
+    per_chunk = max(1, min(starts, max_parallel // batch))
+    template = (
+        Solution(*(jnp.zeros((batch, n), jnp.int32) for _ in range(4))),
+        jnp.zeros((batch,), instances.half_sizes.dtype),
+    )
+    zeros = decoding.StepNoise(jnp.zeros((n, n)), jnp.zeros((n, problem.NUM_CORNERS)),
+                               jnp.zeros((n, problem.NUM_PATTERNS)))
+
+    def chunk(areas):  # (cs, B) start areas
+        cs = areas.shape[0]
+        rows = jnp.swapaxes(areas, 0, 1).reshape(-1)  # (B * cs,), rows b * cs + s
+        noise = jax.vmap(lambda a: zeros.replace(area=zeros.area.at[0, a].set(_FORCE)))(rows)
+        res = decoding.decode_batch(variables, config, cache, instances, jax.random.PRNGKey(0),
+                                    folded=folded, samples=cs, row_noise=noise)
+        sol = jax.tree_util.tree_map(lambda x: jnp.swapaxes(x.reshape((batch, cs) + x.shape[1:]), 0, 1),
+                                     res.solution)
+        cost = decoding.evaluate_batch(
+            _flat(jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x[None], (cs,) + x.shape), instances)),
+            _flat(sol)).reshape(cs, batch)
+        return sol, cost
+
+    return _best_over(chunk, jnp.swapaxes(order, 0, 1), per_chunk, template)

@@ -283,7 +283,7 @@ def test_module_docstring_lists_every_command_and_option():
 def test_solve_refuses_bad_strategies_before_work(tmp_path, capsys, instances_file):
     out = tmp_path / "s.npz"
     for args, match in (
-        (["--strategy", "sample:0"], "unknown strategy 'sample:0'; use 'greedy', 'sample:K', 'augment:8' or"),
+        (["--strategy", "sample:0"], "unknown strategy 'sample:0'; use 'greedy', 'sample:K', 'augment:8', "),
         (["--strategy", "greedy+refine", "--refine"], "both ask for refinement"),
     ):
         code, stdout, err = run(capsys, "solve", instances_file, "--out", out, *args)

@@ -303,9 +303,10 @@ def test_strategy_strings():
     assert parse("augment:8") == S.Strategy(S.Augment(samples=0))
     assert parse("augment:8+sample:3") == S.Strategy(S.Augment(samples=3))
     assert parse("augment:8+sample:3").candidates == 24
+    assert parse("starts:6+raw") == S.Strategy(S.Starts(starts=6), raw=True) and parse("starts:6").candidates == 6
     assert parse("sample:2+refine") == S.Strategy(S.Sample(samples=2), S.Refine(rounds=10))
     assert parse("augment:8+sample:3+refine:4") == S.Strategy(S.Augment(samples=3), S.Refine(rounds=4))
-    for text in ("greedy", "sample:12", "augment:8", "augment:8+sample:3", "greedy+refine:4"):
+    for text in ("greedy", "sample:12", "augment:8", "augment:8+sample:3", "starts:5", "greedy+refine:4"):
         assert str(parse(text)) == text and parse(parse(text)) == parse(text)
     assert parse(S.Sample(samples=5)) == S.Strategy(S.Sample(samples=5))
     assert S.split_refine("heuristic:random+refine:2") == ("heuristic:random", S.Refine(rounds=2))
@@ -323,9 +324,9 @@ def test_strategy_strings():
 @pytest.mark.parametrize("strategy", ["", "Greedy", "sample:0", "sample:-1", "sample:x",
                                       "augment:4", "augment:8+sample:0", "sample:2+augment:8",
                                       "greedy ", None, "refine", "+refine", "greedy+refine:0",
-                                      "greedy+refine+refine", "greedy+Refine"])
+                                      "greedy+refine+refine", "greedy+Refine", "starts:0"])
 def test_bad_strategy_is_refused(strategy):
-    valid = (r"use 'greedy', 'sample:K', 'augment:8' or 'augment:8\+sample:K' \(K a positive integer\), "
+    valid = (r"use 'greedy', 'sample:K', 'augment:8', 'augment:8\+sample:K' or 'starts:K' \(K a positive integer\), "
              r"optionally followed by '\+raw' \(the network's own corners and patterns\) or by '\+refine', "
              r"'\+refine:R', '\+refine@S' or '\+refine:R@S'")
     with pytest.raises(ValueError, match=f"unknown strategy {re.escape(repr(strategy))}; {valid}"):
@@ -356,3 +357,26 @@ def test_samples_share_one_encoding_and_equal_repeated_instances(train):
         np.testing.assert_allclose(shared.cost, res.cost, rtol=1e-6)
     for a, b in zip(jax.tree_util.tree_leaves(shared.batch_stats), jax.tree_util.tree_leaves(repeated.batch_stats)):
         np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
+
+
+def test_multi_start_forces_each_first_choice_and_never_loses_to_greedy():
+    # P: padded, one map with only 4 real areas (fewer than the 6 starts).
+    instances = padded_batch()
+    v = variables()
+    greedy_sol, greedy_cost = inference.solve(instances, v, CONFIG, "greedy+raw")
+    one_sol, one_cost = inference.solve(instances, v, CONFIG, "starts:1+raw")
+    assert_same_solution(one_sol, greedy_sol, 12)
+    # max_parallel=8 < 6 starts x 4 maps: the starts are scanned in chunks.
+    sol, cost = jax.jit(lambda: strategies.multi_start(v, CONFIG, instances, 6, max_parallel=8))()
+    check_solutions(instances, sol, cost)
+    assert np.all(np.asarray(cost) <= np.asarray(greedy_cost) + 1e-6)
+    # Each start's first area is the policy's s-th choice: the best start's
+    # is among the top 6 legal ones (or the greedy one when a map has fewer).
+    first = jax.jit(lambda insts: jax.vmap(lambda c, inst: decoding.step_logits(
+        v, CONFIG, c, env.observation(env.reset(inst)), jnp.int32(0), jnp.int32(0))[0]
+    )(decoding.encode_batch(v, CONFIG, insts)[0], insts))(instances)
+    for b in range(4):
+        legal = int(instances.area_mask[b].sum())
+        top = np.argsort(-np.asarray(first[b]), kind="stable")[:min(6, legal)]
+        assert int(sol.area[b, 0]) in top
+    assert (np.asarray(cost) < np.asarray(greedy_cost) - 1e-6).any()  # another start paid somewhere
