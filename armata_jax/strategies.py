@@ -437,6 +437,18 @@ def _unflat(tree: Any, lead: int) -> Any:
     return jax.tree_util.tree_map(lambda x: x.reshape((lead, -1) + x.shape[1:]), tree)
 
 
+def _template(instances: Instance) -> tuple[Solution, jax.Array]:
+    """Zero arrays shaped like one (B, N) solution and (B,) cost of ``instances``."""
+    batch, n = instances.half_sizes.shape
+    return (Solution(*(jnp.zeros((batch, n), jnp.int32) for _ in range(4))),
+            jnp.zeros((batch,), instances.half_sizes.dtype))
+
+
+def _originals(instances: Instance, copies: int) -> Instance:
+    """``copies`` of the batch, flat: row ``c * B + b`` is instance ``b``."""
+    return _flat(jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x[None], (copies,) + x.shape), instances))
+
+
 def best_of(
     variables: Variables,
     config: ModelConfig,
@@ -467,12 +479,7 @@ def best_of(
     draws = max(samples, 1)
     per_sample = min(draws, max(1, max_parallel // batch))
     per_symmetry = min(augment, max(1, max_parallel // (batch * per_sample)))
-    template = (
-        Solution(*(jnp.zeros((batch, n), jnp.int32) for _ in range(4))),
-        jnp.zeros((batch,), instances.half_sizes.dtype),
-    )
-    originals = lambda c: _flat(jax.tree_util.tree_map(
-        lambda x: jnp.broadcast_to(x[None], (c,) + x.shape), instances))
+    template = _template(instances)
 
     def symmetries_(x):
         ts, sym_keys = x  # (ca,), (ca, draws)
@@ -496,7 +503,7 @@ def best_of(
             sol = _unflat(_flat(sol), cs * ca)  # (cs * ca, B, N)
             t_rows = jnp.tile(ts, cs)
             sol = jax.vmap(symmetries.restore_solution)(sol, t_rows)
-            cost = decoding.evaluate_batch(originals(cs * ca), _flat(sol)).reshape(cs * ca, batch)
+            cost = decoding.evaluate_batch(_originals(instances, cs * ca), _flat(sol)).reshape(cs * ca, batch)
             return sol, cost
 
         best = _best_over(draws_, jnp.swapaxes(sym_keys, 0, 1), per_sample, template)
@@ -531,10 +538,6 @@ def multi_start(
     order = jax.lax.top_k(first, k)[1]  # (B, k); past the legal areas: masked ones
     order = jnp.concatenate([order, jnp.broadcast_to(order[:, :1], (batch, starts - k))], axis=1)
     per_chunk = max(1, min(starts, max_parallel // batch))
-    template = (
-        Solution(*(jnp.zeros((batch, n), jnp.int32) for _ in range(4))),
-        jnp.zeros((batch,), instances.half_sizes.dtype),
-    )
     zeros = decoding.StepNoise(jnp.zeros((n, n)), jnp.zeros((n, problem.NUM_CORNERS)),
                                jnp.zeros((n, problem.NUM_PATTERNS)))
 
@@ -546,9 +549,7 @@ def multi_start(
                                     folded=folded, samples=cs, row_noise=noise)
         sol = jax.tree_util.tree_map(lambda x: jnp.swapaxes(x.reshape((batch, cs) + x.shape[1:]), 0, 1),
                                      res.solution)
-        cost = decoding.evaluate_batch(
-            _flat(jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x[None], (cs,) + x.shape), instances)),
-            _flat(sol)).reshape(cs, batch)
+        cost = decoding.evaluate_batch(_originals(instances, cs), _flat(sol)).reshape(cs, batch)
         return sol, cost
 
-    return _best_over(chunk, jnp.swapaxes(order, 0, 1), per_chunk, template)
+    return _best_over(chunk, jnp.swapaxes(order, 0, 1), per_chunk, _template(instances))

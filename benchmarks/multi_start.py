@@ -7,19 +7,22 @@ For each set and strategy: the mean gap (%) to the best solution any method of
 ``evaluate.py``'s front run found (``--front``: its ``<set>__*.npz`` files, on
 the same first ``--count`` maps), the mean cost against its PyVRP 2 s
 solutions, and milliseconds per map (the batch of ``--count`` solved at once,
-after a compiling call; depends on the machine: compare within one run).
+after a first, compiling call; depends on the machine: compare within one run).
 ``+refine`` refines each strategy's best candidate only.
 """
 
 from __future__ import annotations
 
 import argparse
-import glob
-import time
+import sys
+from pathlib import Path
 
 import numpy as np
 
-from armata_jax import generator, inference, io
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import best_known, timed  # noqa: E402
+
+from armata_jax import generator, inference  # noqa: E402
 
 DEFAULT = ("augment:8,starts:8,starts:16,sample:16,"
            "augment:8+refine,starts:8+refine,starts:16+refine,sample:16+refine")
@@ -39,16 +42,10 @@ def main() -> None:
     print("|---|---|---:|---:|---:|")
     for name in args.sets.split(","):
         instances = generator.make_test_set(name, args.count)
-        files = glob.glob(f"{args.front}/{name}__*.npz")
-        if not files:
-            raise SystemExit(f"no {args.front}/{name}__*.npz: run evaluate.py's front command first")
-        best = np.min(np.stack([io.load_solutions(f, instances=instances)[1] for f in files]), axis=0)
-        pyvrp = io.load_solutions(f"{args.front}/{name}__pyvrp_2.npz", instances=instances)[1]
+        best, pyvrp = best_known(args.front, name, instances)
         for strategy in args.strategies.split(","):
-            inference.solve(instances, variables, config, strategy)  # compile
-            start = time.perf_counter()
-            cost = np.asarray(inference.solve(instances, variables, config, strategy)[1])
-            ms = 1000 * (time.perf_counter() - start) / args.count
+            run = timed(lambda: inference.solve(instances, variables, config, strategy))
+            cost, ms = np.asarray(run.result[1]), 1000 * run.seconds / args.count
             print(f"| {name} | {strategy} | {100 * np.mean(cost / best - 1):.2f} | "
                   f"{100 * (cost.mean() / pyvrp.mean() - 1):.2f} | {ms:.1f} |", flush=True)
 

@@ -10,14 +10,19 @@ cheapest result. Prints the mean gap (%) to the best solution of
 milliseconds per map (depends on the machine: compare within one run).
 """
 
-import glob
-import time
+import sys
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from armata_jax import decoding, generator, inference, io, problem, refine, symmetries
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import best_known, timed  # noqa: E402
+
+from armata_jax import decoding, generator, inference, problem, refine, symmetries  # noqa: E402
+
+COUNT = 32
 
 
 def main() -> None:
@@ -25,27 +30,32 @@ def main() -> None:
 
     @jax.jit
     def views(inst):
+        """(8, B, N): greedy on each symmetry, mapped back."""
         def one(t):
             it = jax.vmap(symmetries.transform_instance, in_axes=(0, None))(inst, t)
             sol = decoding.greedy(v, c, it).solution
             return jax.vmap(symmetries.restore_solution, in_axes=(0, None))(sol, t)
-        return jax.vmap(one)(jnp.arange(8))  # (8, B, N)
+        return jax.vmap(one)(jnp.arange(symmetries.NUM_SYMMETRIES))
 
-    ev = jax.jit(jax.vmap(lambda i, s: problem.evaluate(i, s)[0]))
+    cost_of = jax.jit(jax.vmap(lambda i, s: problem.evaluate(i, s)[0]))
+    flat = lambda tree: jax.tree_util.tree_map(lambda x: x.reshape((-1,) + x.shape[2:]), tree)
     for name in ["m5_n40", "m8_n72", "m12_n120"]:
-        inst = generator.make_test_set(name, 32)
-        best = np.min(np.stack([io.load_solutions(f, instances=inst)[1] for f in glob.glob(f"results/front/{name}__*.npz")]), 0)
+        inst = generator.make_test_set(name, COUNT)
+        best, _ = best_known("results/front", name, inst)
         gap = lambda cost: 100 * np.mean(np.asarray(cost) / best - 1)
         cand = views(inst)
-        flat = jax.tree_util.tree_map(lambda x: x.reshape((-1,) + x.shape[2:]), cand)
-        rep = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x[None], (8,) + x.shape).reshape((-1,) + x.shape[1:]), inst)
+        every = flat(cand)  # rows t * B + b
+        copies = flat(jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x[None], (8,) + x.shape), inst))
+        costs = np.asarray(cost_of(copies, every)).reshape(8, COUNT)
+        cheapest = jax.tree_util.tree_map(lambda x: x[costs.argmin(0), np.arange(COUNT)], cand)
         for rounds in (2, 10):
-            refine.refine(rep, flat, rounds); refine.refine(inst, jax.tree_util.tree_map(lambda x: x[0], cand), rounds)
-            t = time.perf_counter(); r_all = refine.refine(rep, flat, rounds); c_all = np.asarray(ev(rep, r_all)).reshape(8, -1).min(0); t_all = time.perf_counter() - t
-            costs = np.asarray(ev(rep, flat)).reshape(8, -1)
-            pick = jax.tree_util.tree_map(lambda x: x.reshape((8, -1) + x.shape[1:])[costs.argmin(0), np.arange(32)], flat)
-            t = time.perf_counter(); r_best = refine.refine(inst, pick, rounds); c_best = np.asarray(ev(inst, r_best)); t_best = time.perf_counter() - t
-            print(f"{name} rounds {rounds}: best-only {gap(c_best):.2f}% ({1000*t_best/32:.1f} ms/map), each of 8 {gap(c_all):.2f}% ({1000*t_all/32:.1f} ms/map)", flush=True)
+            one = timed(lambda: refine.refine(inst, cheapest, rounds))
+            each = timed(lambda: refine.refine(copies, every, rounds))
+            c_one = cost_of(inst, one.result)
+            c_each = np.asarray(cost_of(copies, each.result)).reshape(8, COUNT).min(0)
+            print(f"{name} rounds {rounds}: cheapest refined {gap(c_one):.2f}% "
+                  f"({1000 * one.seconds / COUNT:.1f} ms/map), each of 8 {gap(c_each):.2f}% "
+                  f"({1000 * each.seconds / COUNT:.1f} ms/map)", flush=True)
 
 
 if __name__ == "__main__":
