@@ -98,11 +98,14 @@ def assert_valid_solution(solution, m, n):
     assert np.all((np.asarray(solution.pattern)[..., :n] >= 0) & (np.asarray(solution.pattern)[..., :n] < 2))
 
 
-# The heaviest files first (by their time in a cold run): xdist hands out whole
-# files (--dist loadfile), so a heavy one started last would leave the other
-# worker idle while it runs. Other files keep their order.
-_HEAVY_FIRST = ("test_train.py", "test_decode_reference.py", "test_self_improve.py",
-                "test_behaviour_reference.py", "test_decoding.py", "test_evaluate.py")
+# The heaviest files first, by their time in a cold one-process run (seconds:
+# 95, 82, 56, 48, 32, 29, 25, 25, 24, 23): xdist hands out whole files
+# (--dist loadfile), so a heavy one started last would leave the other worker
+# idle while it runs. pyproject.toml passes --no-loadscope-reorder, or xdist
+# would re-sort the files by their number of tests. Other files keep their order.
+_HEAVY_FIRST = ("test_train.py", "test_decode_reference.py", "test_decoding.py", "test_self_improve.py",
+                "test_evaluate.py", "test_refine.py", "test_user_paths.py", "test_baselines.py",
+                "test_model.py", "test_behaviour_reference.py")
 
 
 def pytest_collection_modifyitems(config, items):
