@@ -31,7 +31,9 @@ eval mode and returns solutions of the instances given, costed with
 
 A new decoder is one class and one entry in :data:`DECODERS`: ``FORM`` (a
 regular expression whose named groups are the integer fields), ``USAGE`` (the
-forms named in error messages), ``__str__``, ``candidates`` and ``decode``.
+forms named in error messages), ``__str__``, ``candidates`` and ``decode``
+(a :class:`Counted` decoder, named ``NAME:K``, has all but ``decode`` from
+its ``NAME`` and ``COUNT``).
 For example the best of K samples at temperature 1 whatever the caller
 asks, a subclass of :class:`Sample`::
 
@@ -39,11 +41,7 @@ asks, a subclass of :class:`Sample`::
     class Hot(Sample):
         '''``hot:K``: the cheapest of K samples at temperature 1.'''
 
-        FORM: ClassVar[str] = r"hot:(?P<samples>[1-9][0-9]*)"
-        USAGE: ClassVar[tuple[str, ...]] = ("hot:K",)
-
-        def __str__(self) -> str:
-            return f"hot:{self.samples}"
+        NAME: ClassVar[str] = "hot"
 
         def decode(self, variables, config, instances, key, temperature, max_parallel):
             return super().decode(variables, config, instances, key, 1.0, max_parallel)
@@ -132,23 +130,38 @@ class Greedy(Decoder):
         return solution, decoding.evaluate_batch(instances, solution)
 
 
-@dataclasses.dataclass(frozen=True)
-class Sample(Decoder):
-    """``sample:K``: the cheapest of K sampled solutions per instance."""
+class Counted(Decoder):
+    """A decoder of K candidates per instance, named ``NAME:K``; ``COUNT`` names
+    its one (integer, at least 1) field, K. A subclass that sets ``NAME`` gets
+    its ``FORM`` and ``USAGE`` from it."""
 
-    samples: int
-    FORM: ClassVar[str] = r"sample:(?P<samples>[1-9][0-9]*)"
-    USAGE: ClassVar[tuple[str, ...]] = ("sample:K",)
+    NAME: ClassVar[str]
+    COUNT: ClassVar[str]
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        if "NAME" in vars(cls):
+            cls.FORM = rf"{cls.NAME}:(?P<{cls.COUNT}>[1-9][0-9]*)"
+            cls.USAGE = (f"{cls.NAME}:K",)
 
     def __post_init__(self) -> None:
-        checks.int_at_least("samples", self.samples, 1)
+        checks.int_at_least(self.COUNT, self.candidates, 1)
 
     def __str__(self) -> str:
-        return f"sample:{self.samples}"
+        return f"{self.NAME}:{self.candidates}"
 
     @property
     def candidates(self) -> int:
-        return self.samples
+        return getattr(self, self.COUNT)
+
+
+@dataclasses.dataclass(frozen=True)
+class Sample(Counted):
+    """``sample:K``: the cheapest of K sampled solutions per instance."""
+
+    samples: int
+    NAME: ClassVar[str] = "sample"
+    COUNT: ClassVar[str] = "samples"
 
     def decode(
         self, variables: Variables, config: ModelConfig, instances: Instance, key: jax.Array,
@@ -187,7 +200,7 @@ class Augment(Decoder):
 
 
 @dataclasses.dataclass(frozen=True)
-class Starts(Decoder):
+class Starts(Counted):
     """``starts:K``: multi-start greedy (as POMO starts from every node): the
     first decision, agent 0's first area, forced to each of the K areas the
     policy ranks highest there, every later one greedy; the cheapest kept.
@@ -195,18 +208,8 @@ class Starts(Decoder):
     a map with fewer than K areas repeats its greedy decode."""
 
     starts: int
-    FORM: ClassVar[str] = r"starts:(?P<starts>[1-9][0-9]*)"
-    USAGE: ClassVar[tuple[str, ...]] = ("starts:K",)
-
-    def __post_init__(self) -> None:
-        checks.int_at_least("starts", self.starts, 1)
-
-    def __str__(self) -> str:
-        return f"starts:{self.starts}"
-
-    @property
-    def candidates(self) -> int:
-        return self.starts
+    NAME: ClassVar[str] = "starts"
+    COUNT: ClassVar[str] = "starts"
 
     def decode(
         self, variables: Variables, config: ModelConfig, instances: Instance, key: jax.Array,
