@@ -35,10 +35,11 @@ from armata_jax.problem import Instance, Solution
 CONFIG_FILE = "model_config.json"
 VARIABLES_DIR = "variables"
 # The model shipped with the package, the default of ``armata solve`` and
-# ``evaluate.py``: configs/cpu_dynamic.yaml's recipe continued under a cosine
-# learning-rate decay from models/armata_cpu_dynamic (docs/cpu_dynamic_decay_run/,
-# README "Results"). The earlier stages stay in models/ for comparison.
-SHIPPED_MODEL = os.path.join(os.path.dirname(os.path.abspath(__file__)), "models", "armata_cpu_dynamic_decay")
+# ``evaluate.py``: stage 4 (models/armata_cpu_dynamic_decay) trained on with the
+# mode networks at 10x the learning rate, then on closed and open tours mixed
+# (docs/mode_lr_run/, docs/mode_lr_mixed_run/, docs/mixed_decay_run/; README
+# "Results"). The earlier stages stay in models/ for comparison.
+SHIPPED_MODEL = os.path.join(os.path.dirname(os.path.abspath(__file__)), "models", "armata_cpu_mixed")
 DEFAULT_MAX_PARALLEL = 4096
 
 
