@@ -4,8 +4,9 @@
 
 For every test set (closed tours, as defined) and for each set's maps as open
 tours (``return_to_start`` false), the mean cost of each strategy for both
-models on the first ``--count`` instances, the change, and the split
-statistic of greedy (``evaluation.split_statistics``: % of areas on the agent
+models on the first ``--count`` instances, the change with the half-width of
+its 95% interval over the paired maps (1.96 standard errors of the per-map
+differences, relative to the old mean), and the split statistic of greedy (``evaluation.split_statistics``: % of areas on the agent
 whose home is nearest).
 """
 
@@ -28,8 +29,8 @@ def main() -> None:
     ap.add_argument("--sets", default=",".join(generator.TEST_SETS))
     args = ap.parse_args()
     models = [inference.load_model(p) for p in (args.old, args.new)]
-    print(f"| set | tours | strategy | {args.old} | {args.new} | change | near % old | near % new |")
-    print("|---|---|---|---:|---:|---:|---:|---:|")
+    print(f"| set | tours | strategy | {args.old} | {args.new} | change | ± (95%) | near % old | near % new |")
+    print("|---|---|---|---:|---:|---:|---:|---:|---:|")
     for name in args.sets.split(","):
         base = generator.make_test_set(name, args.count)
         for closed in (True, False):
@@ -39,10 +40,14 @@ def main() -> None:
                 for variables, cfg in models:
                     sol, cost = inference.make_solver(cfg, strategy)(variables, maps, jax.random.PRNGKey(0), 1.0)
                     share, _ = jax.vmap(evaluation.split_statistics)(maps, sol)
-                    costs.append(float(np.mean(cost)))
+                    costs.append(np.asarray(cost, np.float64))
                     near.append(100 * float(np.mean(share)))
-                print(f"| {name} | {'closed' if closed else 'open'} | {strategy} | {costs[0]:.3f} | {costs[1]:.3f} | "
-                      f"{100 * (costs[1] / costs[0] - 1):+.2f}% | {near[0]:.1f} | {near[1]:.1f} |", flush=True)
+                old, new = (c.mean() for c in costs)
+                diff = costs[1] - costs[0]
+                half = 1.96 * diff.std(ddof=1) / np.sqrt(diff.size) if diff.size > 1 else float("nan")
+                print(f"| {name} | {'closed' if closed else 'open'} | {strategy} | {old:.3f} | {new:.3f} | "
+                      f"{100 * (new / old - 1):+.2f}% | {100 * half / old:.2f}% | {near[0]:.1f} | {near[1]:.1f} |",
+                      flush=True)
 
 
 if __name__ == "__main__":
