@@ -70,7 +70,8 @@ def make_solver(
 def _make_solver(model_config: ModelConfig, decoder: strategies.Decoder, max_parallel: int):
     @jax.jit
     def solver(variables, instances: Instance, key: jax.Array, temperature):
-        return decoder.decode(variables, model_config, instances, key, temperature, max_parallel)
+        return decoder.decode(strategies.DecodeCall(variables, model_config, instances, key, temperature,
+                                                    max_parallel))
 
     return solver
 

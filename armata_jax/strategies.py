@@ -32,6 +32,7 @@ eval mode and returns solutions of the instances given, costed with
 A new decoder is one class and one entry in :data:`DECODERS`: ``FORM`` (a
 regular expression whose named groups are the integer fields), ``USAGE`` (the
 forms named in error messages), ``__str__``, ``candidates`` and ``decode``
+(of a :class:`DecodeCall`)
 (a :class:`Counted` decoder, named ``NAME:K``, has all but ``decode`` from
 its ``NAME`` and ``COUNT``).
 For example the best of K samples at temperature 1 whatever the caller
@@ -43,8 +44,8 @@ asks, a subclass of :class:`Sample`::
 
         NAME: ClassVar[str] = "hot"
 
-        def decode(self, variables, config, instances, key, temperature, max_parallel):
-            return super().decode(variables, config, instances, key, 1.0, max_parallel)
+        def decode(self, call):
+            return super().decode(call._replace(temperature=1.0))
 
     DECODERS = (Greedy, Sample, Augment, Starts, Hot)
 
@@ -57,7 +58,7 @@ import abc
 import dataclasses
 import re
 import time
-from typing import Any, Callable, ClassVar
+from typing import Any, Callable, ClassVar, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -77,6 +78,19 @@ SAMPLE_TEMPERATURE = 0.5
 
 
 # --- Decoders -----------------------------------------------------------------
+
+
+class DecodeCall(NamedTuple):
+    """What a decoder is asked to decode: a batch of ``instances`` (leading axis B)
+    with the model's ``variables`` and ``config``, the sampling ``key`` and
+    ``temperature``, and ``max_parallel``, the bound on rollouts run at once."""
+
+    variables: Variables
+    config: ModelConfig
+    instances: Instance
+    key: jax.Array
+    temperature: float | jax.Array
+    max_parallel: int
 
 
 class Decoder(abc.ABC):
@@ -100,12 +114,8 @@ class Decoder(abc.ABC):
         """Solutions decoded per instance."""
 
     @abc.abstractmethod
-    def decode(
-        self, variables: Variables, config: ModelConfig, instances: Instance, key: jax.Array,
-        temperature: float | jax.Array, max_parallel: int,
-    ) -> tuple[Solution, jax.Array]:
-        """``(Solution (B, N), cost (B,))`` of a batch (traceable; ``max_parallel``
-        bounds the rollouts run at once)."""
+    def decode(self, call: DecodeCall) -> tuple[Solution, jax.Array]:
+        """``(Solution (B, N), cost (B,))`` of ``call.instances`` (traceable)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -122,12 +132,9 @@ class Greedy(Decoder):
     def candidates(self) -> int:
         return 1
 
-    def decode(
-        self, variables: Variables, config: ModelConfig, instances: Instance, key: jax.Array,
-        temperature: float | jax.Array, max_parallel: int,
-    ) -> tuple[Solution, jax.Array]:
-        solution = decoding.greedy(variables, config, instances).solution
-        return solution, decoding.evaluate_batch(instances, solution)
+    def decode(self, call: DecodeCall) -> tuple[Solution, jax.Array]:
+        solution = decoding.greedy(call.variables, call.config, call.instances).solution
+        return solution, decoding.evaluate_batch(call.instances, solution)
 
 
 class Counted(Decoder):
@@ -163,12 +170,9 @@ class Sample(Counted):
     NAME: ClassVar[str] = "sample"
     COUNT: ClassVar[str] = "samples"
 
-    def decode(
-        self, variables: Variables, config: ModelConfig, instances: Instance, key: jax.Array,
-        temperature: float | jax.Array, max_parallel: int,
-    ) -> tuple[Solution, jax.Array]:
-        return best_of(variables, config, instances, key, samples=self.samples,
-                       temperature=temperature, max_parallel=max_parallel)
+    def decode(self, call: DecodeCall) -> tuple[Solution, jax.Array]:
+        return best_of(call.variables, call.config, call.instances, call.key, samples=self.samples,
+                       temperature=call.temperature, max_parallel=call.max_parallel)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -190,13 +194,10 @@ class Augment(Decoder):
     def candidates(self) -> int:
         return symmetries.NUM_SYMMETRIES * max(self.samples, 1)
 
-    def decode(
-        self, variables: Variables, config: ModelConfig, instances: Instance, key: jax.Array,
-        temperature: float | jax.Array, max_parallel: int,
-    ) -> tuple[Solution, jax.Array]:
-        return best_of(variables, config, instances, key, samples=self.samples,
-                       augment=symmetries.NUM_SYMMETRIES, temperature=temperature,
-                       max_parallel=max_parallel)
+    def decode(self, call: DecodeCall) -> tuple[Solution, jax.Array]:
+        return best_of(call.variables, call.config, call.instances, call.key, samples=self.samples,
+                       augment=symmetries.NUM_SYMMETRIES, temperature=call.temperature,
+                       max_parallel=call.max_parallel)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -211,11 +212,8 @@ class Starts(Counted):
     NAME: ClassVar[str] = "starts"
     COUNT: ClassVar[str] = "starts"
 
-    def decode(
-        self, variables: Variables, config: ModelConfig, instances: Instance, key: jax.Array,
-        temperature: float | jax.Array, max_parallel: int,
-    ) -> tuple[Solution, jax.Array]:
-        return multi_start(variables, config, instances, self.starts, max_parallel)
+    def decode(self, call: DecodeCall) -> tuple[Solution, jax.Array]:
+        return multi_start(call.variables, call.config, call.instances, self.starts, call.max_parallel)
 
 
 # The registry: every decoder a strategy string may name.
