@@ -32,9 +32,8 @@ eval mode and returns solutions of the instances given, costed with
 A new decoder is one class and one entry in :data:`DECODERS`: ``FORM`` (a
 regular expression whose named groups are the integer fields), ``USAGE`` (the
 forms named in error messages), ``__str__``, ``candidates`` and ``decode``
-(of a :class:`DecodeCall`)
-(a :class:`Counted` decoder, named ``NAME:K``, has all but ``decode`` from
-its ``NAME`` and ``COUNT``).
+(of a :class:`DecodeCall`). A :class:`Counted` decoder, named ``NAME:K``,
+gets all but ``decode`` from its ``NAME`` and ``COUNT``.
 For example the best of K samples at temperature 1 whatever the caller
 asks, a subclass of :class:`Sample`::
 

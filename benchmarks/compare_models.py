@@ -6,8 +6,8 @@ For every test set (closed tours, as defined) and for each set's maps as open
 tours (``return_to_start`` false), the mean cost of each strategy for both
 models on the first ``--count`` instances, the change with the half-width of
 its 95% interval over the paired maps (1.96 standard errors of the per-map
-differences, relative to the old mean), and the split statistic of greedy (``evaluation.split_statistics``: % of areas on the agent
-whose home is nearest).
+differences, relative to the old mean), and the split statistic of greedy
+(``evaluation.split_statistics``: % of areas on the agent whose home is nearest).
 """
 
 from __future__ import annotations

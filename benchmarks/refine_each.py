@@ -21,6 +21,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import best_known, timed  # noqa: E402
 
 from armata_jax import decoding, generator, inference, problem, refine, symmetries  # noqa: E402
+from armata_jax.strategies import _flat, _originals  # noqa: E402
 
 COUNT = 32
 
@@ -38,14 +39,13 @@ def main() -> None:
         return jax.vmap(one)(jnp.arange(symmetries.NUM_SYMMETRIES))
 
     cost_of = jax.jit(jax.vmap(lambda i, s: problem.evaluate(i, s)[0]))
-    flat = lambda tree: jax.tree_util.tree_map(lambda x: x.reshape((-1,) + x.shape[2:]), tree)
     for name in ["m5_n40", "m8_n72", "m12_n120"]:
         inst = generator.make_test_set(name, COUNT)
         best, _ = best_known("results/front", name, inst)
         gap = lambda cost: 100 * np.mean(np.asarray(cost) / best - 1)
         cand = views(inst)
-        every = flat(cand)  # rows t * B + b
-        copies = flat(jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x[None], (8,) + x.shape), inst))
+        every = _flat(cand)  # rows t * B + b
+        copies = _originals(inst, symmetries.NUM_SYMMETRIES)  # row t * B + b: instance b
         costs = np.asarray(cost_of(copies, every)).reshape(8, COUNT)
         cheapest = jax.tree_util.tree_map(lambda x: x[costs.argmin(0), np.arange(COUNT)], cand)
         for rounds in (2, 10):
