@@ -192,9 +192,9 @@ def mode_points(instance: Instance) -> tuple[jax.Array, jax.Array]:
     return table.entry, table.exit
 
 
-def distance(a: jax.Array, b: jax.Array) -> jax.Array:
-    """Euclidean distance over the last axis (every flight is a straight line)."""
-    return jnp.sqrt(jnp.sum(jnp.square(a - b), axis=-1))
+def distance(a: jax.Array, b: jax.Array, axis: int = -1) -> jax.Array:
+    """Euclidean distance over the coordinate ``axis`` (every flight is a straight line)."""
+    return jnp.sqrt(jnp.sum(jnp.square(a - b), axis=axis))
 
 
 def home_flight(exit_xy: jax.Array, home_xy: jax.Array, return_to_start: jax.Array) -> jax.Array:

@@ -260,6 +260,80 @@ def test_moves_are_priced_exactly(rts, length):
     np.testing.assert_allclose(np.asarray(at_gap)[outside], np.asarray(rep)[outside], rtol=1e-5, atol=1e-6)
 
 
+@fast_jit
+def _segment_pricing(inst, routes, lengths):
+    """Every equal-length segment exchange between routes 0 and 1 of ``inst``
+    (agents 0 and 1), each half priced by ``segment_costs`` and by the mode DP,
+    and ``segment_exchanges`` with every area a partner of every other."""
+    geom = mode_dp.geometry(inst)
+    k, n = routes.shape[1], inst.half_sizes.shape[0]
+    tabs = jax.vmap(moves.route_tables, (None, 0, None, 0, 0))(
+        geom, inst.agents[:2], inst.return_to_start, routes, lengths)
+    real = jnp.arange(k)[None, :] < lengths[:, None]
+
+    def flights(r, row):
+        cost, _ = mode_dp.route_modes(geom, inst.agents[r], inst.return_to_start, row, real[r])
+        return cost - jnp.sum(jnp.where(real[r], geom.scan[row], 0.0))
+
+    # One half: nodes a..a+l-1 of route r take nodes c..c+l-1 of the other route.
+    combos = np.array([(r, a, c, l, back) for r in (0, 1) for l in (1, 2, 3) for a in range(1, k + 1)
+                       for c in range(1, k + 1) for back in (0, 1)], np.int32)
+    r, a, c, l, back = (jnp.asarray(col) for col in combos.T)
+    donor = 1 - r
+    forwards, backwards = moves.segment_costs(tabs, r, a, a + l - 1, donor, c, c + l - 1)
+    priced = jnp.where(back == 1, backwards, forwards)
+
+    def exact(r, a, c, l, back):
+        span = jnp.arange(3)
+        take = jnp.where(back == 1, c - 1 + l - 1 - span, c - 1 + span)
+        put = routes[1 - r, jnp.clip(take, 0, k - 1)]
+        row = routes[r].at[jnp.where(span < l, a - 1 + span, k)].set(put, mode="drop")
+        return flights(r, row)
+
+    possible = (a + l - 1 <= lengths[r]) & (c + l - 1 <= lengths[donor])
+    seg = moves.segment_exchanges(tabs, routes, lengths, problem.nearest_areas(
+        inst.centers, inst.area_mask, n - 1)[0])
+    return (priced, jax.vmap(exact)(r, a, c, l, back), possible, combos), seg, tabs.cost
+
+
+@pytest.mark.parametrize("rts", [True, False])
+@pytest.mark.parametrize("lengths", [(5, 5), (7, 3), (2, 1)])
+def test_segment_exchanges_are_priced_exactly(rts, lengths):
+    b = MIXED.index((4, 10))  # its 10 areas and first two agents
+    inst = take(_padded_batch(tuple(MIXED), 200), b).replace(return_to_start=jnp.asarray(rts))
+    lx, ly = lengths
+    order = np.array([4, 9, 1, 7, 0, 5, 2, 8, 3, 6], np.int32)
+    routes = np.zeros((2, 7), np.int32)  # unreal slots hold area 0: never read
+    routes[0, :lx], routes[1, :ly] = order[:lx], order[lx : lx + ly]
+    (priced, exact, possible, combos), seg, cost = _segment_pricing(
+        inst, jnp.asarray(routes), jnp.asarray(lengths, jnp.int32))
+    possible, combos = np.asarray(possible), np.asarray(combos).tolist()
+    np.testing.assert_allclose(np.asarray(priced)[possible], np.asarray(exact)[possible], rtol=1e-5, atol=1e-6)
+
+    # With every area a partner, the candidates are every exchange of 2 or 3 areas
+    # each way, and each one's gain is the best of its four directions, exactly.
+    cost = np.asarray(cost)
+    directed = {tuple(c): v for c, v, ok in zip(combos, np.asarray(exact), possible) if ok and c[3] >= 2}
+    half = {}  # (route, first, donor's first, size) -> exact cost, the better direction
+    for (r, a, c, l, _), value in directed.items():
+        half[(r, a, c, l)] = min(half.get((r, a, c, l), np.inf), value)
+    want = {(a, c, l): cost[0] + cost[1] - half[(0, a, c, l)] - half[(1, c, a, l)]
+            for (r, a, c, l) in half if r == 0}
+    got = {}
+    for g, r, a, c, l, back_x, back_y in zip(*(np.asarray(v) for v in (
+            seg.gain, seg.route_x, seg.node_x, seg.node_y, seg.size, seg.reversed_x, seg.reversed_y))):
+        r, a, c, l, back_x, back_y = (int(v) for v in (r, a, c, l, back_x, back_y))
+        if np.isfinite(g):
+            key = (a, c, l) if r == 0 else (c, a, l)
+            got.setdefault(key, []).append(g)
+            # The directions reported are the ones the gain was priced with.
+            np.testing.assert_allclose(directed[(r, a, c, l, back_x)] + directed[(1 - r, c, a, l, back_y)],
+                                       cost[0] + cost[1] - g, rtol=1e-5, atol=1e-5)
+    assert set(got) == set(want)
+    for key, gains in got.items():
+        np.testing.assert_allclose(gains, want[key], rtol=1e-5, atol=1e-5)
+
+
 def test_single_slot_routes_have_no_moves():
     # K = 1 keeps one impossible candidate so that every shape stays non-empty.
     table = moves.move_table(1, 16)

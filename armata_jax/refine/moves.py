@@ -69,6 +69,31 @@ def _matmat(a: jax.Array, b: jax.Array) -> jax.Array:
     return jnp.min(a[..., :, :, None] + b[..., None, :, :], axis=-2)
 
 
+# Corner-major forms: corners on the leading axes, the many candidates after
+# them. XLA:CPU vectorises elementwise work along the last axis, so candidates
+# there make the 4 x 4 products several times faster than corners there.
+
+
+def _cm(x: jax.Array, corner_axes: int) -> jax.Array:
+    """``x`` with its last ``corner_axes`` axes (corners, or corner x corner) moved to the front."""
+    return jnp.moveaxis(x, tuple(range(x.ndim - corner_axes, x.ndim)), tuple(range(corner_axes)))
+
+
+def _cm_vecmat(v: jax.Array, mat: jax.Array) -> jax.Array:
+    """Corner-major min-plus row vector times matrix: (4, ...) x (4, 4, ...)."""
+    return jnp.min(v[:, None] + mat, axis=0)
+
+
+def _cm_matvec(mat: jax.Array, v: jax.Array) -> jax.Array:
+    """Corner-major min-plus matrix times column vector: (4, 4, ...) x (4, ...)."""
+    return jnp.min(mat + v[None], axis=1)
+
+
+def _cm_flights(exits: jax.Array, entries: jax.Array, free: jax.Array) -> jax.Array:
+    """Corner-major (4, 4, ...) flights from (4, 2, ...) exit points to (4, 2, ...) entry points; 0 where ``free``."""
+    return jnp.where(free, 0.0, problem.distance(exits[:, None], entries[None, :], axis=2))
+
+
 def _flights(exits: jax.Array, entries: jax.Array, free: jax.Array) -> jax.Array:
     """(..., a, b) distances from each of a exit points to each of b entry points; 0 where ``free``."""
     d = problem.distance(exits[..., :, None, :], entries[..., None, :, :])
@@ -222,21 +247,23 @@ def route_tables(
     return RouteTables(points, free, reach, flights, pieces, prefix, suffix, jnp.min(prefix[length + 1]))
 
 
-def _piece(tab: RouteTables, i: jax.Array, j: jax.Array, backwards: jax.Array) -> jax.Array:
-    """(C, 4, 4) entry-to-exit cost of walking nodes i..j; backwards (entering j,
-    leaving i) it is the transpose, as every A is symmetric."""
-    w = tab.pieces[i, j]
-    return jnp.where(backwards[:, None, None], jnp.swapaxes(w, -1, -2), w)
+def _piece(pieces: jax.Array, i: jax.Array, j: jax.Array, backwards: jax.Array) -> jax.Array:
+    """Corner-major (4, 4, C) entry-to-exit cost of walking nodes i..j (``pieces``:
+    corner-major ``W``); backwards (entering j, leaving i) it is the transpose, as
+    every A is symmetric."""
+    w = pieces[:, :, i, j]
+    return jnp.where(backwards, jnp.swapaxes(w, 0, 1), w)
 
 
 def intra_costs(tab: RouteTables, mv: MoveTable, length: jax.Array) -> jax.Array:
     """(C,) flight cost of the route after each candidate move (inf if impossible)."""
-    v = _vecmat(tab.prefix[mv.leave0], tab.flights[mv.leave0, mv.enter1])
-    v = _vecmat(v, _piece(tab, mv.from1, mv.to1, mv.reversed1.astype(bool)))
-    v = _vecmat(v, tab.flights[mv.leave1, mv.enter2])
-    v = _vecmat(v, _piece(tab, mv.from2, mv.to2, mv.reversed2.astype(bool)))
-    v = _vecmat(v, tab.flights[mv.leave2, mv.enter3])
-    cost = jnp.min(v + tab.suffix[mv.enter3], axis=-1)
+    pieces, flights = _cm(tab.pieces, 2), _cm(tab.flights, 2)
+    v = _cm_vecmat(_cm(tab.prefix, 1)[:, mv.leave0], flights[:, :, mv.leave0, mv.enter1])
+    v = _cm_vecmat(v, _piece(pieces, mv.from1, mv.to1, mv.reversed1.astype(bool)))
+    v = _cm_vecmat(v, flights[:, :, mv.leave1, mv.enter2])
+    v = _cm_vecmat(v, _piece(pieces, mv.from2, mv.to2, mv.reversed2.astype(bool)))
+    v = _cm_vecmat(v, flights[:, :, mv.leave2, mv.enter3])
+    cost = jnp.min(v + _cm(tab.suffix, 1)[:, mv.enter3], axis=0)
     return jnp.where(mv.min_length <= length, cost, jnp.inf)
 
 
@@ -266,15 +293,15 @@ def moved_order(row: jax.Array, first, last, gap, reverse) -> jax.Array:
 
 class Insertions(NamedTuple):
     """Per round, for every route ``r`` (M), area ``y`` of its pool (T), node ``u`` and gap
-    ``g`` (between nodes ``g`` and ``g+1``, ``0..K``), vectors over 4 corners.
+    ``g`` (between nodes ``g`` and ``g+1``, ``0..K``), corner-major vectors: ``[c, r, y, g]``.
 
     Attributes:
-      into: ``[r, y, g]`` start, nodes ``..g``, ``y``: cost to leave ``y`` (``g`` in ``0..K+2``).
-      after: ``[r, y, g]`` from leaving ``y``, nodes ``g..``, home (``g`` in ``0..K+2``).
-      via: ``[r, y, g]`` from leaving node ``g``, ``y``, nodes ``g+1..``, home.
-      upto: ``[r, y, g]`` start, nodes ``..g``, ``y``: cost to enter node ``g+1``.
-      skip_to: ``[r, u-1, g]`` start, nodes ``..u-1, u+1..g``: cost to leave node ``g``.
-      skip_from: ``[r, u-1, g]`` from entering node ``g+1``, nodes ``..u-1, u+1..``, home.
+      into: ``[:, r, y, g]`` start, nodes ``..g``, ``y``: cost to leave ``y`` (``g`` in ``0..K+2``).
+      after: ``[:, r, y, g]`` from leaving ``y``, nodes ``g..``, home (``g`` in ``0..K+2``).
+      via: ``[:, r, y, g]`` from leaving node ``g``, ``y``, nodes ``g+1..``, home.
+      upto: ``[:, r, y, g]`` start, nodes ``..g``, ``y``: cost to enter node ``g+1``.
+      skip_to: ``[:, r, u-1, g]`` start, nodes ``..u-1, u+1..g``: cost to leave node ``g``.
+      skip_from: ``[:, r, u-1, g]`` from entering node ``g+1``, nodes ``..u-1, u+1..``, home.
     """
 
     into: jax.Array
@@ -300,24 +327,26 @@ def insertions(tabs: RouteTables, geom: Geometry, pool: jax.Array) -> Insertions
     """The tables of :class:`Insertions` for the (M, T) areas ``pool`` of each route
     (``tabs``: every route's :class:`RouteTables`, stacked)."""
     k = tabs.points.shape[1] - 3
-    corners = geom.corners[pool][:, :, None, None, :, :]  # (M, T, 1, 1, 4, 2)
-    d = problem.distance(tabs.points[:, None, :, :, None, :], corners)
-    fly_out = jnp.where(tabs.free[:, None, :, None, None], 0.0, jnp.swapaxes(d, -1, -2))
-    reach = geom.reach[pool][:, :, None]
-    into = _vecmat(_vecmat(tabs.prefix[:, None], d), reach)
-    after = _matvec(fly_out, tabs.suffix[:, None])
-    via = _matvec(d[:, :, : k + 1], _matvec(reach, after[:, :, 1 : k + 2]))
-    upto = _vecmat(into[:, :, : k + 1], fly_out[:, :, 1 : k + 2])
-    skip_to, skip_from = jax.vmap(_skips)(tabs)
+    points = _cm(tabs.points, 2)[:, :, :, None, :]  # (4, 2, M, 1, K+3)
+    corners = _cm(geom.corners[pool], 2)[..., None]  # (4, 2, M, T, 1)
+    d = _cm_flights(points, corners, jnp.zeros((), bool))  # [node corner, area corner]
+    fly_out = jnp.where(tabs.free[:, None, :], 0.0, jnp.swapaxes(d, 0, 1))
+    reach = _cm(geom.reach[pool], 2)[..., None]
+    into = _cm_vecmat(_cm_vecmat(_cm(tabs.prefix, 1)[:, :, None], d), reach)
+    after = _cm_matvec(fly_out, _cm(tabs.suffix, 1)[:, :, None])
+    via = _cm_matvec(d[..., : k + 1], _cm_matvec(reach, after[..., 1 : k + 2]))
+    upto = _cm_vecmat(into[..., : k + 1], fly_out[..., 1 : k + 2])
+    skip_to, skip_from = (_cm(x, 1) for x in jax.vmap(_skips)(tabs))
     return Insertions(into, after, via, upto, skip_to, skip_from)
 
 
 def _replaced_cost(tabs: RouteTables, geom: Geometry, route, node, area) -> jax.Array:
     """Flight cost of ``route`` with its ``node`` replaced by ``area`` (stacked tables; (C,) indices)."""
-    into = _flights(tabs.points[route, node - 1], geom.corners[area], jnp.zeros((), bool))
-    out = _flights(geom.corners[area], tabs.points[route, node + 1], tabs.free[route, node + 1])
-    v = _vecmat(_vecmat(_vecmat(tabs.prefix[route, node - 1], into), geom.reach[area]), out)
-    return jnp.min(v + tabs.suffix[route, node + 1], axis=-1)
+    points, corners = _cm(tabs.points, 2), _cm(geom.corners, 2)[:, :, area]
+    into = _cm_flights(points[:, :, route, node - 1], corners, jnp.zeros((), bool))
+    out = _cm_flights(corners, points[:, :, route, node + 1], tabs.free[route, node + 1])
+    v = _cm_vecmat(_cm_vecmat(_cm(tabs.prefix, 1)[:, route, node - 1], into), _cm(geom.reach, 2)[:, :, area])
+    return jnp.min(_cm_vecmat(v, out) + _cm(tabs.suffix, 1)[:, route, node + 1], axis=0)
 
 
 def exchange_costs(
@@ -326,13 +355,13 @@ def exchange_costs(
     """Flight cost of ``route`` with ``node`` removed and ``area`` put in the best gap,
     and that gap (``node - 1``: in the node's place). All (C,) arrays; ``pooled`` is
     the area's index in the route's pool, or -1: then only in place."""
-    gaps = jnp.arange(ins.via.shape[2])
+    gaps = jnp.arange(ins.via.shape[-1])
     g, u = gaps[None, :], node[:, None]
     in_place = _replaced_cost(tabs, geom, route, node, area)
     p = jnp.maximum(pooled, 0)
     # Later gap: ..u-1, u+1..g, area, g+1..; earlier gap: ..g, area, g+1..u-1, u+1..
-    later = jnp.min(ins.skip_to[route, node - 1] + ins.via[route, p], axis=-1)
-    earlier = jnp.min(ins.upto[route, p] + ins.skip_from[route, node - 1], axis=-1)
+    later = jnp.min(ins.skip_to[:, route, node - 1] + ins.via[:, route, p], axis=0)
+    earlier = jnp.min(ins.upto[:, route, p] + ins.skip_from[:, route, node - 1], axis=0)
     moved = jnp.where((g > u) & (g <= length[:, None]), later, jnp.where(g < u - 1, earlier, jnp.inf))
     cost = jnp.where(g == u - 1, in_place[:, None], jnp.where(pooled[:, None] >= 0, moved, jnp.inf))
     best = jnp.argmin(cost, axis=-1)
@@ -380,8 +409,7 @@ def exchanges(
     num_agents, route_len = routes.shape
     n = geom.scan.shape[0]
     real = jnp.arange(route_len)[None, :] < lengths[:, None]
-    slot_ids = jnp.arange(num_agents * route_len, dtype=jnp.int32).reshape(num_agents, route_len)
-    slot_of = jnp.full((n,), -1, jnp.int32).at[jnp.where(real, routes, n)].set(slot_ids, mode="drop")
+    slot_of = area_slots(routes, lengths, n)
     route_of = jnp.where(slot_of >= 0, slot_of // route_len, -1)
 
     # Reinsertion tables cover, per route, only the pool_size areas of other
@@ -410,3 +438,104 @@ def exchanges(
     # Scans move with their areas: their sum over the two routes is unchanged.
     gain = jnp.where(ok, tabs.cost[rx] + tabs.cost[ry] - new_x - new_y, -jnp.inf)
     return Exchanges(gain, x, rx, ux, gx, y, ry, uy, gy)
+
+
+# --------------------------------------------------------------------------
+# Inter-route moves: segment exchanges (cross-exchange of equal lengths)
+# --------------------------------------------------------------------------
+
+
+def area_slots(routes: jax.Array, lengths: jax.Array, n: int) -> jax.Array:
+    """(n,) slot ``route * K + position`` of every area on a route, -1 for the others."""
+    num_agents, route_len = routes.shape
+    real = jnp.arange(route_len)[None, :] < lengths[:, None]
+    slot_ids = jnp.arange(num_agents * route_len, dtype=jnp.int32).reshape(num_agents, route_len)
+    return jnp.full((n,), -1, jnp.int32).at[jnp.where(real, routes, n)].set(slot_ids, mode="drop")
+
+
+def segment_costs(tabs: RouteTables, route, first, last, donor, donor_first, donor_last) -> tuple[jax.Array, jax.Array]:
+    """Flight costs of ``route`` with nodes ``first..last`` replaced by nodes
+    ``donor_first..donor_last`` of route ``donor``: ``(forwards, backwards)``,
+    the donor's nodes walked in their order or from ``donor_last`` down. Stacked
+    tables, (C,) indices, the pieces in range."""
+    # Candidates on the last axis and corners in front: XLA:CPU vectorises the
+    # many 4 x 4 products along C, not along the 4 corners (several times faster).
+    points = jnp.moveaxis(tabs.points, (2, 3), (0, 1))  # (4, 2, M, K+3)
+    before, after = points[:, :, route, first - 1], points[:, :, route, last + 1]  # (4, 2, C)
+    head, tail = points[:, :, donor, donor_first], points[:, :, donor, donor_last]
+    free = tabs.free[route, last + 1]
+    prefix = jnp.moveaxis(tabs.prefix, -1, 0)[:, route, first - 1]  # (4, C)
+    suffix = jnp.moveaxis(tabs.suffix, -1, 0)[:, route, last + 1]
+    w = jnp.moveaxis(tabs.pieces, (3, 4), (0, 1))[:, :, donor, donor_first, donor_last]  # enter head, leave tail
+
+    def flights(a, b):  # (4, 4, C) from a's corners to b's
+        return problem.distance(a[:, None], b[None, :], axis=2)
+
+    # Up to the segment's first corner, and from its last corner home, each way.
+    to_head, to_tail = (jnp.min(prefix[:, None] + flights(before, p), axis=0) for p in (head, tail))
+    home = lambda p: jnp.where(free, 0.0, flights(p, after))  # noqa: E731
+    from_tail, from_head = (jnp.min(home(p) + suffix[None, :], axis=1) for p in (tail, head))
+    forwards = jnp.min(to_head[:, None] + w + from_tail[None, :], axis=(0, 1))
+    # Backwards the piece is w transposed (A is symmetric): enter tail, leave head.
+    backwards = jnp.min(to_tail[None, :] + w + from_head[:, None], axis=(0, 1))
+    return forwards, backwards
+
+
+class SegmentExchanges(NamedTuple):
+    """Segment-exchange candidates: nodes ``node_x..node_x+size-1`` of ``route_x``
+    and ``node_y..node_y+size-1`` of ``route_y`` trade places, each walked
+    backwards in its new route if its ``reversed_`` flag says so.
+
+    Attributes:
+      gain: (C,) flight cost saved over both routes (-inf: no such exchange).
+      route_x, node_x: (C,) the first route and the first node of its segment.
+      route_y, node_y: (C,) the same for the second route.
+      size: (C,) areas per segment (2..MAX_SEGMENT).
+      reversed_x: (C,) 1 if the second route's segment enters ``route_x`` backwards.
+      reversed_y: (C,) 1 if the first route's segment enters ``route_y`` backwards.
+    """
+
+    gain: jax.Array
+    route_x: jax.Array
+    node_x: jax.Array
+    route_y: jax.Array
+    node_y: jax.Array
+    size: jax.Array
+    reversed_x: jax.Array
+    reversed_y: jax.Array
+
+
+def segment_exchanges(tabs: RouteTables, routes: jax.Array, lengths: jax.Array, near: jax.Array) -> SegmentExchanges:
+    """Every exchange of equal segments of 2..MAX_SEGMENT areas between two
+    routes whose first (or last) areas are ``near`` (N, partners) neighbours,
+    each segment in either direction, priced exactly."""
+    route_len = routes.shape[1]
+    n = near.shape[0]
+    slot_of = area_slots(routes, lengths, n)
+    x = jnp.broadcast_to(jnp.arange(n, dtype=jnp.int32)[:, None], near.shape).reshape(-1)
+    y = near.reshape(-1)
+    sx, sy = slot_of[x], slot_of[y]
+    ok = (sx >= 0) & (sy >= 0) & (sx // route_len != sy // route_len)
+    sx, sy = jnp.where(ok, sx, 0), jnp.where(ok, sy, 0)
+    rx, ry = sx // route_len, sy // route_len
+    ux, uy = sx % route_len + 1, sy % route_len + 1
+    # Each neighbour pair anchors segments that start there and segments that end there.
+    sizes = jnp.arange(2, MAX_SEGMENT + 1, dtype=jnp.int32)
+    size = jnp.repeat(jnp.tile(sizes, 2), x.size)  # (2 anchors * sizes * pairs,)
+    ends = jnp.repeat(jnp.arange(2) == 1, sizes.size * x.size)
+    rx, ry, ux, uy, ok = (jnp.tile(a, 2 * sizes.size) for a in (rx, ry, ux, uy, ok))
+    ax = jnp.where(ends, ux - size + 1, ux)
+    ay = jnp.where(ends, uy - size + 1, uy)
+    bx, by = ax + size - 1, ay + size - 1
+    ok = ok & (ax >= 1) & (ay >= 1) & (bx <= lengths[rx]) & (by <= lengths[ry])
+    ax, ay = jnp.where(ok, ax, 1), jnp.where(ok, ay, 1)
+    bx, by = jnp.where(ok, bx, 1), jnp.where(ok, by, 1)
+
+    def best_half(route, a, b, donor, c, d):
+        forwards, backwards = segment_costs(tabs, route, a, b, donor, c, d)
+        return jnp.minimum(forwards, backwards), (backwards < forwards).astype(jnp.int32)
+
+    new_x, rev_x = best_half(rx, ax, bx, ry, ay, by)
+    new_y, rev_y = best_half(ry, ay, by, rx, ax, bx)
+    gain = jnp.where(ok, tabs.cost[rx] + tabs.cost[ry] - new_x - new_y, -jnp.inf)
+    return SegmentExchanges(gain, rx, ax, ry, ay, size, rev_x, rev_y)

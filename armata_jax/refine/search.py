@@ -59,8 +59,10 @@ def _search_round(
     near: jax.Array,
     table: moves.MoveTable,
     pool_size: int,
+    partners: jax.Array | None = None,
 ) -> tuple[jax.Array, jax.Array]:
-    """One round: (new routes, whether any move was applied)."""
+    """One round: (new routes, the flight cost its moves save, > 0 iff any was
+    applied). ``partners`` (N, P) anchor the segment exchanges (None: none)."""
     num_agents, route_len = routes.shape
     tabs = jax.vmap(moves.route_tables, (None, 0, None, 0, 0))(
         geom, inst.agents, inst.return_to_start, routes, lengths
@@ -69,39 +71,54 @@ def _search_round(
     best = jnp.argmin(costs, axis=-1)
     intra_gain = tabs.cost - jnp.take_along_axis(costs, best[:, None], -1)[:, 0]
     ex = moves.exchanges(geom, tabs, routes, lengths, centre_d, near, pool_size)
+    gains, r1, r2 = [intra_gain, ex.gain], [jnp.arange(num_agents), ex.route_x], [jnp.arange(num_agents), ex.route_y]
+    if partners is not None:
+        seg = moves.segment_exchanges(tabs, routes, lengths, partners)
+        gains, r1, r2 = gains + [seg.gain], r1 + [seg.route_x], r2 + [seg.route_y]
 
     # All exchanges compete (no top-k), so the picked set does not depend on padded agents.
-    own = jnp.arange(num_agents)
-    chosen = _pick(
-        jnp.concatenate([intra_gain, ex.gain]),
-        jnp.concatenate([own, ex.route_x]),
-        jnp.concatenate([own, ex.route_y]),
-        tabs.cost,
-    )
+    gains = jnp.concatenate(gains)
+    chosen = _pick(gains, jnp.concatenate(r1), jnp.concatenate(r2), tabs.cost)
+    take_intra, take_swap = chosen[:num_agents], chosen[num_agents : num_agents + ex.gain.size]
 
-    # Per route: optionally put a new area in one slot, then move nodes first..last
-    # to the gap after gap (first = last = 1, gap = 0: the identity). Each route
+    # Per route: optionally put new areas in slots slot..slot+MAX_SEGMENT-1 (a
+    # slot of route_len or more puts nothing), then move nodes first..last to
+    # the gap after gap (first = last = 1, gap = 0: the identity). Each route
     # gets one move at most.
-    take_intra, take_swap = chosen[:num_agents], chosen[num_agents:]
     first, last, gap, reverse = (jnp.where(take_intra, jnp.asarray(a)[best], d) for a, d in
                                  ((table.first, 1), (table.last, 1), (table.gap, 0), (table.reverse, 0)))
-    slot = jnp.full((num_agents,), route_len, jnp.int32)
-    put = jnp.zeros((num_agents,), routes.dtype)
+    span = jnp.arange(moves.MAX_SEGMENT)
+    slots = jnp.full((num_agents, moves.MAX_SEGMENT), route_len, jnp.int32)
+    put = jnp.zeros((num_agents, moves.MAX_SEGMENT), routes.dtype)
     for route, node, gap_in, area in ((ex.route_x, ex.node_x, ex.gap_x, ex.y),
                                       (ex.route_y, ex.node_y, ex.gap_y, ex.x)):
         target = jnp.where(take_swap, route, num_agents)
-        slot = slot.at[target].set(node - 1, mode="drop")
-        put = put.at[target].set(area, mode="drop")
+        slots = slots.at[target, 0].set(node - 1, mode="drop")
+        put = put.at[target, 0].set(area, mode="drop")
         first, last = first.at[target].set(node, mode="drop"), last.at[target].set(node, mode="drop")
         gap, reverse = gap.at[target].set(gap_in, mode="drop"), reverse.at[target].set(0, mode="drop")
+    if partners is not None:
+        take_seg = chosen[num_agents + ex.gain.size :]
+        for route, node, donor, donor_node, backwards in (
+            (seg.route_x, seg.node_x, seg.route_y, seg.node_y, seg.reversed_x),
+            (seg.route_y, seg.node_y, seg.route_x, seg.node_x, seg.reversed_y),
+        ):
+            target = jnp.where(take_seg, route, num_agents)
+            within = span[None, :] < seg.size[:, None]
+            k = jnp.where(backwards[:, None] == 1, seg.size[:, None] - 1 - span[None, :], span[None, :])
+            taken = routes[donor[:, None], jnp.clip(donor_node[:, None] - 1 + k, 0, route_len - 1)]
+            slots = slots.at[target].set(jnp.where(within, node[:, None] - 1 + span[None, :], route_len),
+                                         mode="drop")
+            put = put.at[target].set(taken, mode="drop")
 
-    def apply(row, slot, put, first, last, gap, reverse):
-        return moves.moved_order(row.at[slot].set(put, mode="drop"), first, last, gap, reverse)
+    def apply(row, slots, put, first, last, gap, reverse):
+        return moves.moved_order(row.at[slots].set(put, mode="drop"), first, last, gap, reverse)
 
-    return jax.vmap(apply)(routes, slot, put, first, last, gap, reverse), jnp.any(chosen)
+    saved = jnp.sum(jnp.where(chosen, gains, 0.0))
+    return jax.vmap(apply)(routes, slots, put, first, last, gap, reverse), saved
 
 
-def _descend(geom, inst, routes, lengths, centre_d, near, table, pool, rounds) -> jax.Array:
+def _descend(geom, inst, routes, lengths, centre_d, near, table, pool, rounds, partners=None) -> jax.Array:
     """Search rounds until ``rounds`` or no move improves."""
 
     def cond(state):
@@ -110,8 +127,8 @@ def _descend(geom, inst, routes, lengths, centre_d, near, table, pool, rounds) -
 
     def body(state):
         routes, done, _ = state
-        routes, improved = _search_round(geom, inst, routes, lengths, centre_d, near, table, pool)
-        return routes, done + 1, improved
+        routes, saved = _search_round(geom, inst, routes, lengths, centre_d, near, table, pool, partners)
+        return routes, done + 1, saved > 0
 
     return lax.while_loop(cond, body, (routes, jnp.zeros((), jnp.int32), jnp.ones((), bool)))[0]
 
@@ -157,7 +174,8 @@ def perturb(routes: jax.Array, lengths: jax.Array, num_agents: jax.Array, key: j
     return routes.at[r].set(routes[r, order])
 
 
-def _iterated(geom, inst, routes, lengths, centre_d, near, table, pool, rounds, kick_rounds, kicks, key):
+def _iterated(geom, inst, routes, lengths, centre_d, near, table, pool, rounds, kick_rounds, kicks, key,
+              partners=None):
     """Descend (at most ``rounds`` rounds), then ``kicks`` times: :func:`perturb`
     the best orders so far and descend again (at most ``kick_rounds``), keeping
     the result when its cost is lower. One loop over single search rounds, so
@@ -169,9 +187,9 @@ def _iterated(geom, inst, routes, lengths, centre_d, near, table, pool, rounds, 
 
     def body(state):
         routes, best, best_cost, done, kick = state
-        routes, improved = _search_round(geom, inst, routes, lengths, centre_d, near, table, pool)
+        routes, saved = _search_round(geom, inst, routes, lengths, centre_d, near, table, pool, partners)
         done = done + 1
-        finished = ~improved | (done >= jnp.where(kick == 0, rounds, kick_rounds))
+        finished = (saved <= 0) | (done >= jnp.where(kick == 0, rounds, kick_rounds))
 
         def next_descent(args):
             routes, best, best_cost = args
@@ -190,7 +208,7 @@ def _iterated(geom, inst, routes, lengths, centre_d, near, table, pool, rounds, 
 
 def _refine_one(
     inst: Instance, sol: Solution, rounds: jax.Array, kicks: jax.Array, kick_rounds: jax.Array, key: jax.Array,
-    route_len: int, window: int, neighbours: int, pool: int, iterate: bool,
+    route_len: int, window: int, neighbours: int, pool: int, iterate: bool, segments: int = 0,
 ) -> Solution:
     geom = mode_dp.geometry(inst)
     t, real = mode_dp.slots(inst, route_len)
@@ -200,12 +218,14 @@ def _refine_one(
     centre_d = problem.distance(inst.centers[:, None, :], inst.centers[None, :, :])
     # Rows of padded areas hold no real neighbours; they never exchange anyway.
     near, _ = problem.nearest_areas(inst.centers, inst.area_mask, max(1, min(neighbours, n - 1)))
+    partners = near[:, : max(1, min(segments, n - 1))] if segments > 0 else None
     pool = max(1, min(pool, n))
     table = moves.move_table(route_len, window)
     if iterate:  # a program of its own: plain refine compiles as small as before
-        routes = _iterated(geom, inst, routes, lengths, centre_d, near, table, pool, rounds, kick_rounds, kicks, key)
+        routes = _iterated(geom, inst, routes, lengths, centre_d, near, table, pool, rounds, kick_rounds, kicks, key,
+                           partners)
     else:
-        routes = _descend(geom, inst, routes, lengths, centre_d, near, table, pool, rounds)
+        routes = _descend(geom, inst, routes, lengths, centre_d, near, table, pool, rounds, partners)
 
     # Back to decision order; every area carries its input modes into refine_modes,
     # so an agent whose order did not change keeps them unless the DP is strictly better.
@@ -226,13 +246,14 @@ def _refine_one(
     return jax.tree.map(lambda a, b: jnp.where(keep, a, b), out, sol)
 
 
-@functools.partial(jax.jit, static_argnames=("route_len", "window", "neighbours", "pool", "chunk", "iterate"))
+@functools.partial(jax.jit,
+                   static_argnames=("route_len", "window", "neighbours", "pool", "chunk", "iterate", "segments"))
 def _refine_batch(instances, solution, rounds, kicks, kick_rounds, keys, route_len, window, neighbours, pool,
-                  chunk, iterate):
+                  chunk, iterate, segments=0):
     def one(args):
         inst, sol, key = args
         return _refine_one(inst, sol, rounds, kicks, kick_rounds, key, route_len, window, neighbours, pool,
-                           iterate)
+                           iterate, segments)
 
     # Chunks bound the memory of the vmapped candidate tables.
     return lax.map(one, (instances, solution, keys), batch_size=chunk)
@@ -250,6 +271,7 @@ def refine(
     window: int = 16,
     neighbours: int = 16,
     pool: int = 32,
+    segments: int = 0,
     chunk: int | None = None,
 ) -> Solution:
     """Local search (2-opt, or-opt, exchanges) at mode-optimal cost, then :func:`refine_modes` (batched).
@@ -262,7 +284,9 @@ def refine(
     (default ``PRNGKey(0)``) draws the kicks, one stream per instance.
     Static knobs: ``window`` bounds the reach of 2-opt and or-opt moves,
     ``neighbours`` the exchange partners of each area, ``pool`` the areas
-    each route may take into any gap (others only in place),
+    each route may take into any gap (others only in place), ``segments``
+    the partners of each area whose segments (2..3 areas) it may trade
+    (0: no segment exchanges),
     ``chunk`` the instances searched at once, vmapped (default: 1 on CPU,
     where a vmapped while-loop only waits for its slowest instance, else 64).
     ``route_len`` (static) overrides :func:`max_route_length`; under an outer
@@ -287,7 +311,7 @@ def refine(
     kick_rounds = rounds if kick_rounds is None else jnp.asarray(kick_rounds, jnp.int32)
     keys = jax.random.split(jax.random.PRNGKey(0) if key is None else key, instances.half_sizes.shape[0])
     return _refine_batch(instances, solution, rounds, jnp.asarray(kicks, jnp.int32), kick_rounds, keys, k,
-                         window, neighbours, pool, chunk, kicks > 0)
+                         window, neighbours, pool, chunk, kicks > 0, segments)
 
 
 def refine_within(
