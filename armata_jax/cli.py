@@ -190,7 +190,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=_positive_int, default=None,
                    help="processes for ortools/pyvrp/exact (default 1)")
     p.add_argument("--refine", action="store_true",
-                   help="improve the solutions of any policy: local search (2-opt, or-opt, exchanges) with "
+                   help="improve the solutions of any policy: local search (2-opt, or-opt, exchanges of areas and segments) with "
                    "optimal corners/patterns by dynamic programming (armata_jax.refine)")
     p.add_argument("--rounds", type=_positive_int, default=10, help="local-search rounds for --refine (default 10)")
     p.add_argument("--time-limit", type=_positive_float, default=None, metavar="SECONDS",

@@ -145,7 +145,8 @@ def record() -> dict[str, np.ndarray]:
     solutions["heuristic"] = heur, evaluate(batch, heur)[0]
     rm = refine.refine_modes(batch, greedy_sol)
     solutions["refine_modes"] = rm, evaluate(batch, rm)[0]
-    rf = refine.refine(batch, greedy_sol, 10)
+    # The moves of 605aaf7: segment exchanges came later (tests/test_refine.py checks them).
+    rf = refine.refine(batch, greedy_sol, 10, segments=0)
     solutions["refine"] = rf, evaluate(batch, rf)[0]
     for j, name in enumerate(tours):
         _, _, n = rows[name]

@@ -67,10 +67,20 @@ def test_refine_within_is_valid_and_never_costlier(batch):
     io.validate_solutions(instances, solution)
     assert kicks >= 0
     assert np.all(_costs(instances, solution) <= _costs(instances, refine.refine(instances, start, 10)) + 1e-5)
-    # A budget already spent still gives one refine pass.
-    solution, kicks = refine.refine_within(instances, start, 0.0)
+    # A budget already spent still gives one step of the descent; a budget
+    # large enough for the whole descent gives refine's, made in steps.
+    solution, kicks = refine.refine_within(instances, start, 0.0, step=3)
     assert kicks == 0
-    np.testing.assert_array_equal(np.asarray(solution.area), np.asarray(refine.refine(instances, start, 10).area))
+    np.testing.assert_array_equal(np.asarray(solution.area), np.asarray(refine.refine(instances, start, 3).area))
+    solution, kicks = refine.refine_within(instances, start, 1e-9, rounds=4, step=1)
+    assert kicks == 0
+    np.testing.assert_array_equal(np.asarray(solution.area), np.asarray(refine.refine(instances, start, 1).area))
+    stepped = start
+    for _ in range(5):
+        stepped = refine.refine(instances, stepped, 2)
+    np.testing.assert_array_equal(np.asarray(stepped.area), np.asarray(refine.refine(instances, start, 10).area))
+    with pytest.raises(ValueError, match="step must be an integer"):
+        refine.refine_within(instances, start, 0.5, step=0)
 
 
 def test_budget_strings_parse():

@@ -3,8 +3,9 @@
 - :func:`refine_modes` gives every agent the optimal ``(corner, pattern)`` modes
   for its current order (:mod:`~armata_jax.refine.mode_dp`: route layout and the DP).
 - :func:`refine` runs a local search over the orders (2-opt, or-opt, inter-agent
-  exchanges; :mod:`~armata_jax.refine.moves` generates and prices them), every
-  candidate priced at its mode-optimal cost, optionally iterated (``kicks``:
+  exchanges of areas and of segments; :mod:`~armata_jax.refine.moves` generates
+  and prices them), every candidate priced at its mode-optimal cost, optionally
+  iterated (``kicks``:
   :func:`perturb`, descend again, keep the cheaper), then :func:`refine_modes`
   (:mod:`~armata_jax.refine.search`: the rounds).
 - :func:`refine_within` iterates until a time budget is spent.

@@ -26,10 +26,16 @@ Candidates (``window``, ``neighbours`` and ``pool`` keep their number linear in 
   (by centre distance) on another agent's route; each goes in the other's place
   or, where it is among the ``pool`` areas nearest to its new route, in the best
   gap of that route (SWAP*-like; every agent keeps its count). Priced exactly
-  from per-round tables of every pool area next to every node of every route.
+  from per-round tables of every pool area next to every node of every route;
+- segment exchange (cross-exchange of equal lengths): the 2 or 3 areas starting,
+  or ending, at area ``x`` trade places with as many starting, or ending, at one
+  of its ``segments`` nearest areas on another route; each segment enters its
+  new route in whichever direction is cheaper. Priced exactly from the two
+  routes' tables alone (:func:`segment_costs`).
 
-That is about ``5 K min(K, 2 window)`` intra-route candidates per route and
-``N neighbours`` exchanges (each over ``K + 1`` gaps), after tables of
+That is about ``5 K min(K, 2 window)`` intra-route candidates per route,
+``N neighbours`` exchanges (each over ``K + 1`` gaps) and ``4 N segments``
+segment exchanges (each priced 4 ways), after tables of
 ``O(M K^2 + M pool K)`` 4 x 4 products.
 """
 

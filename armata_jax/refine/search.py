@@ -1,7 +1,8 @@
 """The local search: rounds of the best non-overlapping moves, then :func:`refine_modes`.
 
 Each round prices every candidate of :mod:`~armata_jax.refine.moves` at once,
-takes every route's best 2-opt/or-opt move and every exchange, and applies
+takes every route's best 2-opt/or-opt move and every exchange (of areas and of
+segments), and applies
 greedily, by decreasing gain, those that gain more than a float-rounding
 tolerance and touch routes no move taken before touches: the routes' costs are
 independent, so the gains add up exactly. Rounds stop at ``rounds`` or once
@@ -16,6 +17,7 @@ import warnings
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax import lax
 
 from armata_jax import problem
@@ -271,10 +273,11 @@ def refine(
     window: int = 16,
     neighbours: int = 16,
     pool: int = 32,
-    segments: int = 0,
+    segments: int = 8,
     chunk: int | None = None,
 ) -> Solution:
-    """Local search (2-opt, or-opt, exchanges) at mode-optimal cost, then :func:`refine_modes` (batched).
+    """Local search (2-opt, or-opt, exchanges of areas and of segments) at mode-optimal cost, then
+    :func:`refine_modes` (batched).
 
     At most ``rounds`` rounds (traced: no recompilation), stopping early when
     no move improves. Then ``kicks`` rounds of iterated local search (an int;
@@ -285,8 +288,8 @@ def refine(
     Static knobs: ``window`` bounds the reach of 2-opt and or-opt moves,
     ``neighbours`` the exchange partners of each area, ``pool`` the areas
     each route may take into any gap (others only in place), ``segments``
-    the partners of each area whose segments (2..3 areas) it may trade
-    (0: no segment exchanges),
+    the partners (of its ``neighbours``) with whose segments of 2-3 areas
+    the segments starting or ending at each area may trade places (0: none),
     ``chunk`` the instances searched at once, vmapped (default: 1 on CPU,
     where a vmapped while-loop only waits for its slowest instance, else 64).
     ``route_len`` (static) overrides :func:`max_route_length`; under an outer
@@ -323,16 +326,21 @@ def refine_within(
     kick_rounds: int | None = None,
     key: jax.Array | None = None,
     route_len: int | None = None,
+    step: int = 2,
     **knobs,
 ) -> tuple[Solution, int]:
-    """:func:`refine`, then iterated local search until ``seconds`` of wall
-    time (for the whole batch) are spent: ``(solution, kicks made per map)``.
+    """:func:`refine` within ``seconds`` of wall time (for the whole batch),
+    then iterated local search until they are spent: ``(solution, kicks made
+    per map)``.
 
-    Calls :func:`refine` repeatedly on its own result, each call with as many
-    kicks as the last call's time per kick says fit in what is left (the
-    first call's estimate: the time of the first descent). It stops when one
-    more kick would not fit, so the batch takes about ``seconds`` (at least
-    one :func:`refine` call). Compile first (any
+    The descent (at most ``rounds`` rounds) runs as :func:`refine` calls of
+    ``step`` rounds each, the same moves as one call, and stops early once
+    the next step would not fit (each step's estimate: the last one's time)
+    or nothing improved. Then :func:`refine` on its own result, each call
+    with as many kicks as the last call's time per kick says fit in what is
+    left (the first estimate: the descent's time, as a kick repairs with a
+    descent like it). It stops when one more kick would not fit, so the
+    batch takes about ``seconds`` (at least one step). Compile first (any
     :func:`refine` call on the same shapes), or the first call pays for it.
     Never costlier than ``solution``; the result depends on the machine's speed.
     """
@@ -340,12 +348,23 @@ def refine_within(
 
     began = time.perf_counter()
     seconds = float(seconds)
+    if isinstance(step, bool) or not isinstance(step, int) or step < 1:
+        raise ValueError(f"step must be an integer >= 1, got {step!r}")
     key = jax.random.PRNGKey(0) if key is None else key
     k = route_len if route_len is not None else mode_dp.concrete_route_length(instances)
-    run = lambda sol, kicks, i: refine(instances, sol, rounds, kicks=kicks, kick_rounds=kick_rounds,  # noqa: E731
-                                       key=jax.random.fold_in(key, i), route_len=k, **knobs)
-    solution = jax.block_until_ready(run(solution, 0, 0))
-    # A kick repairs with a descent like the first one: its time is the first estimate.
+    run = lambda sol, r, kicks, i: refine(instances, sol, r, kicks=kicks, kick_rounds=kick_rounds,  # noqa: E731
+                                          key=jax.random.fold_in(key, i), route_len=k, **knobs)
+    done = 0
+    while done < rounds:
+        started = time.perf_counter()
+        before = np.asarray(solution.area)
+        solution = jax.block_until_ready(run(solution, min(step, rounds - done), 0, 0))
+        done += step
+        left = seconds - (time.perf_counter() - began)
+        if np.array_equal(np.asarray(solution.area), before):
+            break  # a local optimum of every map: more rounds would change nothing
+        if left < time.perf_counter() - started:
+            return solution, 0
     per_kick = time.perf_counter() - began
     made, calls = 0, 1
     while True:
@@ -353,6 +372,6 @@ def refine_within(
         if kicks < 1:
             return solution, made
         started = time.perf_counter()
-        solution = jax.block_until_ready(run(solution, kicks, calls))
+        solution = jax.block_until_ready(run(solution, rounds, kicks, calls))
         per_kick = (time.perf_counter() - started) / kicks
         made, calls = made + kicks, calls + 1
