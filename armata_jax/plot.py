@@ -189,7 +189,8 @@ def plot_front(rows: dict[str, dict[str, dict]], path: str | os.PathLike) -> Non
         ax.grid(alpha=0.3, which="both")
     axes[0, 0].set_ylabel("mean gap to the best found (%)")
     handles, labels = axes[0, 0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="upper center", ncol=min(4, len(methods)), bbox_to_anchor=(0.5, 1.12))
+    # Below the panels: however many methods, the legend never covers their titles.
+    fig.legend(handles, labels, loc="upper center", ncol=min(5, len(methods)), bbox_to_anchor=(0.5, 0.0))
     _save(fig, path)
     plt.close(fig)
 

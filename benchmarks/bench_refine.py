@@ -1,12 +1,15 @@
 """Mode refinement and local search on greedy solutions.
 
-    python benchmarks/bench_refine.py [--count 128] [--sizes 8x72,12x180] [--chunk C]
+    python benchmarks/bench_refine.py [--count 128] [--sizes 8x72,12x180] [--chunk C] [--segments 0,8]
 
 For ``count`` random instances of each ``(m, n)`` (``generate_batch`` with
 ``PRNGKey(0)``), prints the mean total cost of the greedy solutions, after
-``refine_modes`` and after ``refine`` with ``rounds=10`` and ``rounds=50``, and
-the time per instance of each, measured on a second call (after compilation;
-``rounds`` is traced, so both round counts share one compiled program).
+``refine_modes`` and after ``refine`` with ``rounds=1``, ``10`` and ``50``
+for each ``segments`` (partners of the segment exchanges, 0: none), and the
+time per instance of each, measured on a second call (after compilation;
+``rounds`` is traced, so the round counts share one compiled program).
+``rounds=1`` is about the time of one search round (plus the layout changes
+and ``refine_modes``, about the ``refine_modes`` line).
 """
 
 from __future__ import annotations
@@ -33,6 +36,7 @@ def main() -> None:
     parser.add_argument("--count", type=int, default=128)
     parser.add_argument("--sizes", default="8x72,12x180", help="comma-separated MxN")
     parser.add_argument("--chunk", type=int, default=None, help="instances searched at once (refine's default)")
+    parser.add_argument("--segments", default="0,8", help="comma-separated segment-exchange partners to time")
     args = parser.parse_args()
     print(f"jax {jax.__version__} on {jax.devices()[0].platform}, {args.count} instances per size")
     for size in args.sizes.split(","):
@@ -45,11 +49,13 @@ def main() -> None:
         print(f"({m},{n}) refine_modes        cost {mean_cost(insts, run.result):9.4f}  "
               f"{run.seconds / args.count * 1e3:8.2f} ms/instance  (first call {run.compile_seconds:.1f} s)")
 
-        search = functools.partial(refine.refine, chunk=args.chunk)
-        for rounds in (10, 50):
-            run = timed(search, insts, greedy, rounds)
-            print(f"({m},{n}) refine rounds={rounds:<3d}   cost {mean_cost(insts, run.result):9.4f}  "
-                  f"{run.seconds / args.count * 1e3:8.2f} ms/instance  (first call {run.compile_seconds:.1f} s)")
+        for segments in (int(v) for v in args.segments.split(",")):
+            search = functools.partial(refine.refine, chunk=args.chunk, segments=segments)
+            for rounds in (1, 10, 50):
+                run = timed(search, insts, greedy, rounds)
+                print(f"({m},{n}) refine segments={segments:<2d} rounds={rounds:<3d}   cost "
+                      f"{mean_cost(insts, run.result):9.4f}  {run.seconds / args.count * 1e3:8.2f} ms/instance  "
+                      f"(first call {run.compile_seconds:.1f} s)")
 
 
 if __name__ == "__main__":

@@ -60,6 +60,15 @@ def test_kicks_never_cost_more_and_stay_valid(batch):
         refine.refine(instances, start, 10, kicks=-1)
 
 
+def test_rounds_per_instance(batch):
+    instances, start = batch
+    rounds = [0, 3, 10, 1]
+    together = refine.refine(instances, start, jnp.asarray(rounds))
+    for b, r in enumerate(rounds):
+        alone = refine.refine(instances, start, r)  # the same program: rounds are traced
+        np.testing.assert_array_equal(np.asarray(together.area)[b], np.asarray(alone.area)[b])
+
+
 def test_refine_within_is_valid_and_never_costlier(batch):
     instances, start = batch
     refine.refine(instances, start, 1, kicks=1)  # compile both programs outside the budget

@@ -253,12 +253,12 @@ def _refine_one(
 def _refine_batch(instances, solution, rounds, kicks, kick_rounds, keys, route_len, window, neighbours, pool,
                   chunk, iterate, segments=0):
     def one(args):
-        inst, sol, key = args
-        return _refine_one(inst, sol, rounds, kicks, kick_rounds, key, route_len, window, neighbours, pool,
+        inst, sol, key, r = args
+        return _refine_one(inst, sol, r, kicks, kick_rounds, key, route_len, window, neighbours, pool,
                            iterate, segments)
 
     # Chunks bound the memory of the vmapped candidate tables.
-    return lax.map(one, (instances, solution, keys), batch_size=chunk)
+    return lax.map(one, (instances, solution, keys, rounds), batch_size=chunk)
 
 
 def refine(
@@ -279,12 +279,13 @@ def refine(
     """Local search (2-opt, or-opt, exchanges of areas and of segments) at mode-optimal cost, then
     :func:`refine_modes` (batched).
 
-    At most ``rounds`` rounds (traced: no recompilation), stopping early when
-    no move improves. Then ``kicks`` rounds of iterated local search (an int;
-    any positive number runs one compiled program, 0 the plain one):
-    :func:`perturb` the best orders found, descend again in at most
-    ``kick_rounds`` rounds (default ``rounds``), keep what is cheaper; ``key``
-    (default ``PRNGKey(0)``) draws the kicks, one stream per instance.
+    At most ``rounds`` rounds (traced: no recompilation; an int, or one per
+    instance), stopping early when no move improves. Then ``kicks`` rounds
+    of iterated local search (an int; any positive number runs one compiled
+    program, 0 the plain one): :func:`perturb` the best orders found,
+    descend again in at most ``kick_rounds`` rounds (default: the largest of
+    ``rounds``), keep what is cheaper; ``key`` (default ``PRNGKey(0)``)
+    draws the kicks, one stream per instance.
     Static knobs: ``window`` bounds the reach of 2-opt and or-opt moves,
     ``neighbours`` the exchange partners of each area, ``pool`` the areas
     each route may take into any gap (others only in place), ``segments``
@@ -308,11 +309,12 @@ def refine(
             k = int(instances.half_sizes.shape[-1])
     if chunk is None:
         chunk = 1 if jax.default_backend() == "cpu" else 64
-    rounds = jnp.asarray(rounds, jnp.int32)
+    batch = instances.half_sizes.shape[0]
+    rounds = jnp.broadcast_to(jnp.asarray(rounds, jnp.int32), (batch,))
     if isinstance(kicks, bool) or not isinstance(kicks, int) or kicks < 0:
         raise ValueError(f"kicks must be an integer >= 0, got {kicks!r}")
-    kick_rounds = rounds if kick_rounds is None else jnp.asarray(kick_rounds, jnp.int32)
-    keys = jax.random.split(jax.random.PRNGKey(0) if key is None else key, instances.half_sizes.shape[0])
+    kick_rounds = jnp.max(rounds) if kick_rounds is None else jnp.asarray(kick_rounds, jnp.int32)
+    keys = jax.random.split(jax.random.PRNGKey(0) if key is None else key, batch)
     return _refine_batch(instances, solution, rounds, jnp.asarray(kicks, jnp.int32), kick_rounds, keys, k,
                          window, neighbours, pool, chunk, kicks > 0, segments)
 
@@ -334,12 +336,13 @@ def refine_within(
     per map)``.
 
     The descent (at most ``rounds`` rounds) runs as :func:`refine` calls of
-    ``step`` rounds each, the same moves as one call, and stops early once
-    the next step would not fit (each step's estimate: the last one's time)
-    or nothing improved. Then :func:`refine` on its own result, each call
-    with as many kicks as the last call's time per kick says fit in what is
-    left (the first estimate: the descent's time, as a kick repairs with a
-    descent like it). It stops when one more kick would not fit, so the
+    ``step`` rounds each, the same moves as one call: a map whose orders a
+    step left unchanged gets no more rounds, and the descent stops early
+    once the next step would not fit (each step's estimate: the last one's
+    time). Then :func:`refine` on its own result, each call with as many
+    kicks as the last call's time per kick says fit in what is left (the
+    first estimate: the descent's time, as a kick repairs with a descent
+    like it). It stops when one more kick would not fit, so the
     batch takes about ``seconds`` (at least one step). Compile first (any
     :func:`refine` call on the same shapes), or the first call pays for it.
     Never costlier than ``solution``; the result depends on the machine's speed.
@@ -354,16 +357,18 @@ def refine_within(
     k = route_len if route_len is not None else mode_dp.concrete_route_length(instances)
     run = lambda sol, r, kicks, i: refine(instances, sol, r, kicks=kicks, kick_rounds=kick_rounds,  # noqa: E731
                                           key=jax.random.fold_in(key, i), route_len=k, **knobs)
+    # Maps whose orders a step left unchanged are at a local optimum: later
+    # steps give them no rounds, so the steps add up to one call's rounds.
+    active = np.ones(instances.half_sizes.shape[0], bool)
     done = 0
-    while done < rounds:
+    while done < rounds and active.any():
         started = time.perf_counter()
         before = np.asarray(solution.area)
-        solution = jax.block_until_ready(run(solution, min(step, rounds - done), 0, 0))
+        step_rounds = np.where(active, min(step, rounds - done), 0)
+        solution = jax.block_until_ready(run(solution, step_rounds, 0, 0))
         done += step
-        left = seconds - (time.perf_counter() - began)
-        if np.array_equal(np.asarray(solution.area), before):
-            break  # a local optimum of every map: more rounds would change nothing
-        if left < time.perf_counter() - started:
+        active &= np.any(np.asarray(solution.area) != before, axis=-1)
+        if active.any() and seconds - (time.perf_counter() - began) < time.perf_counter() - started:
             return solution, 0
     per_kick = time.perf_counter() - began
     made, calls = 0, 1
