@@ -430,14 +430,7 @@ def exchanges(
     ].set(jnp.broadcast_to(jnp.arange(pool_size, dtype=jnp.int32), pool.shape), mode="drop")
     ins = insertions(tabs, geom, pool)
 
-    x = jnp.broadcast_to(jnp.arange(n, dtype=jnp.int32)[:, None], near.shape).reshape(-1)
-    y = near.reshape(-1)
-    sx, sy = slot_of[x], slot_of[y]
-    # Areas on no route (padded ones) never exchange, whoever their neighbours are.
-    ok = (sx >= 0) & (sy >= 0) & (route_of[x] != route_of[y])
-    sx, sy = jnp.where(ok, sx, 0), jnp.where(ok, sy, 0)
-    rx, ry = sx // route_len, sy // route_len
-    ux, uy = sx % route_len + 1, sy % route_len + 1
+    x, y, ok, rx, ux, ry, uy = _partner_pairs(slot_of, route_len, near)
     # A half whose area is not in the other route's pool may only swap in place.
     new_x, gx = exchange_costs(tabs, geom, ins, rx, ux, y, pool_slot[rx, y], lengths[rx])
     new_y, gy = exchange_costs(tabs, geom, ins, ry, uy, x, pool_slot[ry, x], lengths[ry])
@@ -459,28 +452,36 @@ def area_slots(routes: jax.Array, lengths: jax.Array, n: int) -> jax.Array:
     return jnp.full((n,), -1, jnp.int32).at[jnp.where(real, routes, n)].set(slot_ids, mode="drop")
 
 
+def _partner_pairs(slot_of: jax.Array, route_len: int, near: jax.Array):
+    """Every area ``x`` with each of its ``near`` (N, P) partners ``y``, flattened:
+    ``(x, y, ok, route_x, node_x, route_y, node_y)``; ``ok`` where both are on
+    routes (padded areas never move, whoever their partners are) and the
+    routes differ, the routes and nodes 0 and 1 elsewhere."""
+    n = near.shape[0]
+    x = jnp.broadcast_to(jnp.arange(n, dtype=jnp.int32)[:, None], near.shape).reshape(-1)
+    y = near.reshape(-1)
+    sx, sy = slot_of[x], slot_of[y]
+    ok = (sx >= 0) & (sy >= 0) & (sx // route_len != sy // route_len)
+    sx, sy = jnp.where(ok, sx, 0), jnp.where(ok, sy, 0)
+    return x, y, ok, sx // route_len, sx % route_len + 1, sy // route_len, sy % route_len + 1
+
+
 def segment_costs(tabs: RouteTables, route, first, last, donor, donor_first, donor_last) -> tuple[jax.Array, jax.Array]:
     """Flight costs of ``route`` with nodes ``first..last`` replaced by nodes
     ``donor_first..donor_last`` of route ``donor``: ``(forwards, backwards)``,
     the donor's nodes walked in their order or from ``donor_last`` down. Stacked
     tables, (C,) indices, the pieces in range."""
-    # Candidates on the last axis and corners in front: XLA:CPU vectorises the
-    # many 4 x 4 products along C, not along the 4 corners (several times faster).
-    points = jnp.moveaxis(tabs.points, (2, 3), (0, 1))  # (4, 2, M, K+3)
+    points = _cm(tabs.points, 2)  # (4, 2, M, K+3)
     before, after = points[:, :, route, first - 1], points[:, :, route, last + 1]  # (4, 2, C)
     head, tail = points[:, :, donor, donor_first], points[:, :, donor, donor_last]
     free = tabs.free[route, last + 1]
-    prefix = jnp.moveaxis(tabs.prefix, -1, 0)[:, route, first - 1]  # (4, C)
-    suffix = jnp.moveaxis(tabs.suffix, -1, 0)[:, route, last + 1]
-    w = jnp.moveaxis(tabs.pieces, (3, 4), (0, 1))[:, :, donor, donor_first, donor_last]  # enter head, leave tail
-
-    def flights(a, b):  # (4, 4, C) from a's corners to b's
-        return problem.distance(a[:, None], b[None, :], axis=2)
-
+    prefix = _cm(tabs.prefix, 1)[:, route, first - 1]  # (4, C)
+    suffix = _cm(tabs.suffix, 1)[:, route, last + 1]
+    w = _cm(tabs.pieces, 2)[:, :, donor, donor_first, donor_last]  # enter head, leave tail
+    no = jnp.zeros((), bool)
     # Up to the segment's first corner, and from its last corner home, each way.
-    to_head, to_tail = (jnp.min(prefix[:, None] + flights(before, p), axis=0) for p in (head, tail))
-    home = lambda p: jnp.where(free, 0.0, flights(p, after))  # noqa: E731
-    from_tail, from_head = (jnp.min(home(p) + suffix[None, :], axis=1) for p in (tail, head))
+    to_head, to_tail = (_cm_vecmat(prefix, _cm_flights(before, p, no)) for p in (head, tail))
+    from_tail, from_head = (_cm_matvec(_cm_flights(p, after, free), suffix) for p in (tail, head))
     forwards = jnp.min(to_head[:, None] + w + from_tail[None, :], axis=(0, 1))
     # Backwards the piece is w transposed (A is symmetric): enter tail, leave head.
     backwards = jnp.min(to_tail[None, :] + w + from_head[:, None], axis=(0, 1))
@@ -517,14 +518,7 @@ def segment_exchanges(tabs: RouteTables, routes: jax.Array, lengths: jax.Array, 
     each segment in either direction, priced exactly."""
     route_len = routes.shape[1]
     n = near.shape[0]
-    slot_of = area_slots(routes, lengths, n)
-    x = jnp.broadcast_to(jnp.arange(n, dtype=jnp.int32)[:, None], near.shape).reshape(-1)
-    y = near.reshape(-1)
-    sx, sy = slot_of[x], slot_of[y]
-    ok = (sx >= 0) & (sy >= 0) & (sx // route_len != sy // route_len)
-    sx, sy = jnp.where(ok, sx, 0), jnp.where(ok, sy, 0)
-    rx, ry = sx // route_len, sy // route_len
-    ux, uy = sx % route_len + 1, sy % route_len + 1
+    x, _, ok, rx, ux, ry, uy = _partner_pairs(area_slots(routes, lengths, n), route_len, near)
     # Each neighbour pair anchors segments that start there and segments that end there.
     sizes = jnp.arange(2, MAX_SEGMENT + 1, dtype=jnp.int32)
     size = jnp.repeat(jnp.tile(sizes, 2), x.size)  # (2 anchors * sizes * pairs,)

@@ -210,7 +210,7 @@ def _iterated(geom, inst, routes, lengths, centre_d, near, table, pool, rounds, 
 
 def _refine_one(
     inst: Instance, sol: Solution, rounds: jax.Array, kicks: jax.Array, kick_rounds: jax.Array, key: jax.Array,
-    route_len: int, window: int, neighbours: int, pool: int, iterate: bool, segments: int = 0,
+    route_len: int, window: int, neighbours: int, pool: int, iterate: bool, segments: int,
 ) -> Solution:
     geom = mode_dp.geometry(inst)
     t, real = mode_dp.slots(inst, route_len)
@@ -251,7 +251,7 @@ def _refine_one(
 @functools.partial(jax.jit,
                    static_argnames=("route_len", "window", "neighbours", "pool", "chunk", "iterate", "segments"))
 def _refine_batch(instances, solution, rounds, kicks, kick_rounds, keys, route_len, window, neighbours, pool,
-                  chunk, iterate, segments=0):
+                  chunk, iterate, segments):
     def one(args):
         inst, sol, key, r = args
         return _refine_one(inst, sol, r, kicks, kick_rounds, key, route_len, window, neighbours, pool,
