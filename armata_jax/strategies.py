@@ -257,12 +257,14 @@ class Refine:
             instances, solution, budget, self.rounds, route_len=route_len)[0]
 
     def compile(self, instances: Instance, solution: Solution) -> None:
-        """Compile the refiner's programs for these shapes, outside any time
-        budget: one round without kicks and with one (the round and kick
-        counts are traced, so these are the programs the budget runs)."""
+        """Compile the refiner's program for these shapes, outside any time
+        budget: one round (the round counts and the deadlines are traced, so
+        this is the program the budget runs)."""
         route_len = refine.max_route_length(instances)
-        for kicks in (0, 1) if self.seconds is not None else (0,):
-            jax.block_until_ready(refine.refine(instances, solution, 1, kicks=kicks, route_len=route_len))
+        if self.seconds is None:
+            jax.block_until_ready(refine.refine(instances, solution, 1, route_len=route_len))
+        else:
+            jax.block_until_ready(refine.refine_within(instances, solution, 0.0, 1, route_len=route_len)[0])
 
     def timed(self, instances: Instance, solution: Solution, spent: float = 0.0) -> timing.Timed:
         """:meth:`apply`, compiled apart and then timed (``timing.Timed``). A

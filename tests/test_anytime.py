@@ -71,25 +71,40 @@ def test_rounds_per_instance(batch):
 
 def test_refine_within_is_valid_and_never_costlier(batch):
     instances, start = batch
-    refine.refine(instances, start, 1, kicks=1)  # compile both programs outside the budget
-    solution, kicks = refine.refine_within(instances, start, 0.5, key=jax.random.PRNGKey(2))
+    refine.refine_within(instances, start, 0.0)  # compile outside the budget
+    # Without max_kicks only the clock ends the search: this returns only if it is read.
+    solution, kicks = refine.refine_within(instances, start, 0.2, key=jax.random.PRNGKey(2))
     io.validate_solutions(instances, solution)
-    assert kicks >= 0
-    assert np.all(_costs(instances, solution) <= _costs(instances, refine.refine(instances, start, 10)) + 1e-5)
-    # A budget already spent still gives one step of the descent; a budget
-    # large enough for the whole descent gives refine's, made in steps.
-    solution, kicks = refine.refine_within(instances, start, 0.0, step=3)
-    assert kicks == 0
-    np.testing.assert_array_equal(np.asarray(solution.area), np.asarray(refine.refine(instances, start, 3).area))
-    solution, kicks = refine.refine_within(instances, start, 1e-9, rounds=4, step=1)
-    assert kicks == 0
+    assert kicks.shape == (4,) and np.all(kicks >= 0) and np.all(kicks < 2**30)
+    assert np.all(_costs(instances, solution) <= _costs(instances, start) + 1e-5)
+    # A budget already spent gives each map one round.
+    solution, kicks = refine.refine_within(instances, start, 0.0)
+    np.testing.assert_array_equal(kicks, 0)
     np.testing.assert_array_equal(np.asarray(solution.area), np.asarray(refine.refine(instances, start, 1).area))
-    stepped = start
-    for _ in range(5):
-        stepped = refine.refine(instances, stepped, 2)
-    np.testing.assert_array_equal(np.asarray(stepped.area), np.asarray(refine.refine(instances, start, 10).area))
-    with pytest.raises(ValueError, match="step must be an integer"):
-        refine.refine_within(instances, start, 0.5, step=0)
+
+
+@pytest.mark.parametrize("chunk", [1, 2])
+def test_refine_within_a_large_budget_is_refine_with_kicks(batch, chunk):
+    # The same program as refine(kicks=...), deadlines aside: chunks of one are
+    # a scan, larger ones vmapped (where every round reads the clock).
+    instances, start = batch
+    key = jax.random.PRNGKey(3)
+    kicked = refine.refine(instances, start, 4, kicks=3, key=key, chunk=chunk)
+    within, kicks = refine.refine_within(instances, start, 600.0, 4, max_kicks=3, key=key, chunk=chunk)
+    np.testing.assert_array_equal(kicks, 3)
+    for a, b in zip(jax.tree.leaves(kicked), jax.tree.leaves(within)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_refine_within_refuses_bad_arguments(batch):
+    instances, start = batch
+    for bad in (-1.0, float("nan")):
+        with pytest.raises(ValueError, match="seconds must be"):
+            refine.refine_within(instances, start, bad)
+    with pytest.raises(ValueError, match="max_kicks must be"):
+        refine.refine_within(instances, start, 0.1, max_kicks=-1)
+    with pytest.raises(TypeError, match="unknown refine knobs"):
+        refine.refine_within(instances, start, 0.1, windows=3)
 
 
 def test_budget_strings_parse():

@@ -13,6 +13,8 @@ nothing improves. The final orders get their modes from
 from __future__ import annotations
 
 import functools
+import inspect
+import time
 import warnings
 
 import jax
@@ -176,19 +178,68 @@ def perturb(routes: jax.Array, lengths: jax.Array, num_agents: jax.Array, key: j
     return routes.at[r].set(routes[r, order])
 
 
+# Time budgets read the host's clock, in seconds since this import.
+_ORIGIN = time.perf_counter()
+
+
+def _seconds_left(deadline: np.ndarray, *ticks: np.ndarray) -> np.ndarray:
+    """Host side of :func:`_left`: float32 seconds until each ``deadline``
+    ((..., 2) int32: whole seconds and microseconds since ``_ORIGIN``)."""
+    d = np.asarray(deadline, np.float64)
+    return np.asarray(d[..., 0] + 1e-6 * d[..., 1] - (time.perf_counter() - _ORIGIN), np.float32)
+
+
+def _left(deadline: jax.Array, *ticks: jax.Array) -> jax.Array:
+    """() float32 seconds until ``deadline``, read from the host's clock.
+
+    A pure callback, not an io_callback: XLA allows no IO effect in a
+    vmapped while loop's predicate. ``ticks`` (the loop's counters) differ at
+    every call, so no call is hoisted out of the loop or merged with another."""
+    return jax.pure_callback(_seconds_left, jax.ShapeDtypeStruct(deadline.shape[:-1], jnp.float32), deadline,
+                             *ticks, vmap_method="expand_dims")
+
+
+def to_deadline(seconds_from_origin: np.ndarray) -> np.ndarray:
+    """(..., 2) int32 deadlines (whole seconds, microseconds) for times in seconds since ``_ORIGIN``."""
+    t = np.maximum(np.asarray(seconds_from_origin, np.float64), 0.0)
+    whole = np.floor(t)
+    return np.stack([whole, np.round((t - whole) * 1e6)], axis=-1).astype(np.int32)
+
+
+def _tick(deadline: jax.Array, clock: tuple) -> tuple[jax.Array, tuple]:
+    """Count a search round against ``deadline``: ``(late, clock)``. A host
+    call costs about as much as a short round (0.2 ms), so the clock is read
+    only when the rounds since the last reading (at the pace measured
+    between the last two) may have used half of what was left; within the
+    last round's time, after every round. ``clock``: (rounds so far, the
+    round of the next reading, the round of the last one, seconds left then)."""
+    total, read_at, last, left_then = clock
+    total = total + 1
+
+    def read(_):
+        left = _left(deadline, total)
+        pace = (left_then - left) / (total - last).astype(jnp.float32)  # seconds per round (inf at first)
+        ahead = jnp.where(pace > 0, jnp.floor(0.5 * left / pace), 0.0)
+        return left <= 0, (total, total + 1 + jnp.minimum(ahead, 2.0**20).astype(jnp.int32), total, left)
+
+    return lax.cond(total >= read_at, read, lambda _: (jnp.zeros((), bool), (total, read_at, last, left_then)), None)
+
+
 def _iterated(geom, inst, routes, lengths, centre_d, near, table, pool, rounds, kick_rounds, kicks, key,
-              partners=None):
+              partners=None, deadline=None):
     """Descend (at most ``rounds`` rounds), then ``kicks`` times: :func:`perturb`
     the best orders so far and descend again (at most ``kick_rounds``), keeping
-    the result when its cost is lower. One loop over single search rounds, so
-    the program holds one copy of the round (compiles about as fast as plain
-    ``refine``)."""
+    the result when its cost is lower; with a ``deadline`` (see :func:`_left`),
+    also stop once it has passed (checked after every round; at least one round
+    runs). Returns ``(routes, kicks whose descent finished)``. One loop over
+    single search rounds, so the program holds one copy of the round (compiles
+    about as fast as plain ``refine``)."""
 
     def cond(state):
-        return state[4] <= kicks
+        return (state[4] <= kicks) & ~state[5]
 
     def body(state):
-        routes, best, best_cost, done, kick = state
+        routes, best, best_cost, done, kick, _, clock = state
         routes, saved = _search_round(geom, inst, routes, lengths, centre_d, near, table, pool, partners)
         done = done + 1
         finished = (saved <= 0) | (done >= jnp.where(kick == 0, rounds, kick_rounds))
@@ -201,17 +252,23 @@ def _iterated(geom, inst, routes, lengths, centre_d, near, table, pool, rounds, 
             return perturb(best, lengths, inst.num_agents, jax.random.fold_in(key, kick)), best, best_cost
 
         routes, best, best_cost = lax.cond(finished, next_descent, lambda args: args, (routes, best, best_cost))
-        return routes, best, best_cost, jnp.where(finished, 0, done), kick + finished.astype(kick.dtype)
+        late, clock = (jnp.zeros((), bool), clock) if deadline is None else _tick(deadline, clock)
+        return routes, best, best_cost, jnp.where(finished, 0, done), kick + finished.astype(kick.dtype), late, clock
 
     zero = jnp.zeros((), jnp.int32)
-    state = (routes, routes, jnp.asarray(jnp.inf, inst.agents.dtype), zero, zero)
-    return lax.while_loop(cond, body, state)[1]
+    clock = (zero, jnp.ones((), jnp.int32), zero, jnp.asarray(jnp.inf, jnp.float32))
+    state = (routes, routes, jnp.asarray(jnp.inf, inst.agents.dtype), zero, zero, jnp.zeros((), bool), clock)
+    routes, best, best_cost, _, kick, _, _ = lax.while_loop(cond, body, state)
+    # A deadline may stop a descent midway, whose orders may beat the best so far.
+    final = jnp.where(flight_cost(geom, inst, routes, lengths) < best_cost, routes, best)
+    return final, jnp.maximum(kick - 1, 0)
 
 
 def _refine_one(
     inst: Instance, sol: Solution, rounds: jax.Array, kicks: jax.Array, kick_rounds: jax.Array, key: jax.Array,
     route_len: int, window: int, neighbours: int, pool: int, iterate: bool, segments: int,
-) -> Solution:
+    deadline: jax.Array | None = None,
+) -> tuple[Solution, jax.Array]:
     geom = mode_dp.geometry(inst)
     t, real = mode_dp.slots(inst, route_len)
     routes = mode_dp.to_routes(sol.area, t, real)
@@ -224,10 +281,11 @@ def _refine_one(
     pool = max(1, min(pool, n))
     table = moves.move_table(route_len, window)
     if iterate:  # a program of its own: plain refine compiles as small as before
-        routes = _iterated(geom, inst, routes, lengths, centre_d, near, table, pool, rounds, kick_rounds, kicks, key,
-                           partners)
+        routes, made = _iterated(geom, inst, routes, lengths, centre_d, near, table, pool, rounds, kick_rounds,
+                                 kicks, key, partners, deadline)
     else:
         routes = _descend(geom, inst, routes, lengths, centre_d, near, table, pool, rounds, partners)
+        made = jnp.zeros((), jnp.int32)
 
     # Back to decision order; every area carries its input modes into refine_modes,
     # so an agent whose order did not change keeps them unless the DP is strictly better.
@@ -245,20 +303,22 @@ def _refine_one(
     # <=, not <: with no move taken this is exactly refine_modes, whose per-agent
     # gains may vanish in the float sum over agents.
     keep = problem.evaluate(inst, out)[0] <= problem.evaluate(inst, sol)[0]
-    return jax.tree.map(lambda a, b: jnp.where(keep, a, b), out, sol)
+    return jax.tree.map(lambda a, b: jnp.where(keep, a, b), out, sol), made
 
 
 @functools.partial(jax.jit,
                    static_argnames=("route_len", "window", "neighbours", "pool", "chunk", "iterate", "segments"))
-def _refine_batch(instances, solution, rounds, kicks, kick_rounds, keys, route_len, window, neighbours, pool,
-                  chunk, iterate, segments):
+def _refine_batch(instances, solution, rounds, kicks, kick_rounds, keys, deadlines, route_len, window, neighbours,
+                  pool, chunk, iterate, segments):
     def one(args):
-        inst, sol, key, r = args
+        inst, sol, key, r, deadline = args
         return _refine_one(inst, sol, r, kicks, kick_rounds, key, route_len, window, neighbours, pool,
-                           iterate, segments)
+                           iterate, segments, deadline)
 
-    # Chunks bound the memory of the vmapped candidate tables.
-    return lax.map(one, (instances, solution, keys, rounds), batch_size=chunk)
+    # Chunks bound the memory of the vmapped candidate tables. Chunks of one
+    # are not vmapped, so that the loop's conds stay conds (vmapped, a cond
+    # with a traced predicate runs both branches).
+    return lax.map(one, (instances, solution, keys, rounds, deadlines), batch_size=None if chunk == 1 else chunk)
 
 
 def refine(
@@ -297,6 +357,19 @@ def refine(
     ``jit`` pass it, computed outside, or routes get ``N`` slots (with a warning).
     Returns the input where the result would cost more.
     """
+    if isinstance(kicks, bool) or not isinstance(kicks, int) or kicks < 0:
+        raise ValueError(f"kicks must be an integer >= 0, got {kicks!r}")
+    return _run(instances, solution, rounds, kicks, kick_rounds, key, route_len, None,
+                dict(window=window, neighbours=neighbours, pool=pool, segments=segments, chunk=chunk))[0]
+
+
+# refine's static knobs, which refine_within passes on.
+_KNOBS = ("window", "neighbours", "pool", "segments", "chunk")
+
+
+def _run(instances, solution, rounds, kicks, kick_rounds, key, route_len, deadlines, knobs):
+    """:func:`refine`'s program on a batch: ``(solution, kicks made per instance (B,))``;
+    ``deadlines`` (B, 2) (see :func:`_left`) or None."""
     k = route_len
     if k is None:
         k = mode_dp.concrete_route_length(instances)
@@ -304,19 +377,28 @@ def refine(
             warnings.warn(
                 "refine traced under an outer jit cannot read n and m, so routes get N slots "
                 "(correct but slower); pass route_len=max_route_length(instances) from outside",
-                stacklevel=2,
+                stacklevel=3,
             )
             k = int(instances.half_sizes.shape[-1])
-    if chunk is None:
-        chunk = 1 if jax.default_backend() == "cpu" else 64
+    defaults = {name: p.default for name, p in inspect.signature(refine).parameters.items() if name in _KNOBS}
+    unknown = set(knobs) - set(defaults)
+    if unknown:
+        raise TypeError(f"unknown refine knobs {sorted(unknown)}; valid: {', '.join(_KNOBS)}")
+    knobs = {**defaults, **knobs}
+    if knobs["chunk"] is None:
+        knobs["chunk"] = default_chunk()
     batch = instances.half_sizes.shape[0]
     rounds = jnp.broadcast_to(jnp.asarray(rounds, jnp.int32), (batch,))
-    if isinstance(kicks, bool) or not isinstance(kicks, int) or kicks < 0:
-        raise ValueError(f"kicks must be an integer >= 0, got {kicks!r}")
     kick_rounds = jnp.max(rounds) if kick_rounds is None else jnp.asarray(kick_rounds, jnp.int32)
     keys = jax.random.split(jax.random.PRNGKey(0) if key is None else key, batch)
-    return _refine_batch(instances, solution, rounds, jnp.asarray(kicks, jnp.int32), kick_rounds, keys, k,
-                         window, neighbours, pool, chunk, kicks > 0, segments)
+    return _refine_batch(instances, solution, rounds, jnp.asarray(kicks, jnp.int32), kick_rounds, keys, deadlines,
+                         k, iterate=kicks > 0 or deadlines is not None, **knobs)
+
+
+def default_chunk() -> int:
+    """Instances :func:`refine` searches at once by default: 1 on CPU, where a
+    vmapped while loop only waits for its slowest instance, else 64."""
+    return 1 if jax.default_backend() == "cpu" else 64
 
 
 def refine_within(
@@ -325,58 +407,38 @@ def refine_within(
     seconds: float,
     rounds: int = 10,
     *,
+    max_kicks: int | None = None,
     kick_rounds: int | None = None,
     key: jax.Array | None = None,
     route_len: int | None = None,
-    step: int = 2,
     **knobs,
-) -> tuple[Solution, int]:
-    """:func:`refine` within ``seconds`` of wall time (for the whole batch),
-    then iterated local search until they are spent: ``(solution, kicks made
-    per map)``.
+) -> tuple[Solution, np.ndarray]:
+    """:func:`refine`, then iterated local search, until ``seconds`` of wall
+    time (for the whole batch, counted from this call) are spent: ``(solution,
+    kicks whose descent finished, per map (B,))``.
 
-    The descent (at most ``rounds`` rounds) runs as :func:`refine` calls of
-    ``step`` rounds each, the same moves as one call: a map whose orders a
-    step left unchanged gets no more rounds, and the descent stops early
-    once the next step would not fit (each step's estimate: the last one's
-    time). Then :func:`refine` on its own result, each call with as many
-    kicks as the last call's time per kick says fit in what is left (the
-    first estimate: the descent's time, as a kick repairs with a descent
-    like it). It stops when one more kick would not fit, so the
-    batch takes about ``seconds`` (at least one step). Compile first (any
-    :func:`refine` call on the same shapes), or the first call pays for it.
-    Never costlier than ``solution``; the result depends on the machine's speed.
+    One compiled program, :func:`refine` with a deadline per map: maps are
+    searched one chunk after another (``chunk`` of :func:`refine`), chunk
+    ``c`` until ``c + 1`` chunks' shares of the budget have passed, so a
+    chunk that stops early (at ``max_kicks``, default: no limit) leaves its
+    time to the next. The host's clock is read after every search round,
+    and each map gets at least one round; the rounds of the descent and of
+    each kick's are bounded as in :func:`refine`. Compile first (a call
+    with ``seconds=0`` on the same shapes: one round per map), or the first
+    call spends the budget compiling. Never costlier than ``solution``; the
+    result depends on the machine's speed.
     """
-    import time
-
     began = time.perf_counter()
     seconds = float(seconds)
-    if isinstance(step, bool) or not isinstance(step, int) or step < 1:
-        raise ValueError(f"step must be an integer >= 1, got {step!r}")
-    key = jax.random.PRNGKey(0) if key is None else key
-    k = route_len if route_len is not None else mode_dp.concrete_route_length(instances)
-    run = lambda sol, r, kicks, i: refine(instances, sol, r, kicks=kicks, kick_rounds=kick_rounds,  # noqa: E731
-                                          key=jax.random.fold_in(key, i), route_len=k, **knobs)
-    # Maps whose orders a step left unchanged are at a local optimum: later
-    # steps give them no rounds, so the steps add up to one call's rounds.
-    active = np.ones(instances.half_sizes.shape[0], bool)
-    done = 0
-    while done < rounds and active.any():
-        started = time.perf_counter()
-        before = np.asarray(solution.area)
-        step_rounds = np.where(active, min(step, rounds - done), 0)
-        solution = jax.block_until_ready(run(solution, step_rounds, 0, 0))
-        done += step
-        active &= np.any(np.asarray(solution.area) != before, axis=-1)
-        if active.any() and seconds - (time.perf_counter() - began) < time.perf_counter() - started:
-            return solution, 0
-    per_kick = time.perf_counter() - began
-    made, calls = 0, 1
-    while True:
-        kicks = int((seconds - (time.perf_counter() - began)) / per_kick)
-        if kicks < 1:
-            return solution, made
-        started = time.perf_counter()
-        solution = jax.block_until_ready(run(solution, rounds, kicks, calls))
-        per_kick = (time.perf_counter() - started) / kicks
-        made, calls = made + kicks, calls + 1
+    if not seconds >= 0.0:
+        raise ValueError(f"seconds must be >= 0, got {seconds!r}")
+    if max_kicks is None:
+        max_kicks = 2**30
+    elif isinstance(max_kicks, bool) or not isinstance(max_kicks, int) or max_kicks < 0:
+        raise ValueError(f"max_kicks must be an integer >= 0 or None, got {max_kicks!r}")
+    batch = int(instances.half_sizes.shape[0])
+    chunk = knobs.get("chunk") or default_chunk()  # _run checks the knobs
+    ends = np.minimum((np.arange(batch) // chunk + 1) * chunk, batch)
+    deadlines = jnp.asarray(to_deadline(began - _ORIGIN + seconds * ends / batch))
+    solution, made = _run(instances, solution, rounds, max_kicks, kick_rounds, key, route_len, deadlines, knobs)
+    return solution, np.asarray(made)
