@@ -96,6 +96,22 @@ def test_refine_within_a_large_budget_is_refine_with_kicks(batch, chunk):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
+@pytest.mark.parametrize("threads", [2, 3])
+def test_threads_split_the_batch_without_changing_results(threads):
+    # 5 maps: the last part is padded with copies of the last map.
+    instances = generator.generate_batch(jax.random.PRNGKey(8), M, N, 5)
+    start = policies.solve_batch(instances, "greedy", jax.random.PRNGKey(0))
+    key = jax.random.PRNGKey(4)
+    one = refine.refine(instances, start, 4, kicks=2, key=key, threads=1)
+    split = refine.refine(instances, start, 4, kicks=2, key=key, threads=threads)
+    within, kicks = refine.refine_within(instances, start, 600.0, 4, max_kicks=2, key=key, threads=threads)
+    np.testing.assert_array_equal(kicks, 2)
+    for a, b, c in zip(jax.tree.leaves(one), jax.tree.leaves(split), jax.tree.leaves(within)):
+        assert b.shape == a.shape
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(c))
+
+
 def test_refine_within_refuses_bad_arguments(batch):
     instances, start = batch
     for bad in (-1.0, float("nan")):
@@ -105,6 +121,9 @@ def test_refine_within_refuses_bad_arguments(batch):
         refine.refine_within(instances, start, 0.1, max_kicks=-1)
     with pytest.raises(TypeError, match="unknown refine knobs"):
         refine.refine_within(instances, start, 0.1, windows=3)
+    for bad in (0, 1.5, True):
+        with pytest.raises(ValueError, match="threads must be"):
+            refine.refine(instances, start, 1, threads=bad)
 
 
 def test_budget_strings_parse():

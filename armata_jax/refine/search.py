@@ -12,8 +12,10 @@ nothing improves. The final orders get their modes from
 
 from __future__ import annotations
 
+import concurrent.futures
 import functools
 import inspect
+import os
 import time
 import warnings
 
@@ -335,6 +337,7 @@ def refine(
     pool: int = 32,
     segments: int = 8,
     chunk: int | None = None,
+    threads: int | None = None,
 ) -> Solution:
     """Local search (2-opt, or-opt, exchanges of areas and of segments) at mode-optimal cost, then
     :func:`refine_modes` (batched).
@@ -353,23 +356,27 @@ def refine(
     the segments starting or ending at each area may trade places (0: none),
     ``chunk`` the instances searched at once, vmapped (default: 1 on CPU,
     where a vmapped while-loop only waits for its slowest instance, else 64).
+    ``threads`` splits the batch into as many parts, each searched from its
+    own host thread (default :func:`default_threads`: the CPU's cores on CPU;
+    the same results, about 1.4-1.7x faster on 2 cores).
     ``route_len`` (static) overrides :func:`max_route_length`; under an outer
     ``jit`` pass it, computed outside, or routes get ``N`` slots (with a warning).
     Returns the input where the result would cost more.
     """
     if isinstance(kicks, bool) or not isinstance(kicks, int) or kicks < 0:
         raise ValueError(f"kicks must be an integer >= 0, got {kicks!r}")
-    return _run(instances, solution, rounds, kicks, kick_rounds, key, route_len, None,
-                dict(window=window, neighbours=neighbours, pool=pool, segments=segments, chunk=chunk))[0]
+    return _run(instances, solution, rounds, kicks, kick_rounds, key, route_len,
+                dict(window=window, neighbours=neighbours, pool=pool, segments=segments, chunk=chunk), threads)[0]
 
 
 # refine's static knobs, which refine_within passes on.
 _KNOBS = ("window", "neighbours", "pool", "segments", "chunk")
 
 
-def _run(instances, solution, rounds, kicks, kick_rounds, key, route_len, deadlines, knobs):
-    """:func:`refine`'s program on a batch: ``(solution, kicks made per instance (B,))``;
-    ``deadlines`` (B, 2) (see :func:`_left`) or None."""
+def _run(instances, solution, rounds, kicks, kick_rounds, key, route_len, knobs, threads=None, budget=None):
+    """:func:`refine`'s program on a batch: ``(solution, kicks made per instance (B,))``.
+    ``budget``: ``(began, seconds)`` of :func:`refine_within` (the clock's
+    :func:`time.perf_counter`), or None."""
     k = route_len
     if k is None:
         k = mode_dp.concrete_route_length(instances)
@@ -385,14 +392,66 @@ def _run(instances, solution, rounds, kicks, kick_rounds, key, route_len, deadli
     if unknown:
         raise TypeError(f"unknown refine knobs {sorted(unknown)}; valid: {', '.join(_KNOBS)}")
     knobs = {**defaults, **knobs}
-    if knobs["chunk"] is None:
-        knobs["chunk"] = default_chunk()
+    chunk = knobs["chunk"] = default_chunk() if knobs["chunk"] is None else knobs["chunk"]
+    threads = default_threads() if threads is None else threads
+    if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
+        raise ValueError(f"threads must be an integer >= 1, got {threads!r}")
     batch = instances.half_sizes.shape[0]
     rounds = jnp.broadcast_to(jnp.asarray(rounds, jnp.int32), (batch,))
     kick_rounds = jnp.max(rounds) if kick_rounds is None else jnp.asarray(kick_rounds, jnp.int32)
     keys = jax.random.split(jax.random.PRNGKey(0) if key is None else key, batch)
-    return _refine_batch(instances, solution, rounds, jnp.asarray(kicks, jnp.int32), kick_rounds, keys, deadlines,
-                         k, iterate=kicks > 0 or deadlines is not None, **knobs)
+    iterate = kicks > 0 or budget is not None
+    kicks = jnp.asarray(kicks, jnp.int32)
+    args = (instances, solution, rounds, keys)
+    if any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(args)):
+        threads = 1  # under an outer jit: one program
+    parts = max(1, min(threads, batch))
+    size = -(-batch // parts)
+    # Parts of one size (one program): the last is padded with copies of the
+    # batch's last map, searched for one round at most and then dropped.
+    pad = parts * size - batch
+    if parts > 1:  # split on the host: eager device ops would each compile and dispatch
+        args = jax.tree.map(lambda x: np.concatenate([np.asarray(x), np.repeat(np.asarray(x)[-1:], pad, axis=0)]),
+                            args)
+    real = np.arange(parts * size) < batch
+
+    def search(part):
+        lo, hi = part * size, (part + 1) * size
+        deadlines = None
+        if budget is not None:
+            began, seconds = budget
+            # Chunk c of the part's real maps until c + 1 chunks' shares have passed.
+            count = int(real[lo:hi].sum())
+            ends = np.minimum((np.arange(size) // chunk + 1) * chunk, count)
+            at = np.where(real[lo:hi], began - _ORIGIN + seconds * ends / count, 0.0)
+            deadlines = jnp.asarray(to_deadline(at))
+        inst, sol, r, kk = jax.tree.map(lambda x: x[lo:hi], args) if parts > 1 else args
+        return _refine_batch(inst, sol, r, kicks, kick_rounds, kk, deadlines, k, iterate=iterate, **knobs)
+
+    if parts == 1:
+        return search(0)
+    # The first part of a new program runs alone, so that one thread compiles it, not all.
+    signature = (jax.tree.map(lambda x: (x.shape, x.dtype), args), size, k, iterate, budget is None,
+                 tuple(sorted(knobs.items())))
+    outs = []
+    if signature not in _COMPILED:
+        outs.append(jax.block_until_ready(search(0)))
+        _COMPILED.add(signature)
+    # One host thread per part: a part's small ops keep about one core busy.
+    with concurrent.futures.ThreadPoolExecutor(parts) as pool:
+        outs += pool.map(lambda part: jax.block_until_ready(search(part)), range(len(outs), parts))
+    return jax.tree.map(lambda *xs: jnp.asarray(np.concatenate(xs)[:batch]), *outs)
+
+
+_COMPILED: set = set()  # the programs _run has compiled (their signatures)
+
+
+def default_threads() -> int:
+    """Host threads :func:`refine` splits a batch over by default: the usable
+    CPU cores on CPU, else 1."""
+    if jax.default_backend() != "cpu":
+        return 1
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
 
 
 def default_chunk() -> int:
@@ -411,19 +470,21 @@ def refine_within(
     kick_rounds: int | None = None,
     key: jax.Array | None = None,
     route_len: int | None = None,
+    threads: int | None = None,
     **knobs,
 ) -> tuple[Solution, np.ndarray]:
     """:func:`refine`, then iterated local search, until ``seconds`` of wall
     time (for the whole batch, counted from this call) are spent: ``(solution,
     kicks whose descent finished, per map (B,))``.
 
-    One compiled program, :func:`refine` with a deadline per map: maps are
-    searched one chunk after another (``chunk`` of :func:`refine`), chunk
-    ``c`` until ``c + 1`` chunks' shares of the budget have passed, so a
+    One compiled program, :func:`refine` with a deadline per map: each of
+    the ``threads`` parts of the batch (as in :func:`refine`) is searched
+    one chunk after another (``chunk`` of :func:`refine`), chunk ``c``
+    until ``c + 1`` chunks' shares of the part's budget have passed, so a
     chunk that stops early (at ``max_kicks``, default: no limit) leaves its
-    time to the next. The host's clock is read after every search round,
-    and each map gets at least one round; the rounds of the descent and of
-    each kick's are bounded as in :func:`refine`. Compile first (a call
+    time to the next. The host's clock is read from inside the loop (see
+    :func:`_tick`); each map gets at least one round, and the rounds of
+    the descent and of each kick's are bounded as in :func:`refine`. Compile first (a call
     with ``seconds=0`` on the same shapes: one round per map), or the first
     call spends the budget compiling. Never costlier than ``solution``; the
     result depends on the machine's speed.
@@ -436,9 +497,6 @@ def refine_within(
         max_kicks = 2**30
     elif isinstance(max_kicks, bool) or not isinstance(max_kicks, int) or max_kicks < 0:
         raise ValueError(f"max_kicks must be an integer >= 0 or None, got {max_kicks!r}")
-    batch = int(instances.half_sizes.shape[0])
-    chunk = knobs.get("chunk") or default_chunk()  # _run checks the knobs
-    ends = np.minimum((np.arange(batch) // chunk + 1) * chunk, batch)
-    deadlines = jnp.asarray(to_deadline(began - _ORIGIN + seconds * ends / batch))
-    solution, made = _run(instances, solution, rounds, max_kicks, kick_rounds, key, route_len, deadlines, knobs)
+    solution, made = _run(instances, solution, rounds, max_kicks, kick_rounds, key, route_len, knobs, threads,
+                          (began, seconds))
     return solution, np.asarray(made)
