@@ -18,9 +18,11 @@ optionally followed by ``+refine[:R]``; sampling at
 ``strategies.SAMPLE_TEMPERATURE``); ``--checkpoint`` and ``--strategy``
 apply to ``--policy model`` only; ``--seconds`` (the time limit per map,
 default 2) to ``ortools`` and ``pyvrp``; ``--workers`` (processes, default 1)
-to the classical solvers. ``--refine`` (``--rounds R``, default 10) refines
-the solutions of any policy; ``--time-limit S`` then iterates the local search
-until the solve has taken about S seconds per map (after compilation).
+to the classical solvers. ``--refine`` refines the solutions of any
+policy: a descent of at most 10 rounds, then iterated local search until the
+solve has taken about 0.05 s per map (after compilation); ``--time-limit S``
+sets that budget, ``--rounds R`` the descent's rounds (alone, a descent of R
+rounds with no budget: the same result on any machine).
 
 ``MAPS`` is a batch of maps as ``.npz`` or one map as JSON, ``PLANS`` the
 solutions as ``.npz`` or one map's JSON routes (PROBLEM.md's formats, told
@@ -90,6 +92,9 @@ SOLVERS: dict[str, Callable[[], Callable]] = {
 # The classical solvers (armata_jax.baselines.run.METHODS), run outside jit.
 CLASSICAL = ("ortools", "pyvrp", "exact")
 DEFAULT_SECONDS = 2.0
+# --refine's budget per map without --rounds or --time-limit: the descent, then
+# kicks until the solve has taken this long (issue 12: a plan in 50 ms).
+DEFAULT_REFINE_SECONDS = 0.05
 
 
 # --------------------------------------------------------------------- arguments
@@ -190,12 +195,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=_positive_int, default=None,
                    help="processes for ortools/pyvrp/exact (default 1)")
     p.add_argument("--refine", action="store_true",
-                   help="improve the solutions of any policy: local search (2-opt, or-opt, exchanges of areas and segments) with "
-                   "optimal corners/patterns by dynamic programming (armata_jax.refine)")
-    p.add_argument("--rounds", type=_positive_int, default=10, help="local-search rounds for --refine (default 10)")
+                   help="improve the solutions of any policy: local search (2-opt, or-opt, exchanges of areas and "
+                   "segments) with optimal corners/patterns by dynamic programming (armata_jax.refine), then "
+                   f"iterated local search until the solve has taken {DEFAULT_REFINE_SECONDS:g} s per map "
+                   "(after compilation; see --rounds and --time-limit)")
+    p.add_argument("--rounds", type=_positive_int, default=None,
+                   help="local-search rounds of the descent (default 10); alone with --refine: exactly this "
+                   "descent, no time budget and no iterated search (the same result on any machine)")
     p.add_argument("--time-limit", type=_positive_float, default=None, metavar="SECONDS",
-                   help="seconds per map (after compilation): --refine, then iterated local search until "
-                   "the solve, decoding included, has taken this long (implies --refine)")
+                   help="seconds per map (after compilation): the descent, then iterated local search until "
+                   f"the solve, decoding included, has taken this long (implies --refine; its default is "
+                   f"{DEFAULT_REFINE_SECONDS:g})")
     p.add_argument("--plot", default=None, metavar="FILE.png", help="also draw one solved map")
     p.add_argument("--plot-index", type=_nonnegative_int, default=0, help="which instance --plot draws (default 0)")
     p.set_defaults(func=cmd_solve)
@@ -377,6 +387,8 @@ def _check_solve_arguments(args) -> None:
         raise CLIError(f"--seconds applies to --policy ortools or pyvrp, not {args.policy}", EXIT_INVALID)
     if args.workers is not None and args.policy not in CLASSICAL:
         raise CLIError(f"--workers applies to --policy {'|'.join(CLASSICAL)}, not {args.policy}", EXIT_INVALID)
+    if args.rounds is not None and not (args.refine or args.time_limit is not None):
+        raise CLIError("--rounds applies to --refine or --time-limit", EXIT_INVALID)
     outputs = {"--out": args.out}
     if args.plot is not None:
         outputs["--plot"] = args.plot
@@ -410,7 +422,9 @@ def cmd_solve(args) -> int:
     _check_solve_arguments(args)
     refinement = None
     if args.refine or args.time_limit is not None:
-        refinement = strategies.Refine(args.rounds, args.time_limit)
+        # --rounds alone asks for a fixed amount of work, so no budget.
+        seconds = args.time_limit if args.time_limit is not None or args.rounds is not None else DEFAULT_REFINE_SECONDS
+        refinement = strategies.Refine(args.rounds or strategies.DEFAULT_REFINE_ROUNDS, seconds)
     modes = False
     if args.policy == MODEL:
         fn, variables, label, strategy = _model_solver(args)

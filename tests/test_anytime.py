@@ -146,6 +146,14 @@ def test_cli_time_limit(tmp_path, capsys, batch):
     assert "iterated to 0.05 s per map" in stdout
     solution, cost, seconds = io.load_solutions(out, instances=instances)
     np.testing.assert_allclose(cost, _costs(instances, solution), rtol=1e-6)
+    # --refine alone: the same budget, 0.05 s per map; with --rounds alone, that descent and no budget.
+    assert cli.main(["solve", str(maps), "--policy", "greedy", "--refine", "--out", str(out)]) == 0
+    assert "+ refine (10 rounds, then iterated to 0.05 s per map)" in capsys.readouterr().out
+    assert cli.main(["solve", str(maps), "--policy", "greedy", "--refine", "--rounds", "3", "--out", str(out)]) == 0
+    assert "+ refine (3 rounds)" in capsys.readouterr().out
+    solution, _, _ = io.load_solutions(out, instances=instances)
+    np.testing.assert_array_equal(
+        solution.area, refine.refine(instances, policies.solve_batch(instances, "greedy", jax.random.PRNGKey(0)), 3).area)
     assert cli.main(["solve", str(maps), "--strategy", "greedy+refine", "--time-limit", "1",
                      "--out", str(out)]) == 2
     assert "both ask for refinement" in capsys.readouterr().err

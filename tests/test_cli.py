@@ -285,6 +285,7 @@ def test_solve_refuses_bad_strategies_before_work(tmp_path, capsys, instances_fi
     for args, match in (
         (["--strategy", "sample:0"], "unknown strategy 'sample:0'; use 'greedy', 'sample:K', 'augment:8', "),
         (["--strategy", "greedy+refine", "--refine"], "both ask for refinement"),
+        (["--rounds", "3"], "--rounds applies to --refine or --time-limit"),
     ):
         code, stdout, err = run(capsys, "solve", instances_file, "--out", out, *args)
         assert code == 2 and stdout == "" and err.startswith("armata: error:") and match in err, err
