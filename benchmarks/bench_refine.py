@@ -1,6 +1,7 @@
 """Mode refinement and local search on greedy solutions.
 
     python benchmarks/bench_refine.py [--count 128] [--sizes 8x72,12x180] [--chunk C] [--segments 0,8]
+                                      [--threads 1,2]
 
 For ``count`` random instances of each ``(m, n)`` (``generate_batch`` with
 ``PRNGKey(0)``), prints the mean total cost of the greedy solutions, after
@@ -9,7 +10,8 @@ for each ``segments`` (partners of the segment exchanges, 0: none), and the
 time per instance of each, measured on a second call (after compilation;
 ``rounds`` is traced, so the round counts share one compiled program).
 ``rounds=1`` is about the time of one search round (plus the layout changes
-and ``refine_modes``, about the ``refine_modes`` line).
+and ``refine_modes``, about the ``refine_modes`` line). ``--threads`` times
+each of those host-thread counts (default: ``refine``'s, the CPU's cores).
 """
 
 from __future__ import annotations
@@ -37,6 +39,7 @@ def main() -> None:
     parser.add_argument("--sizes", default="8x72,12x180", help="comma-separated MxN")
     parser.add_argument("--chunk", type=int, default=None, help="instances searched at once (refine's default)")
     parser.add_argument("--segments", default="0,8", help="comma-separated segment-exchange partners to time")
+    parser.add_argument("--threads", default=None, help="comma-separated host-thread counts (default: refine's)")
     args = parser.parse_args()
     print(f"jax {jax.__version__} on {jax.devices()[0].platform}, {args.count} instances per size")
     for size in args.sizes.split(","):
@@ -49,11 +52,13 @@ def main() -> None:
         print(f"({m},{n}) refine_modes        cost {mean_cost(insts, run.result):9.4f}  "
               f"{run.seconds / args.count * 1e3:8.2f} ms/instance  (first call {run.compile_seconds:.1f} s)")
 
-        for segments in (int(v) for v in args.segments.split(",")):
-            search = functools.partial(refine.refine, chunk=args.chunk, segments=segments)
+        threads = [None] if args.threads is None else [int(v) for v in args.threads.split(",")]
+        for segments, thread in ((s, t) for s in (int(v) for v in args.segments.split(",")) for t in threads):
+            search = functools.partial(refine.refine, chunk=args.chunk, segments=segments, threads=thread)
+            label = "" if thread is None else f" threads={thread}"
             for rounds in (1, 10, 50):
                 run = timed(search, insts, greedy, rounds)
-                print(f"({m},{n}) refine segments={segments:<2d} rounds={rounds:<3d}   cost "
+                print(f"({m},{n}) refine segments={segments:<2d}{label} rounds={rounds:<3d}   cost "
                       f"{mean_cost(insts, run.result):9.4f}  {run.seconds / args.count * 1e3:8.2f} ms/instance  "
                       f"(first call {run.compile_seconds:.1f} s)")
 
