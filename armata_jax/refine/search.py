@@ -358,7 +358,7 @@ def refine(
     where a vmapped while-loop only waits for its slowest instance, else 64).
     ``threads`` splits the batch into as many parts, each searched from its
     own host thread (default :func:`default_threads`: the CPU's cores on CPU;
-    the same results, about 1.4-1.7x faster on 2 cores).
+    the same results, 1.2-1.7x faster on 2 cores: benchmarks/bench_refine.py).
     ``route_len`` (static) overrides :func:`max_route_length`; under an outer
     ``jit`` pass it, computed outside, or routes get ``N`` slots (with a warning).
     Returns the input where the result would cost more.
