@@ -112,6 +112,28 @@ def test_threads_split_the_batch_without_changing_results(threads):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(c))
 
 
+def test_the_clock_is_read_at_the_pace_of_the_rounds(monkeypatch):
+    # A fake clock that loses 1/16 s a round (exact in float32): 1 s lasts
+    # exactly 16 rounds. Each reading plans the next for when half of what is
+    # left may be spent: rounds 1 (no pace yet), 2 (14/16 left: 7 rounds
+    # ahead), 10 (6/16: 3 ahead), 14 (2/16: 1 ahead), and 16, when it has run out.
+    from armata_jax.refine import search
+
+    reads = []
+
+    def fake(deadline, total):
+        reads.append(int(total))
+        return np.asarray(1.0 - np.asarray(total, np.float64) / 16, np.float32)
+
+    monkeypatch.setattr(search, "_seconds_left", fake)
+    jax.clear_caches()  # trace anew, with the fake
+    instances = generator.generate_batch(jax.random.PRNGKey(9), 2, 7, 1)
+    start = policies.solve_batch(instances, "greedy", jax.random.PRNGKey(0))
+    refine.refine_within(instances, start, 1.0, threads=1)
+    jax.clear_caches()  # no later test may run the fake
+    assert reads == [1, 2, 10, 14, 16]
+
+
 def test_refine_within_refuses_bad_arguments(batch):
     instances, start = batch
     for bad in (-1.0, float("nan")):

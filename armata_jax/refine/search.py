@@ -408,7 +408,8 @@ def _run(instances, solution, rounds, kicks, kick_rounds, key, route_len, knobs,
     parts = max(1, min(threads, batch))
     size = -(-batch // parts)
     # Parts of one size (one program): the last is padded with copies of the
-    # batch's last map, searched for one round at most and then dropped.
+    # batch's last map, dropped after. Their search costs no wall time (the
+    # other parts have as many maps), and with a budget they get one round.
     pad = parts * size - batch
     if parts > 1:  # split on the host: eager device ops would each compile and dispatch
         args = jax.tree.map(lambda x: np.concatenate([np.asarray(x), np.repeat(np.asarray(x)[-1:], pad, axis=0)]),
