@@ -28,7 +28,7 @@ import jax
 import orbax.checkpoint as ocp
 from flax.traverse_util import flatten_dict
 
-from armata_jax import checks, decoding, problem, strategies
+from armata_jax import checks, decoding, parallel, problem, strategies
 from armata_jax.nn.model import ModelConfig, init_params
 from armata_jax.problem import Instance, Solution
 
@@ -47,14 +47,21 @@ def make_solver(
     model_config: ModelConfig,
     strategy: str | strategies.Strategy | strategies.Decoder = "greedy",
     max_parallel: int = DEFAULT_MAX_PARALLEL,
+    threads: int | None = None,
 ) -> Callable[..., tuple[Solution, jax.Array]]:
-    """The jitted solver ``(variables, instances, key, temperature) -> (Solution, cost)``.
+    """The solver ``(variables, instances, key, temperature) -> (Solution, cost)``.
 
     ``strategy``: a decoder (``strategies.parse``; ``ValueError`` for one with
     ``+refine``, which runs outside ``jit``: see :func:`solve`).
     ``temperature`` is a float (traced: changing it does not recompile).
     Cached per arguments, so repeated calls reuse the compiled program (one
     compilation per input shape). Time it with ``armata_jax.timing.timed``.
+    ``threads`` (default :func:`armata_jax.parallel.default_threads`: the
+    CPU's cores on CPU) splits a batch over host threads, with the same
+    results, for decoders that draw nothing (``greedy``, ``augment:8``,
+    ``starts:K``); then the solver is a Python function that calls the
+    jitted one on each part. With one thread, or a decoder that samples
+    (whose draws depend on the batch), it is the jitted function itself.
     """
     spec = strategies.parse(strategy)
     if spec.refine is not None:
@@ -63,7 +70,20 @@ def make_solver(
             f"'+refine'; use inference.solve, or strategies.Refine on its solutions"
         )
     # One cache key per distinct program (a single candidate ignores max_parallel).
-    return _make_solver(model_config, spec.decoder, 0 if spec.candidates == 1 else max_parallel)
+    solver = _make_solver(model_config, spec.decoder, 0 if spec.candidates == 1 else max_parallel)
+    threads = parallel.check_threads(threads)
+    return solver if threads == 1 or spec.decoder.draws else _over_threads(solver, threads)
+
+
+@functools.lru_cache(maxsize=64)
+def _over_threads(solver: Callable, threads: int) -> Callable[..., tuple[Solution, jax.Array]]:
+    def threaded(variables, instances: Instance, key: jax.Array, temperature):
+        if any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(instances)):
+            return solver(variables, instances, key, temperature)  # under an outer jit
+        return parallel.over_parts(lambda _, part: solver(variables, part, key, temperature), instances, threads,
+                                   (solver, parallel.shape_key(instances)))
+
+    return threaded
 
 
 @functools.lru_cache(maxsize=64)

@@ -112,6 +112,12 @@ class Decoder(abc.ABC):
     def candidates(self) -> int:
         """Solutions decoded per instance."""
 
+    @property
+    def draws(self) -> bool:
+        """Whether ``decode`` draws from ``call.key`` (then a map's draws
+        depend on its place in the batch)."""
+        return False
+
     @abc.abstractmethod
     def decode(self, call: DecodeCall) -> tuple[Solution, jax.Array]:
         """``(Solution (B, N), cost (B,))`` of ``call.instances`` (traceable)."""
@@ -169,6 +175,10 @@ class Sample(Counted):
     NAME: ClassVar[str] = "sample"
     COUNT: ClassVar[str] = "samples"
 
+    @property
+    def draws(self) -> bool:
+        return True
+
     def decode(self, call: DecodeCall) -> tuple[Solution, jax.Array]:
         return best_of(call.variables, call.config, call.instances, call.key, samples=self.samples,
                        temperature=call.temperature, max_parallel=call.max_parallel)
@@ -192,6 +202,10 @@ class Augment(Decoder):
     @property
     def candidates(self) -> int:
         return symmetries.NUM_SYMMETRIES * max(self.samples, 1)
+
+    @property
+    def draws(self) -> bool:
+        return self.samples > 0
 
     def decode(self, call: DecodeCall) -> tuple[Solution, jax.Array]:
         return best_of(call.variables, call.config, call.instances, call.key, samples=self.samples,

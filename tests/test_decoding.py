@@ -380,3 +380,22 @@ def test_multi_start_forces_each_first_choice_and_never_loses_to_greedy():
         top = np.argsort(-np.asarray(first[b]), kind="stable")[:min(6, legal)]
         assert int(sol.area[b, 0]) in top
     assert (np.asarray(cost) < np.asarray(greedy_cost) - 1e-6).any()  # another start paid somewhere
+
+
+def test_solvers_split_a_batch_over_threads_with_the_same_results():
+    # 5 maps on 2 threads: the last part is padded. Sampling runs as one part.
+    params = variables()
+    instances = random_batch(5, 3, 8, 5)
+    key = jax.random.PRNGKey(1)
+    for strategy in ("greedy", "augment:8", "starts:3"):
+        one = inference.make_solver(CONFIG, strategy, threads=1)
+        split = inference.make_solver(CONFIG, strategy, threads=2)
+        assert hasattr(one, "lower") and not hasattr(split, "lower")
+        for a, b in zip(jax.tree.leaves(one(params, instances, key, 0.5)),
+                        jax.tree.leaves(split(params, instances, key, 0.5))):
+            assert a.shape == b.shape
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert hasattr(inference.make_solver(CONFIG, "sample:4", threads=2), "lower")
+    assert hasattr(inference.make_solver(CONFIG, "augment:8+sample:2", threads=2), "lower")
+    with pytest.raises(ValueError, match="threads must be"):
+        inference.make_solver(CONFIG, "greedy", threads=0)

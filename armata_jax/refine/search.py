@@ -12,10 +12,8 @@ nothing improves. The final orders get their modes from
 
 from __future__ import annotations
 
-import concurrent.futures
 import functools
 import inspect
-import os
 import time
 import warnings
 
@@ -24,7 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-from armata_jax import problem
+from armata_jax import parallel, problem
 from armata_jax.problem import Instance, Solution
 from armata_jax.refine import mode_dp, moves
 from armata_jax.refine.mode_dp import Geometry
@@ -357,7 +355,7 @@ def refine(
     ``chunk`` the instances searched at once, vmapped (default: 1 on CPU,
     where a vmapped while-loop only waits for its slowest instance, else 64).
     ``threads`` splits the batch into as many parts, each searched from its
-    own host thread (default :func:`default_threads`: the CPU's cores on CPU;
+    own host thread (default :func:`armata_jax.parallel.default_threads`: the CPU's cores on CPU;
     the same results, 1.2-1.7x faster on 2 cores: benchmarks/bench_refine.py).
     ``route_len`` (static) overrides :func:`max_route_length`; under an outer
     ``jit`` pass it, computed outside, or routes get ``N`` slots (with a warning).
@@ -393,9 +391,7 @@ def _run(instances, solution, rounds, kicks, kick_rounds, key, route_len, knobs,
         raise TypeError(f"unknown refine knobs {sorted(unknown)}; valid: {', '.join(_KNOBS)}")
     knobs = {**defaults, **knobs}
     chunk = knobs["chunk"] = default_chunk() if knobs["chunk"] is None else knobs["chunk"]
-    threads = default_threads() if threads is None else threads
-    if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
-        raise ValueError(f"threads must be an integer >= 1, got {threads!r}")
+    threads = parallel.check_threads(threads)
     batch = instances.half_sizes.shape[0]
     rounds = jnp.broadcast_to(jnp.asarray(rounds, jnp.int32), (batch,))
     kick_rounds = jnp.max(rounds) if kick_rounds is None else jnp.asarray(kick_rounds, jnp.int32)
@@ -405,54 +401,23 @@ def _run(instances, solution, rounds, kicks, kick_rounds, key, route_len, knobs,
     args = (instances, solution, rounds, keys)
     if any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(args)):
         threads = 1  # under an outer jit: one program
-    parts = max(1, min(threads, batch))
-    size = -(-batch // parts)
-    # Parts of one size (one program): the last is padded with copies of the
-    # batch's last map, dropped after. Their search costs no wall time (the
-    # other parts have as many maps), and with a budget they get one round.
-    pad = parts * size - batch
-    if parts > 1:  # split on the host: eager device ops would each compile and dispatch
-        args = jax.tree.map(lambda x: np.concatenate([np.asarray(x), np.repeat(np.asarray(x)[-1:], pad, axis=0)]),
-                            args)
-    real = np.arange(parts * size) < batch
+    _, size = parallel.layout(batch, threads)
 
-    def search(part):
-        lo, hi = part * size, (part + 1) * size
+    def search(part, part_args):
         deadlines = None
         if budget is not None:
             began, seconds = budget
-            # Chunk c of the part's real maps until c + 1 chunks' shares have passed.
-            count = int(real[lo:hi].sum())
+            # Chunk c of the part's real maps until c + 1 chunks' shares have
+            # passed; padded maps (see parallel.over_parts) get one round.
+            real = part * size + np.arange(size) < batch
+            count = int(real.sum())
             ends = np.minimum((np.arange(size) // chunk + 1) * chunk, count)
-            at = np.where(real[lo:hi], began - _ORIGIN + seconds * ends / count, 0.0)
-            deadlines = jnp.asarray(to_deadline(at))
-        inst, sol, r, kk = jax.tree.map(lambda x: x[lo:hi], args) if parts > 1 else args
+            deadlines = jnp.asarray(to_deadline(np.where(real, began - _ORIGIN + seconds * ends / count, 0.0)))
+        inst, sol, r, kk = part_args
         return _refine_batch(inst, sol, r, kicks, kick_rounds, kk, deadlines, k, iterate=iterate, **knobs)
 
-    if parts == 1:
-        return search(0)
-    # The first part of a new program runs alone, so that one thread compiles it, not all.
-    signature = (jax.tree.map(lambda x: (x.shape, x.dtype), args), size, k, iterate, budget is None,
-                 tuple(sorted(knobs.items())))
-    outs = []
-    if signature not in _COMPILED:
-        outs.append(jax.block_until_ready(search(0)))
-        _COMPILED.add(signature)
-    # One host thread per part: a part's small ops keep about one core busy.
-    with concurrent.futures.ThreadPoolExecutor(parts) as pool:
-        outs += pool.map(lambda part: jax.block_until_ready(search(part)), range(len(outs), parts))
-    return jax.tree.map(lambda *xs: jnp.asarray(np.concatenate(xs)[:batch]), *outs)
-
-
-_COMPILED: set = set()  # the programs _run has compiled (their signatures)
-
-
-def default_threads() -> int:
-    """Host threads :func:`refine` splits a batch over by default: the usable
-    CPU cores on CPU, else 1."""
-    if jax.default_backend() != "cpu":
-        return 1
-    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    signature = (parallel.shape_key(args), k, iterate, budget is None, tuple(sorted(knobs.items())))
+    return parallel.over_parts(search, args, threads, signature)
 
 
 def default_chunk() -> int:

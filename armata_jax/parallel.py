@@ -1,0 +1,79 @@
+"""A batch split over host threads: how ``refine`` and the model's decoders use
+every CPU core.
+
+XLA:CPU runs a small-op program (a search round, a decoding step on a few
+maps) on about one core, so equal parts of a batch, each run from its own
+host thread, use them all; the compiled program releases the GIL.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import os
+from typing import Any, Callable, Hashable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+_COMPILED: set = set()  # the keys of the programs over_parts has run
+
+
+def default_threads() -> int:
+    """Host threads a batch is split over by default: the usable CPU cores on
+    CPU, else 1 (an accelerator runs the whole batch at once)."""
+    if jax.default_backend() != "cpu":
+        return 1
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+
+
+def check_threads(threads: int | None) -> int:
+    """``threads``, or :func:`default_threads` for None; ``ValueError`` unless an int >= 1."""
+    if threads is None:
+        return default_threads()
+    if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
+        raise ValueError(f"threads must be an integer >= 1, got {threads!r}")
+    return threads
+
+
+def layout(batch: int, threads: int) -> tuple[int, int]:
+    """``(parts, size)``: the batch in ``parts`` parts of ``size`` rows, the last padded."""
+    parts = max(1, min(threads, batch))
+    return parts, -(-batch // parts)
+
+
+def over_parts(run: Callable[[int, Any], Any], args: Any, threads: int, key: Hashable) -> Any:
+    """``run(part, part_args)`` on each part of the batch ``args`` (a pytree,
+    leading axis B) in :func:`layout`, one host thread per part; the outputs
+    (pytrees, leading axis the part's size) concatenated, padding dropped.
+
+    Parts have one size, so one program runs them all: the last is padded
+    with copies of the batch's last row. The first call with a new ``key``
+    (what identifies the program: shapes and static arguments) runs part 0
+    alone first, so that one thread compiles it, not all. With one part,
+    ``run(0, args)`` on the arrays as given (under an outer ``jit`` too).
+    """
+    batch = jax.tree.leaves(args)[0].shape[0]
+    parts, size = layout(batch, threads)
+    if parts == 1:
+        return run(0, args)
+    pad = parts * size - batch
+    # Split on the host: eager device slices would each compile and dispatch.
+    host = jax.tree.map(lambda x: np.concatenate([np.asarray(x), np.repeat(np.asarray(x)[-1:], pad, axis=0)]), args)
+
+    def one(part):
+        return jax.block_until_ready(run(part, jax.tree.map(lambda x: x[part * size:(part + 1) * size], host)))
+
+    outs = []
+    if key not in _COMPILED:
+        outs.append(one(0))
+        _COMPILED.add(key)
+    with concurrent.futures.ThreadPoolExecutor(parts) as pool:
+        outs += pool.map(one, range(len(outs), parts))
+    return jax.tree.map(lambda *xs: jnp.asarray(np.concatenate(xs)[:batch]), *outs)
+
+
+def shape_key(tree: Any) -> tuple:
+    """A hashable key of a pytree's structure, shapes and dtypes."""
+    leaves, structure = jax.tree.flatten(tree)
+    return structure, tuple((np.shape(x), str(getattr(x, "dtype", type(x)))) for x in leaves)
