@@ -78,8 +78,6 @@ def make_solver(
 @functools.lru_cache(maxsize=64)
 def _over_threads(solver: Callable, threads: int) -> Callable[..., tuple[Solution, jax.Array]]:
     def threaded(variables, instances: Instance, key: jax.Array, temperature):
-        if any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(instances)):
-            return solver(variables, instances, key, temperature)  # under an outer jit
         return parallel.over_parts(lambda _, part: solver(variables, part, key, temperature), instances, threads,
                                    (solver, parallel.shape_key(instances)))
 

@@ -16,6 +16,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from armata_jax import checks
+
 _COMPILED: set = set()  # the keys of the programs over_parts has run
 
 
@@ -28,12 +30,8 @@ def default_threads() -> int:
 
 
 def check_threads(threads: int | None) -> int:
-    """``threads``, or :func:`default_threads` for None; ``ValueError`` unless an int >= 1."""
-    if threads is None:
-        return default_threads()
-    if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
-        raise ValueError(f"threads must be an integer >= 1, got {threads!r}")
-    return threads
+    """``threads``, or :func:`default_threads` for None; ``ValueError`` unless a positive int."""
+    return default_threads() if threads is None else checks.positive_int("threads", threads)
 
 
 def layout(batch: int, threads: int) -> tuple[int, int]:
@@ -50,12 +48,14 @@ def over_parts(run: Callable[[int, Any], Any], args: Any, threads: int, key: Has
     Parts have one size, so one program runs them all: the last is padded
     with copies of the batch's last row. The first call with a new ``key``
     (what identifies the program: shapes and static arguments) runs part 0
-    alone first, so that one thread compiles it, not all. With one part,
-    ``run(0, args)`` on the arrays as given (under an outer ``jit`` too).
+    alone first, so that one thread compiles it, not all. With one part, or
+    under an outer ``jit`` (traced ``args``: one program), ``run(0, args)``
+    on the arrays as given.
     """
-    batch = jax.tree.leaves(args)[0].shape[0]
+    leaves = jax.tree.leaves(args)
+    batch = leaves[0].shape[0]
     parts, size = layout(batch, threads)
-    if parts == 1:
+    if parts == 1 or any(isinstance(x, jax.core.Tracer) for x in leaves):
         return run(0, args)
     pad = parts * size - batch
     # Split on the host: eager device slices would each compile and dispatch.

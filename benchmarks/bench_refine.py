@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import functools
+import itertools
 import sys
 from pathlib import Path
 
@@ -53,7 +54,7 @@ def main() -> None:
               f"{run.seconds / args.count * 1e3:8.2f} ms/instance  (first call {run.compile_seconds:.1f} s)")
 
         threads = [None] if args.threads is None else [int(v) for v in args.threads.split(",")]
-        for segments, thread in ((s, t) for s in (int(v) for v in args.segments.split(",")) for t in threads):
+        for segments, thread in itertools.product((int(v) for v in args.segments.split(",")), threads):
             search = functools.partial(refine.refine, chunk=args.chunk, segments=segments, threads=thread)
             label = "" if thread is None else f" threads={thread}"
             for rounds in (1, 10, 50):

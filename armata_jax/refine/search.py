@@ -22,7 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-from armata_jax import parallel, problem
+from armata_jax import checks, parallel, problem
 from armata_jax.problem import Instance, Solution
 from armata_jax.refine import mode_dp, moves
 from armata_jax.refine.mode_dp import Geometry
@@ -230,8 +230,8 @@ def _iterated(geom, inst, routes, lengths, centre_d, near, table, pool, rounds, 
     """Descend (at most ``rounds`` rounds), then ``kicks`` times: :func:`perturb`
     the best orders so far and descend again (at most ``kick_rounds``), keeping
     the result when its cost is lower; with a ``deadline`` (see :func:`_left`),
-    also stop once it has passed (checked after every round; at least one round
-    runs). Returns ``(routes, kicks whose descent finished)``. One loop over
+    also stop once it has passed (every round is counted against it, the clock
+    read as :func:`_tick` schedules; at least one round runs). Returns ``(routes, kicks whose descent finished)``. One loop over
     single search rounds, so the program holds one copy of the round (compiles
     about as fast as plain ``refine``)."""
 
@@ -367,8 +367,9 @@ def refine(
                 dict(window=window, neighbours=neighbours, pool=pool, segments=segments, chunk=chunk), threads)[0]
 
 
-# refine's static knobs, which refine_within passes on.
-_KNOBS = ("window", "neighbours", "pool", "segments", "chunk")
+# refine's static knobs and their defaults, which refine_within passes on.
+_KNOBS = {name: p.default for name, p in inspect.signature(refine).parameters.items()
+          if name in ("window", "neighbours", "pool", "segments", "chunk")}
 
 
 def _run(instances, solution, rounds, kicks, kick_rounds, key, route_len, knobs, threads=None, budget=None):
@@ -385,11 +386,10 @@ def _run(instances, solution, rounds, kicks, kick_rounds, key, route_len, knobs,
                 stacklevel=3,
             )
             k = int(instances.half_sizes.shape[-1])
-    defaults = {name: p.default for name, p in inspect.signature(refine).parameters.items() if name in _KNOBS}
-    unknown = set(knobs) - set(defaults)
+    unknown = set(knobs) - set(_KNOBS)
     if unknown:
         raise TypeError(f"unknown refine knobs {sorted(unknown)}; valid: {', '.join(_KNOBS)}")
-    knobs = {**defaults, **knobs}
+    knobs = {**_KNOBS, **knobs}
     chunk = knobs["chunk"] = default_chunk() if knobs["chunk"] is None else knobs["chunk"]
     threads = parallel.check_threads(threads)
     batch = instances.half_sizes.shape[0]
@@ -399,9 +399,6 @@ def _run(instances, solution, rounds, kicks, kick_rounds, key, route_len, knobs,
     iterate = kicks > 0 or budget is not None
     kicks = jnp.asarray(kicks, jnp.int32)
     args = (instances, solution, rounds, keys)
-    if any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(args)):
-        threads = 1  # under an outer jit: one program
-    _, size = parallel.layout(batch, threads)
 
     def search(part, part_args):
         deadlines = None
@@ -409,6 +406,7 @@ def _run(instances, solution, rounds, kicks, kick_rounds, key, route_len, knobs,
             began, seconds = budget
             # Chunk c of the part's real maps until c + 1 chunks' shares have
             # passed; padded maps (see parallel.over_parts) get one round.
+            size = part_args[2].shape[0]
             real = part * size + np.arange(size) < batch
             count = int(real.sum())
             ends = np.minimum((np.arange(size) // chunk + 1) * chunk, count)
@@ -459,10 +457,7 @@ def refine_within(
     seconds = float(seconds)
     if not seconds >= 0.0:
         raise ValueError(f"seconds must be >= 0, got {seconds!r}")
-    if max_kicks is None:
-        max_kicks = 2**30
-    elif isinstance(max_kicks, bool) or not isinstance(max_kicks, int) or max_kicks < 0:
-        raise ValueError(f"max_kicks must be an integer >= 0 or None, got {max_kicks!r}")
+    max_kicks = 2**30 if max_kicks is None else checks.int_at_least("max_kicks", max_kicks, 0)
     solution, made = _run(instances, solution, rounds, max_kicks, kick_rounds, key, route_len, knobs, threads,
                           (began, seconds))
     return solution, np.asarray(made)
