@@ -266,7 +266,8 @@ class Refine:
         route_len = refine.max_route_length(instances)
         if self.seconds is None:
             return lambda solution: refine.refine(instances, solution, self.rounds, route_len=route_len)
-        budget = self.seconds * int(instances.half_sizes.shape[0]) - spent
+        # A decoding that took the whole budget (or compiled in it) leaves none: one round.
+        budget = max(0.0, self.seconds * int(instances.half_sizes.shape[0]) - spent)
         return lambda solution: refine.refine_within(
             instances, solution, budget, self.rounds, route_len=route_len)[0]
 

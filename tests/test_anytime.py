@@ -148,6 +148,13 @@ def test_refine_within_refuses_bad_arguments(batch):
             refine.refine(instances, start, 1, threads=bad)
 
 
+def test_a_budget_the_decoding_spent_gives_one_round(batch):
+    # inference.solve's first call compiles the decoding inside the budget.
+    instances, start = batch
+    out = strategies.Refine(10, 1e-6).apply(instances, start, spent=1.0)
+    np.testing.assert_array_equal(np.asarray(out.area), np.asarray(refine.refine(instances, start, 1).area))
+
+
 def test_budget_strings_parse():
     spec = strategies.parse("augment:8+refine@0.05")
     assert spec.refine == strategies.Refine(10, 0.05) and str(spec) == "augment:8+refine:10@0.05"
