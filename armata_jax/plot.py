@@ -47,7 +47,7 @@ def _draw_plan(ax, instance: Instance, area, corner, pattern, steps: int, colour
     m, n = agents.shape[0], centers.shape[0]
     exits = np.asarray(problem.mode_table(instance).exit)
     owner = np.full(n, -1)
-    owner[area[:steps]] = np.arange(steps) % m
+    owner[area[:steps]] = np.asarray(problem.agent_of_step(np.arange(steps), m))
     for i in range(n):
         owned = fill and owner[i] >= 0
         ax.add_patch(Rectangle(tuple(centers[i] - half[i]), 2 * half[i], 2 * half[i], lw=0.6, ec="0.6",

@@ -257,6 +257,11 @@ def areas_per_agent(num_areas: int, num_agents: int) -> list[int]:
     return [len(ts) for ts in agent_decisions(num_areas, num_agents)]
 
 
+def route_length(num_areas: int | np.ndarray, num_agents: int | np.ndarray) -> np.ndarray:
+    """Host-side: the most areas one agent covers, ``ceil(n / m)`` (elementwise)."""
+    return -(-np.asarray(num_areas) // np.maximum(np.asarray(num_agents), 1))
+
+
 def sweep_waypoints(center, half_size, swath, corner: int, pattern: int) -> np.ndarray:
     """Host-side: (2L, 2) float64 waypoints of the boustrophedon sweep of one
     area from ``corner`` with ``pattern`` (0: lanes along x, 1: along y).

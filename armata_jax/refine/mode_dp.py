@@ -181,10 +181,10 @@ def concrete_route_length(instances: Instance) -> int | None:
     """``max ceil(n / m)`` over a batch, or None when the masks are traced."""
     try:
         n = np.asarray(instances.num_areas).reshape(-1)
-        m = np.maximum(np.asarray(instances.num_agents).reshape(-1), 1)
+        m = np.asarray(instances.num_agents).reshape(-1)
     except jax.errors.TracerArrayConversionError:
         return None
-    return max(1, int(np.max(-(-n // m))))
+    return max(1, int(np.max(problem.route_length(n, m))))
 
 
 def max_route_length(instances: Instance) -> int:

@@ -342,7 +342,7 @@ def augment_labels(
 def _route_length_bound(config: Config, instances: Instance) -> int:
     """A static ``max ceil(n / m)`` over the training distribution (for ``refine``)."""
     d = config.data
-    return min(int(instances.half_sizes.shape[-1]), -(-d.max_areas // d.min_agents))
+    return min(int(instances.half_sizes.shape[-1]), int(problem.route_length(d.max_areas, d.min_agents)))
 
 
 def improved_labels(
