@@ -58,7 +58,7 @@ def shipped():
     # The stage-2 model (shipped until stage 3 added dynamic features): the
     # README's and docs/performance.md's figures, and faadf50's side of
     # compare_speed.sh, are measured with it.
-    path = os.path.join(os.path.dirname(inference.__file__), "models", "armata_cpu")
+    path = str(ROOT / "tests" / "data" / "models" / "armata_cpu")
     variables, config = inference.load_model(path)
     return variables, config
 

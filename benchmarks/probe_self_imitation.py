@@ -37,7 +37,7 @@ def main() -> None:
     ap.add_argument("--candidates", action="store_true")
     args = ap.parse_args()
     cfg = config_lib.load("configs/cpu_wide.yaml", [
-        "model.dynamic_features=true", "train.init_from=armata_jax/models/armata_cpu",
+        "model.dynamic_features=true", "train.init_from=tests/data/models/armata_cpu",
         f"train.algorithm={args.algorithm}", f"optim.learning_rate={args.lr}", "optim.schedule=constant",
         f"self_improve.num_samples={args.samples}", f"self_improve.temperature={args.temperature}"])
     opt = algorithms.make_optimizer(cfg)

@@ -35,9 +35,9 @@ import numpy as np
 from armata_jax import generator, inference, policies, problem, refine
 from armata_jax.baselines import exact, modes
 
-# The model shipped when the reference was recorded (stage 3), kept in the
-# package after a later one became the default.
-STAGE3_MODEL = os.path.join(os.path.dirname(inference.__file__), "models", "armata_cpu_dynamic")
+# The model shipped when the reference was recorded (stage 3), kept as a test
+# fixture after a later one became the default.
+STAGE3_MODEL = os.path.join(os.path.dirname(os.path.abspath(__file__)), "data", "models", "armata_cpu_dynamic")
 SETS = ("m4_n24", "m8_n72", "m12_n120")
 STRATEGIES = ("greedy", "sample:4", "augment:8")
 SAMPLED = ("sample:4",)  # run per map, unpadded: the noise depends on n
