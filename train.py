@@ -19,6 +19,8 @@ def main(argv: list[str] | None = None) -> int:
                         help="override a config key, e.g. --set train.epochs=5 (repeatable)")
     parser.add_argument("--run-dir", default=None, help="output directory (default runs/<config name>)")
     parser.add_argument("--resume", action="store_true", help="continue the run in --run-dir from its last checkpoint")
+    parser.add_argument("--labels-only", action="store_true",
+                        help="make (or finish) the config's label store in labels.dir, then stop")
     args = parser.parse_args(argv)
     try:
         cfg = config_lib.load(args.config, args.set)
@@ -27,6 +29,18 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     from pathlib import Path
 
+    if args.labels_only:
+        from armata_jax.train import labels
+
+        try:
+            manifest = labels.make_store(cfg)
+        except (labels.StoreError, RuntimeError) as err:
+            print(f"train.py: error: {err}", file=sys.stderr)
+            return 1
+        print(f"{cfg.labels.dir}: {len(manifest['shards'])} shards, {manifest['maps']} maps, "
+              f"mean cost {manifest['mean_cost']:.4f}, {manifest['teacher_core_seconds'] / 3600:.2f} "
+              "teacher core-hours")
+        return 0
     run_dir = args.run_dir or str(Path("runs") / Path(args.config).stem)
     try:
         train(cfg, run_dir, resume=args.resume)

@@ -258,12 +258,14 @@ class Refine:
     def __str__(self) -> str:
         return f"refine:{self.rounds}" + ("" if self.seconds is None else f"@{self.seconds:g}")
 
-    def refiner(self, instances: Instance, spent: float = 0.0) -> Callable[[Solution], Solution]:
+    def refiner(self, instances: Instance, spent: float = 0.0,
+                route_len: int | None = None) -> Callable[[Solution], Solution]:
         """``solution -> refined solution`` for the (concrete) batch ``instances``,
-        its route length read once here. With ``seconds``, ``spent`` is the
-        batch's wall time so far (the decoding's); the budget is
-        ``seconds * B - spent``."""
-        route_len = refine.max_route_length(instances)
+        its route length read once here (``route_len``: a static bound at least
+        every map's ``ceil(n / m)``, so that batches of other sizes reuse one
+        program). With ``seconds``, ``spent`` is the batch's wall time so far
+        (the decoding's); the budget is ``seconds * B - spent``."""
+        route_len = refine.max_route_length(instances) if route_len is None else route_len
         if self.seconds is None:
             return lambda solution: refine.refine(instances, solution, self.rounds, route_len=route_len)
         # A decoding that took the whole budget (or compiled in it) leaves none: one round.
@@ -292,9 +294,10 @@ class Refine:
         result = jax.block_until_ready(self.apply(instances, solution, spent))
         return timing.Timed(result, compiled - began, time.perf_counter() - compiled)
 
-    def apply(self, instances: Instance, solution: Solution, spent: float = 0.0) -> Solution:
+    def apply(self, instances: Instance, solution: Solution, spent: float = 0.0,
+              route_len: int | None = None) -> Solution:
         """The refined ``solution`` of the (concrete) batch ``instances``."""
-        return self.refiner(instances, spent)(solution)
+        return self.refiner(instances, spent, route_len)(solution)
 
 
 # --- The parser -----------------------------------------------------------------
@@ -332,11 +335,25 @@ class Strategy:
         ``raw`` nor refined, whose last step is the same DP)."""
         return not self.raw and self.refine is None
 
+    def finish(self, instances: Instance, solution: Solution, spent: float = 0.0,
+               route_len: int | None = None) -> Solution:
+        """The decoded ``solution`` of the (concrete) batch ``instances`` finished
+        as the string says: refined (``spent``: the decoding's wall time, counted
+        in a budget), given optimal modes, or (``raw``) as it is. ``route_len``:
+        as in :meth:`Refine.refiner`."""
+        if self.refine is not None:
+            return self.refine.apply(instances, solution, spent, route_len)
+        if self.optimal_modes:
+            return optimal_modes(instances, solution, route_len)
+        return solution
 
-def optimal_modes(instances: Instance, solution: Solution) -> Solution:
+
+def optimal_modes(instances: Instance, solution: Solution, route_len: int | None = None) -> Solution:
     """Every area's DP-optimal corner and pattern for the agents' orders
-    (``refine.refine_modes``; never costlier): the default finish of a decode."""
-    return refine.refine_modes(instances, solution, route_len=refine.max_route_length(instances))
+    (``refine.refine_modes``; never costlier): the default finish of a decode.
+    ``route_len``: a static bound at least every map's ``ceil(n / m)``."""
+    route_len = refine.max_route_length(instances) if route_len is None else route_len
+    return refine.refine_modes(instances, solution, route_len=route_len)
 
 
 def forms() -> list[str]:

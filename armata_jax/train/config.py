@@ -23,6 +23,7 @@ from armata_jax.train.schema import (  # noqa: F401  (re-exported)
     Config,
     DataSection,
     EvalSection,
+    LabelsSection,
     ModelConfig,
     OptimSection,
     PPOSection,
@@ -40,7 +41,7 @@ _CHOICES = {
     "data.return_to_start": ("true", "false", "mixed"),
     "reinforce.baseline": ("rollout", "shared", "ema"),
     "ppo.baseline": ("rollout", "shared", "ema"),
-    "train.algorithm": ("reinforce", "ppo", "self_improve"),
+    "train.algorithm": ("reinforce", "ppo", "self_improve", "supervised"),
     "optim.schedule": ("constant", "cosine"),
 }
 _POSITIVE = {
@@ -51,6 +52,7 @@ _POSITIVE = {
     "self_improve.num_samples", "self_improve.temperature",
     "train.epochs", "train.instances_per_epoch", "train.batch_size",
     "eval.val_size", "eval.val_agents", "eval.val_areas", "checkpoint.keep_last",
+    "labels.shards", "labels.shard_size", "labels.pad_areas", "labels.workers",
 }
 
 

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 from armata_jax.nn.model import ModelConfig
 
 __all__ = [
-    "CheckpointSection", "Config", "DataSection", "EvalSection", "ModelConfig",
+    "CheckpointSection", "Config", "DataSection", "EvalSection", "LabelsSection", "ModelConfig",
     "OptimSection", "PPOSection", "ReinforceSection", "SelfImproveSection", "TrainSection",
 ]
 
@@ -93,6 +93,23 @@ class SelfImproveSection:
 
 
 @dataclass(frozen=True)
+class LabelsSection:
+    """The label store (``armata_jax.train.labels``): made by ``train.py
+    --labels-only``, read by ``train.algorithm: supervised``."""
+
+    dir: str = "data/labels"
+    # A model strategy (decoded by teacher_model) or "pyvrp:S".
+    teacher: str = "augment:8+refine@0.05"
+    teacher_model: str = ""  # a saved model directory; "": the shipped model
+    shards: int = 100
+    shard_size: int = 64  # maps per shard, all of one (m, n)
+    seed: int = 0
+    # The teacher solves n rounded up to a multiple of this (fewer programs to compile).
+    pad_areas: int = 30
+    workers: int = 1  # worker processes, each on its own core
+
+
+@dataclass(frozen=True)
 class TrainSection:
     algorithm: str = "reinforce"  # or "ppo", "self_improve"
     epochs: int = 100
@@ -131,5 +148,6 @@ class Config:
     reinforce: ReinforceSection = field(default_factory=ReinforceSection)
     ppo: PPOSection = field(default_factory=PPOSection)
     self_improve: SelfImproveSection = field(default_factory=SelfImproveSection)
+    labels: LabelsSection = field(default_factory=LabelsSection)
     eval: EvalSection = field(default_factory=EvalSection)
     checkpoint: CheckpointSection = field(default_factory=CheckpointSection)

@@ -1,0 +1,396 @@
+"""The label store: maps of a training distribution and the best plans a teacher finds for them.
+
+A store is a directory, written shard by shard:
+
+- ``store.json``: what makes the store (the config's ``data`` and ``labels``
+  sections but ``labels.shards`` and ``labels.workers``); resuming with other
+  settings is refused, so every shard of a store comes from one recipe.
+- ``shard_NNNNNN.npz``: ``labels.shard_size`` maps of one size ``(m, n)``, the
+  teacher's plan of each and its cost, and the shard's record (``meta``: its
+  index, seed, size, teacher, mean cost, seconds). Shard ``i``'s maps come
+  from the key ``fold_in(PRNGKey(labels.seed), i)`` alone: the size from
+  ``train.data.sample_size``, the maps from ``generator.generate_batch``,
+  ``return_to_start`` as ``data.return_to_start`` says (``mixed``: a fair
+  coin per map). Each shard is written to a temporary file and renamed, so a
+  shard on disk is whole.
+- ``manifest.json``: every shard's record, in index order, rebuilt from the
+  shards after each one is written (the shards are the truth: a run killed
+  between a shard and its manifest loses nothing).
+
+:func:`make_store` makes the shards that are missing, on one or more worker
+processes (each pinned to its own core where it can be), so a killed run
+resumes without losing or repeating a shard. The teacher is a method string:
+a model strategy of :mod:`armata_jax.strategies` (``augment:8+refine@0.05``,
+decoded by ``labels.teacher_model``, default the shipped model) or
+``pyvrp:S`` (a slice that checks the teacher). To keep the compiled programs
+few, the teacher solves each shard padded to ``n`` rounded up to a multiple
+of ``labels.pad_areas`` areas, with a route-length bound rounded up to a
+multiple of 4; shards store the maps unpadded.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from armata_jax import decoding, generator, problem, strategies
+from armata_jax.problem import Instance, Solution
+from armata_jax.train import data as data_lib
+from armata_jax.train.schema import Config, DataSection, LabelsSection
+
+STORE_FILE = "store.json"
+MANIFEST_FILE = "manifest.json"
+SHARD_GLOB = "shard_*.npz"
+_ROUTE_LEN_STEP = 4
+_INSTANCE_KEYS = ("agents", "centers", "half_sizes", "swath", "return_to_start")
+_SOLUTION_KEYS = ("agent", "area", "corner", "pattern")
+
+
+_evaluate_batch = jax.jit(decoding.evaluate_batch)
+
+
+class StoreError(ValueError):
+    """A label store that does not match its config, or a damaged shard."""
+
+
+def shard_path(store: str | os.PathLike, index: int) -> Path:
+    return Path(store) / f"shard_{index:06d}.npz"
+
+
+def shard_key(seed: int, index: int) -> jax.Array:
+    """The key that determines shard ``index``'s maps."""
+    return jax.random.fold_in(jax.random.PRNGKey(seed), index)
+
+
+def shard_size(data: DataSection, seed: int, index: int) -> tuple[int, int]:
+    """Shard ``index``'s ``(m, n)``, drawn as training batches draw theirs."""
+    m, n = data_lib.sample_size(jax.random.fold_in(shard_key(seed, index), 0), data)
+    return int(m), int(n)
+
+
+def shard_maps(data: DataSection, labels: LabelsSection, index: int) -> Instance:
+    """Shard ``index``'s maps, unpadded, with their ``return_to_start``."""
+    key = shard_key(labels.seed, index)
+    m, n = shard_size(data, labels.seed, index)
+    count = labels.shard_size
+    maps = generator.generate_batch(jax.random.fold_in(key, 1), m, n, count, data.swath)
+    if data.return_to_start == "mixed":
+        rts = jax.random.bernoulli(jax.random.fold_in(key, 2), 0.5, (count,))
+    else:
+        rts = jnp.full((count,), data.return_to_start == "true")
+    return maps.replace(return_to_start=rts)
+
+
+def _padded(instances: Instance, data: DataSection, labels: LabelsSection) -> tuple[Instance, int]:
+    """``instances`` padded to the store's program shapes, and the route-length bound."""
+    m, n = int(instances.agents.shape[1]), int(instances.centers.shape[1])
+    pad_n = -(-n // labels.pad_areas) * labels.pad_areas
+    route_len = min(pad_n, -(-(-(-n // m)) // _ROUTE_LEN_STEP) * _ROUTE_LEN_STEP)
+    # Agents stay unpadded: padded agents make every kick of the search slower.
+    return _pad(instances, pad_n, m), route_len
+
+
+@functools.partial(jax.jit, static_argnums=(1, 2))
+def _pad(instances: Instance, num_areas: int, num_agents: int) -> Instance:
+    return jax.vmap(lambda i: problem.pad_instance(i, num_areas, num_agents))(instances)
+
+
+def _unpadded(solution: Solution, n: int) -> Solution:
+    return jax.tree_util.tree_map(lambda x: x[:, :n], solution)
+
+
+@dataclasses.dataclass
+class Teacher:
+    """Solves batches with a method string (see the module docstring)."""
+
+    method: str
+    model_path: str = ""
+    _model: Any = None
+
+    def __post_init__(self) -> None:
+        kind, _, arg = self.method.partition(":")
+        if kind in ("pyvrp", "ortools"):
+            try:
+                self.seconds = float(arg)
+            except ValueError:
+                raise StoreError(f"labels.teacher={self.method!r}: expected {kind}:S, S seconds per map") from None
+            if not self.seconds > 0:
+                raise StoreError(f"labels.teacher={self.method!r}: S must be positive")
+            self.solver = kind
+        else:
+            try:
+                self.spec = strategies.parse(self.method)
+            except ValueError as err:
+                raise StoreError(f"labels.teacher={self.method!r}: {err}") from None
+            self.solver = None
+
+    def _variables(self):
+        if self._model is None:
+            from armata_jax import inference
+
+            self._model = inference.load_model(self.model_path or inference.SHIPPED_MODEL)
+        return self._model
+
+    def solve(self, instances: Instance, data: DataSection, labels: LabelsSection, key: jax.Array) -> Solution:
+        """The teacher's plans of the unpadded batch ``instances``."""
+        n = int(instances.centers.shape[1])
+        if self.solver is not None:
+            from armata_jax.baselines import run
+
+            solution, _, _ = run.solve_instances(instances, self.solver, self.seconds, 1)
+            return solution
+        from armata_jax import inference
+
+        variables, model_config = self._variables()
+        padded, route_len = _padded(instances, data, labels)
+        solver = inference.make_solver(model_config, self.spec.decoder, threads=1)
+        began = time.perf_counter()
+        solution, _ = jax.block_until_ready(
+            solver(variables, padded, key, float(strategies.SAMPLE_TEMPERATURE)))
+        solution = self.spec.finish(padded, solution, time.perf_counter() - began, route_len)
+        return _unpadded(solution, n)
+
+
+def store_recipe(config: Config) -> dict:
+    """What identifies a store: ``data`` and ``labels`` but the run's extent and workers."""
+    labels = dataclasses.asdict(config.labels)
+    for name in ("shards", "workers", "dir"):
+        labels.pop(name)
+    return {"data": dataclasses.asdict(config.data), "labels": labels}
+
+
+def _atomic_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
+    tmp = path.with_name(path.name + f".{os.getpid()}.tmp")
+    with open(tmp, "wb") as f:
+        np.savez(f, **arrays)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def _atomic_json(path: Path, value: Any) -> None:
+    tmp = path.with_name(path.name + f".{os.getpid()}.tmp")
+    tmp.write_text(json.dumps(value, indent=1) + "\n")
+    os.replace(tmp, path)
+
+
+def write_shard(store: str | os.PathLike, index: int, instances: Instance, solution: Solution,
+                meta: dict) -> dict:
+    """Write shard ``index`` atomically; returns its record (``meta`` plus size and mean cost).
+
+    Every plan is checked valid on its map, and its stored cost is ``problem.evaluate``'s.
+    """
+    from armata_jax.io import validation
+
+    validation.validate_solutions(instances, solution)
+    cost = np.asarray(_evaluate_batch(instances, solution), np.float32)
+    record = {**meta, "index": index, "count": int(cost.size), "num_agents": int(instances.agents.shape[1]),
+              "num_areas": int(instances.centers.shape[1]), "mean_cost": float(np.mean(cost, dtype=np.float64))}
+    arrays = {k: np.asarray(getattr(instances, k)) for k in _INSTANCE_KEYS}
+    if hasattr(instances, "homes"):
+        arrays["homes"] = np.asarray(instances.homes)
+    arrays.update({k: np.asarray(getattr(solution, k), np.int32) for k in _SOLUTION_KEYS})
+    arrays["cost"] = cost
+    arrays["meta"] = np.asarray(json.dumps(record))
+    _atomic_npz(shard_path(store, index), arrays)
+    return record
+
+
+def read_shard(path: str | os.PathLike) -> tuple[Instance, Solution, np.ndarray, dict]:
+    """``(maps, plans, costs, record)`` of one shard (unpadded, leading axis the maps)."""
+    try:
+        with np.load(path) as f:
+            arrays = {k: f[k] for k in f.files}
+    except (OSError, ValueError) as err:
+        raise StoreError(f"{path}: not a readable shard: {err}") from None
+    missing = [k for k in (*_INSTANCE_KEYS, *_SOLUTION_KEYS, "cost", "meta") if k not in arrays]
+    if missing:
+        raise StoreError(f"{path}: not a shard (missing {missing})")
+    count, m = arrays["agents"].shape[:2]
+    n = arrays["centers"].shape[1]
+    fields = {k: jnp.asarray(arrays[k]) for k in _INSTANCE_KEYS}
+    fields.update(area_mask=jnp.ones((count, n), bool), agent_mask=jnp.ones((count, m), bool))
+    names = {f.name for f in dataclasses.fields(Instance)}
+    if "homes" in names:
+        fields["homes"] = jnp.asarray(arrays.get("homes", arrays["agents"]))
+    instances = Instance(**fields)
+    solution = Solution(**{k: jnp.asarray(arrays[k]) for k in _SOLUTION_KEYS})
+    return instances, solution, arrays["cost"], json.loads(str(arrays["meta"]))
+
+
+def shard_indices(store: str | os.PathLike) -> list[int]:
+    """Indices of the whole shards in ``store``, sorted."""
+    return sorted(int(p.stem.split("_")[1]) for p in Path(store).glob(SHARD_GLOB))
+
+
+def read_record(path: str | os.PathLike) -> dict:
+    """One shard's record, reading only its ``meta``."""
+    with np.load(path) as f:
+        return json.loads(str(f["meta"]))
+
+
+def rebuild_manifest(store: str | os.PathLike) -> dict:
+    """Write ``manifest.json`` from the shards on disk; returns it."""
+    store = Path(store)
+    records = [read_record(shard_path(store, i)) for i in shard_indices(store)]
+    count = sum(r["count"] for r in records)
+    manifest = {
+        **json.loads((store / STORE_FILE).read_text()),
+        "shards": records,
+        "maps": count,
+        "mean_cost": (sum(r["mean_cost"] * r["count"] for r in records) / count) if count else None,
+        "teacher_core_seconds": sum(r["seconds"] for r in records),
+    }
+    _atomic_json(store / MANIFEST_FILE, manifest)
+    return manifest
+
+
+def open_store(config: Config, store: str | os.PathLike) -> Path:
+    """Create ``store`` for ``config``, or check that it was made with the same
+    recipe (:func:`store_recipe`); removes temporary files a killed run left."""
+    store = Path(store)
+    store.mkdir(parents=True, exist_ok=True)
+    recipe = store_recipe(config)
+    path = store / STORE_FILE
+    if path.exists():
+        saved = json.loads(path.read_text())
+        if saved != recipe:
+            differ = sorted(f"{s}.{k}" for s in recipe for k in recipe[s] if saved.get(s, {}).get(k) != recipe[s][k])
+            raise StoreError(f"label store {store} was made with other settings ({', '.join(differ)}); "
+                             "use another labels.dir or the same settings")
+    else:
+        _atomic_json(path, recipe)
+    for tmp in store.glob("*.tmp"):
+        tmp.unlink()
+    return store
+
+
+def make_shard(config: Config, store: str | os.PathLike, index: int, teacher: Teacher) -> dict:
+    """Make and write shard ``index``; returns its record."""
+    began = time.perf_counter()
+    maps = shard_maps(config.data, config.labels, index)
+    solution = teacher.solve(maps, config.data, config.labels, jax.random.fold_in(shard_key(config.labels.seed, index), 3))
+    meta = {"seed": config.labels.seed, "teacher": config.labels.teacher,
+            "teacher_model": config.labels.teacher_model, "seconds": time.perf_counter() - began}
+    return write_shard(store, index, maps, solution, meta)
+
+
+def missing_shards(config: Config, store: str | os.PathLike) -> list[int]:
+    done = set(shard_indices(store))
+    return [i for i in range(config.labels.shards) if i not in done]
+
+
+def _work(config: Config, store: Path, indices: list[int], log: Callable[[str], None],
+          stop_after: int | None = None) -> None:
+    teacher = Teacher(config.labels.teacher, config.labels.teacher_model)
+    # Shards of one program shape run together: each shape compiles once per process.
+    order = sorted(indices, key=lambda i: (_program_key(config, i), i))
+    for done, index in enumerate(order):
+        if stop_after is not None and done >= stop_after:
+            return
+        record = make_shard(config, store, index, teacher)
+        rebuild_manifest(store)
+        log(f"shard {index}: {record['count']} maps ({record['num_agents']}, {record['num_areas']}), "
+            f"mean cost {record['mean_cost']:.4f}, {record['seconds']:.1f} s")
+
+
+def _program_key(config: Config, index: int) -> tuple[int, int, int]:
+    m, n = shard_size(config.data, config.labels.seed, index)
+    pad = config.labels.pad_areas
+    return m, -(-n // pad) * pad, -(-(-(-n // m)) // _ROUTE_LEN_STEP)
+
+
+def make_store(config: Config, store: str | os.PathLike | None = None, *,
+               log: Callable[[str], None] = print, stop_after: int | None = None) -> dict:
+    """Make every missing shard of ``config``'s store (``labels.dir`` unless
+    ``store``) and return the manifest. ``labels.workers`` > 1 runs that many
+    worker processes, each pinned to one core (where the OS allows), shard
+    ``i`` going to worker ``i % workers``. ``stop_after``: stop after that many
+    shards (in one process; for tests)."""
+    store = open_store(config, config.labels.dir if store is None else store)
+    _compilation_cache(store)
+    todo = missing_shards(config, store)
+    log(f"label store {store}: {config.labels.shards - len(todo)} of {config.labels.shards} shards done")
+    workers = config.labels.workers
+    if workers == 1 or len(todo) <= 1:
+        _work(config, store, todo, log, stop_after)
+    else:
+        _spawn(config, store, workers, log)
+    return rebuild_manifest(store)
+
+
+def _compilation_cache(store: Path) -> None:
+    """Keep compiled programs in the store (``.jax_cache``), so that a resumed
+    run does not compile its dozens of shapes again; an explicit cache wins."""
+    if not jax.config.jax_compilation_cache_dir:
+        jax.config.update("jax_compilation_cache_dir", str((store / ".jax_cache").absolute()))
+
+
+def _spawn(config: Config, store: Path, workers: int, log: Callable[[str], None]) -> None:
+    from armata_jax.train import config as config_lib
+
+    config_path = store / f"worker_config.{os.getpid()}.yaml"
+    config_lib.save(config, config_path)
+    cores = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+    procs = []
+    try:
+        for w in range(workers):
+            pin = None
+            if len(cores) >= workers:
+                core = cores[w]
+                pin = lambda core=core: os.sched_setaffinity(0, {core})
+            cmd = [sys.executable, "-m", "armata_jax.train.labels", str(config_path), str(store),
+                   "--worker", str(w), "--workers", str(workers)]
+            procs.append(subprocess.Popen(cmd, preexec_fn=pin))
+        codes = [p.wait() for p in procs]
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+        config_path.unlink(missing_ok=True)
+    if any(codes):
+        raise RuntimeError(f"label workers failed with exit codes {codes}")
+
+
+def load_store(store: str | os.PathLike) -> list[Path]:
+    """The shard files of a store, refused when it has none."""
+    store = Path(store)
+    paths = [shard_path(store, i) for i in shard_indices(store)] if store.is_dir() else []
+    if not paths:
+        raise StoreError(f"no label shards in {store}: make them with "
+                         "python train.py --config CONFIG --labels-only")
+    return paths
+
+
+def _worker_main(argv: list[str]) -> int:
+    import argparse
+
+    from armata_jax.train import config as config_lib
+
+    parser = argparse.ArgumentParser(description="one worker of make_store")
+    parser.add_argument("config")
+    parser.add_argument("store")
+    parser.add_argument("--worker", type=int, required=True)
+    parser.add_argument("--workers", type=int, required=True)
+    args = parser.parse_args(argv)
+    config = config_lib.load(args.config)
+    store = Path(args.store)
+    _compilation_cache(store)
+    mine = [i for i in missing_shards(config, store) if i % args.workers == args.worker]
+    _work(config, store, mine, lambda line: print(f"[worker {args.worker}] {line}", flush=True))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(_worker_main(sys.argv[1:]))
