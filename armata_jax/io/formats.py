@@ -56,6 +56,7 @@ import json
 import math
 import numbers
 import os
+import sys
 import tempfile
 from typing import Any, Callable, Union
 
@@ -147,6 +148,19 @@ def _read_json(path) -> Any:
         raise InvalidInputError(f"{os.fspath(path)}: not a UTF-8 JSON file ({e})") from None
     except json.JSONDecodeError as e:
         raise InvalidInputError(f"{os.fspath(path)}: invalid JSON ({e})") from None
+    except RecursionError:  # the decoder recurses once per level of nesting
+        raise InvalidInputError(f"{os.fspath(path)}: invalid JSON (arrays nested too deeply: more than "
+                                f"about {sys.getrecursionlimit()} levels)") from None
+
+
+def _brief(value: Any, limit: int = 80) -> str:
+    """``repr(value)`` for a message, cut to ``limit`` characters (a value read
+    from a file may be long, or nested deeper than ``repr`` can go)."""
+    try:
+        text = repr(value)
+    except RecursionError:
+        text = "[[[..."
+    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
 def _check_json_object(data: Any, what: str, allowed: tuple[str, ...]) -> None:
@@ -212,10 +226,11 @@ def _json_numbers(value: Any, name: str, shape_hint: str) -> list:
     for k, item in enumerate(value):
         entries = item if pairs else [item]
         if pairs and (not isinstance(item, list) or len(item) != 2):
-            raise InvalidInputError(f"{name}[{k}] must be [x, y], got {item!r}")
+            raise InvalidInputError(f"{name}[{k}] must be [x, y], got {_brief(item)}")
         for e in entries:
-            if isinstance(e, bool) or not isinstance(e, numbers.Real):
-                raise InvalidInputError(f"{name}[{k}] must hold numbers, got {item!r}")
+            # JSON's numbers are int or float: the exact type test first, the ABC's is slow.
+            if type(e) not in (int, float) and (isinstance(e, bool) or not isinstance(e, numbers.Real)):
+                raise InvalidInputError(f"{name}[{k}] must hold numbers, got {_brief(item)}")
     return value
 
 
@@ -230,10 +245,10 @@ def load_instance(path: PathLike) -> Instance:
         half_sizes = _json_numbers(data["half_sizes"], "half_sizes", "of numbers")
         swath = data.get("swath", problem.DEFAULT_SWATH)
         if isinstance(swath, bool) or not isinstance(swath, numbers.Real):
-            raise InvalidInputError(f"swath must be a number, got {swath!r}")
+            raise InvalidInputError(f"swath must be a number, got {_brief(swath)}")
         rts = data.get("return_to_start", True)
         if not isinstance(rts, bool):
-            raise InvalidInputError(f"return_to_start must be true or false, got {rts!r}")
+            raise InvalidInputError(f"return_to_start must be true or false, got {_brief(rts)}")
         arrays = (
             np.asarray(agents, np.float64).reshape(-1, 2),
             np.asarray(centers, np.float64).reshape(-1, 2),
@@ -374,7 +389,7 @@ def routes_to_solution(routes: Any) -> Solution:
                 or any(isinstance(v, bool) or not isinstance(v, numbers.Integral) for v in entry)
             ):
                 raise InvalidInputError(
-                    f"agent {a}, route entry {e}: must be [area, corner, pattern] integers, got {entry!r}"
+                    f"agent {a}, route entry {e}: must be [area, corner, pattern] integers, got {_brief(entry)}"
                 )
     m = len(routes)
     n = sum(len(route) for route in routes)
@@ -413,7 +428,7 @@ def _load_solution_json(path: PathLike, num_agents: int) -> tuple[Solution, floa
             if key in data:
                 v = data[key]
                 if isinstance(v, bool) or not isinstance(v, numbers.Real) or not math.isfinite(v):
-                    raise InvalidInputError(f"{key} must be a finite number, got {v!r}")
+                    raise InvalidInputError(f"{key} must be a finite number, got {_brief(v)}")
         routes = data["routes"]
         if isinstance(routes, list) and len(routes) != num_agents:
             raise InvalidInputError(f"there are {len(routes)} routes, but the instance has m={num_agents} agents")

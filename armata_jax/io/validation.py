@@ -39,6 +39,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from armata_jax import problem
+from armata_jax.io import overlaps
 from armata_jax.problem import Instance, Solution
 
 GEOMETRY_TOLERANCE = 1e-6
@@ -202,14 +203,19 @@ def validate_instances(
         raise InvalidInputError(f"{_where(batched, b)}agent {a} at {A[b, a].tolist()} is outside the unit square")
 
     num_batch, m, n = A.shape[0], A.shape[1], R.shape[1]
-    upper = np.triu(np.ones((n, n), bool), k=1)
-    def overlap(rows: slice) -> np.ndarray:
-        c, r = C[rows], R[rows]
-        reach = r[:, :, None] + r[:, None, :] - tol
-        gap = np.abs(c[:, :, None, :] - c[:, None, :, :])
-        return (gap[..., 0] < reach) & (gap[..., 1] < reach) & upper
+    if n * n <= _CHUNK_ELEMENTS:  # every pair, a chunk of maps at once
+        upper = np.triu(np.ones((n, n), bool), k=1)
 
-    idx = _first_in_chunks(num_batch, n * n, overlap)
+        def overlap(rows: slice) -> np.ndarray:
+            c, r = C[rows], R[rows]
+            reach = r[:, :, None] + r[:, None, :] - tol
+            gap = np.abs(c[:, :, None, :] - c[:, None, :, :])
+            return (gap[..., 0] < reach) & (gap[..., 1] < reach) & upper
+
+        idx = _first_in_chunks(num_batch, n * n, overlap)
+    else:  # the same pair from a grid of cells, in memory linear in n
+        pairs = ((b, overlaps.first_overlap(C[b], R[b], tol)) for b in range(num_batch))
+        idx = next(((b, *pair) for b, pair in pairs if pair is not None), None)
     if idx is not None:
         b, i, j = idx
         raise InvalidInputError(f"{_where(batched, b)}{_area(C, R, b, i)} overlaps {_area(C, R, b, j)}")
