@@ -145,13 +145,13 @@ def _mode_context(folded: Fold, cache: Cache, obs: env.Observation, mask, raw, a
     """Networks II and III's context terms (2,) each, or ``(None, None)``
     (``ModelConfig.mode_context``): from Network I's raw attention output, the
     chosen area's embedding, the unit directions from the area to the agent's
-    start and to the centroid of the other free areas, and the fraction of
+    home and to the centroid of the other free areas, and the fraction of
     areas still free."""
     if folded.context_raw is None:
         return None, None
     centre = jnp.mean(cache.corners[area], axis=0)
     centroid, count = problem.free_centroid(cache.centers, mask & (jnp.arange(mask.shape[0]) != area))
-    home = cache.agents[obs.agent]
+    home = cache.home_xy[obs.agent]
     real = jnp.maximum(cache.area_mask.sum(), 1).astype(centre.dtype)
     extra = jnp.concatenate([
         unit(home - centre), jnp.where(count > 0, unit(centroid - centre), 0.0), (count / real)[None],

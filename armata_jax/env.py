@@ -39,7 +39,8 @@ class State:
       assigned: (N,) bool, areas already taken.
       step: () int32, decisions made so far; the agent to move is ``step mod m``.
       agent_cost: (M,) cost accumulated by each agent, including the flight home
-        once its last area is assigned (when ``return_to_start``).
+        once its last area is assigned (when ``return_to_start``); an agent
+        with no area holds its ``problem.idle_costs`` from the start.
       first_area, last_area: (M,) int32 first and latest area of each agent, -1 if none.
       area, corner, pattern: (N,) int32 the decisions so far in decision order
         (row ``t`` is decision ``t``), -1 where not yet made.
@@ -165,7 +166,7 @@ def reset(instance: Instance) -> State:
         position=instance.agents,
         assigned=jnp.zeros((n,), bool),
         step=jnp.zeros((), jnp.int32),
-        agent_cost=jnp.zeros((m,), dtype),
+        agent_cost=problem.idle_costs(instance).astype(dtype),
         first_area=jnp.full((m,), -1, jnp.int32),
         last_area=jnp.full((m,), -1, jnp.int32),
         area=none,
@@ -208,7 +209,7 @@ def _step_cost(state: State, entry_xy: jax.Array, exit_xy: jax.Array, scan: jax.
     inst = state.instance
     a = state.current_agent
     goes_home = inst.return_to_start & problem.is_last_of_agent(state.step, inst.num_areas, inst.num_agents)
-    return problem.decision_cost(state.position[a], entry_xy, scan, exit_xy, inst.agents[a], goes_home)
+    return problem.decision_cost(state.position[a], entry_xy, scan, exit_xy, inst.homes[a], goes_home)
 
 
 def step_cost(state: State, action: Action) -> jax.Array:

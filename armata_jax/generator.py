@@ -192,6 +192,7 @@ def generate_with_status(
     agents, agents_ok = _place_agents(key, num_agents, centers, half_sizes)
     instance = Instance(
         agents=agents,
+        homes=agents,
         centers=centers,
         half_sizes=half_sizes,
         swath=jnp.asarray(swath, _DTYPE),
@@ -252,6 +253,7 @@ def generate_padded(
         agents, agents_ok = jnp.where(agent_mask[:, None], fixed_agents, 0.0), True
     instance = Instance(
         agents=agents,
+        homes=agents,
         centers=jnp.where(area_mask[:, None], centers, PAD_CENTER),
         half_sizes=jnp.where(area_mask, half_sizes, PAD_HALF_SIZE),
         swath=jnp.asarray(swath, _DTYPE),

@@ -37,10 +37,12 @@ def _save(fig, path: str | os.PathLike) -> None:
 def _draw_plan(ax, instance: Instance, area, corner, pattern, steps: int, colours, fill: bool) -> None:
     """Draw the map and its first ``steps`` decisions on ``ax``: areas (filled in
     their agent's colour when ``fill``), sweeps, flights, the flight home once an
-    agent's last area is assigned, starts as stars."""
+    agent's last area is assigned, starts as stars, and homes as squares where
+    they differ from the starts."""
     from matplotlib.patches import Rectangle
 
     agents = np.asarray(instance.agents)
+    homes = np.asarray(instance.homes)
     centers = np.asarray(instance.centers)
     half = np.asarray(instance.half_sizes)
     swath = float(instance.swath)
@@ -63,8 +65,10 @@ def _draw_plan(ax, instance: Instance, area, corner, pattern, steps: int, colour
             ax.plot([pos[0], sweep[0, 0]], [pos[1], sweep[0, 1]], color=col, lw=1.2)
             ax.plot(sweep[:, 0], sweep[:, 1], color=col, lw=0.5)
             pos = exits[j, k, z]
-        if bool(instance.return_to_start) and done and len(done) == len(decisions):
-            ax.plot([pos[0], agents[a, 0]], [pos[1], agents[a, 1]], color=col, lw=1.2, ls="--")
+        if bool(instance.return_to_start) and len(done) == len(decisions):  # an idle agent: at once
+            ax.plot([pos[0], homes[a, 0]], [pos[1], homes[a, 1]], color=col, lw=1.2, ls="--")
+        if not np.array_equal(homes[a], agents[a]):
+            ax.plot(*homes[a], marker="s", ms=9, color=col, mec="k", mew=0.6, ls="none")
         ax.plot(*agents[a], marker="*", ms=14, color=col, mec="k", mew=0.6, ls="none")
     ax.set_xlim(0, 1)
     ax.set_ylim(0, 1)
@@ -73,7 +77,7 @@ def _draw_plan(ax, instance: Instance, area, corner, pattern, steps: int, colour
 
 def plot_solution(instance: Instance, solution: Solution, path: str | os.PathLike, title: str | None = None) -> None:
     """Draw one solved map: areas with their sweeps, each agent's path in its own
-    colour, start positions as stars. ``instance``/``solution``: one, unpadded."""
+    colour, start positions as stars, homes apart from them as squares. ``instance``/``solution``: one, unpadded."""
     plt = _pyplot()
     m, n = instance.agents.shape[0], instance.centers.shape[0]
     area, corner, pattern = (np.asarray(x)[:n] for x in (solution.area, solution.corner, solution.pattern))
@@ -199,7 +203,8 @@ def plan_image(instance: Instance, solution: Solution, *, size: int = 512, title
     """One map and the decisions made so far as an RGB image, ``(size, size, 3)`` uint8.
 
     Drawn as :func:`plot_solution` draws a solved map (areas, sweeps, each
-    agent's flights in its own colour, starts as stars), for a partial plan too:
+    agent's flights in its own colour, starts as stars, homes apart from them
+    as squares), for a partial plan too:
     rows of ``solution`` with ``area`` -1 are decisions not yet made (as in
     ``env.solution`` of an unfinished state) and must come after the made
     ones; an agent's flight home is drawn once its last area is assigned.
@@ -225,7 +230,7 @@ def plan_image(instance: Instance, solution: Solution, *, size: int = 512, title
     # made prefix's costs are those of any completion of it.
     fill = lambda x: np.where(made, x, 0)
     per_decision = np.asarray(problem.decision_costs(instance, fill(area), fill(corner), fill(pattern)))
-    cost = float(np.sum(np.where(made, per_decision, 0.0)))
+    cost = float(np.sum(np.where(made, per_decision, 0.0)) + np.sum(problem.idle_costs(instance)))
     inches = 6.4  # the figure's size in inches; dpi scales it to `size` pixels
     fig = Figure(figsize=(inches, inches), dpi=size / inches)
     canvas = FigureCanvasAgg(fig)

@@ -3,7 +3,7 @@
 - ``random``: an area uniformly among the free ones, then a corner and a pattern
   uniformly.
 - ``greedy`` (nearest entry): the free area corner closest to the agent's current
-  position; then the pattern whose exit is closest to a target: the agent's start
+  position; then the pattern whose exit is closest to a target: the agent's home
   if this is its last area and ``return_to_start`` holds, otherwise the centroid
   of the areas still free after this one. Ties go to the lowest index.
 """
@@ -43,7 +43,7 @@ def greedy_policy(state: env.State, key: jax.Array) -> env.Action:
     remaining = mask.at[area].set(False)
     centroid, _ = problem.free_centroid(inst.centers, remaining)
     go_home = inst.return_to_start & problem.is_last_of_agent(state.step, inst.num_areas, inst.num_agents)
-    target = jnp.where(go_home, inst.agents[a], centroid)
+    target = jnp.where(go_home, inst.homes[a], centroid)
     exit_dist = problem.distance(table.exit[area, corner], target)  # (2,)
     pattern = jnp.where(go_home | remaining.any(), jnp.argmin(exit_dist), 0)
     return env.Action(area.astype(jnp.int32), corner.astype(jnp.int32), pattern.astype(jnp.int32))

@@ -41,6 +41,8 @@ class Instance:
 
     Attributes:
       agents: (M, 2) start positions.
+      homes: (M, 2) where each agent flies back to when ``return_to_start``
+        (the starts, unless a plan is re-made mid-mission).
       centers: (N, 2) area centres.
       half_sizes: (N,) half side ``r`` of each area.
       swath: () sensor width ``w``.
@@ -50,6 +52,7 @@ class Instance:
     """
 
     agents: jax.Array
+    homes: jax.Array
     centers: jax.Array
     half_sizes: jax.Array
     swath: jax.Array
@@ -75,14 +78,18 @@ def make_instance(
     swath=DEFAULT_SWATH,
     return_to_start=True,
     dtype=jnp.float32,
+    *,
+    homes=None,
 ) -> Instance:
-    """An unpadded :class:`Instance` from array-likes (no validation; see ``io``)."""
+    """An unpadded :class:`Instance` from array-likes (no validation; see ``io``);
+    ``homes`` None: the starts."""
     agents = jnp.asarray(agents, dtype)
     centers = jnp.asarray(centers, dtype)
     half_sizes = jnp.asarray(half_sizes, dtype)
     batch = half_sizes.shape[:-1]
     return Instance(
         agents=agents,
+        homes=agents if homes is None else jnp.asarray(homes, dtype),
         centers=centers,
         half_sizes=half_sizes,
         swath=jnp.broadcast_to(jnp.asarray(swath, dtype), batch),
@@ -95,8 +102,8 @@ def make_instance(
 def pad_instance(instance: Instance, num_areas: int, num_agents: int) -> Instance:
     """Pad one (or a batch of) instance(s) to ``num_areas`` areas and ``num_agents`` agents.
 
-    Padded areas are tiny squares far outside the map and padded agents sit at
-    the origin; the masks make them impossible to choose or to act.
+    Padded areas are tiny squares far outside the map and padded agents start
+    and end at the origin; the masks make them impossible to choose or to act.
     """
     n, m = instance.half_sizes.shape[-1], instance.agents.shape[-2]
     if num_areas < n or num_agents < m:
@@ -110,6 +117,7 @@ def pad_instance(instance: Instance, num_areas: int, num_agents: int) -> Instanc
 
     return instance.replace(
         agents=pad(instance.agents, num_agents, 2, 0.0),
+        homes=pad(instance.homes, num_agents, 2, 0.0),
         centers=pad(instance.centers, num_areas, 2, PAD_CENTER),
         half_sizes=pad(instance.half_sizes, num_areas, 1, PAD_HALF_SIZE),
         area_mask=pad(instance.area_mask, num_areas, 1, False),
@@ -198,7 +206,7 @@ def distance(a: jax.Array, b: jax.Array, axis: int = -1) -> jax.Array:
 
 
 def home_flight(exit_xy: jax.Array, home_xy: jax.Array, return_to_start: jax.Array) -> jax.Array:
-    """The flight from an agent's last exit to its start: its length when
+    """The flight from an agent's last exit to its home: its length when
     ``return_to_start``, else free."""
     return jnp.where(return_to_start, distance(exit_xy, home_xy), 0.0)
 
@@ -319,9 +327,10 @@ def decision_costs(
 
     Decision ``t`` belongs to agent ``t mod m``; its predecessor is decision
     ``t - m`` (or the agent's start). Its cost is :func:`decision_cost`: the
-    flight to its entry corner plus the scan, plus the flight home when it is
-    its agent's last decision and ``return_to_start`` holds. Padded decisions
-    (``t >= n``) cost 0.
+    flight to its entry corner plus the scan, plus the flight to the agent's
+    home when it is its agent's last decision and ``return_to_start`` holds.
+    Padded decisions (``t >= n``) cost 0. Agents with no area are
+    :func:`idle_costs`.
     """
     n, m = instance.num_areas, instance.num_agents
     steps = area.shape[-1]
@@ -330,12 +339,20 @@ def decision_costs(
     table = mode_table(instance)
     entry = table.entry[area, corner, pattern]
     exit_ = table.exit[area, corner, pattern]
-    start = instance.agents[agent_of_step(t, m)]
+    owner = agent_of_step(t, m)
     prev = previous_of_agent(t, m)
-    origin = jnp.where((prev >= 0)[:, None], exit_[jnp.clip(prev, 0, steps - 1)], start)
+    origin = jnp.where((prev >= 0)[:, None], exit_[jnp.clip(prev, 0, steps - 1)], instance.agents[owner])
     goes_home = instance.return_to_start & is_last_of_agent(t, n, m)
-    cost = decision_cost(origin, entry, table.scan[area], exit_, start, goes_home)
+    cost = decision_cost(origin, entry, table.scan[area], exit_, instance.homes[owner], goes_home)
     return jnp.where(real, cost, 0.0)
+
+
+def idle_costs(instance: Instance) -> jax.Array:
+    """(M,) cost of each agent that has no area (``a >= n``): the flight from its
+    start to its home when ``return_to_start``; 0 for every other agent."""
+    a = jnp.arange(instance.agents.shape[-2])
+    idle = instance.agent_mask & (a >= instance.num_areas) & instance.return_to_start
+    return jnp.where(idle, home_flight(instance.agents, instance.homes, True), 0.0)
 
 
 def agent_costs(
@@ -344,7 +361,8 @@ def agent_costs(
     """(M,) tour length of each agent (0 for padded agents) of a complete solution."""
     agent = agent_of_step(jnp.arange(area.shape[-1]), instance.num_agents)
     per_decision = decision_costs(instance, area, corner, pattern)
-    return jnp.zeros(instance.agents.shape[:-1], per_decision.dtype).at[agent].add(per_decision)
+    tours = jnp.zeros(instance.agents.shape[:-1], per_decision.dtype).at[agent].add(per_decision)
+    return tours + idle_costs(instance).astype(tours.dtype)
 
 
 def total_cost(instance: Instance, area, corner, pattern) -> jax.Array:
@@ -386,7 +404,7 @@ def renumber_agents(
     old = jnp.where(t < instance.num_areas, perm[t % m] + (t // m) * m, t)
     take = lambda x: x[old]
     return (
-        instance.replace(agents=instance.agents[perm]),
+        instance.replace(agents=instance.agents[perm], homes=instance.homes[perm]),
         solution.replace(area=take(solution.area), corner=take(solution.corner),
                          pattern=take(solution.pattern)),
     )

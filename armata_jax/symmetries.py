@@ -55,6 +55,7 @@ def transform_instance(instance: Instance, t: jax.Array) -> Instance:
     """The instance seen through symmetry ``t`` (one instance or a batch)."""
     return instance.replace(
         agents=transform_points(instance.agents, t),
+        homes=transform_points(instance.homes, t),
         centers=transform_points(instance.centers, t),
     )
 

@@ -37,16 +37,17 @@ def exit_xy(center, r, w, k, z):
     return p
 
 
-def route_cost(start, route, centers, half_sizes, w, return_to_start):
-    """Tour length of one agent: ``route`` is a list of (area, corner, pattern)."""
+def route_cost(start, route, centers, half_sizes, w, return_to_start, home=None):
+    """Tour length of one agent from ``start`` to ``home`` (None: the start):
+    ``route`` is a list of (area, corner, pattern), possibly empty."""
     pos = np.asarray(start, np.float64)
     total = 0.0
     for j, k, z in route:
         c, r = centers[j], half_sizes[j]
         total += np.linalg.norm(pos - corner_xy(c, r, k)) + (lanes(r, w) + 1) * 2 * r
         pos = exit_xy(c, r, w, k, z)
-    if return_to_start and route:
-        total += np.linalg.norm(pos - np.asarray(start, np.float64))
+    if return_to_start:
+        total += np.linalg.norm(pos - np.asarray(start if home is None else home, np.float64))
     return total
 
 
@@ -57,12 +58,24 @@ def routes_from_decisions(m, area, corner, pattern):
     return routes
 
 
-def solution_costs(agents, centers, half_sizes, w, return_to_start, area, corner, pattern):
-    """Per-agent costs of a decision-order solution, float64."""
+def solution_costs(agents, centers, half_sizes, w, return_to_start, area, corner, pattern, homes=None):
+    """Per-agent costs of a decision-order solution, float64 (``homes`` None: the starts)."""
     agents = np.asarray(agents, np.float64)
+    homes = agents if homes is None else np.asarray(homes, np.float64)
     centers = np.asarray(centers, np.float64)
     half_sizes = np.asarray(half_sizes, np.float64)
     routes = routes_from_decisions(len(agents), area, corner, pattern)
     return np.array(
-        [route_cost(agents[a], routes[a], centers, half_sizes, w, return_to_start) for a in range(len(agents))]
+        [route_cost(agents[a], routes[a], centers, half_sizes, w, return_to_start, homes[a])
+         for a in range(len(agents))]
+    )
+
+
+def instance_costs(instance, solution):
+    """Per-agent float64 costs of one unpadded ``problem.Instance``'s solution,
+    homes included (reads the arrays only)."""
+    return solution_costs(
+        instance.agents, instance.centers, instance.half_sizes, float(instance.swath),
+        bool(instance.return_to_start), np.asarray(solution.area), np.asarray(solution.corner),
+        np.asarray(solution.pattern), homes=instance.homes,
     )

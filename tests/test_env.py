@@ -43,7 +43,7 @@ def _generated() -> dict:
         part = jax.tree_util.tree_map(lambda x: x[start:start + count], host)
         start += count
         out[mm, nn, count, seed] = part.replace(
-            agents=part.agents[:, :mm], centers=part.centers[:, :nn], half_sizes=part.half_sizes[:, :nn],
+            agents=part.agents[:, :mm], homes=part.homes[:, :mm], centers=part.centers[:, :nn], half_sizes=part.half_sizes[:, :nn],
             area_mask=part.area_mask[:, :nn], agent_mask=part.agent_mask[:, :mm])
     return out
 

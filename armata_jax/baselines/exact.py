@@ -90,8 +90,8 @@ def solve_graph(graph: ModeGraph) -> tuple[Routes, float]:
     choice = []  # per agent: the set S it took for each reachable U
     for a in range(m):
         took = np.zeros(1 << n, np.int64)
-        if tours[a] is None:  # no areas: nothing changes
-            new = value.copy()
+        if tours[a] is None:  # no areas: the flight from start to home, if any
+            new = value + graph.idle[a]
         else:
             new = np.full(1 << n, np.inf)
             cost_a = tours[a][0]

@@ -10,11 +10,12 @@ plain sum of its arcs (PROBLEM.md "Cost"):
 
 - ``start[a, v] = |p0_a - entry(v)| + scan(area(v))``
 - ``arc[u, v]   = |exit(u) - entry(v)| + scan(area(v))``
-- ``end[u, a]   = |exit(u) - p0_a|`` if ``return_to_start`` else ``0``
+- ``end[u, a]   = |exit(u) - h_a|`` if ``return_to_start`` else ``0`` (``h_a``: agent ``a``'s home)
+- ``idle[a]     = |p0_a - h_a|`` if ``return_to_start`` else ``0``: an agent with no area
 
 that is, ``problem.decision_cost`` without the flight home (start, arc) and
-``problem.home_flight`` (end), on the modes of ``problem.mode_table``; the
-round-robin order is ``problem.agent_decisions``. Costs are evaluated in
+``problem.home_flight`` (end) and ``problem.idle_costs`` (idle), on the modes
+of ``problem.mode_table``; the round-robin order is ``problem.agent_decisions``. Costs are evaluated in
 float32 like ``evaluate``.
 Only the builders need JAX (imported lazily); a :class:`ModeGraph` holds plain
 numpy arrays, so it can be pickled to worker processes that never load JAX.
@@ -54,16 +55,19 @@ class ModeGraph:
       counts: (m,) areas each agent must cover, ``problem.areas_per_agent(n, m)``.
       decisions: per agent, its decisions ``t`` in order,
         ``problem.agent_decisions(n, m)`` (``len(decisions[a]) == counts[a]``).
-      return_to_start: whether tours close at the agents' starts.
+      return_to_start: whether tours end at the agents' homes.
       area, corner, pattern: (K,) the area and (corner, pattern) of mode ``v``.
       start: (m, K) cost of agent ``a`` flying from its start into mode ``v``
         and scanning it.
       arc: (K, K) cost of flying from the exit of ``u`` into ``v`` and scanning
         ``v``. Arcs between modes of one area are never part of a valid route.
-      end: (K, m) cost of flying from the exit of ``u`` home to agent ``a``'s
-        start (0 when ``return_to_start`` is false).
+      end: (K, m) cost of flying from the exit of ``u`` to agent ``a``'s
+        home (0 when ``return_to_start`` is false).
+      idle: (m,) cost of agent ``a`` if it has no area: start to home (0
+        when ``return_to_start`` is false).
       entry_xy: (K, 2) entry corner of each mode (for solvers that want coordinates).
       agents_xy: (m, 2) agent starts.
+      homes_xy: (m, 2) agent homes.
     """
 
     num_areas: int
@@ -77,8 +81,15 @@ class ModeGraph:
     start: np.ndarray
     arc: np.ndarray
     end: np.ndarray
+    idle: np.ndarray
     entry_xy: np.ndarray
     agents_xy: np.ndarray
+    homes_xy: np.ndarray
+
+    @property
+    def homes_apart(self) -> bool:
+        """Whether a closed tour ends anywhere but its start (some home differs)."""
+        return self.return_to_start and not np.array_equal(self.agents_xy, self.homes_xy)
 
     @property
     def num_modes(self) -> int:
@@ -122,7 +133,7 @@ def _raw_costs():
             table = problem.mode_table(instance)
             entry_v, exit_v = table.entry.reshape(-1, 2), table.exit.reshape(-1, 2)  # (8n, 2)
             scan_v = jnp.broadcast_to(table.scan[:, None, None], table.exit_corner.shape).reshape(-1)
-            agents = instance.agents
+            agents, homes = instance.agents, instance.homes
 
             def leg(origin):  # flight from origin (…, 1, 2) into each mode, and its scan
                 return problem.decision_cost(origin, entry_v[None], scan_v[None], exit_v[None], origin, False)
@@ -131,9 +142,11 @@ def _raw_costs():
                 "exit_corner": table.exit_corner,
                 "entry": entry_v,
                 "agents": agents,
+                "homes": homes,
                 "arc": leg(exit_v[:, None, :]),
                 "start": leg(agents[:, None, :]),
-                "end": problem.home_flight(exit_v[:, None, :], agents[None, :, :], instance.return_to_start),
+                "end": problem.home_flight(exit_v[:, None, :], homes[None, :, :], instance.return_to_start),
+                "idle": problem.home_flight(agents, homes, instance.return_to_start),
             }
 
         _RAW = jax.jit(raw)
@@ -195,8 +208,10 @@ def _graphs(instances) -> Iterator[ModeGraph]:
             start=raw["start"][:, flat],
             arc=raw["arc"][np.ix_(flat, flat)],
             end=raw["end"][flat],
+            idle=raw["idle"],
             entry_xy=raw["entry"][flat],
             agents_xy=raw["agents"],
+            homes_xy=raw["homes"],
         )
 
 
@@ -247,6 +262,7 @@ def route_cost(graph: ModeGraph, routes: Sequence[Sequence[int]]) -> float:
     total = 0.0
     for a, route in enumerate(routes):
         if not route:
+            total += graph.idle[a]
             continue
         total += graph.start[a, route[0]]
         for u, v in zip(route[:-1], route[1:]):

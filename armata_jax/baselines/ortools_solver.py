@@ -4,9 +4,12 @@ The model, on a :class:`~armata_jax.baselines.modes.ModeGraph`:
 
 - nodes ``0..K-1`` are the modes, ``K..K+m-1`` the agents' starts, and, when
   ``return_to_start`` is false, node ``K+m`` is one dummy end shared by all
-  vehicles, reached at zero cost from everywhere (an open tour);
-- vehicle ``a`` starts at node ``K+a`` and ends there (closed tours) or at the
-  dummy end;
+  vehicles, reached at zero cost from everywhere (an open tour); on closed
+  tours where some home differs from its start, nodes ``K+m..K+2m-1`` are the
+  agents' homes;
+- vehicle ``a`` starts at node ``K+a`` and ends there (closed tours, homes at
+  the starts), at its home node ``K+m+a`` (closed tours, homes apart; the arc
+  from its start costs ``idle[a]``, an agent with no area) or at the dummy end;
 - per area a mandatory disjunction over its modes (no penalty: OR-Tools then
   makes exactly one of them active, so every area is covered once);
 - a counting dimension (demand 1 per mode, vehicle capacity ``counts[a]``, the
@@ -53,11 +56,20 @@ FIRST_SOLUTION = None
 MIN_FALLBACK_SECONDS = 0.05
 
 
+def _end_nodes(graph: ModeGraph) -> list[int]:
+    """The node each vehicle ends at (module docstring)."""
+    k, m = graph.num_modes, graph.num_agents
+    if not graph.return_to_start:
+        return [k + m] * m
+    return [k + (m if graph.homes_apart else 0) + a for a in range(m)]
+
+
 def _node_matrix(graph: ModeGraph, scale: float) -> np.ndarray:
     """The (nodes, nodes) int64 arc-cost matrix described in the module docstring."""
     k, m = graph.num_modes, graph.num_agents
     open_end = not graph.return_to_start
-    size = k + m + (1 if open_end else 0)
+    ends = _end_nodes(graph)
+    size = max(k + m, max(ends) + 1)
     # Arcs that no route can use (into another agent's start, out of the end)
     # keep a large cost rather than 0 so they never look attractive.
     big = int(4 * scale * (graph.num_areas + m + 1) * 10)
@@ -67,8 +79,10 @@ def _node_matrix(graph: ModeGraph, scale: float) -> np.ndarray:
     if open_end:
         matrix[:, k + m] = 0  # modes and starts -> dummy end
     else:
-        matrix[:k, k : k + m] = scale_costs(graph.end, scale)
-    np.fill_diagonal(matrix, 0)  # start -> itself: an agent with no areas (closed tours)
+        matrix[:k, ends] = scale_costs(graph.end, scale)
+        if graph.homes_apart:
+            matrix[np.arange(k, k + m), ends] = scale_costs(graph.idle, scale)
+    np.fill_diagonal(matrix, 0)  # start -> itself: an agent with no areas (closed tours, homes at the starts)
     return matrix
 
 
@@ -115,7 +129,7 @@ def solve_graph(
     k, m = graph.num_modes, graph.num_agents
     matrix = _node_matrix(graph, scale)
     starts = [k + a for a in range(m)]
-    ends = [k + m] * m if not graph.return_to_start else starts
+    ends = _end_nodes(graph)
     manager = pywrapcp.RoutingIndexManager(matrix.shape[0], m, starts, ends)
     routing = pywrapcp.RoutingModel(manager)
 

@@ -3,9 +3,11 @@
 The model, on a :class:`~armata_jax.baselines.modes.ModeGraph`:
 
 - a depot at each agent's start; with ``return_to_start`` false, one more
-  depot, a dummy end shared by all agents and reached at zero cost (open tours);
+  depot, a dummy end shared by all agents and reached at zero cost (open
+  tours); on closed tours where some home differs from its start, a depot at
+  each agent's home;
 - one vehicle type per agent (one vehicle), starting at its depot and ending
-  there or at the dummy end;
+  there, at its home depot or at the dummy end;
 - one client per mode (delivery 1, not required on its own) and one required
   client group per area holding its modes: PyVRP's groups are mutually
   exclusive, so exactly one mode of every area is visited;
@@ -14,7 +16,9 @@ The model, on a :class:`~armata_jax.baselines.modes.ModeGraph`:
   ``sum(counts) == n``, so every agent covers exactly ``counts[a]`` areas
   (checked again on the result);
 - the asymmetric distance ``u -> v`` is ``|exit(u) - entry(v)| + scan(v)``
-  (plus the flight home on arcs into an agent's own depot), durations 0;
+  (plus the flight home on arcs into an agent's own end depot), durations 0;
+  an agent with no area has no route in PyVRP's solution, so its ``idle``
+  cost is taken off a ``target``;
 - search until the time limit or, given a ``target`` cost, until the best
   feasible solution reaches it (a PyVRP stopping criterion).
 
@@ -83,9 +87,14 @@ def solve_graph(
     k, m = graph.num_modes, graph.num_agents
     open_end = not graph.return_to_start
     model = pyvrp.Model()
-    # Location order = matrix order: agent depots, [dummy end], modes.
+    # Location order = matrix order: agent depots, [dummy end | home depots], modes.
     depots = [model.add_depot(model.add_location(float(x), float(y))) for x, y in graph.agents_xy]
-    end_depot = model.add_depot(model.add_location(0.0, 0.0)) if open_end else None
+    if open_end:
+        ends = [model.add_depot(model.add_location(0.0, 0.0))] * m
+    elif graph.homes_apart:
+        ends = [model.add_depot(model.add_location(float(x), float(y))) for x, y in graph.homes_xy]
+    else:
+        ends = depots
     mode_locations = [model.add_location(float(x), float(y)) for x, y in graph.entry_xy]
     groups = [model.add_client_group(required=True) for _ in range(graph.num_areas)]
     for v in range(k):
@@ -96,10 +105,10 @@ def solve_graph(
             num_available=1,
             capacity=int(graph.counts[a]),
             start_depot=depots[a],
-            end_depot=end_depot if open_end else depots[a],
+            end_depot=ends[a],
         )
 
-    first = m + (1 if open_end else 0)  # location index of mode 0
+    first = m + (1 if open_end else m if graph.homes_apart else 0)  # location index of mode 0
     size = first + k
     # Arcs no route uses (between depots, into another agent's depot) get a
     # large finite cost, well below PyVRP's MAX_VALUE.
@@ -110,7 +119,8 @@ def solve_graph(
     if open_end:
         distance[:, m] = 0  # everything -> dummy end
     else:
-        distance[first:, :m] = scale_costs(graph.end, scale)
+        home = m if graph.homes_apart else 0
+        distance[first:, home : home + m] = scale_costs(graph.end, scale)
     np.fill_diagonal(distance, 0)
     data = model.data().replace(
         distance_matrices=[distance], duration_matrices=[np.zeros_like(distance)]
@@ -120,7 +130,8 @@ def solve_graph(
     remaining = max(1e-3, seconds - (time.perf_counter() - began))
     stop = MaxRuntime(remaining)
     if target is not None:
-        stop = MultipleCriteria([stop, _CostAtMost(target * scale)])
+        idle = sum(float(graph.idle[a]) for a in range(m) if graph.counts[a] == 0)
+        stop = MultipleCriteria([stop, _CostAtMost((target - idle) * scale)])
     result = pyvrp.solve(data, stop=stop, seed=seed, collect_stats=False, display=False)
     best = result.best
     if not (best.is_feasible() and best.is_complete()):

@@ -165,8 +165,10 @@ class Cache:
       context_node: (N, 4) each area's embedding times ``Fold.context_node``
         (None without ``mode_context``).
       homes: (M, N, 4) the fixed part of Network I's dynamic features for each
-        moving agent (``decoder.home_dynamics``; None without ``dynamic_features``).
-      centers, agents, area_mask, agent_mask: the instance's, read by the step.
+        moving agent (``decoder.home_dynamics`` of the agents' homes; None
+        without ``dynamic_features``).
+      home_xy: (M, 2) the agents' homes (``Instance.homes``).
+      centers, area_mask, agent_mask: the instance's, read by the step.
     """
 
     node_h: jax.Array
@@ -175,8 +177,8 @@ class Cache:
     exits: jax.Array
     context_node: jax.Array | None
     homes: jax.Array | None
+    home_xy: jax.Array
     centers: jax.Array
-    agents: jax.Array
     area_mask: jax.Array
     agent_mask: jax.Array
 
@@ -254,11 +256,11 @@ class ARMATA(nn.Module):
             exits=exits,
             context_node=None if fold.context_node is None else node_h @ fold.context_node,
             homes=(
-                home_dynamics(instance.centers, instance.agents, instance.agent_mask)
+                home_dynamics(instance.centers, instance.homes, instance.agent_mask)
                 if self.config.dynamic_features else None
             ),
+            home_xy=instance.homes,
             centers=instance.centers,
-            agents=instance.agents,
             area_mask=instance.area_mask,
             agent_mask=instance.agent_mask,
         )

@@ -76,13 +76,16 @@ def from_routes(x: jax.Array, routes: jax.Array, t: jax.Array, real: jax.Array) 
 
 
 def route_modes(
-    geom: Geometry, start: jax.Array, rts: jax.Array, areas: jax.Array, real: jax.Array
+    geom: Geometry, start: jax.Array, rts: jax.Array, areas: jax.Array, real: jax.Array,
+    home: jax.Array | None = None,
 ) -> tuple[jax.Array, jax.Array]:
-    """Optimal modes of one route: ``(cost, modes (K,))`` by DP over positions.
+    """Optimal modes of one route from ``start`` to ``home`` (None: the start):
+    ``(cost, modes (K,))`` by DP over positions.
 
     ``real`` is a prefix mask; modes in unreal slots are meaningless and an
-    empty route costs 0.
+    empty route costs 0 (its agent's ``problem.idle_costs`` is no choice of modes).
     """
+    home = start if home is None else home
     ent, ext = geom.entry[areas], geom.exit[areas]  # (K, 8, 2)
     first = problem.distance(start, ent[0])  # (8,)
     steps = problem.distance(ext[:-1, :, None, :], ent[1:, None, :, :])  # (K-1, 8, 8)
@@ -97,7 +100,7 @@ def route_modes(
     value, pointers = lax.scan(forward, first, (steps, real[1:]))
     length = jnp.sum(real.astype(jnp.int32))
     last = ext[jnp.maximum(length - 1, 0)]
-    total = value + problem.home_flight(last, start, rts)
+    total = value + problem.home_flight(last, home, rts)
 
     def backward(mode, pointer):
         return pointer[mode], mode
@@ -109,7 +112,8 @@ def route_modes(
 
 
 def route_mode_regret(
-    geom: Geometry, start: jax.Array, rts: jax.Array, areas: jax.Array, real: jax.Array, modes: jax.Array
+    geom: Geometry, start: jax.Array, rts: jax.Array, areas: jax.Array, real: jax.Array, modes: jax.Array,
+    home: jax.Array | None = None,
 ) -> jax.Array:
     """(K, 8) regret of each mode at each position of one route with modes ``modes``.
 
@@ -117,11 +121,12 @@ def route_mode_regret(
     start for ``i = 0``). The regret of mode ``x`` there is the route's
     remaining length with ``x`` at ``i`` and the optimal modes after ``i``,
     less the same with the best mode at ``i``: 0 for the best mode, and never
-    negative. Unreal positions hold 0.
+    negative. Unreal positions hold 0. ``home`` as in :func:`route_modes`.
     """
+    home = start if home is None else home
     ent, ext = geom.entry[areas], geom.exit[areas]  # (K, 8, 2)
     length = jnp.sum(real.astype(jnp.int32))
-    home = problem.home_flight(ext, start, rts)  # (K, 8): from each exit, were it the last
+    back = problem.home_flight(ext, home, rts)  # (K, 8): from each exit, were it the last
     steps = problem.distance(ext[:-1, :, None, :], ent[1:, None, :, :])  # (K-1, 8, 8)
     last = jnp.arange(areas.shape[0] - 1) == length - 1
 
@@ -130,8 +135,8 @@ def route_mode_regret(
         value = jnp.where(is_last, home_i, jnp.min(flight + after[None, :], axis=1))
         return value, value
 
-    _, values = lax.scan(backward, home[-1], (steps, home[:-1], last), reverse=True)
-    values = jnp.concatenate([values, home[-1:]])  # (K, 8): the length after leaving area i in each mode
+    _, values = lax.scan(backward, back[-1], (steps, back[:-1], last), reverse=True)
+    values = jnp.concatenate([values, back[-1:]])  # (K, 8): the length after leaving area i in each mode
     taken = jnp.take_along_axis(ext, modes[:, None, None].clip(0, NUM_MODES - 1), axis=1)[:, 0]  # (K, 2)
     origin = jnp.concatenate([start[None], taken[:-1]])
     q = problem.distance(origin[:, None, :], ent) + values
@@ -145,8 +150,8 @@ def mode_regret_one(inst: Instance, sol: Solution, route_len: int) -> jax.Array:
     t, real = slots(inst, route_len)
     areas = to_routes(sol.area, t, real)
     modes = to_routes(sol.corner * problem.NUM_PATTERNS + sol.pattern, t, real)
-    regret = jax.vmap(route_mode_regret, (None, 0, None, 0, 0, 0))(
-        geom, inst.agents, inst.return_to_start, areas, real, modes
+    regret = jax.vmap(route_mode_regret, (None, 0, None, 0, 0, 0, 0))(
+        geom, inst.agents, inst.return_to_start, areas, real, modes, inst.homes
     )
     out = jnp.zeros(sol.area.shape + (NUM_MODES,), regret.dtype)
     return out.at[jnp.where(real, t, out.shape[0])].set(regret, mode="drop")
@@ -169,8 +174,8 @@ def refine_modes_one(inst: Instance, sol: Solution, route_len: int) -> Solution:
     geom = geometry(inst)
     t, real = slots(inst, route_len)
     areas = to_routes(sol.area, t, real)
-    _, modes = jax.vmap(route_modes, (None, 0, None, 0, 0))(
-        geom, inst.agents, inst.return_to_start, areas, real
+    _, modes = jax.vmap(route_modes, (None, 0, None, 0, 0, 0))(
+        geom, inst.agents, inst.return_to_start, areas, real, inst.homes
     )
     corner = from_routes(sol.corner, modes // problem.NUM_PATTERNS, t, real)
     pattern = from_routes(sol.pattern, modes % problem.NUM_PATTERNS, t, real)

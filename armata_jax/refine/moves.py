@@ -5,7 +5,7 @@ corners: every mode enters and leaves its area at corners, so between two areas
 the state is a corner (4, not 8), and an area is the 4 x 4 matrix ``A``
 (``reach`` of :class:`~armata_jax.refine.mode_dp.Geometry`). For one route,
 nodes are ``0`` (the start), ``1..L`` (the areas in order) and ``L+1..K+2``
-(home: the start point, where flights in follow
+(the agent's home, where flights in follow
 :func:`armata_jax.problem.home_flight`, free unless ``return_to_start``). With
 ``X[p, q]`` the 4 x 4 flights from node ``p``'s corners to node ``q``'s and
 ``W[u, v] = A[u] X[u, u+1] A[u+1] ... A[v]`` (min-plus; enter ``u`` to leave
@@ -202,7 +202,8 @@ class RouteTables(NamedTuple):
     """Pricing tables of one route over nodes ``0..K+2`` (see the module docstring).
 
     Attributes:
-      points: (K+3, 4, 2) corners of each node (the start point 4 times for depots).
+      points: (K+3, 4, 2) corners of each node (for depots, the start or the
+        home point 4 times).
       free: (K+3,) bool, flights into the node cost nothing (home, unless ``return_to_start``).
       reach: (K+3, 4, 4) ``A``.
       flights: (K+3, K+3, 4, 4) ``X``.
@@ -223,15 +224,18 @@ class RouteTables(NamedTuple):
 
 
 def route_tables(
-    geom: Geometry, start: jax.Array, rts: jax.Array, areas: jax.Array, length: jax.Array
+    geom: Geometry, start: jax.Array, rts: jax.Array, areas: jax.Array, length: jax.Array,
+    home: jax.Array | None = None,
 ) -> RouteTables:
-    """Pricing tables of one route: ``areas`` (K,) of which the first ``length`` are real."""
+    """Pricing tables of one route from ``start`` to ``home`` (None: the start):
+    ``areas`` (K,) of which the first ``length`` are real."""
     route_len = areas.shape[0]
     nodes = jnp.arange(route_len + 3)
     is_area = (nodes >= 1) & (nodes <= length)
     a = areas[jnp.clip(nodes - 1, 0, route_len - 1)]
-    points = jnp.where(is_area[:, None, None], geom.corners[a], start)
-    # Depots: four copies of the start point, entered at one and left at any for free.
+    depot = start if home is None else jnp.where((nodes == 0)[:, None, None], start, home)
+    points = jnp.where(is_area[:, None, None], geom.corners[a], depot)
+    # Depots: four copies of one point, entered at one and left at any for free.
     reach = jnp.where(is_area[:, None, None], geom.reach[a], 0.0)
     # problem.home_flight: the flight home is free unless return_to_start.
     free = (nodes > length) & ~rts

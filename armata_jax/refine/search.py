@@ -68,8 +68,8 @@ def _search_round(
     """One round: (new routes, the flight cost its moves save, > 0 iff any was
     applied). ``partners`` (N, P) anchor the segment exchanges (None: none)."""
     num_agents, route_len = routes.shape
-    tabs = jax.vmap(moves.route_tables, (None, 0, None, 0, 0))(
-        geom, inst.agents, inst.return_to_start, routes, lengths
+    tabs = jax.vmap(moves.route_tables, (None, 0, None, 0, 0, 0))(
+        geom, inst.agents, inst.return_to_start, routes, lengths, inst.homes
     )
     costs = jax.vmap(lambda tab, length: moves.intra_costs(tab, table, length))(tabs, lengths)  # (M, C)
     best = jnp.argmin(costs, axis=-1)
@@ -139,8 +139,8 @@ def _descend(geom, inst, routes, lengths, centre_d, near, table, pool, rounds, p
 
 def flight_cost(geom: Geometry, inst: Instance, routes: jax.Array, lengths: jax.Array) -> jax.Array:
     """() total flight cost of route-layout orders at their optimal modes (scans excluded: constant)."""
-    tabs = jax.vmap(moves.route_tables, (None, 0, None, 0, 0))(
-        geom, inst.agents, inst.return_to_start, routes, lengths)
+    tabs = jax.vmap(moves.route_tables, (None, 0, None, 0, 0, 0))(
+        geom, inst.agents, inst.return_to_start, routes, lengths, inst.homes)
     return jnp.sum(jnp.where(jnp.arange(routes.shape[0]) < inst.num_agents, tabs.cost, 0.0))
 
 
