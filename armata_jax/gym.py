@@ -5,7 +5,9 @@
   agent ``step mod m`` (PROBLEM.md's round-robin order). The reward is minus
   the decision's cost (``env.step_cost``: the flight to the entry corner, the
   scan, and the flight home at an agent's last area when ``return_to_start``),
-  so an episode's return is minus the solution's total cost. ``terminated``
+  so an episode's return is minus the solution's total cost, less what no
+  action changes: the flights home of agents with no area, reset's
+  ``info["cost"]`` (0 unless ``n < m`` and homes apart). ``terminated``
   after the ``n``-th decision; never ``truncated``. An illegal action (area
   taken, or a value out of range) raises ``ValueError``; a step after the
   last one raises ``gymnasium.error.ResetNeeded`` (call ``reset``).
@@ -16,11 +18,19 @@
 Maps come from ``generator.generate`` with a key drawn from ``env.np_random``
 (so ``reset(seed=s)`` is reproducible), or are the ``instance=`` given to the
 constructor or to ``reset(options={"instance": ...})`` (validated by
-``io.validate_instances``; the map carries its own ``swath`` and
-``return_to_start``).
+``io.validate_instances``; the map carries its own ``swath``,
+``return_to_start`` and homes).
 
-Observation, a dict of numpy values: ``agents`` (m, 2), ``centers`` (n, 2),
-``half_sizes`` (n,), ``swath`` () and ``return_to_start`` (0/1): the map;
+A mid-mission state (agents where they are free, their homes, the areas
+left: PROBLEM.md's Replanning) is a map too: ``reset(options={"mid_mission":
+cut})`` with ``cut = replan.split(map, plan, T, arrived)`` starts an episode
+on ``cut.instance`` (whose ``m, n`` must be the environment's) and reports
+``info["executed_cost"]``, what the agents flew before ``T``: the mission's
+cost is that plus the episode's cost.
+
+Observation, a dict of numpy values: ``agents`` (m, 2) the starts, ``homes``
+(m, 2), ``centers`` (n, 2), ``half_sizes`` (n,), ``swath`` () and
+``return_to_start`` (0/1): the map;
 ``position`` (m, 2): each agent's current position; ``agent``: the agent to
 move (``step mod m``); ``free`` (n,) int8: areas still free; ``step``:
 decisions made; ``first``, ``last``: the tour's first and latest area,
@@ -157,9 +167,10 @@ def _check_instance(instance: Any, num_agents: int | None, num_areas: int | None
     if not (np.all(np.asarray(instance.area_mask)) and np.all(np.asarray(instance.agent_mask))):
         raise ValueError(f"{what} is padded (a mask is False); pass the unpadded instance")
     agents, centers = np.asarray(instance.agents), np.asarray(instance.centers)
+    homes = np.asarray(instance.homes)
     swath, rts = np.asarray(instance.swath), np.asarray(instance.return_to_start)
     try:
-        io.validate_instances(agents, centers, half, swath, rts)
+        io.validate_instances(agents, centers, half, swath, rts, homes)
     except io.InvalidInputError as e:
         raise ValueError(f"{what}: {e}") from None
     _check_swath(float(swath))
@@ -167,7 +178,8 @@ def _check_instance(instance: Any, num_agents: int | None, num_areas: int | None
     if (num_agents is not None and m != num_agents) or (num_areas is not None and n != num_areas):
         raise ValueError(f"{what} has m={m}, n={n}; this environment has m={num_agents}, n={num_areas}")
     return problem.make_instance(agents.astype(np.float32), centers.astype(np.float32),
-                                 half.astype(np.float32), float(swath), bool(rts))
+                                 half.astype(np.float32), float(swath), bool(rts),
+                                 homes=homes.astype(np.float32))
 
 
 def _resolve(num_agents, num_areas, instance, swath, return_to_start):
@@ -219,6 +231,7 @@ def observation_space(num_agents: int, num_areas: int) -> spaces.Dict:
     index = lambda: spaces.Discrete(n + 1, start=-1)
     return spaces.Dict({
         "agents": box((m, 2), lo, hi),
+        "homes": box((m, 2), lo, hi),
         "centers": box((n, 2), lo, hi),
         "half_sizes": box((n,), 0.0, 0.5 + COORDINATE_SLACK),
         "swath": box((), 0.0, MAX_SWATH),
@@ -243,7 +256,8 @@ def _observation(space: spaces.Dict, instance: Instance, obs: env.Observation) -
     every value a new array, in the space's dtypes (Discrete: np.int64 scalars)."""
     as_int = lambda x: np.array(x, np.int64)[()]  # 0-d -> np.int64 scalar
     values = {
-        "agents": instance.agents, "centers": instance.centers, "half_sizes": instance.half_sizes,
+        "agents": instance.agents, "homes": instance.homes, "centers": instance.centers,
+        "half_sizes": instance.half_sizes,
         "swath": instance.swath, "return_to_start": as_int(instance.return_to_start),
         "position": obs.position, "agent": as_int(obs.agent), "free": obs.mask,
         "step": as_int(obs.step), "first": as_int(obs.first), "last": as_int(obs.last),
@@ -295,6 +309,17 @@ def _no_generation_failure(ok: Any, m: int, n: int) -> None:
         raise RuntimeError(
             f"map generation failed for m={m}, n={n}: an area or agent was rejected "
             f"{generator.MAX_TRIES} times in a row (the map is too crowded)")
+
+
+def _mid_mission(cut: Any) -> tuple[Instance, float]:
+    """``(instance, executed cost)`` of a ``replan.Split``, or ``ValueError``."""
+    from armata_jax import replan
+
+    if not isinstance(cut, replan.Split):
+        raise ValueError(f'options["mid_mission"] must be a replan.Split (replan.split(...)), got {type(cut).__name__}')
+    if cut.num_left == 0:
+        raise ValueError('options["mid_mission"] leaves no area to plan')
+    return cut.instance, cut.executed_cost
 
 
 def _after_reset(state: Any, what: str) -> Any:
@@ -350,11 +375,18 @@ class ArmataEnv(gymnasium.Env):
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[dict[str, Any], dict[str, Any]]:
         """Start an episode: ``options={"instance": inst}`` sets its map (same m, n),
-        else the constructor's instance, else a map generated from ``np_random``."""
-        options = _check_options(options, ("instance",))
-        instance = options.get("instance")
+        ``{"mid_mission": cut}`` a mid-mission state (a ``replan.Split``; module
+        docstring), else the constructor's instance, else a map generated from
+        ``np_random``."""
+        options = _check_options(options, ("instance", "mid_mission"))
+        instance, executed = options.get("instance"), None
+        if instance is not None and options.get("mid_mission") is not None:
+            raise ValueError('reset options "instance" and "mid_mission" exclude each other')
+        if options.get("mid_mission") is not None:
+            instance, executed = _mid_mission(options["mid_mission"])
         if instance is not None:
-            instance = _check_instance(instance, self.num_agents, self.num_areas, 'options["instance"]')
+            what = 'options["mid_mission"].instance' if executed is not None else 'options["instance"]'
+            instance = _check_instance(instance, self.num_agents, self.num_areas, what)
         super().reset(seed=seed)
         if instance is None:
             instance = self._fixed
@@ -364,7 +396,12 @@ class ArmataEnv(gymnasium.Env):
             _no_generation_failure(ok, self.num_agents, self.num_areas)
         self._state, obs = _start_jit(instance)
         self._host_map = jax.device_get(instance)
-        return self._transition(jax.device_get(obs), 0.0)
+        # The reset state's cost: the flights of agents with no area (env.reset).
+        idle = float(np.sum(np.asarray(jax.device_get(self._state.agent_cost), np.float64)))
+        observation, info = self._transition(jax.device_get(obs), idle)
+        if executed is not None:
+            info["executed_cost"] = executed
+        return observation, info
 
     def step(self, action: Any) -> tuple[dict[str, Any], float, bool, bool, dict[str, Any]]:
         """Apply ``(area, corner, pattern)``; reward = minus its cost."""
@@ -500,7 +537,7 @@ class ArmataVectorEnv(gymnasium.vector.VectorEnv):
         fresh = self._fresh(which, given)
         if self._states is None or which.all():
             self._states, obs = _vstart(fresh)
-            total = np.zeros(self.num_envs)
+            total = env.total_cost(self._states)
         else:
             self._states, total, obs = _vrestart(self._states, jnp.asarray(which), fresh)
         self._autoreset[which] = False
@@ -619,13 +656,13 @@ class ModelPolicy:
         return np.asarray(action, np.int64)
 
     def _cache(self, obs: dict[str, Any]):
-        arrays = [np.asarray(obs[k], np.float32) for k in ("agents", "centers", "half_sizes", "swath")]
+        arrays = [np.asarray(obs[k], np.float32) for k in ("agents", "centers", "half_sizes", "swath", "homes")]
         rts = bool(obs["return_to_start"])
         key = (rts,) + tuple((a.shape, a.tobytes()) for a in arrays)
         if key in self._caches:
             self._caches.move_to_end(key)
             return self._caches[key]
-        instance = problem.make_instance(*arrays[:3], swath=float(arrays[3]), return_to_start=rts)
+        instance = problem.make_instance(*arrays[:3], swath=float(arrays[3]), return_to_start=rts, homes=arrays[4])
         cache = _encode(self.variables, self._folded, instance, config=self.config)
         self._caches[key] = cache
         if len(self._caches) > self._cache_size:

@@ -240,7 +240,11 @@ BAD_INSTANCES = [
     ("agent negative", bad(agents=setitem((0, 2), [-0.1, 0.5])), r"instance 0: agent 2 .*outside the unit square"),
     ("overlap", bad(centers=setitem((1, 3), [0.55, 0.5])), r"instance 1: area 2 .*overlaps area 3"),
     ("overlap corner", bad(centers=setitem((0, 0), [0.26, 0.56])), r"instance 0: area 0 .*overlaps area 1"),
-    ("agent inside", bad(agents=setitem((1, 0), [0.31, 0.52])), r"instance 1: agent 0 .*is inside .*area 1"),
+    ("home outside", bad(homes=np.full((B, M, 2), 0.5) + [[[0, 0], [0, 0], [1.1, 0]]]),
+     r"instance 0: home of agent 2 at \[1.6, 0.5\] is outside the unit square"),
+    ("nan home", bad(homes=np.full((B, M, 2), np.nan)), r"instance 0: homes: agent 0 is not finite"),
+    ("homes shape", bad(homes=np.full((B, M + 1, 2), 0.5)), r"homes must have the shape of agents \(2, 3, 2\), got \(2, 4, 2\)"),
+    ("int homes", bad(homes=np.ones((B, M, 2), np.int64)), r"homes must be float32 or float64"),
 ]
 
 
@@ -256,13 +260,48 @@ def test_invalid_instances_refused(tmp_path, arrs, match):
     assert isinstance(info.value, ValueError)
 
 
-def test_agent_on_boundary_exact_binary_values():
+def test_agents_and_homes_on_or_inside_areas_accepted(tmp_path):
+    # PROBLEM.md: in a user's map an agent may stand anywhere in the square, as
+    # it does after finishing an area; only the generator keeps them outside.
     a = {k: v[0] for k, v in arrays().items() if v.ndim}
     a["agents"][0] = [0.5 + 0.0625, 0.5]
     a["centers"][2] = [0.5, 0.5]
-    a["half_sizes"][2] = 0.0625  # agent exactly on the right edge of area 2
-    with pytest.raises(InvalidInputError, match=r"^agent 0 .*area 2"):
-        io.validate_instances(a["agents"], a["centers"], a["half_sizes"], 0.01, True)
+    a["half_sizes"][2] = 0.0625  # agent 0 exactly on the right edge of area 2
+    a["agents"][1] = a["centers"][0]  # agent 1 at the centre of area 0
+    homes = a["agents"][::-1].copy()
+    io.validate_instances(a["agents"], a["centers"], a["half_sizes"], 0.01, True, homes)
+    inst = problem.make_instance(a["agents"], a["centers"], a["half_sizes"], homes=homes)
+    io.save_instance(tmp_path / "m.json", inst)
+    assert "homes" in json.loads((tmp_path / "m.json").read_text())
+    back = io.load_instance(tmp_path / "m.json")
+    np.testing.assert_array_equal(back.agents, np.float32(a["agents"]))
+    np.testing.assert_array_equal(back.homes, np.float32(homes))
+    io.save_instances(tmp_path / "m.npz", jax.tree_util.tree_map(lambda x: x[None], inst))
+    np.testing.assert_array_equal(io.load_instances(tmp_path / "m.npz").homes[0], np.float32(homes))
+
+
+def test_homes_absent_means_the_starts_and_stay_absent(tmp_path):
+    inst = one_instance()
+    np.testing.assert_array_equal(inst.homes, inst.agents)
+    io.save_instance(tmp_path / "m.json", inst)
+    assert "homes" not in json.loads((tmp_path / "m.json").read_text())
+    np.testing.assert_array_equal(io.load_instance(tmp_path / "m.json").homes, inst.agents)
+    io.save_instances(tmp_path / "m.npz", batch_instance())
+    with np.load(tmp_path / "m.npz") as f:
+        assert "homes" not in f.files
+    loaded = io.load_instances(tmp_path / "m.npz")
+    np.testing.assert_array_equal(loaded.homes, loaded.agents)
+
+
+def test_bad_homes_in_json_refused(tmp_path):
+    data = {k: np.asarray(v).tolist() for k, v in arrays(batch=1).items() if np.ndim(v)}
+    data = {k: v[0] for k, v in data.items()}
+    for homes, match in (([[0.5, 0.5]], r"homes must have the shape of agents \(3, 2\), got \(1, 2\)"),
+                         ("home", r"homes must be a list of \[x, y\] pairs"),
+                         ([[0.5, 0.5], [0.5, 0.5], [0.5, 1.5]], r"home of agent 2 at \[0.5, 1.5\] is outside")):
+        (tmp_path / "m.json").write_text(json.dumps({**data, "homes": homes}))
+        with pytest.raises(InvalidInputError, match=match):
+            io.load_instance(tmp_path / "m.json")
 
 
 def test_touching_areas_allowed_and_single_instance_messages():
@@ -316,7 +355,7 @@ JSON_OK = {"agents": [[0.1, 0.1]], "centers": [[0.5, 0.5]], "half_sizes": [0.1],
         ({"return_to_start": 1}, r"return_to_start must be true or false"),
         ({"retrun_to_start": True}, r"unknown key\(s\) retrun_to_start"),
         ({"centers": None}, r"centers must be a list"),
-        ({"agents": [[0.5, 0.5]]}, r"agent 0 .*inside .*area 0"),
+        ({"homes": [[0.5, -0.5]]}, r"home of agent 0 at \[0.5, -0.5\] is outside the unit square"),
         ({"half_sizes": [float("nan")]}, r"half_sizes: area 0 is not finite"),
         ({"agents": [], "centers": [[0.5, 0.5]]}, r"at least one agent"),
         ({"half_sizes": [0.1, 0.2]}, r"centers has n=1 areas but half_sizes has n=2"),
@@ -471,7 +510,7 @@ def test_save_solution_json_refuses_bad_input(tmp_path):
 
 
 def test_saving_invalid_data_writes_nothing(tmp_path):
-    a = bad(agents=setitem((1, 0), [0.31, 0.52]))  # agent inside an area
+    a = bad(agents=setitem((1, 0), [0.31, 1.52]))  # agent outside the map
     inst = problem.make_instance(a["agents"], a["centers"], a["half_sizes"])
     with pytest.raises(InvalidInputError, match=r"instance 1: agent 0"):
         io.save_instances(tmp_path / "x.npz", inst)

@@ -82,6 +82,11 @@ def _random_modes(sol, seed):
     return sol.replace(corner=corner.astype(jnp.int32), pattern=pattern.astype(jnp.int32))
 
 
+def _homes_apart(inst, apart):
+    """``inst`` with each home mirrored through the map's centre (``apart``), else as it is."""
+    return inst.replace(homes=1.0 - inst.agents) if apart else inst
+
+
 def _assert_same(a, b, fields=FIELDS):
     for field in fields:
         np.testing.assert_array_equal(np.asarray(getattr(a, field)), np.asarray(getattr(b, field)))
@@ -191,14 +196,14 @@ def _pricing(inst, row, length):
     """Priced and DP-recomputed flight costs of every intra-route move and every
     exchange half-move (a node leaves, an area enters at the best gap)."""
     geom = mode_dp.geometry(inst)
-    start, rts = inst.agents[0], inst.return_to_start
+    start, rts, home = inst.agents[0], inst.return_to_start, inst.homes[0]
     k, n = row.shape[0], inst.half_sizes.shape[0]
     table = moves.move_table(k, 16)
-    tab = moves.route_tables(geom, start, rts, row, length)
+    tab = moves.route_tables(geom, start, rts, row, length, home)
     real = jnp.arange(k) < length
 
     def flights(r):
-        cost, _ = mode_dp.route_modes(geom, start, rts, r, real)
+        cost, _ = mode_dp.route_modes(geom, start, rts, r, real, home)
         return cost - jnp.sum(jnp.where(real, geom.scan[r], 0.0))
 
     rows = jax.vmap(moves.moved_order, (None, 0, 0, 0, 0))(row, table.first, table.last, table.gap, table.reverse)
@@ -235,11 +240,12 @@ def _all_reversals_and_relocations(row, length):
     return out
 
 
+@pytest.mark.parametrize("apart", [False, True])
 @pytest.mark.parametrize("rts", [True, False])
 @pytest.mark.parametrize("length", [7, 5, 1])
-def test_moves_are_priced_exactly(rts, length):
+def test_moves_are_priced_exactly(rts, length, apart):
     b = MIXED.index((4, 10))  # only its 10 areas and first agent are used
-    inst = take(_padded_batch(tuple(MIXED), 200), b).replace(return_to_start=jnp.asarray(rts))
+    inst = _homes_apart(take(_padded_batch(tuple(MIXED), 200), b).replace(return_to_start=jnp.asarray(rts)), apart)
     row = np.array([4, 9, 1, 7, 0, 5, 2], np.int32)
     (priced, exact, rows), (rep, rep_exact, at_gap, node, area), (cost, cost_exact) = _pricing(
         inst, jnp.asarray(row), jnp.asarray(length)
@@ -267,12 +273,12 @@ def _segment_pricing(inst, routes, lengths):
     and ``segment_exchanges`` with every area a partner of every other."""
     geom = mode_dp.geometry(inst)
     k, n = routes.shape[1], inst.half_sizes.shape[0]
-    tabs = jax.vmap(moves.route_tables, (None, 0, None, 0, 0))(
-        geom, inst.agents[:2], inst.return_to_start, routes, lengths)
+    tabs = jax.vmap(moves.route_tables, (None, 0, None, 0, 0, 0))(
+        geom, inst.agents[:2], inst.return_to_start, routes, lengths, inst.homes[:2])
     real = jnp.arange(k)[None, :] < lengths[:, None]
 
     def flights(r, row):
-        cost, _ = mode_dp.route_modes(geom, inst.agents[r], inst.return_to_start, row, real[r])
+        cost, _ = mode_dp.route_modes(geom, inst.agents[r], inst.return_to_start, row, real[r], inst.homes[r])
         return cost - jnp.sum(jnp.where(real[r], geom.scan[row], 0.0))
 
     # One half: nodes a..a+l-1 of route r take nodes c..c+l-1 of the other route.
@@ -298,9 +304,10 @@ def _segment_pricing(inst, routes, lengths):
 
 @pytest.mark.parametrize("rts", [True, False])
 @pytest.mark.parametrize("lengths", [(5, 5), (7, 3), (2, 1)])
-def test_segment_exchanges_are_priced_exactly(rts, lengths):
+@pytest.mark.parametrize("apart", [False, True])
+def test_segment_exchanges_are_priced_exactly(rts, lengths, apart):
     b = MIXED.index((4, 10))  # its 10 areas and first two agents
-    inst = take(_padded_batch(tuple(MIXED), 200), b).replace(return_to_start=jnp.asarray(rts))
+    inst = _homes_apart(take(_padded_batch(tuple(MIXED), 200), b).replace(return_to_start=jnp.asarray(rts)), apart)
     lx, ly = lengths
     order = np.array([4, 9, 1, 7, 0, 5, 2, 8, 3, 6], np.int32)
     routes = np.zeros((2, 7), np.int32)  # unreal slots hold area 0: never read

@@ -3,19 +3,24 @@
 Instances
     ``load_instance(path) -> Instance`` / ``save_instance(path, instance)``
         One instance as JSON: ``{"agents": [[x, y], ...], "centers": [[x, y], ...],
-        "half_sizes": [r, ...], "swath": 0.01, "return_to_start": true}``.
-        ``swath`` and ``return_to_start`` are optional on load (defaults 0.01 and
-        true); other keys are refused (a typo must not be silently ignored).
+        "half_sizes": [r, ...], "swath": 0.01, "return_to_start": true}`` and
+        optionally ``"homes": [[x, y], ...]`` (one per agent). ``swath``,
+        ``return_to_start`` and ``homes`` are optional on load (defaults 0.01,
+        true and the starts); other keys are refused (a typo must not be
+        silently ignored).
     ``load_instances(path) -> Instance`` / ``save_instances(path, instances)``
         A batch of one size as ``.npz``: ``agents (B, m, 2)``, ``centers (B, n, 2)``,
         ``half_sizes (B, n)`` (float32 or float64), scalars ``swath`` (float) and
-        ``return_to_start`` (bool, or integer 0/1). Extra keys are ignored.
+        ``return_to_start`` (bool, or integer 0/1), and optionally ``homes
+        (B, m, 2)`` (absent: the starts). Extra keys are ignored.
 
     Loaded instances are unpadded float32 :class:`~armata_jax.problem.Instance`
     objects (batched: leading dimension ``B``) built by
     :func:`~armata_jax.problem.make_instance`; validation runs in float64 on the
     values as stored. A saved instance must be unpadded and, for a batch, share
-    one ``swath`` and one ``return_to_start``.
+    one ``swath`` and one ``return_to_start``. ``homes`` is written only where
+    some home differs from its start, so maps whose agents fly back to their
+    starts keep the files they always had.
 
 Solutions
     ``load_solutions(path, instances=None) -> (Solution, cost | None, seconds | None)``
@@ -80,7 +85,7 @@ from armata_jax.io.validation import (
 )
 from armata_jax.problem import Instance, Solution
 
-_INSTANCE_JSON_KEYS = ("agents", "centers", "half_sizes", "swath", "return_to_start")
+_INSTANCE_JSON_KEYS = ("agents", "centers", "half_sizes", "swath", "return_to_start", "homes")
 _SOLUTION_JSON_KEYS = ("routes", "cost", "makespan")
 
 PathLike = Union[str, os.PathLike]
@@ -209,9 +214,13 @@ def _instance_to_numpy(instance: Instance, batched: bool) -> dict[str, Any]:
             )
         out[field] = flat[0] if flat.size else values
     out["agents"] = np.asarray(instance.agents)
+    homes = np.asarray(instance.homes)
+    if not np.array_equal(homes, out["agents"]):
+        out["homes"] = homes
     out["centers"] = np.asarray(instance.centers)
     out["half_sizes"] = hs
-    validate_instances(out["agents"], out["centers"], out["half_sizes"], out["swath"], out["return_to_start"])
+    validate_instances(out["agents"], out["centers"], out["half_sizes"], out["swath"], out["return_to_start"],
+                       out.get("homes"))
     return out
 
 
@@ -254,10 +263,13 @@ def load_instance(path: PathLike) -> Instance:
             np.asarray(centers, np.float64).reshape(-1, 2),
             np.asarray(half_sizes, np.float64).reshape(-1),
         )
-        validate_instances(*arrays, np.float64(swath), rts)
+        homes = None
+        if "homes" in data:
+            homes = np.asarray(_json_numbers(data["homes"], "homes", "of [x, y] pairs"), np.float64).reshape(-1, 2)
+        validate_instances(*arrays, np.float64(swath), rts, homes)
     except InvalidInputError as e:
         raise _prefixed(path, e) from None
-    return problem.make_instance(*arrays, swath=float(swath), return_to_start=rts)
+    return problem.make_instance(*arrays, swath=float(swath), return_to_start=rts, homes=homes)
 
 
 def save_instance(path: PathLike, instance: Instance) -> None:
@@ -270,6 +282,8 @@ def save_instance(path: PathLike, instance: Instance) -> None:
         "swath": float(arrays["swath"]),
         "return_to_start": bool(arrays["return_to_start"]),
     }
+    if "homes" in arrays:
+        data["homes"] = arrays["homes"].tolist()
     text = json.dumps(data, allow_nan=False) + "\n"
     _atomic_write(path, lambda f: f.write(text), binary=False)
 
@@ -283,7 +297,8 @@ def load_instances(path: PathLike) -> Instance:
             raise InvalidInputError(
                 f"half_sizes must have shape (B, n) in a batch file, got {data['half_sizes'].shape}"
             )
-        validate_instances(data["agents"], data["centers"], data["half_sizes"], data["swath"], data["return_to_start"])
+        validate_instances(data["agents"], data["centers"], data["half_sizes"], data["swath"], data["return_to_start"],
+                           data.get("homes"))
     except InvalidInputError as e:
         raise _prefixed(path, e) from None
     return problem.make_instance(
@@ -292,6 +307,7 @@ def load_instances(path: PathLike) -> Instance:
         data["half_sizes"],
         swath=float(data["swath"]),
         return_to_start=_scalar_bool("return_to_start", data["return_to_start"]),
+        homes=data.get("homes"),
     )
 
 

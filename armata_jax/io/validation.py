@@ -1,6 +1,6 @@
 """Checks of instances and solutions against PROBLEM.md's rules.
 
-``validate_instances(agents, centers, half_sizes, swath, return_to_start)``
+``validate_instances(agents, centers, half_sizes, swath, return_to_start, homes)``
 on array-likes (one instance or a batch, told apart by ``half_sizes.ndim``)
 and ``validate_solutions(instances, solution)`` raise
 :class:`InvalidInputError` (a ``ValueError``) whose message names the
@@ -10,16 +10,16 @@ decision index). The rules:
 - shapes and dtypes (float arrays must be float32/float64, integer arrays
   integers), ``m >= 1``, ``n >= 1``, ``B >= 1``; every number finite;
 - ``half_sizes > 0``, ``swath > 0``;
-- every area inside the unit square and every agent in it (both within
-  ``GEOMETRY_TOLERANCE`` = 1e-6, which absorbs float32 rounding of
-  ``c +- r`` near the border);
+- ``homes``, when given, of the shape of ``agents`` (absent: the starts);
+- every area inside the unit square and every agent's start and home in it
+  (all within ``GEOMETRY_TOLERANCE`` = 1e-6, which absorbs float32 rounding
+  of ``c +- r`` near the border); a start or home may lie on or inside an
+  area (an agent stands there after finishing it);
 - no two areas overlap: refused when the interiors intersect, i.e.
   ``|dx| < r_i + r_j`` and ``|dy| < r_i + r_j`` with a depth of more than
   ``GEOMETRY_TOLERANCE`` on both axes. Touching squares are allowed. This
   deliberately differs from the generator, which rejects closed-interval
   intersections so that it never even produces touching squares;
-- no agent inside an area, closed: ``|ax - cx| <= r`` and ``|ay - cy| <= r``
-  (an agent on the boundary counts as inside), compared exactly;
 - a solution's ``area`` row is a permutation of ``0..n-1``, ``corner`` in
   ``0..3``, ``pattern`` in ``0..1``, and its ``agent`` column follows the
   round-robin order of :func:`~armata_jax.problem.agent_decisions`
@@ -44,7 +44,7 @@ from armata_jax.problem import Instance, Solution
 
 GEOMETRY_TOLERANCE = 1e-6
 _DECISION_KEYS = ("agent", "area", "corner", "pattern")
-# Elements per temporary (chunk, n, n) / (chunk, m, n) array in the pairwise checks.
+# Elements per temporary (chunk, n, n) array in the pairwise check.
 _CHUNK_ELEMENTS = 1 << 21
 
 
@@ -135,16 +135,21 @@ def validate_instances(
     half_sizes: ArrayLike,
     swath: ArrayLike = problem.DEFAULT_SWATH,
     return_to_start: ArrayLike = True,
+    homes: ArrayLike | None = None,
 ) -> None:
     """Raise :class:`InvalidInputError` unless the arrays describe valid instances.
 
-    One instance: ``agents (m, 2)``, ``centers (n, 2)``, ``half_sizes (n,)``; a
-    batch: the same with a leading ``B``. ``swath`` is a float scalar and
-    ``return_to_start`` a bool (or 0/1) scalar. See the module docstring.
+    One instance: ``agents (m, 2)``, ``centers (n, 2)``, ``half_sizes (n,)``
+    and optionally ``homes (m, 2)``; a batch: the same with a leading ``B``.
+    ``swath`` is a float scalar and ``return_to_start`` a bool (or 0/1)
+    scalar. See the module docstring.
     """
     agents, centers, half_sizes = np.asarray(agents), np.asarray(centers), np.asarray(half_sizes)
     for name, array in (("agents", agents), ("centers", centers), ("half_sizes", half_sizes)):
         _check_dtype(name, array, "float")
+    if homes is not None:
+        homes = np.asarray(homes)
+        _check_dtype("homes", homes, "float")
     if half_sizes.ndim not in (1, 2):
         raise InvalidInputError(
             f"half_sizes must have shape (n,) or (B, n), got {half_sizes.shape}"
@@ -166,6 +171,8 @@ def validate_instances(
         raise InvalidInputError(
             f"centers has n={centers.shape[-2]} areas but half_sizes has n={half_sizes.shape[-1]}"
         )
+    if homes is not None and homes.shape != agents.shape:
+        raise InvalidInputError(f"homes must have the shape of agents {agents.shape}, got {homes.shape}")
     if agents.shape[-2] < 1:
         raise InvalidInputError("there must be at least one agent (m >= 1), got m=0")
     if half_sizes.shape[-1] < 1:
@@ -180,6 +187,9 @@ def validate_instances(
     C = centers.astype(np.float64).reshape((-1,) + centers.shape[-2:])
     R = half_sizes.astype(np.float64).reshape((-1, half_sizes.shape[-1]))
     _check_finite("agents", A, batched, "agent")
+    H = None if homes is None else homes.astype(np.float64).reshape(A.shape)
+    if H is not None:
+        _check_finite("homes", H, batched, "agent")
     _check_finite("centers", C, batched, "area")
     _check_finite("half_sizes", R, batched, "area")
     idx = _first(~(R > 0))
@@ -197,12 +207,14 @@ def validate_instances(
             f"{_where(batched, b)}area {i} (centre {C[b, i].tolist()}, half size {R[b, i]}) "
             f"is not inside the unit square (corners from {low[b, i].tolist()} to {high[b, i].tolist()})"
         )
-    idx = _first(((A < -tol) | (A > 1 + tol)).any(axis=-1))
-    if idx is not None:
-        b, a = idx
-        raise InvalidInputError(f"{_where(batched, b)}agent {a} at {A[b, a].tolist()} is outside the unit square")
+    for what, points in (("agent", A), ("home of agent", H)):
+        idx = None if points is None else _first(((points < -tol) | (points > 1 + tol)).any(axis=-1))
+        if idx is not None:
+            b, a = idx
+            raise InvalidInputError(
+                f"{_where(batched, b)}{what} {a} at {points[b, a].tolist()} is outside the unit square")
 
-    num_batch, m, n = A.shape[0], A.shape[1], R.shape[1]
+    num_batch, n = A.shape[0], R.shape[1]
     if n * n <= _CHUNK_ELEMENTS:  # every pair, a chunk of maps at once
         upper = np.triu(np.ones((n, n), bool), k=1)
 
@@ -219,16 +231,6 @@ def validate_instances(
     if idx is not None:
         b, i, j = idx
         raise InvalidInputError(f"{_where(batched, b)}{_area(C, R, b, i)} overlaps {_area(C, R, b, j)}")
-
-    def inside(rows: slice) -> np.ndarray:
-        gap = np.abs(A[rows][:, :, None, :] - C[rows][:, None, :, :])  # (b, m, n, 2)
-        return (gap <= R[rows][:, None, :, None]).all(axis=-1)
-
-    idx = _first_in_chunks(num_batch, m * n, inside)
-    if idx is not None:
-        b, ag, i = idx
-        raise InvalidInputError(
-            f"{_where(batched, b)}agent {ag} at {A[b, ag].tolist()} is inside (or on the boundary of) {_area(C, R, b, i)}")
 
 
 def _area(centers: np.ndarray, half_sizes: np.ndarray, b: int, i: int) -> str:
