@@ -1,0 +1,290 @@
+"""Re-making a plan mid-mission (PROBLEM.md, "Replanning").
+
+:func:`split` cuts a plan being carried out at a moment ``T`` (the distance
+every agent has covered, at unit speed): what each agent has finished or is
+finishing, where it is free, what has been flown so far, and the new instance
+(agents where they are free, the original homes, the areas not begun and then
+the arrived ones). :func:`replan` then solves the new instance with any method
+of :mod:`armata_jax.evaluation` (a model strategy, a heuristic, a classical
+solver, each optionally ``+refine``) and gives the mission's cost.
+
+Where PROBLEM.md is silent:
+
+- a scan has begun by ``T`` when it started strictly before ``T``: at ``T = 0``
+  nothing has begun, even for an agent that starts on an entry corner, so the
+  new instance is the map itself; an agent that reaches an entry corner exactly
+  at ``T`` is free there and the area is left to the new plan;
+- an agent with no area flies from its start to its home (when
+  ``return_to_start``): it is in flight until it arrives;
+- an area that is not begun is kept whatever its agent's plan was; the areas
+  the agents finish are gone from the new instance, and arrived areas may
+  overlap them (not the areas left, nor each other).
+
+Positions and lengths are computed in float64 from the map's float32 values;
+the new instance is float32 like every loaded map.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any
+
+import jax
+import numpy as np
+
+from armata_jax import io, problem
+from armata_jax.io import overlaps
+from armata_jax.problem import Instance, Solution
+
+
+@dataclasses.dataclass(frozen=True)
+class Split:
+    """A plan cut at moment ``at`` (see :func:`split`).
+
+    Attributes:
+      instance: the new instance (unpadded, one map): agents where they are
+        free, the original homes, the areas in ``left`` and then the arrived
+        ones. It may hold no area (``num_left == 0``): nothing is left to plan.
+      at: the moment ``T``.
+      executed: (m,) float64, what each agent has flown and scanned up to the
+        point where it is free.
+      finished: per agent, the map's areas it has finished or is finishing, in
+        the order it scans them.
+      left: (k,) int64, the map's areas not begun (ascending): area ``i`` of the
+        new instance is area ``left[i]`` of the map, for ``i < k``.
+      num_arrived: how many arrived areas follow them.
+    """
+
+    instance: Instance
+    at: float
+    executed: np.ndarray
+    finished: tuple[tuple[int, ...], ...]
+    left: np.ndarray
+    num_arrived: int
+
+    @property
+    def executed_cost(self) -> float:
+        """What all the agents have flown and scanned up to where they are free."""
+        return float(np.sum(self.executed))
+
+    @property
+    def num_left(self) -> int:
+        """Areas in the new instance: those not begun plus the arrived ones."""
+        return int(self.left.shape[0]) + self.num_arrived
+
+
+@dataclasses.dataclass(frozen=True)
+class Replan:
+    """A re-made plan (:func:`replan`).
+
+    Attributes:
+      split: the cut of the old plan.
+      solution: the new instance's plan (decision order, (n',) int32), None
+        when no area is left.
+      cost: the new plan's cost (``problem.evaluate``; with no area left, the
+        flights home of :func:`problem.idle_costs`).
+      seconds: the solver's time for the new plan (0 with no area left).
+    """
+
+    split: Split
+    solution: Solution | None
+    cost: float
+    seconds: float
+
+    @property
+    def mission_cost(self) -> float:
+        """What was flown before the moment, plus the new plan."""
+        return self.split.executed_cost + self.cost
+
+
+def _one_map(instance: Instance) -> dict[str, np.ndarray]:
+    """The arrays of one unpadded map, or ``InvalidInputError``."""
+    half = np.asarray(instance.half_sizes)
+    if half.ndim == 2 and half.shape[0] == 1:
+        instance = jax.tree_util.tree_map(lambda x: x[0], instance)
+        half = half[0]
+    if half.ndim != 1:
+        raise io.InvalidInputError(f"replanning takes one map, got half_sizes of shape {half.shape}")
+    if not (np.all(np.asarray(instance.area_mask)) and np.all(np.asarray(instance.agent_mask))):
+        raise io.InvalidInputError("replanning takes an unpadded map (a mask is False)")
+    arrays = {k: np.asarray(getattr(instance, k)) for k in ("agents", "homes", "centers", "half_sizes",
+                                                             "swath", "return_to_start")}
+    io.validate_instances(arrays["agents"], arrays["centers"], arrays["half_sizes"], arrays["swath"],
+                          arrays["return_to_start"], arrays["homes"])
+    return arrays
+
+
+def _one_plan(plan: Solution, instance: Instance) -> Solution:
+    """``plan`` as one (n,) solution of ``instance``, validated (``InvalidInputError``)."""
+    area = np.asarray(plan.area)
+    if area.ndim == 2 and area.shape[0] == 1:
+        plan = jax.tree_util.tree_map(lambda x: x[0], plan)
+    try:
+        io.validate_solutions(instance, plan)
+    except io.InvalidInputError as e:
+        raise io.InvalidInputError(f"the plan does not fit the map: {e}") from None
+    return plan
+
+
+def _arrived_areas(arrived: Any, dtype) -> tuple[np.ndarray, np.ndarray]:
+    """``(centers (k, 2), half_sizes (k,))`` of ``arrived``: None, an Instance
+    (its areas), or a ``(centers, half_sizes)`` pair."""
+    if arrived is None:
+        return np.zeros((0, 2), dtype), np.zeros((0,), dtype)
+    if isinstance(arrived, Instance):
+        centers, half = arrived.centers, arrived.half_sizes
+    else:
+        centers, half = arrived
+    centers, half = np.asarray(centers), np.asarray(half)
+    if centers.ndim == 3 and centers.shape[0] == 1 and half.ndim == 2:
+        centers, half = centers[0], half[0]
+    if centers.ndim != 2 or centers.shape[-1] != 2 or half.shape != centers.shape[:1]:
+        raise io.InvalidInputError(
+            f"arrived areas: centers must be (k, 2) and half_sizes (k,), got {centers.shape} and {half.shape}")
+    return centers, half
+
+
+def _moment(at: Any) -> float:
+    try:
+        value = float(at)
+    except (TypeError, ValueError):
+        raise io.InvalidInputError(f"the moment T must be a number, got {at!r}") from None
+    if not math.isfinite(value) or value < 0:
+        raise io.InvalidInputError(f"the moment T must be a finite number >= 0, got {at!r}")
+    return value
+
+
+def _along(a: np.ndarray, b: np.ndarray, covered: float) -> tuple[np.ndarray, float]:
+    """Where an agent flying from ``a`` to ``b`` is after ``covered`` of the
+    flight, and how much of it that was (at most the whole flight)."""
+    length = float(np.linalg.norm(b - a))
+    if covered >= length:
+        return b, length
+    return a + (b - a) * (covered / length), covered
+
+
+def _cut_route(start, home, route, entry, exit_, scan, rts: bool, at: float):
+    """``(free point, executed, finished areas)`` of one agent's route
+    (``route``: its (area, corner, pattern) in order) at moment ``at``."""
+    pos, clock, finished = start, 0.0, []
+    for j, k, z in route:
+        flight = float(np.linalg.norm(entry[j, k, z] - pos))
+        if clock + flight >= at:  # in flight, or just arrived: the scan has not begun
+            point, covered = _along(pos, entry[j, k, z], at - clock)
+            return point, clock + covered, finished
+        clock += flight + float(scan[j])
+        pos = exit_[j, k, z]
+        finished.append(int(j))
+        if clock >= at:  # mid-scan: finished by this agent, free at its exit
+            return pos, clock, finished
+    if not rts:
+        return pos, clock, finished
+    point, covered = _along(pos, home, at - clock)
+    return point, clock + covered, finished
+
+
+def split(instance: Instance, plan: Solution, at: float, arrived: Any = None) -> Split:
+    """Cut ``plan`` (a solution of the map ``instance``) at the moment ``at``
+    and add the ``arrived`` areas (None, an Instance whose areas arrive, or a
+    ``(centers, half_sizes)`` pair), under PROBLEM.md's Replanning rules (see
+    the module docstring for the cases it leaves open).
+
+    One map and one plan (a batch of one is taken too). Raises
+    ``io.InvalidInputError`` for a moment below 0, a plan that does not fit
+    the map, or arrived areas that are invalid, overlap each other or overlap
+    an area not begun.
+    """
+    at = _moment(at)
+    arrays = _one_map(instance)
+    one = problem.make_instance(arrays["agents"], arrays["centers"], arrays["half_sizes"],
+                                float(arrays["swath"]), bool(arrays["return_to_start"]),
+                                homes=arrays["homes"])
+    plan = _one_plan(plan, one)
+    rts = bool(arrays["return_to_start"])
+    table = jax.device_get(problem.mode_table(one))
+    entry, exit_, scan = (np.asarray(x, np.float64) for x in (table.entry, table.exit, table.scan))
+    starts, homes = (np.asarray(arrays[k], np.float64) for k in ("agents", "homes"))
+    n, m = arrays["half_sizes"].shape[0], starts.shape[0]
+    area, corner, pattern = (np.asarray(getattr(plan, k)).tolist() for k in ("area", "corner", "pattern"))
+    free, executed, finished = np.zeros((m, 2)), np.zeros(m), []
+    for a, steps in enumerate(problem.agent_decisions(n, m)):
+        route = [(area[t], corner[t], pattern[t]) for t in steps]
+        free[a], executed[a], done = _cut_route(starts[a], homes[a], route, entry, exit_, scan, rts, at)
+        finished.append(tuple(done))
+    begun = np.zeros(n, bool)
+    begun[[j for done in finished for j in done]] = True
+    left = np.flatnonzero(~begun)
+
+    dtype = arrays["centers"].dtype
+    new_centers, new_half = _arrived_areas(arrived, dtype)
+    centers = np.concatenate([arrays["centers"][left], new_centers.astype(dtype)])
+    half = np.concatenate([arrays["half_sizes"][left], new_half.astype(dtype)])
+    _check_arrived(arrays, left, new_centers, new_half, centers, half)
+    positions = free.astype(np.float32)
+    new = problem.make_instance(positions, centers, half, float(arrays["swath"]), rts,
+                                homes=arrays["homes"])
+    return Split(instance=new, at=at, executed=executed, finished=tuple(finished), left=left,
+                 num_arrived=int(new_half.shape[0]))
+
+
+def _check_arrived(arrays, left, new_centers, new_half, centers, half) -> None:
+    """Refuse arrived areas that break the map's rules: each on its own, among
+    themselves, then against the areas not begun (``InvalidInputError``)."""
+    if new_half.shape[0] == 0:
+        return
+    one_agent = np.full((1, 2), 0.5)
+    try:
+        io.validate_instances(one_agent, np.asarray(new_centers, np.float64), np.asarray(new_half, np.float64),
+                              float(arrays["swath"]), True)
+    except io.InvalidInputError as e:
+        raise io.InvalidInputError(f"arrived areas: {e}") from None
+    if left.size == 0:
+        return
+    pair = overlaps.first_overlap(np.asarray(centers, np.float64), np.asarray(half, np.float64),
+                                  io.GEOMETRY_TOLERANCE)
+    if pair is not None:  # the areas left come first and do not overlap each other
+        i, j = pair
+        k = j - left.size
+        raise io.InvalidInputError(
+            f"arrived area {k} (centre {np.asarray(new_centers[k]).tolist()}, half size {float(new_half[k])}) "
+            f"overlaps area {int(left[i])} of the map (centre {arrays['centers'][left[i]].tolist()}, "
+            f"half size {float(arrays['half_sizes'][left[i]])}), which is not begun")
+
+
+def replan(
+    instance: Instance,
+    plan: Solution,
+    at: float,
+    arrived: Any = None,
+    method: str = "greedy",
+    *,
+    model: tuple[Any, Any] | None = None,
+    workers: int = 1,
+    seed: int = 0,
+) -> Replan:
+    """:func:`split` the plan at ``at``, then solve the new instance with
+    ``method`` (a name of :func:`armata_jax.evaluation.parse_method`, e.g.
+    ``greedy``, ``augment:8+refine@0.05``, ``heuristic:greedy``,
+    ``pyvrp:1``); ``model`` ``(variables, model_config)`` for model methods
+    (None: the shipped model)."""
+    from armata_jax import evaluation
+
+    parsed = evaluation.parse_method(method)
+    cut = split(instance, plan, at, arrived)
+    if cut.num_left == 0:
+        idle = float(np.sum(np.asarray(problem.idle_costs(cut.instance), np.float64)))
+        return Replan(split=cut, solution=None, cost=idle, seconds=0.0)
+    if parsed.kind == "model" and model is None:
+        from armata_jax import inference
+
+        model = inference.load_model(inference.SHIPPED_MODEL)
+    batch = jax.tree_util.tree_map(lambda x: x[None], cut.instance)
+    solution, seconds = evaluation.solve_with(parsed, batch, model, workers=workers, seed=seed)
+    io.validate_solutions(batch, solution)
+    cost = float(jax.jit(jax.vmap(problem.evaluate))(batch, solution)[0][0])
+    return Replan(split=cut, solution=jax.tree_util.tree_map(lambda x: x[0], solution), cost=cost,
+                  seconds=float(np.sum(seconds)))
+
+
+__all__ = ["Split", "Replan", "split", "replan"]

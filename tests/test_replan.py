@@ -1,0 +1,156 @@
+"""Replanning (PROBLEM.md): the split of a plan at a moment T against a
+hand-worked example, the re-made plan, and bad input refused."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from armata_jax import io, problem, replan
+from tests import reference
+
+# Two agents, four areas of side 1/8 scanned in 2 lanes (swath 1/8): each scan
+# is 3/8 long. Every coordinate is a multiple of 1/16, so every length is exact.
+#   agent 0: start (3/16, 1/16) -> area 0 from corner 0, pattern 0 (exit corner 3)
+#            -> area 1 from corner 0, pattern 0 (exit corner 3) -> home (1/16, 13/16)
+#            flight 1/8 [0, 1/8], scan [1/8, 1/2], flight 3/8 [1/2, 7/8],
+#            scan [7/8, 5/4], home 1/8 [5/4, 11/8]
+#   agent 1: start (13/16, 1/16) -> area 2 from corner 1, pattern 0 (exit corner 2)
+#            -> area 3 from corner 2, pattern 1 (exit corner 3) -> home (11/16, 15/16)
+#            flight 1/8 [0, 1/8], scan [1/8, 1/2], flight 1/2 [1/2, 1],
+#            scan [1, 11/8], home 1/8 [11/8, 3/2]
+MAP = problem.make_instance(
+    [[0.1875, 0.0625], [0.8125, 0.0625]],
+    [[0.25, 0.25], [0.25, 0.75], [0.75, 0.25], [0.75, 0.75]],
+    [0.0625] * 4, swath=0.125, homes=[[0.0625, 0.8125], [0.6875, 0.9375]],
+)
+PLAN = problem.Solution(agent=jnp.array([0, 1, 0, 1], jnp.int32), area=jnp.array([0, 2, 1, 3], jnp.int32),
+                        corner=jnp.array([0, 1, 0, 2], jnp.int32), pattern=jnp.array([0, 0, 0, 1], jnp.int32))
+TOTAL = 1.375 + 1.5
+
+# T -> (free points, executed per agent, finished per agent, areas left)
+CASES = {
+    0.0625: ([[0.1875, 0.125], [0.8125, 0.125]], [0.0625, 0.0625], ((), ()), [0, 1, 2, 3]),  # in flight
+    0.25: ([[0.1875, 0.3125], [0.8125, 0.3125]], [0.5, 0.5], ((0,), (2,)), [1, 3]),  # mid-scan: at the exits
+    0.5: ([[0.1875, 0.3125], [0.8125, 0.3125]], [0.5, 0.5], ((0,), (2,)), [1, 3]),  # scans just ended
+    0.75: ([[0.1875, 0.5625], [0.8125, 0.5625]], [0.75, 0.75], ((0,), (2,)), [1, 3]),  # flying on
+    # Agent 0 mid-scan; agent 1 reaches its entry corner exactly at T: not begun.
+    1.0: ([[0.1875, 0.8125], [0.8125, 0.8125]], [1.25, 1.0], ((0, 1), (2,)), [3]),
+    # Agent 0 after its last area, flying home; agent 1 mid-scan of its last.
+    1.3125: ([[0.125, 0.8125], [0.6875, 0.8125]], [1.3125, 1.375], ((0, 1), (2, 3)), []),
+    # Agent 0 home; agent 1 flying home.
+    1.4375: ([[0.0625, 0.8125], [0.6875, 0.875]], [1.375, 1.4375], ((0, 1), (2, 3)), []),
+    5.0: ([[0.0625, 0.8125], [0.6875, 0.9375]], [1.375, 1.5], ((0, 1), (2, 3)), []),  # past the makespan
+}
+
+
+def test_the_example_costs_what_it_says():
+    np.testing.assert_allclose(reference.instance_costs(MAP, PLAN), [1.375, 1.5])
+    assert float(problem.evaluate(MAP, PLAN)[0]) == TOTAL
+
+
+@pytest.mark.parametrize("at", sorted(CASES))
+def test_split_matches_the_hand_worked_example(at):
+    free, executed, finished, left = CASES[at]
+    cut = replan.split(MAP, PLAN, at)
+    np.testing.assert_array_equal(cut.instance.agents, np.float32(free))
+    np.testing.assert_array_equal(cut.executed, executed)
+    assert cut.executed_cost == sum(executed)
+    assert cut.finished == finished
+    np.testing.assert_array_equal(cut.left, left)
+    assert cut.num_left == len(left) and cut.num_arrived == 0
+    np.testing.assert_array_equal(cut.instance.centers, MAP.centers[np.asarray(left, int)].reshape(-1, 2))
+    np.testing.assert_array_equal(cut.instance.homes, MAP.homes)
+    assert float(cut.instance.swath) == 0.125 and bool(cut.instance.return_to_start)
+
+
+def test_open_tours_stay_at_their_last_exit():
+    cut = replan.split(MAP.replace(return_to_start=jnp.asarray(False)), PLAN, 5.0)
+    np.testing.assert_array_equal(cut.instance.agents, [[0.1875, 0.8125], [0.6875, 0.8125]])
+    np.testing.assert_array_equal(cut.executed, [1.25, 1.375])
+
+
+def test_at_zero_the_new_instance_is_the_map():
+    cut = replan.split(MAP, PLAN, 0.0)
+    for got, want in zip(jax.tree.leaves(cut.instance), jax.tree.leaves(MAP)):
+        np.testing.assert_array_equal(got, want)
+        assert got.dtype == want.dtype
+    assert cut.executed_cost == 0.0 and cut.finished == ((), ())
+    # An agent starting on its first entry corner has not begun it at T = 0 either.
+    on_corner = MAP.replace(agents=MAP.agents.at[0].set(jnp.array([0.1875, 0.1875])))
+    assert replan.split(on_corner, PLAN, 0.0).num_left == 4
+
+
+def test_past_the_makespan_nothing_is_left():
+    result = replan.replan(MAP, PLAN, 5.0, method="heuristic:greedy")
+    assert result.split.num_left == 0 and result.solution is None
+    assert result.split.executed_cost == TOTAL and result.cost == 0.0 and result.mission_cost == TOTAL
+
+
+def test_continuing_the_plan_costs_the_plan():
+    # With nothing left, the new plan is the flights home: the mission costs the plan.
+    result = replan.replan(MAP, PLAN, 1.3125, method="heuristic:greedy")
+    assert result.solution is None
+    assert result.cost == pytest.approx(0.0625 + 0.125) and result.mission_cost == pytest.approx(TOTAL)
+
+
+@pytest.mark.parametrize("method", ["heuristic:greedy", "exact", "greedy+refine"])
+def test_replan_with_arrived_areas(method):
+    arrived = ([[0.5, 0.5], [0.5, 0.125]], [0.0625, 0.0625])
+    result = replan.replan(MAP, PLAN, 0.25, arrived, method)
+    cut = result.split
+    assert cut.num_arrived == 2 and cut.num_left == 4
+    np.testing.assert_array_equal(cut.instance.centers, [[0.25, 0.75], [0.75, 0.75], [0.5, 0.5], [0.5, 0.125]])
+    io.validate_solutions(cut.instance, result.solution)
+    want = reference.instance_costs(cut.instance, result.solution).sum()
+    assert result.cost == pytest.approx(want, rel=1e-6)
+    assert result.mission_cost == pytest.approx(1.0 + want, rel=1e-6)
+
+
+def test_arrived_areas_may_cover_finished_ones():
+    cut = replan.split(MAP, PLAN, 0.25, ([[0.26, 0.26]], [0.0625]))  # over area 0, finished
+    assert cut.num_left == 3
+
+
+@pytest.mark.parametrize("at,arrived,plan,match", [
+    (-0.5, None, PLAN, r"the moment T must be a finite number >= 0, got -0.5"),
+    (float("nan"), None, PLAN, r"the moment T must be a finite number >= 0"),
+    ("soon", None, PLAN, r"the moment T must be a number, got 'soon'"),
+    (0.25, ([[0.3, 0.75]], [0.0625]), PLAN,
+     r"arrived area 0 \(centre \[0.3, 0.75\], half size 0.0625\) overlaps area 1 of the map .*which is not begun"),
+    (0.25, ([[0.5, 0.5], [0.52, 0.5]], [0.0625, 0.0625]), PLAN, r"arrived areas: area 0 .*overlaps area 1"),
+    (0.25, ([[0.99, 0.5]], [0.0625]), PLAN, r"arrived areas: area 0 .*is not inside the unit square"),
+    (0.25, ([[0.5, 0.5]], [0.0625, 0.1]), PLAN, r"arrived areas: centers must be \(k, 2\) and half_sizes \(k,\)"),
+    (0.25, None, jax.tree.map(lambda x: x[:3], PLAN), r"the plan does not fit the map: the solutions have n=3"),
+    (0.25, None, PLAN.replace(agent=jnp.array([0, 0, 1, 1], jnp.int32)),
+     r"the plan does not fit the map: decision 1 belongs to agent 0, breaking the round-robin order"),
+])
+def test_bad_input_refused(at, arrived, plan, match):
+    with pytest.raises(io.InvalidInputError, match=match):
+        replan.split(MAP, plan, at, arrived)
+
+
+def test_gym_resets_from_a_mid_mission_state():
+    pytest.importorskip("gymnasium")
+    from armata_jax import gym as agym
+
+    cut = replan.split(MAP, PLAN, 0.75, ([[0.5, 0.5]], [0.0625]))
+    environment = agym.ArmataEnv(num_agents=2, num_areas=3)
+    obs, info = environment.reset(options={"mid_mission": cut})
+    np.testing.assert_array_equal(obs["agents"], np.float32(CASES[0.75][0]))
+    np.testing.assert_array_equal(obs["position"], obs["agents"])
+    np.testing.assert_array_equal(obs["homes"], MAP.homes)
+    assert info["executed_cost"] == 1.5 and info["cost"] == 0.0
+    terminated, flown = False, 0.0
+    while not terminated:
+        area = int(np.flatnonzero(info["action_mask"])[0])
+        obs, reward, terminated, _, info = environment.step(np.array([area, 0, 0]))
+        flown -= reward
+    want = reference.instance_costs(cut.instance, environment.solution).sum()
+    assert flown == pytest.approx(want, rel=1e-6) and info["cost"] == pytest.approx(want, rel=1e-6)
+    with pytest.raises(ValueError, match=r"has m=2, n=2; this environment has m=2, n=3"):
+        environment.reset(options={"mid_mission": replan.split(MAP, PLAN, 0.75)})
+    with pytest.raises(ValueError, match=r"must be a replan.Split"):
+        environment.reset(options={"mid_mission": MAP})
+    with pytest.raises(ValueError, match=r"leaves no area to plan"):
+        environment.reset(options={"mid_mission": replan.split(MAP, PLAN, 5.0)})
