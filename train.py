@@ -9,6 +9,7 @@ import argparse
 import sys
 
 from armata_jax.train import config as config_lib
+from armata_jax.train.labels import StoreError
 from armata_jax.train.loop import TrainingDiverged, train
 
 
@@ -44,7 +45,7 @@ def main(argv: list[str] | None = None) -> int:
     run_dir = args.run_dir or str(Path("runs") / Path(args.config).stem)
     try:
         train(cfg, run_dir, resume=args.resume)
-    except (TrainingDiverged, FileExistsError, FileNotFoundError, config_lib.ConfigError) as err:
+    except (TrainingDiverged, FileExistsError, FileNotFoundError, config_lib.ConfigError, StoreError) as err:
         print(f"train.py: error: {err}", file=sys.stderr)
         return 1
     return 0

@@ -1,4 +1,5 @@
-"""Residual gated graph ConvNet encoder (Bresson & Laurent) with masked batch norm.
+"""Residual gated graph ConvNet encoder (Bresson & Laurent) with masked batch norm
+(or, ``norm``, a normalisation without batch statistics).
 
 One layer, for node ``i`` and edge ``(i, j)`` (``j`` a neighbour of ``i``)::
 
@@ -68,6 +69,31 @@ class MaskedBatchNorm(nn.Module):
         return x if self.axis_name is None else jax.lax.psum(x, self.axis_name)
 
 
+NORMS = ("batch", "layer", "rms", "none")
+
+
+class FeatureNorm(nn.Module):
+    """A normalisation without batch statistics, of each entry over its features:
+    ``layer`` (mean and variance), ``rms`` (root mean square) or ``none`` (a
+    learned shift only, standing in for the biases batch norm absorbs). The
+    call takes :class:`MaskedBatchNorm`'s arguments and ignores ``mask``,
+    ``train`` and ``update_stats``: an entry's output depends on itself only."""
+
+    kind: str = "layer"
+    epsilon: float = 1e-5
+
+    @nn.compact
+    def __call__(self, x: jax.Array, mask: jax.Array, *, train: bool, update_stats: bool = False) -> jax.Array:
+        features = x.shape[-1]
+        bias = self.param("bias", nn.initializers.zeros, (features,))
+        if self.kind == "none":
+            return x + bias
+        scale = self.param("scale", nn.initializers.ones, (features,))
+        if self.kind == "layer":
+            x = x - jnp.mean(x, axis=-1, keepdims=True)
+        return x * jax.lax.rsqrt(jnp.mean(jnp.square(x), axis=-1, keepdims=True) + self.epsilon) * scale + bias
+
+
 def build_graph(
     positions: jax.Array, node_mask: jax.Array, kind: str, k: int
 ) -> tuple[jax.Array | None, jax.Array, jax.Array]:
@@ -115,15 +141,17 @@ class GatedGCNLayer(nn.Module):
     bn_momentum: float = 0.9
     bn_eps: float = 1e-5
     axis_name: str | tuple[str, ...] | None = None
+    norm: str = "batch"
 
     @nn.compact
     def __call__(self, h, e, neighbours, edge_mask, node_mask, *, train, update_stats):
-        # No biases: every linear map here is followed by batch norm, whose shift
-        # absorbs them.
+        # No biases: every linear map here is followed by a normalisation whose
+        # shift absorbs them.
         weight = lambda name: Weights(self.d, use_bias=False, name=name)(self.d)[0]
-        bn = lambda name: MaskedBatchNorm(
-            self.bn_momentum, self.bn_eps, self.axis_name, name=name
-        )
+        if self.norm == "batch":
+            bn = lambda name: MaskedBatchNorm(self.bn_momentum, self.bn_eps, self.axis_name, name=name)
+        else:
+            bn = lambda name: FeatureNorm(self.norm, self.bn_eps, name=name)
         affine = isinstance(e, tuple)
         if affine:
             length, (w_e, b_e) = e
@@ -164,6 +192,7 @@ class GraphEncoder(nn.Module):
     bn_momentum: float = 0.9
     bn_eps: float = 1e-5
     axis_name: str | tuple[str, ...] | None = None
+    norm: str = "batch"
 
     @nn.compact
     def __call__(self, features, positions, node_mask, *, train: bool, update_stats: bool = False):
@@ -180,6 +209,7 @@ class GraphEncoder(nn.Module):
                 bn_momentum=self.bn_momentum,
                 bn_eps=self.bn_eps,
                 axis_name=self.axis_name,
+                norm=self.norm,
                 name=f"layer_{layer}",
             )(h, e, neighbours, edge_mask, node_mask, train=train, update_stats=update_stats)
         return h

@@ -33,7 +33,7 @@ from armata_jax.nn.decoder import (
     CONTEXT_EXTRA, NUM_DYNAMIC, AreaDecoder, AreaFold, AreaTables, PointDecoder, PointFold,
     area_dynamics, home_dynamics,
 )
-from armata_jax.nn.encoder import GraphEncoder
+from armata_jax.nn.encoder import NORMS, GraphEncoder
 from armata_jax.nn.weights import Weights
 from armata_jax.problem import Instance
 
@@ -60,7 +60,10 @@ class ModelConfig:
       agents_encoder: a gated GCN over the agents (paper); False: a linear
         embedding of each agent's position only (the paper's ablation).
       bn_momentum: running-average momentum of batch norm (PyTorch's 0.1 = 0.9 here).
-      bn_eps: batch-norm epsilon.
+      bn_eps: epsilon of the normalisation.
+      norm: the encoders' normalisation: ``"batch"`` (the paper's masked batch
+        norm), ``"layer"``, ``"rms"`` (each node's or edge's features alone, no
+        batch statistics) or ``"none"`` (a learned shift).
       mode_context: Networks II/III also get a decision context (Network I's
         glimpse, the chosen area, where the agent's start and the free areas
         lie) through a bilinear term (not in the paper, whose Networks II/III see
@@ -87,6 +90,7 @@ class ModelConfig:
     bn_eps: float = 1e-5
     mode_context: bool = False
     dynamic_features: bool = False
+    norm: str = "batch"
 
     def __post_init__(self):
         for name in ("d", "layers", "heads", "d_corner", "d_pattern", "k"):
@@ -96,6 +100,8 @@ class ModelConfig:
         for name in ("gate_norm", "agents_encoder", "mode_context", "dynamic_features"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"ModelConfig.{name} must be a bool, got {getattr(self, name)!r}")
+        if self.norm not in NORMS:
+            raise ValueError(f"ModelConfig.norm must be one of {NORMS}, got {self.norm!r}")
         if self.graph not in GRAPHS:
             raise ValueError(f"ModelConfig.graph must be one of {GRAPHS}, got {self.graph!r}")
         if self.aggregation not in AGGREGATIONS:
@@ -197,7 +203,7 @@ class ARMATA(nn.Module):
         c = self.config
         graph_encoder = lambda graph, name: GraphEncoder(
             c.d, c.layers, graph, c.k, c.aggregation, c.gate_norm,
-            c.bn_momentum, c.bn_eps, self.axis_name, name=name,
+            c.bn_momentum, c.bn_eps, self.axis_name, c.norm, name=name,
         )
         self.nodes_encoder = graph_encoder(c.graph, "nodes_encoder")
         if c.agents_encoder:
@@ -320,7 +326,8 @@ def init_params(
 @functools.partial(jax.jit, static_argnums=1)
 def _init(key, model_config, example_instance):
     variables = ARMATA(model_config).init(key, example_instance)
-    return {"params": variables["params"], "batch_stats": variables["batch_stats"]}
+    # Without batch norm the collection is empty; it stays, so every model has both.
+    return {"params": variables["params"], "batch_stats": variables.get("batch_stats", {})}
 
 
 def param_count(variables) -> int:

@@ -106,7 +106,9 @@ def _num_samples(config: Config) -> int:
 
 
 def baseline_kind(config: Config) -> str:
-    """The configured ``b(s)``: ``rollout``, ``shared`` or ``ema``."""
+    """The configured ``b(s)``: ``rollout``, ``shared`` or ``ema`` (``none``: supervised)."""
+    if config.train.algorithm == "supervised":
+        return "none"
     if config.train.algorithm == "self_improve":
         return "shared"
     return config.ppo.baseline if config.train.algorithm == "ppo" else config.reinforce.baseline
@@ -176,7 +178,8 @@ def _apply_gradients(config: Config, optimizer, ts: TrainState, grads, res) -> T
     )
 
 
-def _finite(tree) -> jax.Array:
+def all_finite(tree) -> jax.Array:
+    """Whether every leaf of ``tree`` is finite everywhere."""
     return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree_util.tree_leaves(tree)]))
 
 
@@ -233,7 +236,7 @@ def reinforce_step(
     }
     if weight:
         metrics["mode_regret"] = mode_regret
-    return new, metrics, _finite((loss, grads))
+    return new, metrics, all_finite((loss, grads))
 
 
 def ppo_step(
@@ -285,7 +288,7 @@ def ppo_step(
 
         (loss, (ratio, entropy)), grads = jax.value_and_grad(loss_fn, has_aux=True)(params)
         updates, new_opt = optimizer.update(grads, opt_state, params)
-        ok = _finite((loss, grads))
+        ok = all_finite((loss, grads))
         params = jax.tree_util.tree_map(
             lambda new, old: jnp.where(ok, new, old), optax.apply_updates(params, updates), params
         )
@@ -317,17 +320,19 @@ def ppo_step(
 
 
 def augment_labels(
-    key: jax.Array, instances: Instance, labels: Solution, extra: int
+    key: jax.Array, instances: Instance, labels: Solution, extra: int, identity_first: bool = True
 ) -> tuple[Instance, Solution]:
     """Each (map, label) pair as it is, then ``extra`` more views of it, rows
     ``b * (1 + extra) + c``: each under a random symmetry of the unit square
     and a random renumbering of the agents. Every view's label is a valid
-    solution of its map with the label's cost."""
+    solution of its map with the label's cost. ``identity_first=False``: the
+    first view is random too."""
     batch, copies = instances.half_sizes.shape[0], 1 + extra
     k_sym, k_perm = jax.random.split(key)
-    sym = jax.random.randint(k_sym, (batch, copies), 0, symmetries.NUM_SYMMETRIES).at[:, 0].set(0)
+    sym = jax.random.randint(k_sym, (batch, copies), 0, symmetries.NUM_SYMMETRIES)
+    first = (jnp.arange(copies) == 0) & identity_first
+    sym = jnp.where(first[None], 0, sym)
     perm_keys = jax.random.split(k_perm, batch * copies).reshape(batch, copies, -1)
-    first = jnp.arange(copies) == 0
 
     def view(inst, label, t, k, identity):
         perm = jnp.where(identity, jnp.arange(inst.agents.shape[0]), problem.agent_renumbering(k, inst))
@@ -416,4 +421,4 @@ def self_improve_step(
         "entropy": jnp.mean(res.entropy),
         "grad_norm": optax.global_norm(grads),
     }
-    return new, metrics, _finite((loss, grads))
+    return new, metrics, all_finite((loss, grads))

@@ -29,6 +29,7 @@ from armata_jax.train.schema import (  # noqa: F401  (re-exported)
     PPOSection,
     ReinforceSection,
     SelfImproveSection,
+    SupervisedSection,
     TrainSection,
 )
 
@@ -52,7 +53,7 @@ _POSITIVE = {
     "self_improve.num_samples", "self_improve.temperature",
     "train.epochs", "train.instances_per_epoch", "train.batch_size",
     "eval.val_size", "eval.val_agents", "eval.val_areas", "checkpoint.keep_last",
-    "labels.shards", "labels.shard_size", "labels.pad_areas", "labels.workers",
+    "supervised.views", "labels.shards", "labels.shard_size", "labels.pad_areas", "labels.workers",
 }
 
 

@@ -53,6 +53,7 @@ STORE_FILE = "store.json"
 MANIFEST_FILE = "manifest.json"
 SHARD_GLOB = "shard_*.npz"
 _ROUTE_LEN_STEP = 4
+_BLOCK = 256
 _INSTANCE_KEYS = ("agents", "centers", "half_sizes", "swath", "return_to_start")
 _SOLUTION_KEYS = ("agent", "area", "corner", "pattern")
 
@@ -294,8 +295,9 @@ def missing_shards(config: Config, store: str | os.PathLike) -> list[int]:
 def _work(config: Config, store: Path, indices: list[int], log: Callable[[str], None],
           stop_after: int | None = None) -> None:
     teacher = Teacher(config.labels.teacher, config.labels.teacher_model)
-    # Shards of one program shape run together: each shape compiles once per process.
-    order = sorted(indices, key=lambda i: (_program_key(config, i), i))
+    # In blocks of consecutive indices, so that a run stopped early holds every
+    # size; within a block, shards of one program shape run together.
+    order = sorted(indices, key=lambda i: (i // _BLOCK, _program_key(config, i), i))
     for done, index in enumerate(order):
         if stop_after is not None and done >= stop_after:
             return

@@ -32,7 +32,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from armata_jax import decoding, inference
 from armata_jax.nn.model import init_params
 from armata_jax.problem import Instance
-from armata_jax.train import algorithms, config as config_lib, data
+from armata_jax.train import algorithms, config as config_lib, data, supervised
 from armata_jax.train.algorithms import BaselineState, TrainState
 from armata_jax.train.schema import Config
 
@@ -97,25 +97,32 @@ def merge_saved_variables(fresh, path: str):
 def make_train_epoch(
     config: Config, mesh: Mesh, progress: Callable[[int], None] | None = None
 ) -> Callable[[TrainState], tuple[TrainState, dict, jax.Array]]:
-    """The jitted epoch program ``state -> (state, mean metrics, finite)``.
+    """The jitted epoch program ``state -> (state, mean metrics, finite)``
+    (``(state, feeds) -> ...`` for ``supervised``, ``feeds`` an epoch of
+    ``supervised.LabelFeed``).
 
     A non-finite loss or gradient freezes the state from that batch on (no update
     is applied) and makes ``finite`` False.
     """
     optimizer = algorithms.make_optimizer(config)
     step = {"ppo": algorithms.ppo_step, "reinforce": algorithms.reinforce_step,
-            "self_improve": algorithms.self_improve_step}[config.train.algorithm]
+            "self_improve": algorithms.self_improve_step,
+            "supervised": supervised.supervised_step}[config.train.algorithm]
+    fed = config.train.algorithm == "supervised"
     num_batches = config.train.instances_per_epoch // config.train.batch_size
     buckets = data.size_buckets(config.data) if config.data.size_buckets > 1 else [None]
     num_rounds = num_batches // len(buckets)
     every = max(1, num_rounds // config.train.progress_updates) if config.train.progress_updates else 0
     batch_sharding = NamedSharding(mesh, PartitionSpec("data"))
 
-    def one_batch(ts, finite, key, bucket):
+    def one_batch(ts, finite, key, bucket, feed):
         k_data, k_step = jax.random.split(key)
-        instances, generated = data.sample_batch(k_data, config.data, config.train.batch_size, bucket)
-        instances = jax.lax.with_sharding_constraint(instances, batch_sharding)
-        new, metrics, ok = step(config, config.model, optimizer, ts, instances, k_step)
+        if fed:  # (maps, labels) read from the label store
+            batch, generated = jax.lax.with_sharding_constraint(feed, batch_sharding), jnp.ones((), bool)
+        else:
+            instances, generated = data.sample_batch(k_data, config.data, config.train.batch_size, bucket)
+            batch = jax.lax.with_sharding_constraint(instances, batch_sharding)
+        new, metrics, ok = step(config, config.model, optimizer, ts, batch, k_step)
         ok = ok & finite
         ts = jax.tree_util.tree_map(lambda n, o: jnp.where(ok, n, o), new, ts)
         metrics["generation_failed"] = (~generated).astype(jnp.float32)
@@ -124,11 +131,11 @@ def make_train_epoch(
     def round_step(carry, xs):
         # One batch per size bucket; each bucket's batch has its own padded shapes.
         ts, finite = carry
-        index, key = xs
+        index, key, feeds = xs
         keys = [key] if len(buckets) == 1 else list(jax.random.split(key, len(buckets)))
         per_bucket = []
-        for bucket, k in zip(buckets, keys):
-            ts, finite, metrics = one_batch(ts, finite, k, bucket)
+        for b, (bucket, k) in enumerate(zip(buckets, keys)):
+            ts, finite, metrics = one_batch(ts, finite, k, bucket, None if feeds is None else feeds[b])
             per_bucket.append(metrics)
         metrics = {k: jnp.mean(jnp.stack([m[k] for m in per_bucket])) for k in per_bucket[0]}
         metrics["generation_failed"] = sum(m["generation_failed"] for m in per_bucket)
@@ -140,10 +147,10 @@ def make_train_epoch(
             )
         return (ts, finite), metrics
 
-    def train_epoch(ts: TrainState):
+    def train_epoch(ts: TrainState, feeds=None):
         keys = jax.random.split(jax.random.fold_in(ts.key, ts.epoch), num_rounds)
         (ts, finite), metrics = jax.lax.scan(
-            round_step, (ts, jnp.ones((), bool)), (jnp.arange(num_rounds), keys)
+            round_step, (ts, jnp.ones((), bool)), (jnp.arange(num_rounds), keys, feeds)
         )
         means = {k: jnp.mean(v) for k, v in metrics.items()}
         means["generation_failed"] = jnp.sum(metrics["generation_failed"])
@@ -311,6 +318,7 @@ def train(
     num_batches = config.train.instances_per_epoch // config.train.batch_size
     progress = Progress(num_batches)
     train_epoch = make_train_epoch(config, mesh, progress)
+    feed = supervised.LabelFeed(config) if config.train.algorithm == "supervised" else None
     ev = config.eval
     val = data.validation_set(ev.val_agents, ev.val_areas, ev.val_size, ev.val_seed, config.data.swath,
                               config.data.return_to_start)
@@ -322,7 +330,10 @@ def train(
             epoch = int(ts.epoch)
             progress.begin(epoch, config.train.epochs)
             t0 = time.perf_counter()
-            new, metrics, finite = train_epoch(ts)
+            if feed is None:
+                new, metrics, finite = train_epoch(ts)
+            else:
+                new, metrics, finite = train_epoch(ts, feed.epoch(config.seed, epoch))
             finite = bool(finite)
             wall = time.perf_counter() - t0
             if not finite:

@@ -14,7 +14,8 @@ from armata_jax.nn.model import ModelConfig
 
 __all__ = [
     "CheckpointSection", "Config", "DataSection", "EvalSection", "LabelsSection", "ModelConfig",
-    "OptimSection", "PPOSection", "ReinforceSection", "SelfImproveSection", "TrainSection",
+    "OptimSection", "PPOSection", "ReinforceSection", "SelfImproveSection", "SupervisedSection",
+    "TrainSection",
 ]
 
 
@@ -93,6 +94,15 @@ class SelfImproveSection:
 
 
 @dataclass(frozen=True)
+class SupervisedSection:
+    """Imitate a label store (``train.algorithm: supervised``)."""
+
+    # Random views (a symmetry of the square and a renumbering of the agents)
+    # each label of a batch is trained on.
+    views: int = 1
+
+
+@dataclass(frozen=True)
 class LabelsSection:
     """The label store (``armata_jax.train.labels``): made by ``train.py
     --labels-only``, read by ``train.algorithm: supervised``."""
@@ -111,7 +121,7 @@ class LabelsSection:
 
 @dataclass(frozen=True)
 class TrainSection:
-    algorithm: str = "reinforce"  # or "ppo", "self_improve"
+    algorithm: str = "reinforce"  # or "ppo", "self_improve", "supervised"
     epochs: int = 100
     instances_per_epoch: int = 128_000
     batch_size: int = 128
@@ -148,6 +158,7 @@ class Config:
     reinforce: ReinforceSection = field(default_factory=ReinforceSection)
     ppo: PPOSection = field(default_factory=PPOSection)
     self_improve: SelfImproveSection = field(default_factory=SelfImproveSection)
+    supervised: SupervisedSection = field(default_factory=SupervisedSection)
     labels: LabelsSection = field(default_factory=LabelsSection)
     eval: EvalSection = field(default_factory=EvalSection)
     checkpoint: CheckpointSection = field(default_factory=CheckpointSection)

@@ -1,0 +1,199 @@
+"""The label store and supervised training on it: shards, resume after a kill,
+valid labels and their costs, augmented views, the loss, resume, normalisations."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+
+from armata_jax import decoding, generator, inference, io
+from armata_jax.nn.model import ModelConfig, init_params
+from armata_jax.train import algorithms, labels, loop, supervised
+from tests import reference
+from tests.test_train import FAST_COMPILE, leaves_equal, metric_over_steps, tiny, train
+
+ROOT = Path(__file__).resolve().parents[1]
+# Two sizes, a deterministic teacher (no time budget), shards of 8 maps.
+STORE = {"data.min_agents": 2, "data.max_agents": 2, "data.min_areas": 6, "data.max_areas": 8,
+         "data.areas_multiple_of_agents": True, "data.return_to_start": "mixed",
+         "labels.teacher": "greedy+refine:1", "labels.shards": 4, "labels.shard_size": 8,
+         "labels.pad_areas": 8, "train.algorithm": "supervised", "train.batch_size": 8}
+
+
+def store_config(path, **overrides):
+    return tiny(**{**STORE, "labels.dir": str(path), **overrides})
+
+
+@pytest.fixture(scope="module")
+def store(tmp_path_factory):
+    """An uninterrupted store of 4 shards."""
+    cfg = store_config(tmp_path_factory.mktemp("labels") / "store")
+    manifest = labels.make_store(cfg, log=lambda s: None)
+    return cfg, Path(cfg.labels.dir), manifest
+
+
+def _shard_arrays(path):
+    with np.load(path) as f:
+        return {k: f[k] for k in f.files if k != "meta"}
+
+
+def test_every_label_is_valid_and_costs_what_an_independent_scorer_says(store):
+    cfg, path, manifest = store
+    assert [r["index"] for r in manifest["shards"]] == [0, 1, 2, 3]
+    assert manifest["maps"] == 32
+    sizes = set()
+    for p in labels.load_store(path):
+        instances, solution, cost, record = labels.read_shard(p)
+        io.validate_solutions(instances, solution)
+        expected = [sum(reference.instance_costs(jax.tree_util.tree_map(lambda x: x[b], instances),
+                                                 jax.tree_util.tree_map(lambda x: x[b], solution)))
+                    for b in range(cost.size)]
+        np.testing.assert_allclose(cost, expected, rtol=1e-5)
+        np.testing.assert_allclose(cost, decoding.evaluate_batch(instances, solution), rtol=1e-6)
+        assert record["mean_cost"] == pytest.approx(float(np.mean(cost)), rel=1e-6)
+        assert record["teacher"] == "greedy+refine:1"
+        sizes.add((record["num_agents"], record["num_areas"]))
+        # The maps are the shard's key's alone.
+        again = labels.shard_maps(cfg.data, cfg.labels, record["index"])
+        assert leaves_equal(again, instances)
+    assert sizes == {(2, 6), (2, 8)}
+
+
+def test_the_teacher_is_no_worse_than_its_decoding(store):
+    cfg, path, _ = store
+    variables, model_config = inference.load_model(inference.SHIPPED_MODEL)
+    for p in labels.load_store(path):
+        instances, _, cost, _ = labels.read_shard(p)
+        _, greedy = inference.solve(instances, variables, model_config, "greedy")
+        assert np.all(cost <= np.asarray(greedy) + 1e-5)
+
+
+def test_a_store_killed_mid_run_resumes_without_lost_or_repeated_shards(store, tmp_path):
+    cfg, reference_store, _ = store
+    target = tmp_path / "killed"
+    config_file = tmp_path / "labels.yaml"
+    from armata_jax.train import config as config_lib
+
+    config_lib.save(store_config(target), config_file)
+    proc = subprocess.Popen([sys.executable, "train.py", "--config", str(config_file), "--labels-only"],
+                            cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.time() + 300
+        while not list(target.glob(labels.SHARD_GLOB)) and proc.poll() is None and time.time() < deadline:
+            time.sleep(0.05)
+        proc.send_signal(signal.SIGKILL)
+    finally:
+        proc.wait()
+    done = labels.shard_indices(target)
+    assert 1 <= len(done) <= 4
+    # A shard half written by the kill is a temporary file, removed on resume.
+    (target / "shard_000003.npz.123.tmp").write_bytes(b"half a shard")
+    manifest = labels.make_store(store_config(target), log=lambda s: None)
+    assert not list(target.glob("*.tmp"))
+    assert [r["index"] for r in manifest["shards"]] == [0, 1, 2, 3]
+    for i in range(4):
+        got, want = _shard_arrays(labels.shard_path(target, i)), _shard_arrays(labels.shard_path(reference_store, i))
+        assert got.keys() == want.keys()
+        for k in got:
+            np.testing.assert_array_equal(got[k], want[k], err_msg=k)
+
+
+def test_a_store_refuses_other_settings_and_extends_to_more_shards(store, tmp_path):
+    cfg, path, _ = store
+    with pytest.raises(labels.StoreError, match="labels.seed"):
+        labels.make_store(store_config(path, **{"labels.seed": 5}), log=lambda s: None)
+    copy = tmp_path / "copy"
+    copy.mkdir()
+    for p in path.iterdir():
+        if p.is_file():
+            (copy / p.name).write_bytes(p.read_bytes())
+    lines = []
+    manifest = labels.make_store(store_config(copy, **{"labels.shards": 5}), log=lines.append)
+    assert [r["index"] for r in manifest["shards"]] == [0, 1, 2, 3, 4]
+    assert "4 of 5 shards done" in lines[0] and len(lines) == 2
+    assert json.loads((copy / labels.MANIFEST_FILE).read_text())["maps"] == 40
+
+
+def test_bad_teachers_and_empty_stores_are_refused(tmp_path):
+    with pytest.raises(labels.StoreError, match="labels.teacher"):
+        labels.Teacher("greedy+turbo")
+    with pytest.raises(labels.StoreError, match="pyvrp:S"):
+        labels.Teacher("pyvrp:fast")
+    with pytest.raises(labels.StoreError, match="--labels-only"):
+        labels.load_store(tmp_path)
+
+
+_augment = jax.jit(algorithms.augment_labels, static_argnums=(3, 4), compiler_options=FAST_COMPILE)
+
+
+def test_augmented_labels_are_valid_on_their_views_and_cost_the_same(store):
+    _, path, _ = store
+    instances, solution, cost, _ = labels.read_shard(labels.load_store(path)[0])
+    views, view_labels = _augment(jax.random.PRNGKey(4), instances, solution, 3, False)
+    io.validate_solutions(views, view_labels)
+    np.testing.assert_allclose(decoding.evaluate_batch(views, view_labels), np.repeat(cost, 4), rtol=1e-5)
+    # With identity_first=False no view need be the label itself.
+    assert not leaves_equal(jax.tree_util.tree_map(lambda x: x[::4], view_labels), solution)
+
+
+def test_the_feed_pads_each_bucket_and_depends_on_the_epoch_only(store):
+    cfg, path, _ = store
+    cfg = store_config(path, **{"data.size_buckets": 2, "train.instances_per_epoch": 32})
+    feed = supervised.LabelFeed(cfg)
+    one, two = feed.epoch(cfg.seed, 0), supervised.LabelFeed(cfg).epoch(cfg.seed, 0)
+    assert leaves_equal(one, two)
+    assert not leaves_equal(one, feed.epoch(cfg.seed, 1))
+    shapes = [(maps.centers.shape, sol.area.shape) for maps, sol in one]
+    assert shapes == [((2, 8, 6, 2), (2, 8, 6)), ((2, 8, 8, 2), (2, 8, 8))]
+    for maps, sol in one:
+        flat = jax.tree_util.tree_map(lambda x: x.reshape((-1,) + x.shape[2:]), (maps, sol))
+        io.validate_solutions(*flat)
+
+
+def test_the_supervised_loss_falls_on_a_fixed_batch(store):
+    cfg, path, _ = store
+    feed = supervised.LabelFeed(cfg).epoch(cfg.seed, 0)
+    batch = jax.tree_util.tree_map(lambda x: x[0], feed[0])
+    losses = metric_over_steps(cfg, supervised.supervised_step, batch, jax.random.PRNGKey(0), 30, "loss")
+    assert losses[-1] < 0.9 * losses[0]
+
+
+def test_an_interrupted_supervised_run_resumes_to_the_same_parameters(store, tmp_path):
+    cfg, path, _ = store
+    cfg = store_config(path, **{"train.epochs": 2, "train.instances_per_epoch": 16})
+    full = train(cfg, tmp_path / "full")
+    train(cfg, tmp_path / "cut", stop_after_epochs=1)
+    resumed = train(cfg, tmp_path / "cut", resume=True)
+    assert int(resumed.epoch) == 2
+    assert leaves_equal(full.params, resumed.params)
+    assert leaves_equal(full.opt_state, resumed.opt_state)
+
+
+@pytest.mark.parametrize("norm", ["layer", "rms", "none", "batch"])
+def test_each_normalisation_trains_and_decodes(store, norm):
+    cfg, path, _ = store
+    cfg = store_config(path, **{"model.norm": norm})
+    feed = supervised.LabelFeed(cfg).epoch(cfg.seed, 0)
+    batch = jax.tree_util.tree_map(lambda x: x[0], feed[0])
+    losses = metric_over_steps(cfg, supervised.supervised_step, batch, jax.random.PRNGKey(0), 3, "loss")
+    assert all(np.isfinite(losses)) and losses[-1] < losses[0]
+    variables = init_params(jax.random.PRNGKey(0), cfg.model, batch[0])
+    assert bool(jax.tree_util.tree_leaves(variables["batch_stats"])) == (norm == "batch")
+    instances = generator.generate_batch(jax.random.PRNGKey(2), 2, 6, 3)
+    solution, cost = inference.solve(instances, variables, cfg.model, "greedy")
+    io.validate_solutions(instances, solution)
+
+
+def test_models_saved_before_norm_existed_load_as_batch_norm(tmp_path):
+    _, model_config = inference.load_model(inference.SHIPPED_MODEL)
+    saved = json.loads((Path(inference.SHIPPED_MODEL) / inference.CONFIG_FILE).read_text())
+    assert "norm" not in saved and model_config.norm == "batch"
+    with pytest.raises(ValueError, match="norm"):
+        ModelConfig(norm="group")
