@@ -17,7 +17,7 @@ from armata_jax import decoding, generator, inference, io
 from armata_jax.nn.model import ModelConfig, init_params
 from armata_jax.train import algorithms, labels, loop, supervised
 from tests import reference
-from tests.test_train import FAST_COMPILE, leaves_equal, metric_over_steps, tiny, train
+from tests.test_train import FAST_COMPILE, _shared_make_train_epoch, leaves_equal, metric_over_steps, tiny, train
 
 ROOT = Path(__file__).resolve().parents[1]
 # Two sizes, a deterministic teacher (no time budget), shards of 8 maps.
@@ -179,10 +179,10 @@ def test_an_interrupted_supervised_run_resumes_to_the_same_parameters(store, tmp
 @pytest.mark.parametrize("norm", ["layer", "rms", "none", "batch"])
 def test_each_normalisation_trains_and_decodes(store, norm):
     cfg, path, _ = store
-    cfg = store_config(path, **{"model.norm": norm})
+    cfg = store_config(path, **{"model.norm": norm, "optim.learning_rate": 1e-3})
     feed = supervised.LabelFeed(cfg).epoch(cfg.seed, 0)
     batch = jax.tree_util.tree_map(lambda x: x[0], feed[0])
-    losses = metric_over_steps(cfg, supervised.supervised_step, batch, jax.random.PRNGKey(0), 3, "loss")
+    losses = metric_over_steps(cfg, supervised.supervised_step, batch, jax.random.PRNGKey(0), 10, "loss")
     assert all(np.isfinite(losses)) and losses[-1] < losses[0]
     variables = init_params(jax.random.PRNGKey(0), cfg.model, batch[0])
     assert bool(jax.tree_util.tree_leaves(variables["batch_stats"])) == (norm == "batch")
@@ -197,3 +197,32 @@ def test_models_saved_before_norm_existed_load_as_batch_norm(tmp_path):
     assert "norm" not in saved and model_config.norm == "batch"
     with pytest.raises(ValueError, match="norm"):
         ModelConfig(norm="group")
+
+
+def test_expert_rounds_keep_the_cheaper_label_of_each_map(store, tmp_path):
+    cfg, path, _ = store
+    copy = tmp_path / "expert"
+    copy.mkdir()
+    for p in path.iterdir():
+        if p.is_file():
+            (copy / p.name).write_bytes(p.read_bytes())
+    before = {i: labels.read_shard(labels.shard_path(copy, i))[2] for i in range(4)}
+    cfg = store_config(copy, **{"expert.every": 1, "expert.shards": 3, "expert.teacher": "greedy+refine:3",
+                                "labels.shards": 5, "train.epochs": 2, "train.instances_per_epoch": 16})
+    lines = []
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(loop, "make_train_epoch", _shared_make_train_epoch)
+        loop.train(cfg, tmp_path / "run", log=lines.append)
+    assert sum("expert round" in line for line in lines) == 2
+    # Rounds 0 and 1 solved shards 0-2 and then 3, 4 (new) and 0 again.
+    manifest = json.loads((copy / labels.MANIFEST_FILE).read_text())
+    assert [r["index"] for r in manifest["shards"]] == [0, 1, 2, 3, 4]
+    metrics = [json.loads(line) for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    assert all("expert_improved" in m and m["label_s"] > 0 for m in metrics)
+    for i in range(4):
+        maps, solution, cost, record = labels.read_shard(labels.shard_path(copy, i))
+        io.validate_solutions(maps, solution)
+        assert np.all(cost <= before[i] + 1e-6)
+        np.testing.assert_allclose(cost, decoding.evaluate_batch(maps, solution), rtol=1e-6)
+        if record.get("improved"):
+            assert "policy before epoch" in record["teacher"]

@@ -83,17 +83,18 @@ def _shared_make_train_epoch(config, mesh, progress=None):
 
         @functools.cache
         def executable(tree, structs):
-            lowered = jitted.lower(jax.tree_util.tree_unflatten(tree, structs))
+            lowered = jitted.lower(*jax.tree_util.tree_unflatten(tree, structs))
             key = (hashlib.sha256(lowered.as_text().encode()).hexdigest(), devices)
             if key not in _EPOCH_EXECUTABLES:
                 _EPOCH_EXECUTABLES[key] = lowered.compile(FAST_COMPILE)
             return _EPOCH_EXECUTABLES[key]
 
-        def train_epoch(ts):
-            # Keyed by the input's types and placements, which the lowering fixes.
-            leaves, tree = jax.tree_util.tree_flatten(ts)
-            return executable(tree, tuple(jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=x.sharding)
-                                          for x in leaves))(ts)
+        def train_epoch(*args):
+            # Keyed by the inputs' types and placements, which the lowering fixes
+            # (the state, and for supervised runs an epoch of labels).
+            leaves, tree = jax.tree_util.tree_flatten(args)
+            return executable(tree, tuple(jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=getattr(x, "sharding", None))
+                                          for x in leaves))(*args)
 
         _EPOCH_PROGRAMS[config, devices] = train_epoch
     return _EPOCH_PROGRAMS[config, devices]

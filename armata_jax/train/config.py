@@ -23,6 +23,7 @@ from armata_jax.train.schema import (  # noqa: F401  (re-exported)
     Config,
     DataSection,
     EvalSection,
+    ExpertSection,
     LabelsSection,
     ModelConfig,
     OptimSection,
@@ -53,7 +54,7 @@ _POSITIVE = {
     "self_improve.num_samples", "self_improve.temperature",
     "train.epochs", "train.instances_per_epoch", "train.batch_size",
     "eval.val_size", "eval.val_agents", "eval.val_areas", "checkpoint.keep_last",
-    "supervised.views", "labels.shards", "labels.shard_size", "labels.pad_areas", "labels.workers",
+    "supervised.views", "expert.shards", "labels.shards", "labels.shard_size", "labels.pad_areas", "labels.workers",
 }
 
 
@@ -161,6 +162,10 @@ def validate(config: Config) -> Config:
     if si.rl_weight > 0 and si.num_samples < 2:
         raise ConfigError("config key 'self_improve.rl_weight' needs self_improve.num_samples >= 2 "
                           "(the REINFORCE baseline is the mean over a map's samples)")
+    if config.expert.every < 0:
+        raise ConfigError("config key 'expert.every' must be >= 0")
+    if config.expert.every and t.algorithm != "supervised":
+        raise ConfigError("config key 'expert.every' needs train.algorithm: supervised")
     if r.mode_weight < 0:
         raise ConfigError("config key 'reinforce.mode_weight' must be >= 0")
     if not 0.0 <= config.reinforce.ema_decay < 1.0:

@@ -117,7 +117,8 @@ class Teacher:
 
     method: str
     model_path: str = ""
-    _model: Any = None
+    # ``(variables, model_config)`` to decode with instead of ``model_path``'s.
+    model: Any = None
 
     def __post_init__(self) -> None:
         kind, _, arg = self.method.partition(":")
@@ -137,11 +138,11 @@ class Teacher:
             self.solver = None
 
     def _variables(self):
-        if self._model is None:
+        if self.model is None:
             from armata_jax import inference
 
-            self._model = inference.load_model(self.model_path or inference.SHIPPED_MODEL)
-        return self._model
+            self.model = inference.load_model(self.model_path or inference.SHIPPED_MODEL)
+        return self.model
 
     def solve(self, instances: Instance, data: DataSection, labels: LabelsSection, key: jax.Array) -> Solution:
         """The teacher's plans of the unpadded batch ``instances``."""
@@ -285,6 +286,30 @@ def make_shard(config: Config, store: str | os.PathLike, index: int, teacher: Te
     meta = {"seed": config.labels.seed, "teacher": config.labels.teacher,
             "teacher_model": config.labels.teacher_model, "seconds": time.perf_counter() - began}
     return write_shard(store, index, maps, solution, meta)
+
+
+def improve_shard(config: Config, store: str | os.PathLike, index: int, teacher: Teacher, note: str) -> dict:
+    """Shard ``index`` solved again by ``teacher``: each map keeps the cheaper of
+    its stored label and the new plan (a new shard takes the new plans).
+    Returns the shard's record: ``improved`` counts the maps whose label
+    changed, ``seconds`` adds the teacher's time, ``teacher`` becomes ``note``
+    where any label changed."""
+    began = time.perf_counter()
+    maps = shard_maps(config.data, config.labels, index)
+    new = teacher.solve(maps, config.data, config.labels, jax.random.fold_in(shard_key(config.labels.seed, index), 3))
+    path = shard_path(store, index)
+    meta = {"seed": config.labels.seed, "teacher": note, "teacher_model": "", "seconds": 0.0}
+    if path.exists():
+        _, old, old_cost, meta = read_shard(path)
+        new_cost = np.asarray(_evaluate_batch(maps, new))
+        better = jnp.asarray(new_cost < old_cost)
+        new = jax.tree_util.tree_map(lambda a, b: jnp.where(better[:, None], a, b), new, old)
+        improved = int(np.sum(np.asarray(better)))
+        meta = {**meta, "improved": improved}
+        if improved:
+            meta["teacher"] = note
+    meta["seconds"] = meta["seconds"] + time.perf_counter() - began
+    return write_shard(store, index, maps, new, meta)
 
 
 def missing_shards(config: Config, store: str | os.PathLike) -> list[int]:

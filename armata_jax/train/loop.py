@@ -329,6 +329,11 @@ def train(
         while int(ts.epoch) < last:
             epoch = int(ts.epoch)
             progress.begin(epoch, config.train.epochs)
+            labelled = {}
+            if feed is not None and config.expert.every and epoch % config.expert.every == 0:
+                t_label = time.perf_counter()
+                labelled = supervised.expert_round(config, ts.variables, epoch, log)
+                labelled["label_s"] = time.perf_counter() - t_label
             t0 = time.perf_counter()
             if feed is None:
                 new, metrics, finite = train_epoch(ts)
@@ -347,7 +352,7 @@ def train(
                 log(f"warning: {int(metrics['generation_failed'])} batches hit the generator's try limit")
             ts, extra = maybe_update_rollout_baseline(config, ts)
             val_cost = float(jnp.mean(_greedy_costs(ts.variables, config.model, val)))
-            record = {"epoch": epoch + 1, **{k: float(v) for k, v in metrics.items()}, **extra,
+            record = {"epoch": epoch + 1, **{k: float(v) for k, v in metrics.items()}, **extra, **labelled,
                       "val_greedy_cost": val_cost,
                       "samples_per_s": config.train.instances_per_epoch / wall, "wall_s": wall}
             if val_cost < float(ts.best_val):

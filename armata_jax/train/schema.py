@@ -13,7 +13,8 @@ from dataclasses import dataclass, field
 from armata_jax.nn.model import ModelConfig
 
 __all__ = [
-    "CheckpointSection", "Config", "DataSection", "EvalSection", "LabelsSection", "ModelConfig",
+    "CheckpointSection", "Config", "DataSection", "EvalSection", "ExpertSection", "LabelsSection",
+    "ModelConfig",
     "OptimSection", "PPOSection", "ReinforceSection", "SelfImproveSection", "SupervisedSection",
     "TrainSection",
 ]
@@ -103,6 +104,18 @@ class SupervisedSection:
 
 
 @dataclass(frozen=True)
+class ExpertSection:
+    """Expert iteration on the label store (``train.algorithm: supervised``):
+    every ``every`` epochs (0: never) the current policy solves ``shards``
+    shards with ``teacher`` (its decoding, then the search), each map keeping
+    the cheaper of its stored label and the new plan."""
+
+    every: int = 0
+    shards: int = 4
+    teacher: str = "greedy+refine@0.05"
+
+
+@dataclass(frozen=True)
 class LabelsSection:
     """The label store (``armata_jax.train.labels``): made by ``train.py
     --labels-only``, read by ``train.algorithm: supervised``."""
@@ -160,5 +173,6 @@ class Config:
     self_improve: SelfImproveSection = field(default_factory=SelfImproveSection)
     supervised: SupervisedSection = field(default_factory=SupervisedSection)
     labels: LabelsSection = field(default_factory=LabelsSection)
+    expert: ExpertSection = field(default_factory=ExpertSection)
     eval: EvalSection = field(default_factory=EvalSection)
     checkpoint: CheckpointSection = field(default_factory=CheckpointSection)

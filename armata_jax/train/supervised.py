@@ -115,6 +115,26 @@ def _pad_solution(solution: Solution, num_areas: int) -> Solution:
         lambda x: jnp.pad(x, ((0, 0), (0, num_areas - x.shape[1])), constant_values=-1), solution)
 
 
+def expert_round(config: Config, variables, epoch: int, log=print) -> dict:
+    """The label round of expert iteration before ``epoch`` (see
+    ``schema.ExpertSection``): round ``r = epoch // expert.every`` solves shards
+    ``r * S .. r * S + S - 1`` (modulo ``labels.shards``, so fresh maps first)
+    with the current policy. Returns the round's metrics."""
+    e, store = config.expert, labels_lib.open_store(config, config.labels.dir)
+    first = (epoch // e.every) * e.shards
+    teacher = labels_lib.Teacher(e.teacher, model=(variables, config.model))
+    note = f"{e.teacher} (policy before epoch {epoch + 1})"
+    improved = count = 0
+    for j in range(e.shards):
+        index = (first + j) % config.labels.shards
+        record = labels_lib.improve_shard(config, store, index, teacher, note)
+        improved += record.get("improved", record["count"])
+        count += record["count"]
+    labels_lib.rebuild_manifest(store)
+    log(f"expert round before epoch {epoch + 1}: {improved} of {count} labels new or cheaper")
+    return {"expert_improved": improved / max(count, 1)}
+
+
 def supervised_loss(step_logp: jax.Array, instances: Instance) -> jax.Array:
     """Mean over the batch's real decisions of ``-log p`` (area, corner and pattern)."""
     decisions = jnp.maximum(jnp.sum(instances.num_areas), 1)
