@@ -1,13 +1,14 @@
 """Evaluate methods on the test sets or on map files, and write the paper-style table.
 
-    python evaluate.py --sets m5_n40,m8_n72 --methods greedy,augment:8,heuristic:greedy,pyvrp:2 \
+    python evaluate.py --sets m5_n40,m8_n72 --methods greedy,augment:8,heuristic:nearest,pyvrp:2 \
         [--count 1280] [--solver-count 64] [--workers 2] [--checkpoint DIR] [--seed 0] [--out results/]
     python evaluate.py --instances maps.npz [--instances one.json ...] --methods greedy,pyvrp:1
 
 Without ``--sets`` or ``--instances``, all five test sets; with only
 ``--instances``, only the files (an ``.npz`` batch or one JSON map each).
 
-See ``armata_jax.evaluation`` for the method names (the model's: ``armata_jax.strategies``).
+See ``armata_jax.pipeline`` for the method names, ``armata_jax.evaluation`` for the table;
+times are core-seconds per map for every method.
 """
 
 from __future__ import annotations
@@ -25,7 +26,8 @@ def main(argv: list[str] | None = None) -> int:
                         "unless --instances is given)")
     parser.add_argument("--instances", action="append", default=[], metavar="FILE",
                         help="a map file to evaluate on (.npz batch or one JSON map); repeatable")
-    parser.add_argument("--methods", default="greedy,heuristic:greedy", help="comma-separated methods")
+    parser.add_argument("--methods", default="greedy,heuristic:nearest",
+                        help="comma-separated methods (armata_jax.pipeline; armata solve --method takes the same)")
     parser.add_argument("--count", type=int, default=None, help="first COUNT instances of each source (default all)")
     parser.add_argument("--solver-count", type=int, default=None,
                         help="instances per set for ortools/pyvrp/exact (default --count)")

@@ -41,6 +41,20 @@ def positive_number(name: str, value: Any) -> float:
     return float(value)
 
 
+def require(module: str, extra: str, what: str) -> None:
+    """``ImportError`` naming the ``pip install`` of the extra that brings
+    ``module`` (for ``what``) unless it can be imported."""
+    import importlib.util
+
+    if importlib.util.find_spec(module) is None:
+        raise missing(module, extra, what)
+
+
+def missing(module: str, extra: str, what: str) -> ImportError:
+    """The ``ImportError`` of :func:`require`, to raise from a failed import."""
+    return ImportError(f'{what} needs {module}, which is not installed: pip install "armata-jax[{extra}]"')
+
+
 def same_file(a: str | os.PathLike, b: str | os.PathLike) -> bool:
     """Whether two paths name one file (links and hard links included); for a
     path that does not exist yet, whether both resolve to the same place."""

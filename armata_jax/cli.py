@@ -5,24 +5,32 @@ Subcommands (each also takes ``--help``)::
     armata generate --m M --n N --count B --seed S --out FILE.npz [--swath W] [--open]
     armata testsets --out DIR [--only NAME ...]
     armata score MAPS PLANS [--json]
-    armata solve MAPS --out PLANS [--policy model|greedy|random|ortools|pyvrp|exact]
-                 [--checkpoint DIR] [--strategy S] [--raw-modes] [--seed S] [--seconds S] [--workers W]
-                 [--refine] [--rounds R] [--time-limit S] [--plot FILE.png] [--plot-index I]
+    armata solve MAPS --out PLANS [--method METHOD] [--checkpoint DIR] [--raw-modes] [--seed S]
+                 [--workers W] [--plot FILE.png] [--plot-index I]
+                 (deprecated: [--policy P] [--strategy S] [--seconds S] [--refine] [--rounds R]
+                 [--time-limit S])
     armata plot-run RUN_DIR --out FILE.png
     armata compare-runs LABEL=RUN_DIR [LABEL=RUN_DIR ...] --out FILE.png
                  [--start COST] [--until MINUTES]
 
-``solve --strategy`` takes the strings of :mod:`armata_jax.strategies`
-(``greedy``, ``sample:K``, ``augment:8``, ``augment:8+sample:K``, ``starts:K``, each
-optionally followed by ``+refine[:R]``; sampling at
-``strategies.SAMPLE_TEMPERATURE``); ``--checkpoint`` and ``--strategy``
-apply to ``--policy model`` only; ``--seconds`` (the time limit per map,
-default 2) to ``ortools`` and ``pyvrp``; ``--workers`` (processes, default 1)
-to the classical solvers. ``--refine`` refines the solutions of any
-policy: a descent of at most 10 rounds, then iterated local search until the
-solve has taken about 0.05 s per map (after compilation); ``--time-limit S``
-sets that budget, ``--rounds R`` the descent's rounds (alone, a descent of R
-rounds with no budget: the same result on any machine).
+``solve --method`` takes the method strings of :mod:`armata_jax.pipeline`,
+the same as ``evaluate.py --methods``: the model's ``greedy`` (default),
+``sample:K``, ``augment:8``, ``augment:8+sample:K``, ``starts:K`` (``+raw``:
+the network's own corners and patterns, as ``--raw-modes``),
+``heuristic:nearest``, ``heuristic:random``, ``ortools:S``, ``pyvrp:S``,
+``exact``, each optionally followed by ``+refine[:R][@S]``: local search of
+at most R rounds (default 10), then with ``@S`` iterated local search until
+the solve has spent S core-seconds per map. ``--checkpoint`` applies to the
+model's methods, ``--workers`` (processes, default 1) to the classical
+solvers. Times (the printed ones, the plans' ``seconds``) are core-seconds
+per map, compilation apart (:mod:`armata_jax.pipeline`).
+
+The flags before ``--method`` still work for a release, each with a note on
+stderr naming its ``--method``: ``--policy model|nearest|greedy|random|ortools|pyvrp|exact``
+(``greedy``: ``heuristic:nearest``), ``--strategy S`` (the model's method),
+``--seconds S`` (``ortools:S``/``pyvrp:S``, default 2), ``--refine``
+(``+refine@0.05``), ``--rounds R`` (``+refine:R``, no budget) and
+``--time-limit S`` (``+refine@S``).
 
 ``MAPS`` is a batch of maps as ``.npz`` or one map as JSON, ``PLANS`` the
 solutions as ``.npz`` or one map's JSON routes (PROBLEM.md's formats, told
@@ -33,7 +41,8 @@ input (by any path) is refused before any work.
 
 User errors (missing files, invalid input, bad arguments) print one line
 starting with ``armata: error:`` on stderr and return a non-zero status: 2 for
-bad arguments and invalid input, 1 for other failures (I/O, generation).
+bad arguments and invalid input, 1 for other failures (I/O, generation, a
+missing extra, named with its ``pip install``).
 """
 
 from __future__ import annotations
@@ -44,7 +53,6 @@ import functools
 import json
 import os
 import sys
-import time
 from typing import Callable, Sequence
 
 import numpy as np
@@ -67,34 +75,19 @@ class CLIError(Exception):
         self.code = code
 
 
-# ------------------------------------------------------------------------- solvers
-#
-# A solver maps (instances: batched Instance, key) -> batched Solution and must
-# be traceable by jax.jit (so that compilation can be timed apart from solving).
-# To add one (e.g. a learned model), add an entry here; `--policy` lists them.
+# ------------------------------------------------------------------------ methods
 
-
-def _policy_solver(name: str) -> Callable:
-    def solve(instances, key):
-        from armata_jax import policies
-
-        return policies.solve_batch(instances, name, key)
-
-    return solve
-
-
+DEFAULT_METHOD = "greedy"
 MODEL = "model"
-
-SOLVERS: dict[str, Callable[[], Callable]] = {
-    "greedy": lambda: _policy_solver("greedy"),
-    "random": lambda: _policy_solver("random"),
-}
-# The classical solvers (armata_jax.baselines.run.METHODS), run outside jit.
+# The deprecated --policy's choices and their methods (model: --strategy's; the
+# classical solvers: with --seconds).
+POLICIES = {MODEL: None, "nearest": "heuristic:nearest", "greedy": "heuristic:nearest",
+            "random": "heuristic:random", "ortools": "ortools", "pyvrp": "pyvrp", "exact": "exact"}
 CLASSICAL = ("ortools", "pyvrp", "exact")
 DEFAULT_SECONDS = 2.0
-# --refine's budget per map without --rounds or --time-limit: the descent, then
-# kicks until the solve has taken this long (issue 12: a plan in 50 ms).
+# What the deprecated --refine asks for: the descent, then kicks to this many core-seconds per map.
 DEFAULT_REFINE_SECONDS = 0.05
+DEPRECATED = ("policy", "strategy", "seconds", "refine", "rounds", "time_limit")
 
 
 # --------------------------------------------------------------------- arguments
@@ -172,42 +165,40 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("solve", help="solve maps with the model, a heuristic or a classical solver",
                        description="Solve every instance and save the solutions with their costs "
-                       "and per-instance seconds (the batch's wall time after compilation divided "
-                       "by B; compilation is timed and reported separately). By default the "
-                       "shipped trained model decodes greedily.")
+                       "and core-seconds per map (compilation is timed and reported separately). By default "
+                       "the shipped trained model decodes greedily.")
     p.add_argument("instances", metavar="MAPS", help="maps: an .npz batch or one map as JSON")
     p.add_argument("--out", required=True, metavar="PLANS",
                    help="output: JSON routes if it ends in .json (one map only), else .npz solutions")
-    p.add_argument("--policy", default=MODEL, choices=[MODEL] + sorted(SOLVERS) + list(CLASSICAL),
-                   help="'model' (default): a learned model; greedy|random: a heuristic; "
-                   "ortools|pyvrp|exact: a classical solver (costs recomputed by problem.evaluate)")
+    p.add_argument("--method", default=None, metavar="METHOD",
+                   help=f"default {DEFAULT_METHOD}; the model: greedy, sample:K, augment:8, augment:8+sample:K, "
+                   "starts:K (+raw: the network's own corners and patterns); heuristic:nearest, "
+                   "heuristic:random; ortools:S, pyvrp:S (S seconds per map), exact; any of them followed by "
+                   "+refine, +refine:R, +refine@S or +refine:R@S: local search of at most R rounds (default 10), "
+                   "with @S then iterated local search until the solve has spent S core-seconds per map "
+                   "(on T host threads the batch's wall budget is S * B / T). The same strings as "
+                   "evaluate.py --methods (armata_jax.pipeline)")
     p.add_argument("--checkpoint", default=None, metavar="DIR",
-                   help="model directory (a run's best_model/; default: the shipped model)")
-    p.add_argument("--strategy", default=None,
-                   help="decoding of the model: greedy (default), sample:K, augment:8, augment:8+sample:K, "
-                   "starts:K, each optionally followed by +refine or +refine:R (armata_jax.strategies)")
+                   help="model directory for the model's methods (a run's best_model/; default: the shipped model)")
     p.add_argument("--raw-modes", action="store_true",
                    help="keep the network's own corners and patterns (the paper's numbers; the same as a "
-                   "strategy ending in +raw); by default the model's area orders get optimal ones by DP")
-    p.add_argument("--seed", type=_nonnegative_int, default=0, help="PRNG seed for stochastic policies (default 0)")
-    p.add_argument("--seconds", type=_positive_float, default=None,
-                   help=f"time limit per map for ortools/pyvrp (default {DEFAULT_SECONDS:g})")
+                   "model method ending in +raw); by default the model's area orders get optimal ones by DP")
+    p.add_argument("--seed", type=_nonnegative_int, default=0, help="PRNG seed for stochastic methods (default 0)")
     p.add_argument("--workers", type=_positive_int, default=None,
-                   help="processes for ortools/pyvrp/exact (default 1)")
-    p.add_argument("--refine", action="store_true",
-                   help="improve the solutions of any policy: local search (2-opt, or-opt, exchanges of areas and "
-                   "segments) with optimal corners/patterns by dynamic programming (armata_jax.refine), then "
-                   f"iterated local search until the solve has taken {DEFAULT_REFINE_SECONDS:g} s per map "
-                   "(after compilation; see --rounds and --time-limit)")
-    p.add_argument("--rounds", type=_positive_int, default=None,
-                   help="local-search rounds of the descent (default 10); alone with --refine: exactly this "
-                   "descent, no time budget and no iterated search (the same result on any machine)")
-    p.add_argument("--time-limit", type=_positive_float, default=None, metavar="SECONDS",
-                   help="seconds per map (after compilation): the descent, then iterated local search until "
-                   f"the solve, decoding included, has taken this long (implies --refine; its default is "
-                   f"{DEFAULT_REFINE_SECONDS:g})")
+                   help="processes for the classical solvers (ortools, pyvrp, exact; default 1)")
     p.add_argument("--plot", default=None, metavar="FILE.png", help="also draw one solved map")
     p.add_argument("--plot-index", type=_nonnegative_int, default=0, help="which instance --plot draws (default 0)")
+    old = p.add_argument_group("deprecated (each prints the --method it means)")
+    old.add_argument("--policy", default=None, choices=list(POLICIES),
+                     help="model (--strategy's method), nearest or greedy (heuristic:nearest), random "
+                     "(heuristic:random), ortools, pyvrp (ortools:S, pyvrp:S with --seconds), exact")
+    old.add_argument("--strategy", default=None, help="the model's method, e.g. augment:8")
+    old.add_argument("--seconds", type=_positive_float, default=None,
+                     help=f"S of ortools:S / pyvrp:S (default {DEFAULT_SECONDS:g})")
+    old.add_argument("--refine", action="store_true", help=f"+refine@{DEFAULT_REFINE_SECONDS:g}")
+    old.add_argument("--rounds", type=_positive_int, default=None,
+                     help="+refine:R (alone with --refine: that descent, no budget)")
+    old.add_argument("--time-limit", type=_positive_float, default=None, metavar="SECONDS", help="+refine@S")
     p.set_defaults(func=cmd_solve)
 
     p = sub.add_parser("plot-run", help="plot a training run's learning curves",
@@ -352,86 +343,112 @@ def cmd_score(args) -> int:
     return 0
 
 
-def _model_solver(args):
-    """``(fn, variables, label, strategy)`` for ``--policy model``; checks arguments before any work."""
-    from armata_jax import inference, strategies
-
-    try:
-        strategy = strategies.parse(args.strategy or "greedy")
-        if args.raw_modes:
-            strategy = dataclasses.replace(strategy, raw=True)
-    except ValueError as e:
-        raise CLIError(str(e), EXIT_INVALID) from None
-    if strategy.raw and (args.refine or args.time_limit is not None):
-        raise CLIError("--raw-modes keeps the network's corners and patterns, --refine/--time-limit replace "
-                       "them: give one", EXIT_INVALID)
-    if strategy.refine is not None and (args.refine or args.time_limit is not None):
-        raise CLIError(f"--refine/--time-limit and the strategy {args.strategy!r} both ask for refinement; "
-                       "give one", EXIT_INVALID)
-    path = args.checkpoint or inference.SHIPPED_MODEL
-    try:
-        variables, model_config = inference.load_model(path)
-    except (FileNotFoundError, ValueError) as e:  # missing or corrupt model
-        raise CLIError(f"--checkpoint: {e}", EXIT_INVALID) from None
-    fn = inference.make_solver(model_config, strategy.decoder)
-    name = "the shipped model" if args.checkpoint is None else args.checkpoint
-    return fn, variables, f"{name} ({strategy.decoder})", strategy
+def _number(value: float) -> str:
+    """A positive number as the method grammar writes it (digits and a point)."""
+    return np.format_float_positional(value, trim="-")
 
 
-def _check_solve_arguments(args) -> None:
-    """Refuse options that do not apply to ``--policy`` (before any work)."""
-    if args.policy != MODEL and (args.checkpoint or args.strategy or args.raw_modes):
-        raise CLIError(f"--checkpoint, --strategy and --raw-modes apply to --policy model, not {args.policy}",
+def _legacy_method(args) -> str | None:
+    """The method the deprecated flags ask for (None: none given), each
+    noted on stderr; ``CLIError`` for a combination they never allowed."""
+    from armata_jax import strategies
+
+    used = [name for name in DEPRECATED if getattr(args, name) not in (None, False)]
+    if not used:
+        return None
+    flags = ", ".join("--" + name.replace("_", "-") for name in used)
+    if args.method is not None:
+        raise CLIError(f"--method and the deprecated {flags} both choose the method: give --method", EXIT_INVALID)
+    policy = args.policy or MODEL
+    if policy != MODEL and (args.checkpoint or args.strategy or args.raw_modes):
+        raise CLIError(f"--checkpoint, --strategy and --raw-modes apply to --policy model, not {policy}",
                        EXIT_INVALID)
-    if args.seconds is not None and args.policy not in ("ortools", "pyvrp"):
-        raise CLIError(f"--seconds applies to --policy ortools or pyvrp, not {args.policy}", EXIT_INVALID)
-    if args.workers is not None and args.policy not in CLASSICAL:
-        raise CLIError(f"--workers applies to --policy {'|'.join(CLASSICAL)}, not {args.policy}", EXIT_INVALID)
+    if args.seconds is not None and policy not in ("ortools", "pyvrp"):
+        raise CLIError(f"--seconds applies to --policy ortools or pyvrp, not {policy}", EXIT_INVALID)
     if args.rounds is not None and not (args.refine or args.time_limit is not None):
         raise CLIError("--rounds applies to --refine or --time-limit", EXIT_INVALID)
-    outputs = {"--out": args.out}
-    if args.plot is not None:
-        outputs["--plot"] = args.plot
-    inputs = {"MAPS": args.instances}
-    refuse_overwrite(inputs, outputs)
+    if policy == MODEL:
+        try:
+            spec = strategies.parse(args.strategy or DEFAULT_METHOD)
+        except ValueError as e:
+            raise CLIError(str(e), EXIT_INVALID) from None
+        if spec.refine is not None and (args.refine or args.time_limit is not None):
+            raise CLIError(f"--refine/--time-limit and the strategy {args.strategy!r} both ask for refinement; "
+                           "give one", EXIT_INVALID)
+        if (spec.raw or args.raw_modes) and (args.refine or args.time_limit is not None):
+            raise CLIError("--raw-modes keeps the network's corners and patterns, --refine/--time-limit replace "
+                           "them: give one", EXIT_INVALID)
+        method = str(args.strategy or DEFAULT_METHOD)
+    elif policy in ("ortools", "pyvrp"):
+        method = f"{policy}:{_number(DEFAULT_SECONDS if args.seconds is None else args.seconds)}"
+    else:
+        method = POLICIES[policy]
+    if args.refine or args.time_limit is not None:
+        # --rounds alone asks for a fixed amount of work, so no budget.
+        seconds = args.time_limit if args.time_limit is not None or args.rounds is not None else \
+            DEFAULT_REFINE_SECONDS
+        method += "+refine" + ("" if args.rounds is None else f":{args.rounds}") + \
+            ("" if seconds is None else f"@{_number(seconds)}")
+    for name in used:
+        print(f"{PROG}: note: --{name.replace('_', '-')} is deprecated; this call is --method {method}",
+              file=sys.stderr)
+    return method
 
 
-def _solve_classical(args, instances):
-    """``(solution, per-map seconds (B,), wall seconds, label)`` of a classical solver."""
-    from armata_jax.baselines import run
+def _solve_method(args):
+    """The parsed method of ``armata solve`` (``pipeline.Method``), checked
+    against the other options before any work."""
+    from armata_jax import pipeline, strategies
 
-    seconds = DEFAULT_SECONDS if args.seconds is None else args.seconds
-    workers = 1 if args.workers is None else args.workers
-    began = time.perf_counter()
+    text = _legacy_method(args) or args.method or DEFAULT_METHOD
     try:
-        solution, _, per_map = run.solve_instances(instances, args.policy, seconds, workers)
-    except ValueError as e:  # e.g. too many areas for the exact solver
-        raise CLIError(f"--policy {args.policy}: {e}", EXIT_INVALID) from None
-    except RuntimeError as e:
-        raise CLIError(str(e)) from None
-    label = args.policy if args.policy == "exact" else f"{args.policy} ({seconds:g} s per map)"
-    return solution, np.asarray(per_map, np.float64), time.perf_counter() - began, label
+        method = pipeline.parse_method(text)
+    except ValueError as e:
+        raise CLIError(str(e), EXIT_INVALID) from None
+    if method.kind != "model" and (args.checkpoint or args.raw_modes):
+        raise CLIError(f"--checkpoint and --raw-modes apply to the model's methods, not {method.name}",
+                       EXIT_INVALID)
+    if args.raw_modes and not method.raw:
+        try:
+            strategies.Strategy(method.decoder, method.refine, raw=True)
+        except ValueError as e:
+            raise CLIError(f"--raw-modes: {e}", EXIT_INVALID) from None
+        method = dataclasses.replace(method, raw=True)
+    if args.workers is not None and method.kind not in ("solver", "exact"):
+        raise CLIError(f"--workers applies to the classical solvers (ortools, pyvrp, exact), not {method.name}",
+                       EXIT_INVALID)
+    return method
+
+
+def _load_model(args):
+    """``(model, label)`` for a model method; ``CLIError`` for a missing or corrupt model."""
+    from armata_jax import inference
+
+    try:
+        model = inference.load_model(args.checkpoint)
+    except (FileNotFoundError, ValueError) as e:
+        raise CLIError(f"--checkpoint: {e}", EXIT_INVALID) from None
+    return model, "the shipped model" if args.checkpoint is None else args.checkpoint
 
 
 def cmd_solve(args) -> int:
     import jax
 
-    from armata_jax import io, strategies
-    from armata_jax.timing import timed
+    from armata_jax import io, pipeline
 
-    _check_solve_arguments(args)
-    refinement = None
-    if args.refine or args.time_limit is not None:
-        # --rounds alone asks for a fixed amount of work, so no budget.
-        seconds = args.time_limit if args.time_limit is not None or args.rounds is not None else DEFAULT_REFINE_SECONDS
-        refinement = strategies.Refine(args.rounds or strategies.DEFAULT_REFINE_ROUNDS, seconds)
-    modes = False
-    if args.policy == MODEL:
-        fn, variables, label, strategy = _model_solver(args)
-        refinement = refinement or strategy.refine
-        modes = refinement is None and strategy.optimal_modes
-    elif args.policy in SOLVERS:
-        solver, label = SOLVERS[args.policy](), args.policy
+    method = _solve_method(args)
+    outputs = {"--out": args.out}
+    if args.plot is not None:
+        outputs["--plot"] = args.plot
+    refuse_overwrite({"MAPS": args.instances}, outputs)
+    model = None
+    if method.kind == "model":
+        model, name = _load_model(args)
+        label = f"{name} ({method.decoder}{'+raw' if method.raw else ''})"
+    elif method.kind == "solver":
+        label = f"{method.arg} ({method.seconds:g} s per map)"
+    else:
+        label = method.arg if method.kind == "exact" else f"heuristic:{method.arg}"
     instances, _ = io.read_instances(args.instances)
     count = int(instances.half_sizes.shape[0])
     as_json = args.out.lower().endswith(".json")
@@ -440,33 +457,15 @@ def cmd_solve(args) -> int:
                        f"{count} maps; write .npz solutions instead", EXIT_INVALID)
     if args.plot is not None and args.plot_index >= count:
         raise CLIError(f"--plot-index {args.plot_index} is out of range for {count} instances", EXIT_INVALID)
-    key = jax.random.PRNGKey(args.seed)
-    compile_seconds = 0.0
-    if args.policy in CLASSICAL:
-        solution, seconds, wall, label = _solve_classical(args, instances)
-    else:
-        if args.policy == MODEL:
-            run = timed(fn, variables, instances, key, strategies.SAMPLE_TEMPERATURE)
-            solution = run.result[0]
-        else:
-            run = timed(jax.jit(solver), instances, key)
-            solution = run.result
-        compile_seconds, wall = run.compile_seconds, run.seconds
-        seconds = np.full((count,), run.seconds / count)
-    finish = None  # the step after decoding: optimal modes, or a refinement
-    if modes:
-        finish = timed(lambda sol: strategies.optimal_modes(instances, sol), solution), " + optimal modes"
-    elif refinement is not None:
-        budget = "" if refinement.seconds is None else f", then iterated to {refinement.seconds:g} s per map"
-        finish = (refinement.timed(instances, solution, spent=wall),
-                  f" + refine ({refinement.rounds} rounds{budget})")
-    if finish is not None:
-        run, step = finish
-        solution = run.result
-        compile_seconds += run.compile_seconds
-        wall += run.seconds
-        seconds = seconds + run.seconds / count
-        label += step
+    try:
+        solved = pipeline.solve(method, instances, model=model, key=jax.random.PRNGKey(args.seed),
+                                workers=args.workers or 1, compile_apart=True)
+    except ValueError as e:  # e.g. too many areas for the exact solver
+        raise CLIError(f"--method {method.name}: {e}", EXIT_INVALID) from None
+    except RuntimeError as e:
+        raise CLIError(str(e)) from None
+    solution, seconds = solved.solution, solved.seconds
+    label += solved.steps
     cost, span = _evaluate(instances, solution)
     try:
         if as_json:
@@ -477,10 +476,11 @@ def cmd_solve(args) -> int:
             io.save_solutions(args.out, solution, cost, seconds, instances=instances)
     except io.InvalidInputError as e:
         raise CLIError(f"{label} produced an invalid solution: {e}") from None
-    compiled = f" after {compile_seconds:.2f} s compilation" if compile_seconds > 0 else ""
+    compiled = f" after {solved.compile_seconds:.2f} s compilation" if solved.compile_seconds > 0 else ""
+    where = "" if method.kind in ("solver", "exact") and method.refine is None else f" on {solved.threads} threads"
     print(
         f"solved {count} instances with {label}: mean cost {cost.mean():.6f}; "
-        f"{wall:.3f} s ({seconds.mean():.3g} s per instance){compiled}; wrote {args.out}"
+        f"{solved.wall:.3f} s ({seconds.mean():.3g} core-s per map{where}){compiled}; wrote {args.out}"
     )
     if args.plot is not None:
         from armata_jax import plot
@@ -546,6 +546,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except InvalidInputError as e:
         _error(e)
         return EXIT_INVALID
+    except ImportError as e:  # a missing extra: its message names the pip install
+        _error(e)
+        return EXIT_FAILURE
     except OSError as e:
         where = f"{e.filename}: " if getattr(e, "filename", None) else ""
         _error(f"{where}{e.strerror or e}")

@@ -1,28 +1,21 @@
 """Compare methods on the test sets or on any map file: the learned model,
 heuristics and classical solvers.
 
-Method names (``+refine`` or ``+refine:R`` may follow any of them: local search
-and mode DP with ``R`` rounds, default 10, ``strategies.Refine``; ``+refine@S``
-or ``+refine:R@S``: then iterated local search until the method has taken
-about ``S`` seconds per instance):
-
-- ``greedy``, ``sample:K``, ``augment:8``, ``augment:8+sample:K``, ``starts:K``: the learned
-  model (:mod:`armata_jax.strategies`), its area orders with DP-optimal
-  corners and patterns; ``greedy+raw`` etc.: with the network's own;
-- ``heuristic:greedy``, ``heuristic:random``: the simple policies;
-- ``ortools:SECONDS``, ``pyvrp:SECONDS``: classical solvers with a time limit
-  per instance; ``exact``: the exact solver (small maps only).
-
-Every method's solutions are validated and scored by the same code
-(``io.validate_solutions``, ``problem.evaluate``). The gap of a method on an
-instance is ``100 * (cost / best - 1)``, ``best`` the cheapest solution any
-method found for that instance; mean gaps are over the instances that every
-method solved (the classical solvers may run on fewer, ``solver_count``).
+Methods are :mod:`armata_jax.pipeline`'s strings (``armata solve --method``
+takes the same): ``greedy``, ``augment:8+refine@0.05``, ``heuristic:nearest``,
+``pyvrp:2``, ``exact``, ... Every method's solutions are validated and scored
+by the same code (``io.validate_solutions``, ``problem.evaluate``), and its
+time is counted in core-seconds per map, the same for every method (see
+:mod:`armata_jax.pipeline`: a solver's maps each on one core; the model's
+stages, on ``T`` host threads, their wall time ``x T / B``). The gap of a
+method on an instance is ``100 * (cost / best - 1)``, ``best`` the cheapest
+solution any method found for that instance; mean gaps are over the
+instances that every method solved (the classical solvers may run on fewer,
+``solver_count``).
 """
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import re
 from pathlib import Path
@@ -31,52 +24,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from armata_jax import checks, generator, io, problem, strategies
+from armata_jax import checks, generator, io, pipeline, problem
+from armata_jax.pipeline import Method, parse_method
 from armata_jax.problem import Instance, Solution
-from armata_jax.timing import timed
-
-SOLVER = re.compile(r"^(ortools|pyvrp):([0-9]*\.?[0-9]+)$")
-
-
-@dataclasses.dataclass(frozen=True)
-class Method:
-    """A parsed method name."""
-
-    name: str
-    kind: str  # "model", "heuristic", "solver", "exact"
-    arg: str  # strategy (a decoder), policy name or solver name
-    seconds: float = 0.0
-    refine: strategies.Refine | None = None
-    raw: bool = False  # a model's own corners and patterns, not the DP's
-
-    @property
-    def file_stem(self) -> str:
-        return re.sub(r"[^A-Za-z0-9_.-]+", "_", self.name)
-
-
-def parse_method(name: str) -> Method:
-    """Parse a method name (module docstring); ``ValueError`` naming it otherwise."""
-    base, refinement = strategies.split_refine(name)
-    model_base, raw = strategies.split_raw(base)
-    decoder = strategies.parse_decoder(model_base)
-    if decoder is not None:
-        try:
-            strategies.Strategy(decoder, refinement, raw)
-        except ValueError as e:
-            raise ValueError(f"method {name!r}: {e}") from None
-        return Method(name, "model", str(decoder), refine=refinement, raw=raw)
-    if base in ("heuristic:greedy", "heuristic:random"):
-        return Method(name, "heuristic", base.split(":")[1], refine=refinement)
-    s = SOLVER.match(base)
-    if s and float(s.group(2)) > 0:
-        return Method(name, "solver", s.group(1), float(s.group(2)), refinement)
-    if base == "exact":
-        return Method(name, "exact", "exact", refine=refinement)
-    raise ValueError(
-        f"unknown method {name!r}; use {', '.join(strategies.forms())}, "
-        "heuristic:greedy, heuristic:random, ortools:SECONDS, pyvrp:SECONDS or exact, "
-        "optionally followed by +refine, +refine:ROUNDS, +refine@SECONDS or +refine:ROUNDS@SECONDS"
-    )
 
 
 def parse_sets(names: list[str]) -> list[str]:
@@ -91,35 +41,11 @@ def _take(tree, count: int):
 
 
 def solve_with(method: Method, instances: Instance, model=None, workers: int = 1, seed: int = 0):
-    """``(solution, seconds per instance (B,))`` of one method on a batch (after compilation)."""
-    count = int(instances.half_sizes.shape[0])
-    key = jax.random.PRNGKey(seed)
-    if method.kind == "model":
-        from armata_jax import inference
-
-        variables, model_config = model
-        measured = timed(inference.make_solver(model_config, method.arg), variables, instances, key, strategies.SAMPLE_TEMPERATURE)
-        solution, seconds = measured.result[0], measured.per_instance(count)
-        if method.refine is None and not method.raw:
-            measured = timed(lambda sol: strategies.optimal_modes(instances, sol), solution)
-            solution, seconds = measured.result, seconds + measured.per_instance(count)
-    elif method.kind == "heuristic":
-        from armata_jax import policies
-
-        measured = timed(lambda: policies.solve_batch(instances, method.arg, key))
-        solution, seconds = measured.result, measured.per_instance(count)
-    else:
-        from armata_jax.baselines import run
-
-        solution, _, seconds = run.solve_instances(
-            instances, method.arg if method.kind == "solver" else "exact",
-            method.seconds or 1.0, workers,
-        )
-        seconds = np.asarray(seconds, np.float64)
-    if method.refine is not None:
-        measured = method.refine.timed(instances, solution, spent=float(np.sum(seconds)))
-        solution, seconds = measured.result, seconds + measured.per_instance(count)
-    return solution, seconds
+    """``(solution, core-seconds per map (B,))`` of one method on a batch
+    (``pipeline.solve``, each stage compiled before it is timed)."""
+    solved = pipeline.solve(method, instances, model=model, key=jax.random.PRNGKey(seed), workers=workers,
+                            compile_apart=True)
+    return solved.solution, solved.seconds
 
 
 def split_statistics(instance: Instance, solution: Solution) -> tuple[jax.Array, jax.Array]:
@@ -177,7 +103,7 @@ def evaluate(
     """Run every method on every set and on the maps of every file in
     ``instances`` (``io.read_instances``: an ``.npz`` batch or one JSON map);
     write solutions, ``results.json``, ``results.md``, gap histograms and
-    ``front.png`` (mean gap against seconds per map, ``plot.plot_front``) into
+    ``front.png`` (mean gap against core-seconds per map, ``plot.plot_front``) into
     ``out_dir``; return the results.
 
     ``count`` limits every source to its first instances (default: all, 1280
@@ -241,7 +167,7 @@ def evaluate(
                                  "nearest_home_pct": 100.0 * float(share.mean()),
                                  "home_excess": float(excess.mean())}
             log(f"{set_name} {method.name}: {b} instances, mean cost {cost.mean():.4f}, "
-                f"{seconds.mean():.4g} s per instance")
+                f"{seconds.mean():.4g} core-s per map")
         # Gaps on the instances every method solved, so that they are comparable.
         common = min(c.size for c in costs.values())
         best = np.min(np.stack([c[:common] for c in costs.values()]), axis=0)
@@ -256,13 +182,13 @@ def evaluate(
 
             plot.plot_gap_histograms(gaps, out_dir / f"gaps_{set_name}.png",
                                      f"{set_name}: gap to the best solution found")
-        except RuntimeError as e:  # matplotlib missing
+        except ImportError as e:  # matplotlib missing
             log(f"no histogram: {e}")
     try:
         from armata_jax import plot
 
         plot.plot_front(results["sets"], out_dir / "front.png")
-    except RuntimeError as e:  # matplotlib missing
+    except ImportError as e:  # matplotlib missing
         log(f"no front figure: {e}")
     (out_dir / "results.json").write_text(json.dumps(results, indent=2) + "\n")
     (out_dir / "results.md").write_text(markdown_table(results))
@@ -276,13 +202,13 @@ def _near(row: dict) -> str:
 
 def markdown_table(results: dict) -> str:
     """The paper's layout: a row per method, per set mean cost, gap, makespan and
-    seconds; then the split: the % of areas on the agent whose home is nearest
-    (``split_statistics``)."""
+    core-seconds per map (``mean_seconds``); then the split: the % of areas on
+    the agent whose home is nearest (``split_statistics``)."""
     sets = list(results["sets"])
     methods: list[str] = []
     for rows in results["sets"].values():
         methods += [m for m in rows if m not in methods]
-    head = "| method | " + " | ".join(f"{s} cost | {s} gap % | {s} makespan | {s} s/inst | {s} near %"
+    head = "| method | " + " | ".join(f"{s} cost | {s} gap % | {s} makespan | {s} core-s/map | {s} near %"
                                   for s in sets) + " |"
     sep = "|---|" + "---:|" * (5 * len(sets))
     lines = [head, sep]

@@ -80,7 +80,12 @@ import functools
 import os
 from typing import Any
 
-import gymnasium
+try:
+    import gymnasium
+except ImportError as e:  # the gym extra
+    from armata_jax.checks import missing
+
+    raise missing("gymnasium", "gym", "armata_jax.gym") from e
 import jax
 import jax.numpy as jnp
 import numpy as np

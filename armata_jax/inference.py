@@ -2,14 +2,14 @@
 
 :func:`solve` takes any strategy string of :mod:`armata_jax.strategies`
 (``greedy``, ``sample:K``, ``augment:8``, ``augment:8+sample:K``, ``starts:K``, each
-optionally followed by ``+refine`` or ``+refine:R``); :func:`make_solver`
-compiles the decoding alone (no ``+refine``). Every returned solution is a
-solution of the instance given, and its cost is recomputed on it with
-``problem.evaluate``. Unless the strategy ends in ``+raw``, :func:`solve`
-gives every solution DP-optimal corners and patterns for its area orders.
-Decoding runs in eval mode (batch norm with running
-averages), so an instance's result does not depend on the other instances of
-the batch or on padding.
+optionally followed by ``+raw`` or ``+refine[:R][@S]``) and runs it through
+:func:`armata_jax.pipeline.solve`; :func:`make_solver` compiles the decoding
+alone (no ``+refine``). Every returned solution is a solution of the instance
+given, and its cost is recomputed on it with ``problem.evaluate``. Unless the
+strategy ends in ``+raw``, :func:`solve` gives every solution DP-optimal
+corners and patterns for its area orders. Decoding runs in eval mode (batch
+norm with running averages), so an instance's result does not depend on the
+other instances of the batch or on padding.
 
 A saved model is a directory: ``model_config.json`` (the :class:`ModelConfig`
 fields) and ``variables/`` (an orbax checkpoint of ``{"params", "batch_stats"}``).
@@ -21,26 +21,30 @@ import functools
 import json
 import os
 import shutil
-import time
-from typing import Any, Callable
+from typing import Any, Callable, NamedTuple
 
 import jax
 import orbax.checkpoint as ocp
 from flax.traverse_util import flatten_dict
 
-from armata_jax import checks, decoding, parallel, problem, strategies
+from armata_jax import parallel, problem, strategies
 from armata_jax.nn.model import ModelConfig, init_params
 from armata_jax.problem import Instance, Solution
 
 CONFIG_FILE = "model_config.json"
 VARIABLES_DIR = "variables"
-# The model shipped with the package, the default of ``armata solve`` and
-# ``evaluate.py``: stage 4 (models/armata_cpu_dynamic_decay) trained on with the
-# mode networks at 10x the learning rate, then on closed and open tours mixed
-# (docs/mode_lr_run/, docs/mode_lr_mixed_run/, docs/mixed_decay_run/; README
-# "Results"). The earlier stages stay in models/ for comparison.
+# The model shipped with the package, the default of ``armata solve``,
+# ``evaluate.py`` and ``armata_jax.solve`` (how it was trained: docs/training.md).
 SHIPPED_MODEL = os.path.join(os.path.dirname(os.path.abspath(__file__)), "models", "armata_cpu_mixed")
 DEFAULT_MAX_PARALLEL = 4096
+
+
+class Model(NamedTuple):
+    """A loaded model: its ``variables`` (``{"params", "batch_stats"}``) and
+    ``config``; unpacks as ``variables, config = model``."""
+
+    variables: Any
+    config: ModelConfig
 
 
 def make_solver(
@@ -96,7 +100,7 @@ def _make_solver(model_config: ModelConfig, decoder: strategies.Decoder, max_par
 
 def solve(
     instances: Instance,
-    params: Any,
+    variables: Any,
     model_config: ModelConfig,
     strategy: str | strategies.Strategy | strategies.Decoder = "greedy",
     key: jax.Array | None = None,
@@ -106,42 +110,25 @@ def solve(
 ) -> tuple[Solution, jax.Array]:
     """Solve a batch of instances (leading axis B) with a model.
 
-    ``params``: the model variables ``{"params", "batch_stats"}`` (as returned
-    by :func:`init_params` / :func:`load_model`). ``strategy``: see
+    ``variables``: the model's ``{"params", "batch_stats"}`` (as returned by
+    :func:`init_params` / :func:`load_model`). ``strategy``: see
     ``strategies.parse``; the decoded orders then get optimal corners and
     patterns (``strategies.optimal_modes``; ``+raw``: the network's own), or
     a ``+refine`` step runs after the compiled decoding.
     ``key``: randomness of the sampling strategies (None: ``PRNGKey(0)``);
     ``temperature``: theirs (default ``strategies.SAMPLE_TEMPERATURE``).
-    With a time budget (``+refine@S``) the call returns after about ``S * B``
-    seconds, counted from its start (a first call on new shapes spends part
-    of it compiling: call once to compile).
+    With a time budget (``+refine@S``: ``S`` core-seconds per map) the call
+    returns after about ``S * B / T`` seconds on ``T`` host threads
+    (``strategies.Refine``), counted from its start (a first call on new
+    shapes spends part of it compiling: call once to compile).
     Returns ``(Solution (B, N), cost (B,))``, costs from ``problem.evaluate``.
     """
-    spec = strategies.parse(strategy)  # refuse a bad string before anything else
-    if instances.half_sizes.ndim != 2:
-        raise ValueError(
-            "solve expects a batch of instances (leading axis B); got half_sizes of shape "
-            f"{instances.half_sizes.shape}. Add a batch axis with "
-            "jax.tree_util.tree_map(lambda x: x[None], instance)."
-        )
-    if not (isinstance(temperature, (int, float)) and temperature > 0):
-        raise ValueError(f"temperature must be a positive number, got {temperature!r}")
-    checks.positive_int("max_parallel", max_parallel)
-    key = jax.random.PRNGKey(0) if key is None else key
-    solver = make_solver(model_config, spec.decoder, max_parallel)
-    began = time.perf_counter()
-    solution, cost = jax.block_until_ready(solver(params, instances, key, float(temperature)))
-    if spec.refine is not None:
-        solution = spec.refine.apply(instances, solution, spent=time.perf_counter() - began)
-    elif spec.optimal_modes:
-        solution = strategies.optimal_modes(instances, solution)
-    else:
-        return solution, cost
-    return solution, _evaluate_batch(instances, solution)
+    from armata_jax import pipeline
 
-
-_evaluate_batch = jax.jit(decoding.evaluate_batch)
+    method = pipeline.Method.from_strategy(strategy)  # refuse a bad string before anything else
+    solved = pipeline.solve(method, instances, model=(variables, model_config), key=key, temperature=temperature,
+                            max_parallel=max_parallel)
+    return solved.solution, solved.cost
 
 
 def _example_instance() -> Instance:
@@ -160,7 +147,7 @@ def _checkpointer():
 
 
 def save_model(
-    path: str | os.PathLike, params: Any, model_config: ModelConfig, *, overwrite: bool = False
+    path: str | os.PathLike, variables: Any, model_config: ModelConfig, *, overwrite: bool = False
 ) -> None:
     """Write a model directory at ``path`` (see the module docstring).
 
@@ -176,11 +163,11 @@ def save_model(
             )
         shutil.rmtree(path)
     expected = jax.tree_util.tree_structure(_abstract_variables(model_config))
-    if jax.tree_util.tree_structure(params) != expected:
-        raise ValueError("params do not match model_config (different variable tree)")
+    if jax.tree_util.tree_structure(variables) != expected:
+        raise ValueError("variables do not match model_config (different variable tree)")
     os.makedirs(path)
     with _checkpointer() as ckpt:
-        ckpt.save(os.path.join(path, VARIABLES_DIR), args=ocp.args.StandardSave(params))
+        ckpt.save(os.path.join(path, VARIABLES_DIR), args=ocp.args.StandardSave(variables))
     with open(os.path.join(path, CONFIG_FILE), "w") as f:
         f.write(model_config.to_json() + "\n")
 
@@ -205,12 +192,14 @@ def load_model_config(path: str | os.PathLike) -> ModelConfig:
         raise ValueError(f"corrupt model at {path}: bad {CONFIG_FILE}: {err}") from err
 
 
-def load_model(path: str | os.PathLike) -> tuple[Any, ModelConfig]:
-    """Read a model directory written by :func:`save_model`: ``(params, model_config)``.
+def load_model(path: str | os.PathLike | None = None) -> Model:
+    """Read a model directory written by :func:`save_model` (None: the shipped
+    model, :data:`SHIPPED_MODEL`): a :class:`Model`, ``(variables, config)``.
 
     ``FileNotFoundError`` if there is no model at ``path``; ``ValueError`` if it
     is corrupt (bad config JSON, or variables that do not match the config).
     """
+    path = SHIPPED_MODEL if path is None else path
     model_config = load_model_config(path)
     path = os.path.abspath(os.fspath(path))
     variables_path = os.path.join(path, VARIABLES_DIR)
@@ -233,14 +222,14 @@ def load_model(path: str | os.PathLike) -> tuple[Any, ModelConfig]:
                 raise ValueError(
                     f"variables do not match {CONFIG_FILE} ({len(diff)} differ, e.g. {diff[:3]})"
                 )
-            params = ckpt.restore(variables_path, args=ocp.args.StandardRestore(target))
+            variables = ckpt.restore(variables_path, args=ocp.args.StandardRestore(target))
     except Exception as err:  # orbax raises many types for a damaged checkpoint
         raise ValueError(
             f"corrupt model at {path}: cannot restore {VARIABLES_DIR}/: {err}"
         ) from err
-    return params, model_config
+    return Model(variables, model_config)
 
 
 __all__ = [
-    "make_solver", "solve", "save_model", "load_model", "load_model_config", "init_params", "ModelConfig",
+    "Model", "make_solver", "solve", "save_model", "load_model", "load_model_config", "init_params", "ModelConfig",
 ]

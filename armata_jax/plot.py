@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from armata_jax import problem
+from armata_jax import checks, problem
 from armata_jax.problem import Instance, Solution
 
 
@@ -19,7 +19,7 @@ def _pyplot():
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
     except ImportError as e:  # pragma: no cover - matplotlib is in the eval extra
-        raise RuntimeError("plotting needs matplotlib: pip install 'armata-jax[eval]'") from e
+        raise checks.missing("matplotlib", "eval", "plotting") from e
     return plt
 
 
@@ -173,9 +173,9 @@ def plot_gap_histograms(gaps: dict[str, np.ndarray], path: str | os.PathLike, ti
 
 
 def plot_front(rows: dict[str, dict[str, dict]], path: str | os.PathLike) -> None:
-    """Mean gap to the best solution found (%) against mean seconds per map (log
-    scale), one panel per set, one point per method: ``rows[set][method]`` holds
-    ``mean_gap_pct`` and ``mean_seconds`` (``evaluation.evaluate``'s results)."""
+    """Mean gap to the best solution found (%) against mean core-seconds per map
+    (log scale), one panel per set, one point per method: ``rows[set][method]``
+    holds ``mean_gap_pct`` and ``mean_seconds`` (``evaluation.evaluate``'s results)."""
     plt = _pyplot()
     sets = list(rows)
     fig, axes = plt.subplots(1, len(sets), figsize=(4.2 * len(sets), 4), squeeze=False)
@@ -188,7 +188,7 @@ def plot_front(rows: dict[str, dict[str, dict]], path: str | os.PathLike) -> Non
                 ax.plot(max(r["mean_seconds"], 1e-6), r["mean_gap_pct"], "o", color=colours(i % colours.N),
                         label=method)
         ax.set_xscale("log")
-        ax.set_xlabel("seconds per map")
+        ax.set_xlabel("core-seconds per map")
         ax.set_title(name)
         ax.grid(alpha=0.3, which="both")
     axes[0, 0].set_ylabel("mean gap to the best found (%)")
@@ -216,7 +216,7 @@ def plan_image(instance: Instance, solution: Solution, *, size: int = 512, title
         from matplotlib.backends.backend_agg import FigureCanvasAgg
         from matplotlib.figure import Figure
     except ImportError as e:  # pragma: no cover - matplotlib is in the eval extra
-        raise RuntimeError("plotting needs matplotlib: pip install 'armata-jax[eval]'") from e
+        raise checks.missing("matplotlib", "eval", "plotting") from e
     if not isinstance(size, int) or isinstance(size, bool) or size < 64:
         raise ValueError(f"size must be an int >= 64 (pixels), got {size!r}")
     m, n = instance.agents.shape[0], instance.centers.shape[0]

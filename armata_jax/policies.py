@@ -2,10 +2,11 @@
 
 - ``random``: an area uniformly among the free ones, then a corner and a pattern
   uniformly.
-- ``greedy`` (nearest entry): the free area corner closest to the agent's current
+- ``nearest`` (nearest entry): the free area corner closest to the agent's current
   position; then the pattern whose exit is closest to a target: the agent's home
   if this is its last area and ``return_to_start`` holds, otherwise the centroid
   of the areas still free after this one. Ties go to the lowest index.
+  (``greedy``, its old name, is still accepted.)
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ def random_policy(state: env.State, key: jax.Array) -> env.Action:
     return env.Action(area.astype(jnp.int32), corner, pattern)
 
 
-def greedy_policy(state: env.State, key: jax.Array) -> env.Action:
+def nearest_policy(state: env.State, key: jax.Array) -> env.Action:
     """Nearest free entry corner, then the pattern exiting nearest the next target."""
     del key
     inst = state.instance
@@ -49,11 +50,15 @@ def greedy_policy(state: env.State, key: jax.Array) -> env.Action:
     return env.Action(area.astype(jnp.int32), corner.astype(jnp.int32), pattern.astype(jnp.int32))
 
 
-POLICIES: dict[str, Policy] = {"random": random_policy, "greedy": greedy_policy}
+greedy_policy = nearest_policy  # the old name
+
+POLICIES: dict[str, Policy] = {"random": random_policy, "nearest": nearest_policy}
+ALIASES = {"greedy": "nearest"}
 
 
 def get_policy(name: str) -> Policy:
-    """The policy called ``name``; ``ValueError`` listing the choices otherwise."""
+    """The policy called ``name`` (or its old name, :data:`ALIASES`); ``ValueError`` listing the choices otherwise."""
+    name = ALIASES.get(name, name)
     if name not in POLICIES:
         raise ValueError(f"unknown policy {name!r}; choose one of {sorted(POLICIES)}")
     return POLICIES[name]

@@ -18,13 +18,14 @@ Strategy strings (exact):
 - any of these followed by ``+refine`` or ``+refine:R``: the solutions then
   improved by local search and mode DP in at most R rounds, default 10
   (:class:`Refine`, :mod:`armata_jax.refine`); ``+refine@S`` or
-  ``+refine:R@S``: then iterated local search until the solve has taken
-  about S seconds per map.
+  ``+refine:R@S``: then iterated local search until the solve has spent
+  about S core-seconds per map (:class:`Refine`).
 
 Each is a small frozen dataclass. :func:`parse` is the one parser: it reads a
 string into a :class:`Strategy`, a decoder from :data:`DECODERS` and an
 optional :class:`Refine` (:func:`split_refine` and :func:`parse_decoder` are
-its two halves, for ``evaluation``, where ``+refine`` follows any method). A
+its two halves, for :mod:`armata_jax.pipeline`, where ``+refine`` follows any
+method: a heuristic's or a classical solver's too). A
 decoder's ``decode`` is traceable (``inference.make_solver`` jits it), runs in
 eval mode and returns solutions of the instances given, costed with
 ``problem.evaluate``; ``Refine.apply`` runs after it on concrete instances.
@@ -62,7 +63,7 @@ from typing import Any, Callable, ClassVar, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from armata_jax import checks, decoding, env, problem, refine, symmetries, timing
+from armata_jax import checks, decoding, env, parallel, problem, refine, symmetries, timing
 from armata_jax.decoding import Variables
 from armata_jax.nn.model import ModelConfig
 from armata_jax.problem import Instance, Solution
@@ -242,8 +243,11 @@ class Refine:
     optimal modes) in at most ``rounds`` rounds; never costlier.
 
     ``+refine@S`` / ``+refine:R@S``: then iterated local search
-    (``refine.refine_within``) until the whole solve, decoding included, has
-    taken about ``seconds`` per map (the batch's wall time over its size)."""
+    (``refine.refine_within``) until the whole solve, its first plan
+    included, has spent about ``seconds`` core-seconds per map: on a batch
+    of B maps split over T host threads (``parallel.layout``), a wall budget
+    of ``S * B / T`` seconds, so that a map gets as much CPU time as a
+    classical solver given ``S`` seconds on one core."""
 
     rounds: int = DEFAULT_REFINE_ROUNDS
     seconds: float | None = None
@@ -258,46 +262,58 @@ class Refine:
     def __str__(self) -> str:
         return f"refine:{self.rounds}" + ("" if self.seconds is None else f"@{self.seconds:g}")
 
-    def refiner(self, instances: Instance, spent: float = 0.0,
-                route_len: int | None = None) -> Callable[[Solution], Solution]:
+    def wall_budget(self, count: int, spent: float = 0.0, threads: int | None = None) -> float:
+        """The wall seconds a budget leaves a batch of ``count`` maps on
+        ``threads`` host threads (None: ``parallel.default_threads``) after
+        ``spent`` core-seconds: ``(seconds * count - spent) / T``, ``T`` the
+        threads the batch is split over; at least 0 (then one round)."""
+        held = parallel.layout(count, parallel.check_threads(threads))[0]
+        return max(0.0, (self.seconds * count - spent) / held)
+
+    def refiner(self, instances: Instance, spent: float = 0.0, route_len: int | None = None,
+                threads: int | None = None) -> Callable[[Solution], Solution]:
         """``solution -> refined solution`` for the (concrete) batch ``instances``,
         its route length read once here (``route_len``: a static bound at least
         every map's ``ceil(n / m)``, so that batches of other sizes reuse one
-        program). With ``seconds``, ``spent`` is the batch's wall time so far
-        (the decoding's); the budget is ``seconds * B - spent``."""
+        program), searched on ``threads`` host threads (``refine.refine``'s).
+        With ``seconds``, ``spent`` is what the batch has spent so far (its
+        first plan), in core-seconds: see :meth:`wall_budget`."""
         route_len = refine.max_route_length(instances) if route_len is None else route_len
         if self.seconds is None:
-            return lambda solution: refine.refine(instances, solution, self.rounds, route_len=route_len)
-        # A decoding that took the whole budget (or compiled in it) leaves none: one round.
-        budget = max(0.0, self.seconds * int(instances.half_sizes.shape[0]) - spent)
+            return lambda solution: refine.refine(instances, solution, self.rounds, route_len=route_len,
+                                                  threads=threads)
+        budget = self.wall_budget(int(instances.half_sizes.shape[0]), spent, threads)
         return lambda solution: refine.refine_within(
-            instances, solution, budget, self.rounds, route_len=route_len)[0]
+            instances, solution, budget, self.rounds, route_len=route_len, threads=threads)[0]
 
-    def compile(self, instances: Instance, solution: Solution) -> None:
+    def compile(self, instances: Instance, solution: Solution, route_len: int | None = None,
+                threads: int | None = None) -> None:
         """Compile the refiner's program for these shapes, outside any time
         budget: one round (the round counts and the deadlines are traced, so
         this is the program the budget runs)."""
-        route_len = refine.max_route_length(instances)
+        route_len = refine.max_route_length(instances) if route_len is None else route_len
         if self.seconds is None:
-            jax.block_until_ready(refine.refine(instances, solution, 1, route_len=route_len))
+            jax.block_until_ready(refine.refine(instances, solution, 1, route_len=route_len, threads=threads))
         else:
-            jax.block_until_ready(refine.refine_within(instances, solution, 0.0, 1, route_len=route_len)[0])
+            jax.block_until_ready(refine.refine_within(instances, solution, 0.0, 1, route_len=route_len,
+                                                       threads=threads)[0])
 
-    def timed(self, instances: Instance, solution: Solution, spent: float = 0.0) -> timing.Timed:
+    def timed(self, instances: Instance, solution: Solution, spent: float = 0.0,
+              route_len: int | None = None, threads: int | None = None) -> timing.Timed:
         """:meth:`apply`, compiled apart and then timed (``timing.Timed``). A
         budget runs once, after :meth:`compile`: its time is what it spends."""
         if self.seconds is None:
-            return timing.timed(self.refiner(instances), solution)
+            return timing.timed(self.refiner(instances, route_len=route_len, threads=threads), solution)
         began = time.perf_counter()
-        self.compile(instances, solution)
+        self.compile(instances, solution, route_len, threads)
         compiled = time.perf_counter()
-        result = jax.block_until_ready(self.apply(instances, solution, spent))
+        result = jax.block_until_ready(self.apply(instances, solution, spent, route_len, threads))
         return timing.Timed(result, compiled - began, time.perf_counter() - compiled)
 
     def apply(self, instances: Instance, solution: Solution, spent: float = 0.0,
-              route_len: int | None = None) -> Solution:
+              route_len: int | None = None, threads: int | None = None) -> Solution:
         """The refined ``solution`` of the (concrete) batch ``instances``."""
-        return self.refiner(instances, spent, route_len)(solution)
+        return self.refiner(instances, spent, route_len, threads)(solution)
 
 
 # --- The parser -----------------------------------------------------------------
@@ -336,13 +352,13 @@ class Strategy:
         return not self.raw and self.refine is None
 
     def finish(self, instances: Instance, solution: Solution, spent: float = 0.0,
-               route_len: int | None = None) -> Solution:
+               route_len: int | None = None, threads: int | None = None) -> Solution:
         """The decoded ``solution`` of the (concrete) batch ``instances`` finished
-        as the string says: refined (``spent``: the decoding's wall time, counted
-        in a budget), given optimal modes, or (``raw``) as it is. ``route_len``:
-        as in :meth:`Refine.refiner`."""
+        as the string says: refined (``spent``: the decoding's core-seconds,
+        counted in a budget), given optimal modes, or (``raw``) as it is.
+        ``route_len`` and ``threads``: as in :meth:`Refine.refiner`."""
         if self.refine is not None:
-            return self.refine.apply(instances, solution, spent, route_len)
+            return self.refine.apply(instances, solution, spent, route_len, threads)
         if self.optimal_modes:
             return optimal_modes(instances, solution, route_len)
         return solution

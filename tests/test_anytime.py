@@ -155,6 +155,31 @@ def test_a_budget_the_decoding_spent_gives_one_round(batch):
     np.testing.assert_array_equal(np.asarray(out.area), np.asarray(refine.refine(instances, start, 1).area))
 
 
+def test_a_budget_is_core_seconds_per_map():
+    # S core-seconds per map: a batch of B maps split over T threads gets S * B / T of wall time.
+    budget = strategies.Refine(10, 0.05)
+    assert budget.wall_budget(16, threads=2) == pytest.approx(0.4)
+    assert budget.wall_budget(16, threads=1) == pytest.approx(0.8)
+    assert budget.wall_budget(3, threads=4) == pytest.approx(0.05)  # three maps hold three threads
+    assert budget.wall_budget(1, threads=4) == pytest.approx(0.05)
+    assert budget.wall_budget(16, 0.3, threads=2) == pytest.approx(0.25)  # what the first plan spent
+    assert budget.wall_budget(16, 10.0, threads=2) == 0.0  # all spent: one round
+
+
+def test_the_pipeline_counts_core_seconds(batch):
+    from armata_jax import pipeline
+
+    instances, _ = batch
+    for threads in (1, 2):
+        solved = pipeline.solve("heuristic:nearest+refine@0.05", instances, threads=threads, compile_apart=True)
+        assert solved.threads == threads
+        np.testing.assert_allclose(solved.seconds, solved.wall * threads / 4)
+        assert np.all(solved.seconds >= 0.9 * 0.05)  # the budget is spent
+        np.testing.assert_allclose(solved.cost, _costs(instances, solved.solution), rtol=1e-6)
+    one = pipeline.solve("heuristic:nearest+refine@0.05", jax.tree.map(lambda x: x[:1], instances), threads=2)
+    assert one.threads == 1  # a single map holds one thread
+
+
 def test_budget_strings_parse():
     spec = strategies.parse("augment:8+refine@0.05")
     assert spec.refine == strategies.Refine(10, 0.05) and str(spec) == "augment:8+refine:10@0.05"
@@ -172,12 +197,12 @@ def test_cli_time_limit(tmp_path, capsys, batch):
     out = tmp_path / "s.npz"
     assert cli.main(["solve", str(maps), "--policy", "greedy", "--time-limit", "0.05", "--out", str(out)]) == 0
     stdout = capsys.readouterr().out
-    assert "iterated to 0.05 s per map" in stdout
+    assert "iterated to 0.05 core-s per map" in stdout
     solution, cost, seconds = io.load_solutions(out, instances=instances)
     np.testing.assert_allclose(cost, _costs(instances, solution), rtol=1e-6)
     # --refine alone: the same budget, 0.05 s per map; with --rounds alone, that descent and no budget.
     assert cli.main(["solve", str(maps), "--policy", "greedy", "--refine", "--out", str(out)]) == 0
-    assert "+ refine (10 rounds, then iterated to 0.05 s per map)" in capsys.readouterr().out
+    assert "+ refine (10 rounds, then iterated to 0.05 core-s per map)" in capsys.readouterr().out
     assert cli.main(["solve", str(maps), "--policy", "greedy", "--refine", "--rounds", "3", "--out", str(out)]) == 0
     assert "+ refine (3 rounds)" in capsys.readouterr().out
     solution, _, _ = io.load_solutions(out, instances=instances)

@@ -227,11 +227,12 @@ def test_score_refuses_mismatched_files_and_missing_files(tmp_path, capsys, inst
 # ---------------------------------------------------------------------- solve
 
 
-@pytest.mark.parametrize("policy", ["greedy", "random"])
+@pytest.mark.parametrize("policy", ["nearest", "random"])
 def test_solve_then_score(tmp_path, capsys, instances_file, policy):
     out = tmp_path / f"{policy}.npz"
-    code, stdout, err = run(capsys, "solve", instances_file, "--policy", policy, "--out", out, "--seed", 3)
-    assert code == 0, err
+    code, stdout, err = run(capsys, "solve", instances_file, "--method", f"heuristic:{policy}", "--out", out,
+                            "--seed", 3)
+    assert code == 0 and err == "", err
     assert "mean cost" in stdout
     inst = io.load_instances(instances_file)
     sol, cost, seconds = io.load_solutions(out, instances=inst)
@@ -252,10 +253,10 @@ def test_solve_then_score(tmp_path, capsys, instances_file, policy):
 
 def test_solve_refuses_invalid_instances(tmp_path, capsys):
     path = tmp_path / "bad.npz"
-    np.savez(path, agents=np.full((1, 1, 2), 0.5), centers=np.full((1, 1, 2), 0.5),
-             half_sizes=np.full((1, 1), 0.1), swath=np.asarray(0.01), return_to_start=np.asarray(True))
-    code, _, err = run(capsys, "solve", path, "--policy", "greedy", "--out", tmp_path / "s.npz")
-    assert code == 2 and err.startswith("armata: error:") and "instance 0: agent 0" in err
+    np.savez(path, agents=np.full((1, 1, 2), 0.1), centers=np.full((1, 2, 2), 0.5),
+             half_sizes=np.full((1, 2), 0.1), swath=np.asarray(0.01), return_to_start=np.asarray(True))
+    code, _, err = run(capsys, "solve", path, "--method", "heuristic:nearest", "--out", tmp_path / "s.npz")
+    assert code == 2 and err.startswith("armata: error:") and "instance 0: area 0" in err and "overlaps area 1" in err
     assert sorted(os.listdir(tmp_path)) == ["bad.npz"]
 
 
@@ -280,16 +281,70 @@ def test_module_docstring_lists_every_command_and_option():
                 assert option in cli.__doc__, (name, option)
 
 
-def test_solve_refuses_bad_strategies_before_work(tmp_path, capsys, instances_file):
+def test_solve_refuses_bad_methods_before_work(tmp_path, capsys, instances_file):
     out = tmp_path / "s.npz"
     for args, match in (
+        (["--method", "sample:0"], "unknown method 'sample:0'; use greedy, sample:K, augment:8, "),
+        (["--method", "heuristic:best"], "unknown method 'heuristic:best'"),
+        (["--method", "pyvrp:0"], "unknown method 'pyvrp:0'"),
+        (["--method", "greedy+raw+refine"], "give one"),
+        (["--method", "pyvrp:1", "--checkpoint", "x"], "--checkpoint and --raw-modes apply to the model's methods"),
+        (["--method", "heuristic:nearest", "--raw-modes"], "apply to the model's methods, not heuristic:nearest"),
+        (["--method", "greedy", "--workers", "2"], "--workers applies to the classical solvers"),
+        (["--method", "greedy", "--refine"], "--method and the deprecated --refine both choose the method"),
         (["--strategy", "sample:0"], "unknown strategy 'sample:0'; use 'greedy', 'sample:K', 'augment:8', "),
         (["--strategy", "greedy+refine", "--refine"], "both ask for refinement"),
         (["--rounds", "3"], "--rounds applies to --refine or --time-limit"),
     ):
         code, stdout, err = run(capsys, "solve", instances_file, "--out", out, *args)
         assert code == 2 and stdout == "" and err.startswith("armata: error:") and match in err, err
+        assert len(err.strip().splitlines()) == 1, err
     assert not out.exists()
+
+
+@pytest.mark.parametrize("flags,method", [
+    (["--policy", "greedy"], "heuristic:nearest"),
+    (["--policy", "random", "--refine", "--rounds", "2"], "heuristic:random+refine:2"),
+    (["--policy", "nearest", "--time-limit", "0.01"], "heuristic:nearest+refine@0.01"),
+    (["--policy", "exact", "--refine"], "exact+refine@0.05"),
+    (["--policy", "pyvrp"], "pyvrp:2"),
+    (["--policy", "ortools", "--seconds", "0.25"], "ortools:0.25"),
+    (["--strategy", "augment:8", "--refine", "--rounds", "3", "--time-limit", "0.5"], "augment:8+refine:3@0.5"),
+    (["--policy", "model", "--raw-modes"], "greedy"),
+])
+def test_deprecated_flags_name_their_method(capsys, monkeypatch, flags, method):
+    args = cli.build_parser().parse_args(["solve", "maps.npz", "--out", "s.npz", *flags])
+    assert cli._legacy_method(args) == method
+    notes = capsys.readouterr().err.strip().splitlines()
+    used = [f for f in flags if f.startswith("--") and f != "--raw-modes"]
+    assert len(notes) == len(used)
+    for flag, note in zip(used, notes):
+        assert note == f"armata: note: {flag} is deprecated; this call is --method {method}"
+
+
+def test_deprecated_flags_solve_as_their_method(tmp_path, capsys, instances_file):
+    old, new = tmp_path / "old.npz", tmp_path / "new.npz"
+    code, _, err = run(capsys, "solve", instances_file, "--policy", "greedy", "--refine", "--rounds", "2",
+                       "--out", old)
+    assert code == 0 and err.count("is deprecated; this call is --method heuristic:nearest+refine:2") == 3
+    code, _, err = run(capsys, "solve", instances_file, "--method", "heuristic:nearest+refine:2", "--out", new)
+    assert code == 0 and err == ""
+    (sol_old, cost_old, _), (sol_new, cost_new, _) = io.load_solutions(old), io.load_solutions(new)
+    np.testing.assert_array_equal(cost_old, cost_new)
+    for field in ("agent", "area", "corner", "pattern"):
+        np.testing.assert_array_equal(getattr(sol_old, field), getattr(sol_new, field))
+    # heuristic:greedy, the nearest-entry heuristic's old name, still works, with a note.
+    code, _, err = run(capsys, "solve", instances_file, "--method", "heuristic:greedy+refine:2", "--out", old)
+    assert code == 0 and err.strip() == "note: method 'heuristic:greedy' is deprecated; use 'heuristic:nearest'"
+    np.testing.assert_array_equal(io.load_solutions(old)[1], io.load_solutions(new)[1])
+
+
+def test_solve_help_names_the_grammar(capsys):
+    assert cli.main(["solve", "--help"]) == 0
+    text = " ".join(capsys.readouterr().out.split())
+    for form in ("heuristic:nearest", "augment:8+sample:K", "pyvrp:S", "+refine:R@S", "core-seconds per map",
+                 "S * B / T", "evaluate.py --methods", "deprecated"):
+        assert form in text, form
 
 
 def test_timed_compiles_then_times():

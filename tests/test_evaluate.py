@@ -26,7 +26,7 @@ def m4_n24(count: int = COUNT):
 
 
 def test_evaluate_writes_consistent_results(tmp_path):
-    methods = ["greedy", "augment:8", "heuristic:greedy", "heuristic:random+refine:2", "ortools:0.3", "pyvrp:0.3"]
+    methods = ["greedy", "augment:8", "heuristic:nearest", "heuristic:random+refine:2", "ortools:0.3", "pyvrp:0.3"]
     # A checkpoint given explicitly (the shipped model: the CLI test below
     # decodes the same batch with it, one compiled program for both).
     res = evaluation.evaluate(["m4_n24"], methods, tmp_path, count=COUNT, solver_count=3,
@@ -35,6 +35,7 @@ def test_evaluate_writes_consistent_results(tmp_path):
     assert res["checkpoint"] == inference.SHIPPED_MODEL
     assert json.loads((tmp_path / "results.json").read_text()) == res
     table = (tmp_path / "results.md").read_text()
+    assert "| m4_n24 core-s/map |" in table  # every method's time in core-seconds per map
     instances = m4_n24()
     for m in methods:
         method = evaluation.parse_method(m)
@@ -68,7 +69,7 @@ def _save(tmp_path, instances):
     ],
 )
 def test_bad_arguments_fail_before_work(tmp_path, kwargs, match):
-    args = {"sets": ["m4_n24"], "methods": ["heuristic:greedy"], **kwargs}
+    args = {"sets": ["m4_n24"], "methods": ["heuristic:nearest"], **kwargs}
     with pytest.raises(ValueError, match=match):
         evaluation.evaluate(args["sets"], args["methods"], tmp_path / "out", count=kwargs.get("count", 4),
                             log=lambda s: None)
@@ -93,7 +94,7 @@ def test_cli_solves_with_the_shipped_model_by_default(tmp_path, capsys):
     open_inst = generator.generate_batch(jax.random.PRNGKey(2), 3, 11, 2, return_to_start=False)
     path = tmp_path / "open.npz"
     io.save_instances(path, open_inst)
-    assert armata_main(["solve", str(path), "--out", str(tmp_path / "o.npz"), "--strategy", "augment:8"]) == 0
+    assert armata_main(["solve", str(path), "--out", str(tmp_path / "o.npz"), "--method", "augment:8"]) == 0
     assert armata_main(["score", str(path), str(tmp_path / "o.npz")]) == 0
     _, plain, _ = io.load_solutions(tmp_path / "o.npz")
     assert armata_main(["solve", str(path), "--out", str(tmp_path / "r.npz"), "--strategy", "augment:8",
@@ -101,15 +102,21 @@ def test_cli_solves_with_the_shipped_model_by_default(tmp_path, capsys):
     assert armata_main(["score", str(path), str(tmp_path / "r.npz")]) == 0
     _, refined, _ = io.load_solutions(tmp_path / "r.npz")
     assert np.all(refined <= plain + 1e-5)
-    # The same refinement as a strategy string, from the CLI and from inference.solve.
+    # The same refinement as a method, from the CLI (the deprecated flags above), from inference.solve
+    # and from armata_jax.solve.
     assert armata_main(["solve", str(path), "--out", str(tmp_path / "s.npz"),
-                        "--strategy", "augment:8+refine:2"]) == 0
+                        "--method", "augment:8+refine:2"]) == 0
     sol, again, _ = io.load_solutions(tmp_path / "s.npz")
     np.testing.assert_array_equal(again, refined)
     variables, config = inference.load_model(inference.SHIPPED_MODEL)
     sol_api, cost_api = inference.solve(open_inst, variables, config, "augment:8+refine:2")
     np.testing.assert_allclose(cost_api, refined, rtol=1e-6)
     np.testing.assert_array_equal(sol_api.area, sol.area)
+    import armata_jax as aj
+
+    solutions = aj.solve(open_inst, method="augment:8+refine:2", model=(variables, config))
+    np.testing.assert_array_equal(solutions.cost, refined)
+    np.testing.assert_array_equal(solutions.area, sol.area)
     assert "+ refine (2 rounds)" in capsys.readouterr().out
 
 
@@ -118,6 +125,9 @@ def test_cli_refuses_model_options_for_heuristics(tmp_path, capsys):
     code = armata_main(["solve", str(inst), "--out", str(tmp_path / "s.npz"), "--policy", "greedy",
                         "--strategy", "augment:8"])
     assert code == 2 and "apply to --policy model" in capsys.readouterr().err
+    code = armata_main(["solve", str(inst), "--out", str(tmp_path / "s.npz"), "--method", "heuristic:nearest",
+                        "--checkpoint", str(tmp_path / "none")])
+    assert code == 2 and "apply to the model's methods, not heuristic:nearest" in capsys.readouterr().err
     code = armata_main(["solve", str(inst), "--out", str(tmp_path / "s.npz"), "--checkpoint", str(tmp_path / "none")])
     assert code == 2 and "no model directory" in capsys.readouterr().err
     assert not (tmp_path / "s.npz").exists()

@@ -6,7 +6,7 @@ from armata_jax import env, policies, problem
 from tests.conftest import assert_valid_solution
 
 
-@pytest.mark.parametrize("name", ["random", "greedy"])
+@pytest.mark.parametrize("name", ["random", "nearest"])
 @pytest.mark.parametrize("m,n", [(5, 40), (4, 6), (3, 2)])
 def test_policies_give_valid_solutions(make_batch, name, m, n):
     insts = make_batch(m, n, count=8, seed=11)
@@ -16,10 +16,10 @@ def test_policies_give_valid_solutions(make_batch, name, m, n):
     assert np.all(np.isfinite(cost)) and np.all(span <= cost + 1e-6)
 
 
-def test_greedy_is_deterministic_and_beats_random(make_batch):
+def test_nearest_is_deterministic_and_beats_random(make_batch):
     insts = make_batch(5, 40, count=32, seed=12)
-    g1 = policies.solve_batch(insts, "greedy", jax.random.PRNGKey(0))
-    g2 = policies.solve_batch(insts, "greedy", jax.random.PRNGKey(1))
+    g1 = policies.solve_batch(insts, "nearest", jax.random.PRNGKey(0))
+    g2 = policies.solve_batch(insts, "greedy", jax.random.PRNGKey(1))  # its old name
     np.testing.assert_array_equal(g1.area, g2.area)
     r = policies.solve_batch(insts, "random", jax.random.PRNGKey(0))
     greedy_cost = jax.vmap(problem.evaluate)(insts, g1)[0]

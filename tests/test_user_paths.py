@@ -1,6 +1,6 @@
 """What a user types, checked as they would hit it (``cli.main`` and
 ``evaluate.main`` in-process): no command overwrites its input, JSON maps and
-plans on the command line, the classical solvers as ``--policy``, and
+plans on the command line, the classical solvers as ``--method``, and
 ``evaluate.py --instances``."""
 
 import hashlib
@@ -54,11 +54,11 @@ def test_solve_refuses_to_write_over_its_input(tmp_path, capsys, maps):
         ("--out", tmp_path / "hard.npz"),  # a hard link to it
     ]
     for flag, out in cases:
-        code, stdout, err = run(capsys, "solve", path, "--policy", "greedy", flag, out)
+        code, stdout, err = run(capsys, "solve", path, "--method", "heuristic:nearest", flag, out)
         assert code == 2 and "is the input MAPS" in err and stdout == "", (out, err)
-    code, _, err = run(capsys, "solve", path, "--policy", "greedy", "--out", tmp_path / "s.npz", "--plot", path)
+    code, _, err = run(capsys, "solve", path, "--method", "heuristic:nearest", "--out", tmp_path / "s.npz", "--plot", path)
     assert code == 2 and "--plot" in err and "is the input MAPS" in err
-    code, _, err = run(capsys, "solve", path, "--policy", "greedy", "--out", tmp_path / "s.npz",
+    code, _, err = run(capsys, "solve", path, "--method", "heuristic:nearest", "--out", tmp_path / "s.npz",
                        "--plot", tmp_path / "s.npz")
     assert code == 2 and "also the output --out" in err
     assert digest(path) == before
@@ -105,14 +105,14 @@ def test_json_and_npz_mix_and_are_told_apart_by_content(tmp_path, capsys, maps):
     # A JSON map under an .npz name, and an .npz batch under no suffix, still load.
     (tmp_path / "map.npz").write_bytes((maps / "one.json").read_bytes())
     (tmp_path / "batch").write_bytes((maps / "maps.npz").read_bytes())
-    code, _, err = run(capsys, "solve", tmp_path / "map.npz", "--policy", "greedy", "--out", tmp_path / "a.json")
+    code, _, err = run(capsys, "solve", tmp_path / "map.npz", "--method", "heuristic:nearest", "--out", tmp_path / "a.json")
     assert code == 0, err
     code, _, err = run(capsys, "score", maps / "one.json", tmp_path / "a.json")
     assert code == 0 and err == ""
-    code, _, err = run(capsys, "solve", tmp_path / "batch", "--policy", "greedy", "--out", tmp_path / "b.npz")
+    code, _, err = run(capsys, "solve", tmp_path / "batch", "--method", "heuristic:nearest", "--out", tmp_path / "b.npz")
     assert code == 0, err
     # A batch of two cannot become one JSON plan: refused before any work.
-    code, _, err = run(capsys, "solve", maps / "maps.npz", "--policy", "greedy", "--out", tmp_path / "c.json")
+    code, _, err = run(capsys, "solve", maps / "maps.npz", "--method", "heuristic:nearest", "--out", tmp_path / "c.json")
     assert code == 2 and "holds 2 maps" in err and not (tmp_path / "c.json").exists()
     code, _, err = run(capsys, "score", maps / "maps.npz", tmp_path / "a.json")
     assert code == 2 and "one instance's solution, but there are 2" in err
@@ -120,16 +120,16 @@ def test_json_and_npz_mix_and_are_told_apart_by_content(tmp_path, capsys, maps):
 
 def test_files_in_neither_format_are_refused_naming_the_formats(tmp_path, capsys, maps):
     (tmp_path / "notes.txt").write_text("agents: 3\n")
-    code, _, err = run(capsys, "solve", tmp_path / "notes.txt", "--policy", "greedy", "--out", tmp_path / "s.npz")
+    code, _, err = run(capsys, "solve", tmp_path / "notes.txt", "--method", "heuristic:nearest", "--out", tmp_path / "s.npz")
     assert code == 2 and "neither an .npz archive nor a JSON object" in err and "one map as JSON" in err
     code, _, err = run(capsys, "score", maps / "one.json", tmp_path / "notes.txt")
     assert code == 2 and "neither an .npz archive nor a JSON object" in err
     # A damaged file keeps its format's own message.
     (tmp_path / "bad.npz").write_bytes(b"not a zip")
-    code, _, err = run(capsys, "solve", tmp_path / "bad.npz", "--policy", "greedy", "--out", tmp_path / "s.npz")
+    code, _, err = run(capsys, "solve", tmp_path / "bad.npz", "--method", "heuristic:nearest", "--out", tmp_path / "s.npz")
     assert code == 2 and "not a valid .npz file" in err
     (tmp_path / "bad.json").write_text("{ nope")
-    code, _, err = run(capsys, "solve", tmp_path / "bad.json", "--policy", "greedy", "--out", tmp_path / "s.npz")
+    code, _, err = run(capsys, "solve", tmp_path / "bad.json", "--method", "heuristic:nearest", "--out", tmp_path / "s.npz")
     assert code == 2 and "invalid JSON" in err
     assert not (tmp_path / "s.npz").exists()
 
@@ -137,11 +137,11 @@ def test_files_in_neither_format_are_refused_naming_the_formats(tmp_path, capsys
 # ------------------------------------------------------ classical solvers
 
 
-@pytest.mark.parametrize("policy,extra", [("pyvrp", ["--seconds", "1"]), ("ortools", ["--seconds", "0.2"]),
-                                          ("exact", [])])
-def test_solve_with_a_classical_solver(tmp_path, capsys, maps, policy, extra):
+@pytest.mark.parametrize("method", ["pyvrp:1", "ortools:0.2", "exact"])
+def test_solve_with_a_classical_solver(tmp_path, capsys, maps, method):
+    policy = method.split(":")[0]
     out = tmp_path / "s.npz"
-    code, stdout, err = run(capsys, "solve", maps / "maps.npz", "--policy", policy, *extra, "--out", out)
+    code, stdout, err = run(capsys, "solve", maps / "maps.npz", "--method", method, "--out", out)
     assert code == 0, err
     instances = io.load_instances(maps / "maps.npz")
     solution, cost, seconds = io.load_solutions(out, instances=instances)  # validates
@@ -151,7 +151,7 @@ def test_solve_with_a_classical_solver(tmp_path, capsys, maps, policy, extra):
     assert f"with {policy}" in stdout
     if policy == "exact":
         exact_costs = cost
-        code, _, err = run(capsys, "solve", maps / "maps.npz", "--policy", "greedy", "--out", tmp_path / "g.npz")
+        code, _, err = run(capsys, "solve", maps / "maps.npz", "--method", "heuristic:nearest", "--out", tmp_path / "g.npz")
         _, greedy_costs, _ = io.load_solutions(tmp_path / "g.npz")
         assert np.all(exact_costs <= greedy_costs + 1e-5)
 
@@ -161,7 +161,7 @@ def test_classical_options_are_checked_before_work(tmp_path, capsys, maps):
     for argv, match in [
         (["--policy", "exact", "--seconds", "1"], "--seconds applies to --policy ortools or pyvrp"),
         (["--seconds", "1"], "--seconds applies to --policy ortools or pyvrp, not model"),
-        (["--policy", "greedy", "--workers", "2"], "--workers applies to"),
+        (["--method", "heuristic:nearest", "--workers", "2"], "--workers applies to"),
         (["--policy", "pyvrp", "--seconds", "0"], "expected a positive finite number"),
         (["--policy", "pyvrp", "--strategy", "greedy"], "apply to --policy model"),
     ]:
@@ -169,7 +169,7 @@ def test_classical_options_are_checked_before_work(tmp_path, capsys, maps):
         assert code == 2 and match in err, (argv, err)
     big = tmp_path / "big.json"
     io.save_instance(big, generator.generate(jax.random.PRNGKey(0), 2, 12))
-    code, _, err = run(capsys, "solve", big, "--policy", "exact", "--out", out)
+    code, _, err = run(capsys, "solve", big, "--method", "exact", "--out", out)
     assert code == 2 and "at most" in err
     assert not out.exists()
 
@@ -205,7 +205,7 @@ def test_evaluate_any_map_file(tmp_path, capsys, maps):
     victim = tmp_path / "in" / "results.json"
     victim.write_bytes((maps / "one.json").read_bytes())
     before = digest(victim)
-    assert main(["--instances", str(victim), "--methods", "heuristic:greedy", "--out", str(tmp_path / "in")]) == 2
+    assert main(["--instances", str(victim), "--methods", "heuristic:nearest", "--out", str(tmp_path / "in")]) == 2
     assert "would overwrite the input" in capsys.readouterr().err
     assert digest(victim) == before
 

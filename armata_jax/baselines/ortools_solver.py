@@ -28,16 +28,11 @@ and the largest tour sums stay far below int64 range.
 Search: guided local search until the time limit (or, given a ``target``
 cost, until a solution reaches it: an at-solution callback ends the search),
 started from :func:`initial_routes` (round-robin cheapest arc, always
-feasible). OR-Tools' own first-solution strategies fail under the exact
-per-vehicle counts on larger maps (measured: ``LOCAL_CHEAPEST_INSERTION``,
-``PARALLEL_CHEAPEST_INSERTION`` and ``SAVINGS`` find none on ``m8_n72`` /
-``m12_n180``; ``PATH_CHEAPEST_ARC`` spends the whole 2 s without one on
-``m12_n180``); where ``PATH_CHEAPEST_ARC`` works its results were no better
-(mean of 8 maps at 2 s: 15.20 vs 15.31 on ``m5_n40``, 25.28 vs 24.75 on
-``m8_n72``). One can still be tried first through ``first_solution``.
-Guided local search is slow to settle on this model: on 8-area maps with 2-3
-agents about 1 in 10 was still above the optimum after 0.3 s, a few after
-1 s, all after 3 s (2 shared cores).
+feasible): OR-Tools' own first-solution strategies find none under the exact
+per-vehicle counts on larger maps, and where one does, the search ends no
+better (docs/measurements.md). One can still be tried first through
+``first_solution``. Guided local search is slow to settle on this model: even
+on small maps give it seconds, not tenths, to reach the optimum.
 """
 
 from __future__ import annotations
@@ -46,6 +41,7 @@ import time
 
 import numpy as np
 
+from armata_jax import checks
 from armata_jax.baselines.modes import ModeGraph, Routes, scale_costs
 
 __all__ = ["SCALE", "initial_routes", "solve_graph", "solve"]
@@ -121,6 +117,7 @@ def solve_graph(
     cost ``<= target * scale``); ``None`` (default): search until ``seconds``.
     Raises ``RuntimeError`` when OR-Tools returns no solution.
     """
+    checks.require("ortools", "eval", "the OR-Tools baseline")
     from ortools.constraint_solver import pywrapcp, routing_enums_pb2
 
     began = time.perf_counter()

@@ -46,6 +46,7 @@ import time
 
 import numpy as np
 
+from armata_jax import checks
 from armata_jax.baselines.modes import ModeGraph, Routes, scale_costs
 
 __all__ = ["SCALE", "solve_graph", "solve"]
@@ -78,6 +79,7 @@ def solve_graph(
     ``None`` (default): search until ``seconds``.
     Raises ``RuntimeError`` when PyVRP's best solution is infeasible or incomplete.
     """
+    checks.require("pyvrp", "eval", "the PyVRP baseline")
     import pyvrp
     from pyvrp.stop import MaxRuntime, MultipleCriteria
 

@@ -28,6 +28,8 @@ from armata_jax.baselines.modes import ModeGraph, Routes
 __all__ = ["METHODS", "solve_graph", "solve_instances"]
 
 METHODS = ("ortools", "pyvrp", "exact")
+# What each solver imports: (module, extra, what).
+_LIBRARIES = {"ortools": ("ortools", "eval", "the OR-Tools baseline"), "pyvrp": ("pyvrp", "eval", "the PyVRP baseline")}
 
 
 def solve_graph(method: str, graph: ModeGraph, seconds: float, target: float | None = None) -> tuple[Routes, float]:
@@ -98,6 +100,8 @@ def solve_instances(instances, method: str, seconds: float, workers: int, target
     from armata_jax.baselines.modes import evaluate_cost, iter_mode_graphs, routes_to_decisions
 
     seconds, workers = _check_arguments(method, seconds, workers)
+    if method in _LIBRARIES:  # before any work, and not from inside a worker
+        checks.require(*_LIBRARIES[method])
     count = int(np.shape(instances.half_sizes)[0])
     if targets is not None:
         targets = np.asarray(targets, np.float64)
