@@ -309,8 +309,8 @@ def decode(
 
 
 # Eval-mode encoding runs in chunks of this many instances: the encoder's
-# (chunk, N, k, d) edge tensors then stay in the CPU's cache (measured 1.7x
-# faster for 256 (8, 72) maps than one vmap over all of them).
+# (chunk, N, k, d) edge tensors then stay in the CPU's cache, which is faster
+# than one vmap over the whole batch (docs/measurements.md).
 ENCODE_CHUNK = 16
 
 

@@ -151,10 +151,9 @@ def perturb(routes: jax.Array, lengths: jax.Array, num_agents: jax.Array, key: j
     random segment of one route reversed. Every agent keeps its number of areas
     (``lengths``); routes without areas and a single agent never exchange.
 
-    Kicks this wide found more than local ones (a random area swapped with a
-    near one, a short reversal) for about the same repair work, in a one-off
-    trial on 32 (8, 72) maps (issue 12's note: 2.0% against 0.4% from 16
-    kicks after ``augment:8+refine``; the local variant is not kept)."""
+    Kicks this wide find more than local ones (a random area swapped with a
+    near one, a short reversal) for about the same repair work
+    (docs/measurements.md)."""
     num_slots = routes.shape[1]
     pick = lambda k, size: jnp.minimum(jnp.floor(jax.random.uniform(k) * size).astype(jnp.int32),
                                        jnp.maximum(size - 1, 0))
@@ -356,7 +355,7 @@ def refine(
     where a vmapped while-loop only waits for its slowest instance, else 64).
     ``threads`` splits the batch into as many parts, each searched from its
     own host thread (default :func:`armata_jax.parallel.default_threads`: the CPU's cores on CPU;
-    the same results, 1.2-1.7x faster on 2 cores: benchmarks/bench_refine.py).
+    the same results, faster: ``benchmarks/bench_refine.py --threads``).
     ``route_len`` (static) overrides :func:`max_route_length`; under an outer
     ``jit`` pass it, computed outside, or routes get ``N`` slots (with a warning).
     Returns the input where the result would cost more.
