@@ -55,8 +55,8 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def shipped():
-    # The stage-2 model (shipped until stage 3 added dynamic features): the
-    # README's and docs/performance.md's figures, and faadf50's side of
+    # The stage-2 model (shipped until stage 3 added dynamic features, now a
+    # test fixture): docs/performance.md's figures, and faadf50's side of
     # compare_speed.sh, are measured with it.
     path = str(ROOT / "tests" / "data" / "models" / "armata_cpu")
     variables, config = inference.load_model(path)
