@@ -36,7 +36,7 @@ VARIABLES_DIR = "variables"
 # The model shipped with the package, the default of ``armata solve``,
 # ``evaluate.py`` and ``armata_jax.solve`` (how it was trained: docs/training.md).
 SHIPPED_MODEL = os.path.join(os.path.dirname(os.path.abspath(__file__)), "models", "armata_cpu_mixed")
-DEFAULT_MAX_PARALLEL = 4096
+DEFAULT_MAX_PARALLEL = strategies.DEFAULT_MAX_PARALLEL
 
 
 class Model(NamedTuple):

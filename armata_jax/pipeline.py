@@ -41,7 +41,6 @@ from armata_jax.problem import Instance, Solution
 SOLVER = re.compile(r"^(ortools|pyvrp):([0-9]*\.?[0-9]+)$")
 HEURISTICS = ("nearest", "random")
 DEPRECATED = {"heuristic:greedy": "heuristic:nearest"}
-DEFAULT_MAX_PARALLEL = 4096
 
 
 @dataclasses.dataclass(frozen=True)
@@ -191,7 +190,7 @@ def solve(
     workers: int = 1,
     threads: int | None = None,
     temperature: float = strategies.SAMPLE_TEMPERATURE,
-    max_parallel: int = DEFAULT_MAX_PARALLEL,
+    max_parallel: int = strategies.DEFAULT_MAX_PARALLEL,
     route_len: int | None = None,
     compile_apart: bool = False,
 ) -> Solved:

@@ -69,6 +69,8 @@ from armata_jax.nn.model import ModelConfig
 from armata_jax.problem import Instance, Solution
 
 DEFAULT_REFINE_ROUNDS = 10
+# Rollouts decoded at once by default (further candidates are scanned in chunks).
+DEFAULT_MAX_PARALLEL = 4096
 # The temperature ``inference.solve``, ``armata solve`` and ``evaluate.py``
 # sample at. Chosen for the shipped model on validation maps of every test
 # size (``python benchmarks/tune_temperature.py``): at 0.5 ``sample:16`` beats
@@ -508,7 +510,7 @@ def best_of(
     samples: int = 0,
     augment: int = 1,
     temperature: float | jax.Array = 1.0,
-    max_parallel: int = 4096,
+    max_parallel: int = DEFAULT_MAX_PARALLEL,
 ) -> tuple[Solution, jax.Array]:
     """Cheapest of ``augment`` symmetries x ``samples`` samples (``samples=0``:
     one greedy decode per symmetry), per instance of the batch (eval mode).
@@ -572,7 +574,8 @@ _FORCE = 1e4
 
 
 def multi_start(
-    variables: Variables, config: ModelConfig, instances: Instance, starts: int, max_parallel: int = 4096,
+    variables: Variables, config: ModelConfig, instances: Instance, starts: int,
+    max_parallel: int = DEFAULT_MAX_PARALLEL,
 ) -> tuple[Solution, jax.Array]:
     """Cheapest of ``starts`` greedy decodes per instance, the first decision
     of decode ``s`` forced to the policy's ``s``-th choice there (``s = 0``:

@@ -122,7 +122,8 @@ def test_a_missing_extra_names_its_pip_install(monkeypatch, module, extra, call)
 
     find_spec = importlib.util.find_spec
     monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == module else find_spec(name, *a))
-    with pytest.raises(ImportError, match=rf'needs {module}, which is not installed: pip install "armata-jax\[{extra}\]"'):
+    message = rf'needs {module}, which is not installed: pip install "armata-jax\[{extra}\]"'
+    with pytest.raises(ImportError, match=message):
         call(aj.generate(num_agents=2, num_areas=3))
 
 
@@ -139,7 +140,8 @@ def test_missing_matplotlib_and_gymnasium_name_their_pip_install(tmp_path, monke
     from armata_jax import plot
 
     monkeypatch.setattr(builtins, "__import__", no({"matplotlib"}))
-    with pytest.raises(ImportError, match=r'plotting needs matplotlib, which is not installed: pip install "armata-jax\[eval\]"'):
+    installing = r'which is not installed: pip install "armata-jax\[{}\]"'
+    with pytest.raises(ImportError, match="plotting needs matplotlib, " + installing.format("eval")):
         plot.plot_solution(None, None, tmp_path / "x.png")
     (tmp_path / "run").mkdir()
     (tmp_path / "run" / "metrics.jsonl").write_text('{"epoch": 1, "val_greedy_cost": 3.0, "wall_s": 1.0}\n')
@@ -148,5 +150,5 @@ def test_missing_matplotlib_and_gymnasium_name_their_pip_install(tmp_path, monke
     assert err.startswith("armata: error: plotting needs matplotlib") and len(err.strip().splitlines()) == 1
     monkeypatch.setattr(builtins, "__import__", no({"gymnasium"}))
     monkeypatch.delitem(sys.modules, "armata_jax.gym", raising=False)
-    with pytest.raises(ImportError, match=r'armata_jax.gym needs gymnasium, which is not installed: pip install "armata-jax\[gym\]"'):
+    with pytest.raises(ImportError, match="armata_jax.gym needs gymnasium, " + installing.format("gym")):
         import armata_jax.gym  # noqa: F401

@@ -26,7 +26,8 @@ def test_deeply_nested_json_is_a_one_line_refusal(tmp_path, capsys):
     top = tmp_path / "top.json"
     top.write_text("[" * depth + "]" * depth)
     for path in (inside, top):
-        for argv in (["score", path, path], ["solve", path, "--method", "heuristic:nearest", "--out", tmp_path / "s.npz"]):
+        solve = ["solve", path, "--method", "heuristic:nearest", "--out", tmp_path / "s.npz"]
+        for argv in (["score", path, path], solve):
             code, out, err = run(capsys, *argv)
             assert code == 2 and out == "" and len(err.strip().splitlines()) == 1, err
             assert err.startswith(f"armata: error: {path}: invalid JSON (arrays nested too deeply"), err
