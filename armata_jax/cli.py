@@ -9,6 +9,8 @@ Subcommands (each also takes ``--help``)::
                  [--workers W] [--plot FILE.png] [--plot-index I]
                  (deprecated: [--policy P] [--strategy S] [--seconds S] [--refine] [--rounds R]
                  [--time-limit S])
+    armata replan MAP PLAN --at T [--add NEW.json] --out NEWPLAN [--map-out NEWMAP]
+                 [--method METHOD] [--checkpoint DIR] [--raw-modes] [--seed S] [--workers W]
     armata plot-run RUN_DIR --out FILE.png
     armata compare-runs LABEL=RUN_DIR [LABEL=RUN_DIR ...] --out FILE.png
                  [--start COST] [--until MINUTES]
@@ -31,6 +33,13 @@ stderr naming its ``--method``: ``--policy model|nearest|greedy|random|ortools|p
 ``--seconds S`` (``ortools:S``/``pyvrp:S``, default 2), ``--refine``
 (``+refine@0.05``), ``--rounds R`` (``+refine:R``, no budget) and
 ``--time-limit S`` (``+refine@S``).
+
+``replan`` re-makes one map's plan at the moment ``T`` (PROBLEM.md's
+Replanning, :mod:`armata_jax.replan`): the areas not begun and those of
+``--add`` (``io.load_areas``' JSON) are planned from where the agents are
+free with ``--method`` (the options of ``solve``); it prints the executed
+cost, the new plan's cost and the mission's cost, and writes the new plan
+(and with ``--map-out`` the new map it solves).
 
 ``MAPS`` is a batch of maps as ``.npz`` or one map as JSON, ``PLANS`` the
 solutions as ``.npz`` or one map's JSON routes (PROBLEM.md's formats, told
@@ -200,6 +209,28 @@ def build_parser() -> argparse.ArgumentParser:
                      help="+refine:R (alone with --refine: that descent, no budget)")
     old.add_argument("--time-limit", type=_positive_float, default=None, metavar="SECONDS", help="+refine@S")
     p.set_defaults(func=cmd_solve)
+
+    p = sub.add_parser("replan", help="re-make one map's plan mid-mission, with areas that arrived",
+                       description="Cut PLAN at the moment T (the distance every agent has covered at unit "
+                       "speed; a scan begun before T is finished by its agent), then plan the areas not begun "
+                       "and the arrived ones from where the agents are free, back to their homes. Prints the "
+                       "executed cost, the new plan's cost and the mission's cost (their sum).")
+    p.add_argument("instances", metavar="MAP", help="one map: JSON, or an .npz of one map")
+    p.add_argument("solutions", metavar="PLAN", help="the plan being flown: JSON routes or .npz")
+    p.add_argument("--at", required=True, type=float, metavar="T", help="the moment T (>= 0)")
+    p.add_argument("--add", default=None, metavar="NEW.json",
+                   help='areas that arrived: {"centers": [[x, y], ...], "half_sizes": [r, ...]}')
+    p.add_argument("--out", required=True, metavar="NEWPLAN",
+                   help="the new plan: JSON routes if it ends in .json, else .npz")
+    p.add_argument("--map-out", default=None, metavar="NEWMAP",
+                   help="also write the new map (its areas: those not begun, then the arrived ones): "
+                   "JSON if it ends in .json, else .npz")
+    p.add_argument("--method", default=None, metavar="METHOD", help=f"as for solve (default {DEFAULT_METHOD})")
+    p.add_argument("--checkpoint", default=None, metavar="DIR", help="as for solve")
+    p.add_argument("--raw-modes", action="store_true", help="as for solve")
+    p.add_argument("--seed", type=_nonnegative_int, default=0, help="as for solve")
+    p.add_argument("--workers", type=_positive_int, default=None, help="as for solve")
+    p.set_defaults(func=cmd_replan, **{name: None for name in DEPRECATED})  # solve's old flags: none
 
     p = sub.add_parser("plot-run", help="plot a training run's learning curves",
                        description="Draw the per-epoch metrics of a training run (RUN_DIR/metrics.jsonl).")
@@ -489,6 +520,59 @@ def cmd_solve(args) -> int:
         plot.plot_solution(pick(instances), pick(solution), args.plot,
                            title=f"instance {args.plot_index}, {label}: cost {float(cost[args.plot_index]):.3f}")
         print(f"drew instance {args.plot_index} to {args.plot}")
+    return 0
+
+
+def cmd_replan(args) -> int:
+    import jax
+
+    from armata_jax import io, replan
+
+    method = _solve_method(args)
+    outputs = {"--out": args.out}
+    if args.map_out is not None:
+        outputs["--map-out"] = args.map_out
+    inputs = {"MAP": args.instances, "PLAN": args.solutions}
+    if args.add is not None:
+        inputs["--add"] = args.add
+    refuse_overwrite(inputs, outputs)
+    model = _load_model(args)[0] if method.kind == "model" else None
+    instances, _ = io.read_instances(args.instances)
+    if int(instances.half_sizes.shape[0]) != 1:
+        raise CLIError(f"{args.instances} holds {int(instances.half_sizes.shape[0])} maps; replan takes one",
+                       EXIT_INVALID)
+    plan = io.read_solutions(args.solutions, instances)[0]
+    arrived = None if args.add is None else io.load_areas(args.add)
+    try:
+        result = replan.replan(instances, plan, args.at, arrived, method, model=model,
+                               key=jax.random.PRNGKey(args.seed), workers=args.workers or 1)
+    except io.InvalidInputError:
+        raise
+    except ValueError as e:  # e.g. too many areas for the exact solver
+        raise CLIError(f"--method {method.name}: {e}", EXIT_INVALID) from None
+    except RuntimeError as e:
+        raise CLIError(str(e)) from None
+    cut = result.split
+    print(f"at T={cut.at:g}: executed cost {cut.executed_cost:.6f}; {len(cut.left)} areas not begun, "
+          f"{cut.num_arrived} arrived")
+    if result.solution is None:
+        print(f"no area is left: the flights home cost {result.cost:.6f}; mission cost {result.mission_cost:.6f}; "
+              "wrote nothing")
+        return 0
+    new = jax.tree_util.tree_map(lambda x: x[None], cut.instance)
+    solution = jax.tree_util.tree_map(lambda x: x[None], result.solution)
+    cost, span = _evaluate(new, solution)
+    if args.map_out is not None:
+        (io.save_instance(args.map_out, cut.instance) if args.map_out.lower().endswith(".json")
+         else io.save_instances(args.map_out, new))
+    if args.out.lower().endswith(".json"):
+        io.save_solution_json(args.out, result.solution, float(cost[0]), float(span[0]),
+                              num_agents=int(new.agents.shape[-2]))
+    else:
+        io.save_solutions(args.out, solution, cost, np.array([result.seconds]), instances=new)
+    wrote = args.out if args.map_out is None else f"{args.out} and {args.map_out}"
+    print(f"new plan ({method.name}): cost {result.cost:.6f} ({result.seconds:.3g} core-s); "
+          f"mission cost {result.mission_cost:.6f}; wrote {wrote}")
     return 0
 
 

@@ -5,8 +5,9 @@ every agent has covered, at unit speed): what each agent has finished or is
 finishing, where it is free, what has been flown so far, and the new instance
 (agents where they are free, the original homes, the areas not begun and then
 the arrived ones). :func:`replan` then solves the new instance with any method
-of :mod:`armata_jax.evaluation` (a model strategy, a heuristic, a classical
-solver, each optionally ``+refine``) and gives the mission's cost.
+of :mod:`armata_jax.pipeline` (``armata solve --method``: the model, a
+heuristic, a classical solver, each optionally ``+refine``) and gives the
+mission's cost.
 
 Where PROBLEM.md is silent:
 
@@ -33,7 +34,7 @@ from typing import Any
 import jax
 import numpy as np
 
-from armata_jax import io, problem
+from armata_jax import io, pipeline, problem
 from armata_jax.io import overlaps
 from armata_jax.problem import Instance, Solution
 
@@ -84,7 +85,8 @@ class Replan:
         when no area is left.
       cost: the new plan's cost (``problem.evaluate``; with no area left, the
         flights home of :func:`problem.idle_costs`).
-      seconds: the solver's time for the new plan (0 with no area left).
+      seconds: the new plan's core-seconds (``pipeline.Solved.seconds``; 0 with
+        no area left).
     """
 
     split: Split
@@ -257,20 +259,18 @@ def replan(
     plan: Solution,
     at: float,
     arrived: Any = None,
-    method: str = "greedy",
+    method: str | pipeline.Method = "greedy",
     *,
     model: tuple[Any, Any] | None = None,
+    key: jax.Array | None = None,
     workers: int = 1,
-    seed: int = 0,
 ) -> Replan:
     """:func:`split` the plan at ``at``, then solve the new instance with
-    ``method`` (a name of :func:`armata_jax.evaluation.parse_method`, e.g.
-    ``greedy``, ``augment:8+refine@0.05``, ``heuristic:greedy``,
-    ``pyvrp:1``); ``model`` ``(variables, model_config)`` for model methods
-    (None: the shipped model)."""
-    from armata_jax import evaluation
-
-    parsed = evaluation.parse_method(method)
+    ``method`` (a string of :func:`armata_jax.pipeline.parse_method`, e.g.
+    ``greedy``, ``augment:8+refine@0.05``, ``heuristic:nearest``,
+    ``pyvrp:1``). ``model``: ``(variables, config)`` for the model's methods
+    (None: the shipped model); ``key``, ``workers``: as ``pipeline.solve``'s."""
+    parsed = pipeline.parse_method(method) if isinstance(method, str) else method
     cut = split(instance, plan, at, arrived)
     if cut.num_left == 0:
         idle = float(np.sum(np.asarray(problem.idle_costs(cut.instance), np.float64)))
@@ -278,13 +278,14 @@ def replan(
     if parsed.kind == "model" and model is None:
         from armata_jax import inference
 
-        model = inference.load_model(inference.SHIPPED_MODEL)
+        model = inference.load_model()
     batch = jax.tree_util.tree_map(lambda x: x[None], cut.instance)
-    solution, seconds = evaluation.solve_with(parsed, batch, model, workers=workers, seed=seed)
-    io.validate_solutions(batch, solution)
-    cost = float(jax.jit(jax.vmap(problem.evaluate))(batch, solution)[0][0])
-    return Replan(split=cut, solution=jax.tree_util.tree_map(lambda x: x[0], solution), cost=cost,
-                  seconds=float(np.sum(seconds)))
+    solved = pipeline.solve(parsed, batch, model=model if parsed.kind == "model" else None, key=key,
+                            workers=workers, compile_apart=True)
+    io.validate_solutions(batch, solved.solution)
+    cost = float(jax.jit(jax.vmap(problem.evaluate))(batch, solved.solution)[0][0])
+    return Replan(split=cut, solution=jax.tree_util.tree_map(lambda x: x[0], solved.solution), cost=cost,
+                  seconds=float(np.sum(solved.seconds)))
 
 
 __all__ = ["Split", "Replan", "split", "replan"]

@@ -1,6 +1,8 @@
 """Replanning (PROBLEM.md): the split of a plan at a moment T against a
 hand-worked example, the re-made plan, and bad input refused."""
 
+import re
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -82,19 +84,19 @@ def test_at_zero_the_new_instance_is_the_map():
 
 
 def test_past_the_makespan_nothing_is_left():
-    result = replan.replan(MAP, PLAN, 5.0, method="heuristic:greedy")
+    result = replan.replan(MAP, PLAN, 5.0, method="heuristic:nearest")
     assert result.split.num_left == 0 and result.solution is None
     assert result.split.executed_cost == TOTAL and result.cost == 0.0 and result.mission_cost == TOTAL
 
 
 def test_continuing_the_plan_costs_the_plan():
     # With nothing left, the new plan is the flights home: the mission costs the plan.
-    result = replan.replan(MAP, PLAN, 1.3125, method="heuristic:greedy")
+    result = replan.replan(MAP, PLAN, 1.3125, method="heuristic:nearest")
     assert result.solution is None
     assert result.cost == pytest.approx(0.0625 + 0.125) and result.mission_cost == pytest.approx(TOTAL)
 
 
-@pytest.mark.parametrize("method", ["heuristic:greedy", "exact", "greedy+refine"])
+@pytest.mark.parametrize("method", ["heuristic:nearest", "exact", "greedy+refine"])
 def test_replan_with_arrived_areas(method):
     arrived = ([[0.5, 0.5], [0.5, 0.125]], [0.0625, 0.0625])
     result = replan.replan(MAP, PLAN, 0.25, arrived, method)
@@ -154,3 +156,124 @@ def test_gym_resets_from_a_mid_mission_state():
         environment.reset(options={"mid_mission": MAP})
     with pytest.raises(ValueError, match=r"leaves no area to plan"):
         environment.reset(options={"mid_mission": replan.split(MAP, PLAN, 5.0)})
+
+
+# ------------------------------------------------------------- the command
+
+
+def _run(capsys, *argv):
+    from armata_jax import cli
+
+    code = cli.main([str(a) for a in argv])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+@pytest.fixture
+def files(tmp_path):
+    """The example's map and plan as JSON files, and one arrived area."""
+    io.save_instance(tmp_path / "map.json", MAP)
+    io.save_solution_json(tmp_path / "plan.json", PLAN, TOTAL, 1.5, num_agents=2)
+    (tmp_path / "new.json").write_text('{"centers": [[0.5, 0.5]], "half_sizes": [0.0625]}')
+    return tmp_path
+
+
+@pytest.mark.parametrize("suffix", ["json", "npz"])
+def test_replan_command(files, capsys, suffix):
+    out, new_map = files / f"new_plan.{suffix}", files / f"new_map.{suffix}"
+    code, stdout, err = _run(capsys, "replan", files / "map.json", files / "plan.json", "--at", 0.25,
+                             "--add", files / "new.json", "--out", out, "--map-out", new_map,
+                             "--method", "heuristic:nearest+refine")
+    assert code == 0, err
+    assert "at T=0.25: executed cost 1.000000; 2 areas not begun, 1 arrived" in stdout
+    instances, _ = io.read_instances(new_map)
+    np.testing.assert_array_equal(instances.centers[0], [[0.25, 0.75], [0.75, 0.75], [0.5, 0.5]])
+    np.testing.assert_array_equal(instances.agents[0], [[0.1875, 0.3125], [0.8125, 0.3125]])
+    np.testing.assert_array_equal(instances.homes[0], MAP.homes)
+    solution, cost, _, _ = io.read_solutions(out, instances)
+    want = reference.instance_costs(take0(instances), take0(solution)).sum()
+    assert float(cost[0]) == pytest.approx(want, rel=1e-6)
+    assert f"cost {want:.6f}" in stdout and f"mission cost {1.0 + want:.6f}" in stdout
+    code, stdout, err = _run(capsys, "score", new_map, out)
+    assert code == 0, err
+
+
+def take0(tree):
+    return jax.tree.map(lambda x: x[0], tree)
+
+
+def test_replan_command_with_nothing_left(files, capsys):
+    code, stdout, _ = _run(capsys, "replan", files / "map.json", files / "plan.json", "--at", 9,
+                           "--out", files / "new.json.npz", "--method", "heuristic:nearest")
+    assert code == 0
+    assert f"no area is left: the flights home cost 0.000000; mission cost {TOTAL:.6f}; wrote nothing" in stdout
+    assert not (files / "new.json.npz").exists()
+
+
+@pytest.mark.parametrize("argv,match", [
+    (["--at", "-1"], r"the moment T must be a finite number >= 0, got -1.0"),
+    (["--at", "nan"], r"the moment T must be a finite number >= 0"),
+    (["--at", "soon"], r"argument --at: invalid float value: 'soon'"),
+    (["--at", "0.25", "--add", "overlap.json"], r"arrived area 0 .*overlaps area 1 of the map"),
+    (["--at", "0.25", "--add", "overlap2.json"], r"overlap2.json: area 0 .*overlaps area 1"),
+    (["--at", "0.25", "--plan", "other.json"], r"other.json: there are 3 routes, but the instance has m=2 agents"),
+    (["--at", "0.25", "--method", "heuristic:nearest", "--checkpoint", "x"],
+     r"--checkpoint and --raw-modes apply to the model's methods, not heuristic:nearest"),
+    (["--at", "0.25", "--method", "exact+sample:3"], r"unknown method"),
+])
+def test_replan_command_refuses_bad_input(files, capsys, argv, match):
+    (files / "overlap.json").write_text('{"centers": [[0.3, 0.75]], "half_sizes": [0.0625]}')
+    (files / "overlap2.json").write_text('{"centers": [[0.5, 0.5], [0.52, 0.5]], "half_sizes": [0.0625, 0.0625]}')
+    (files / "other.json").write_text('{"routes": [[[0, 0, 0]], [[1, 0, 0]], [[2, 0, 0]]]}')
+    plan = files / "plan.json"
+    if "--plan" in argv:
+        i = argv.index("--plan")
+        plan, argv = files / argv[i + 1], argv[:i] + argv[i + 2:]
+    argv = [files / a if a.endswith(".json") else a for a in argv]
+    code, stdout, err = _run(capsys, "replan", files / "map.json", plan, "--out", files / "out.json", *argv)
+    assert code == 2
+    assert err.startswith("armata: error: ") and err.count("\n") == 1, err
+    assert re.search(match, err), err
+    assert not (files / "out.json").exists()
+
+
+def test_solve_accepts_mid_mission_maps(tmp_path, capsys):
+    """Held-out maps as a replan makes them (agents on and inside areas, homes
+    apart, arrived areas), solved by `armata solve` as a new user would: valid
+    plans whose reported costs are the independent scorer's."""
+    from armata_jax import generator, policies
+
+    maps = generator.generate_batch(jax.random.PRNGKey(11), 4, 16, 2)
+    plans = policies.solve_batch(maps, "nearest", jax.random.PRNGKey(0))
+    for b in range(2):
+        one, plan = take_b(maps, b), take_b(plans, b)
+        span = float(problem.evaluate(one, plan)[1])
+        cut = replan.split(one, plan, 0.4 * span, ([[0.5 + 0.03 * b, 0.02]], [0.015]))
+        assert cut.num_arrived == 1 and cut.num_left >= 2
+        io.save_instance(tmp_path / f"mid{b}.json", cut.instance)
+        for method in ("greedy", "heuristic:nearest+refine@0.05"):
+            out = tmp_path / f"plan{b}_{method.replace(':', '_')}.json"
+            code, _, err = _run(capsys, "solve", tmp_path / f"mid{b}.json", "--out", out, "--method", method)
+            assert code == 0, err
+            solution, cost, _, _ = io.read_solutions(out, jax.tree.map(lambda x: x[None], cut.instance))
+            want = reference.instance_costs(cut.instance, take0(solution)).sum()
+            assert float(cost[0]) == pytest.approx(want, rel=1e-5)
+
+
+def take_b(tree, b):
+    return jax.tree.map(lambda x: x[b], tree)
+
+
+def test_areas_file(tmp_path):
+    path = tmp_path / "a.json"
+    path.write_text('{"centers": [[0.5, 0.5], [0.2, 0.2]], "half_sizes": [0.01, 0.02]}')
+    centers, half = io.load_areas(path)
+    np.testing.assert_array_equal(centers, [[0.5, 0.5], [0.2, 0.2]])
+    np.testing.assert_array_equal(half, [0.01, 0.02])
+    for text, match in (('{"centers": [[0.5, 0.5]]}', r"missing key\(s\) half_sizes"),
+                        ('{"centers": [[0.5, 0.5]], "half_sizes": [0.01], "agents": []}', r"unknown key\(s\) agents"),
+                        ('{"centers": [[0.5, 0.5]], "half_sizes": [-0.01]}', r"non-positive half size"),
+                        ('[1]', r"must hold a JSON object")):
+        path.write_text(text)
+        with pytest.raises(io.InvalidInputError, match=match):
+            io.load_areas(path)

@@ -8,6 +8,10 @@ Instances
         ``return_to_start`` and ``homes`` are optional on load (defaults 0.01,
         true and the starts); other keys are refused (a typo must not be
         silently ignored).
+    ``load_areas(path) -> (centers, half_sizes)``
+        Areas alone as JSON, ``{"centers": [[x, y], ...], "half_sizes": [r, ...]}``
+        (areas that arrive mid-mission: ``armata replan --add``), float64,
+        each checked as a map's areas are (inside the square, no overlap).
     ``load_instances(path) -> Instance`` / ``save_instances(path, instances)``
         A batch of one size as ``.npz``: ``agents (B, m, 2)``, ``centers (B, n, 2)``,
         ``half_sizes (B, n)`` (float32 or float64), scalars ``swath`` (float) and
@@ -87,6 +91,7 @@ from armata_jax.problem import Instance, Solution
 
 _INSTANCE_JSON_KEYS = ("agents", "centers", "half_sizes", "swath", "return_to_start", "homes")
 _SOLUTION_JSON_KEYS = ("routes", "cost", "makespan")
+_AREAS_JSON_KEYS = ("centers", "half_sizes")
 
 PathLike = Union[str, os.PathLike]
 
@@ -270,6 +275,21 @@ def load_instance(path: PathLike) -> Instance:
     except InvalidInputError as e:
         raise _prefixed(path, e) from None
     return problem.make_instance(*arrays, swath=float(swath), return_to_start=rts, homes=homes)
+
+
+def load_areas(path: PathLike) -> tuple[np.ndarray, np.ndarray]:
+    """``(centers (k, 2), half_sizes (k,))`` float64 from an areas JSON file
+    (module docstring), validated as a map's areas."""
+    data = _read_json(path)
+    try:
+        _check_json_object(data, "an areas file", _AREAS_JSON_KEYS)
+        _require_keys(data, _AREAS_JSON_KEYS, "the areas")
+        centers = np.asarray(_json_numbers(data["centers"], "centers", "of [x, y] pairs"), np.float64).reshape(-1, 2)
+        half_sizes = np.asarray(_json_numbers(data["half_sizes"], "half_sizes", "of numbers"), np.float64).reshape(-1)
+        validate_instances(np.full((1, 2), 0.5), centers, half_sizes)
+    except InvalidInputError as e:
+        raise _prefixed(path, e) from None
+    return centers, half_sizes
 
 
 def save_instance(path: PathLike, instance: Instance) -> None:
