@@ -13,12 +13,16 @@ The Python API (:mod:`armata_jax.api`, imported on first use, so that
     model = aj.load_model("runs/cpu/best_model")          # aj.solve(maps, model=model)
     more = aj.generate(num_agents=8, num_areas=72, count=16, seed=0)
     aj.write_solutions("solutions.npz", best, maps)
+    one = aj.generate(num_agents=5, num_areas=40, seed=1)  # one map's plan, re-made mid-mission:
+    later = aj.remake_plan(one, aj.solve(one), at=1.5, arrived=([[0.5, 0.02]], [0.01]))
+    later.split.executed_cost, later.cost, later.mission_cost  # flown before T, the new plan, their sum
 
 Modules: ``problem`` (every rule and the cost), ``env`` (decision process),
 ``generator`` (random instances, test sets), ``io`` (file formats, validation),
 ``policies`` (heuristics), ``nn`` / ``decoding`` (the ARMATA model and its
 decision step), ``strategies`` (greedy, sampling, augmentation, refinement:
 one registry), ``pipeline`` (the method strings and the one solve path),
+``replan`` (a plan cut mid-mission and re-made),
 ``symmetries`` (of the unit square), ``inference`` (solve, load and save
 models), ``train`` (REINFORCE / PPO / self-improvement), ``refine`` (mode DP
 and local search), ``baselines`` (OR-Tools, PyVRP, exact), ``evaluation``,
@@ -27,7 +31,8 @@ and local search), ``baselines`` (OR-Tools, PyVRP, exact), ``evaluation``,
 
 __version__ = "0.1.0"
 
-_API = ("Solutions", "Model", "solve", "score", "read_instances", "load_model", "generate", "write_solutions")
+_API = ("Solutions", "Model", "solve", "score", "read_instances", "load_model", "generate", "write_solutions",
+        "split_plan", "remake_plan")
 __all__ = ["__version__", *_API]
 
 

@@ -164,4 +164,31 @@ def write_solutions(path: PathLike, solutions: Solutions, instances: Instance | 
                       instances=batch)
 
 
-__all__ = ["Solutions", "Model", "solve", "score", "read_instances", "load_model", "generate", "write_solutions"]
+def split_plan(instance: Instance, plan: Solutions | Solution, at: float, arrived: Any = None):
+    """One map's plan being flown, cut at the moment ``at`` with the areas
+    ``arrived`` (None, ``(centers, half_sizes)`` or an Instance):
+    ``replan.split``'s :class:`~armata_jax.replan.Split` (the new instance,
+    the executed cost, each agent's finished areas)."""
+    from armata_jax import replan
+
+    return replan.split(instance, plan.solution if isinstance(plan, Solutions) else plan, at, arrived)
+
+
+def remake_plan(
+    instance: Instance, plan: Solutions | Solution, at: float, arrived: Any = None, method: str = "greedy", *,
+    model: Model | tuple[Any, Any] | PathLike | None = None, key: jax.Array | int | None = None, workers: int = 1,
+):
+    """:func:`split_plan`, then the new instance solved with ``method`` (as
+    :func:`solve`'s): ``replan.replan``'s :class:`~armata_jax.replan.Replan`
+    (``.split``, ``.solution``, ``.cost``, ``.mission_cost``)."""
+    from armata_jax import replan
+
+    parsed = pipeline.parse_method(method) if isinstance(method, str) else method
+    if key is None or isinstance(key, int):
+        key = jax.random.PRNGKey(key or 0)
+    return replan.replan(instance, plan.solution if isinstance(plan, Solutions) else plan, at, arrived, parsed,
+                         model=_model(model) if parsed.kind == "model" else None, key=key, workers=workers)
+
+
+__all__ = ["Solutions", "Model", "solve", "score", "read_instances", "load_model", "generate", "write_solutions",
+           "split_plan", "remake_plan"]

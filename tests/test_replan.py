@@ -277,3 +277,16 @@ def test_areas_file(tmp_path):
         path.write_text(text)
         with pytest.raises(io.InvalidInputError, match=match):
             io.load_areas(path)
+
+
+def test_python_api():
+    import armata_jax as aj
+
+    plan = aj.solve(MAP, method="heuristic:nearest")
+    cut, want = aj.split_plan(MAP, plan, 0.25), replan.split(MAP, plan.solution, 0.25)
+    assert cut.finished == want.finished and cut.executed_cost == want.executed_cost
+    later = aj.remake_plan(jax.tree.map(lambda x: x[None], MAP), plan, 0.25, ([[0.5, 0.5]], [0.0625]),
+                           "heuristic:nearest+refine", key=3)
+    assert later.split.num_left == 3
+    assert later.mission_cost == pytest.approx(later.split.executed_cost + later.cost)
+    assert later.cost == pytest.approx(reference.instance_costs(later.split.instance, later.solution).sum(), rel=1e-6)
