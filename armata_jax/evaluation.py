@@ -51,13 +51,13 @@ def solve_with(method: Method, instances: Instance, model=None, workers: int = 1
 def split_statistics(instance: Instance, solution: Solution) -> tuple[jax.Array, jax.Array]:
     """How a solution of one instance splits the areas among the agents:
     ``(share, excess)``, the fraction of the real areas given to the agent whose
-    home (start) is nearest to the area's centre, and the mean over the real
+    home is nearest to the area's centre, and the mean over the real
     areas of how much farther the area's centre is from its agent's home than
     from the nearest home."""
     n = instance.centers.shape[0]
     real = jnp.arange(n) < jnp.sum(instance.area_mask)  # decision rows that take an area
     area = jnp.where(real, solution.area, 0)
-    dist = problem.distance(instance.centers[area][:, None], instance.agents[None])  # (N, M)
+    dist = problem.distance(instance.centers[area][:, None], instance.homes[None])  # (N, M)
     dist = jnp.where(instance.agent_mask[None], dist, jnp.inf)
     own = jnp.take_along_axis(dist, jnp.clip(solution.agent, 0, dist.shape[1] - 1)[:, None], 1)[:, 0]
     nearest = jnp.min(dist, axis=1)

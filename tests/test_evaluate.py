@@ -151,10 +151,11 @@ def test_split_statistics_match_a_loop_on_a_test_set():
     from armata_jax import policies
 
     instances = m4_n24()
+    instances = instances.replace(homes=1.0 - instances.agents)  # the homes count, not the starts
     sol = policies.solve_batch(instances, "random", jax.random.PRNGKey(0))
     share, excess = jax.vmap(evaluation.split_statistics)(instances, sol)
     for b in range(COUNT):
-        c, h = np.asarray(instances.centers[b]), np.asarray(instances.agents[b])
+        c, h = np.asarray(instances.centers[b]), np.asarray(instances.homes[b])
         near, extra = [], []
         for t in range(c.shape[0]):
             dist = np.linalg.norm(c[int(sol.area[b, t])] - h, axis=1)
