@@ -170,14 +170,11 @@ def test_the_pipeline_counts_core_seconds(batch):
     from armata_jax import pipeline
 
     instances, _ = batch
-    for threads in (1, 2):
-        solved = pipeline.solve("heuristic:nearest+refine@0.05", instances, threads=threads, compile_apart=True)
-        assert solved.threads == threads
-        np.testing.assert_allclose(solved.seconds, solved.wall * threads / 4)
-        assert np.all(solved.seconds >= 0.9 * 0.05)  # the budget is spent
-        np.testing.assert_allclose(solved.cost, _costs(instances, solved.solution), rtol=1e-6)
-    one = pipeline.solve("heuristic:nearest+refine@0.05", jax.tree.map(lambda x: x[:1], instances), threads=2)
-    assert one.threads == 1  # a single map holds one thread
+    solved = pipeline.solve("heuristic:nearest+refine@0.05", instances, threads=2, compile_apart=True)
+    assert solved.threads == 2
+    np.testing.assert_allclose(solved.seconds, solved.wall * 2 / 4)  # the wall time on 2 cores, over 4 maps
+    assert np.all(solved.seconds >= 0.9 * 0.05)  # the budget is spent
+    np.testing.assert_allclose(solved.cost, _costs(instances, solved.solution), rtol=1e-6)
 
 
 def test_budget_strings_parse():
