@@ -270,6 +270,42 @@ def route_length(num_areas: int | np.ndarray, num_agents: int | np.ndarray) -> n
     return -(-np.asarray(num_areas) // np.maximum(np.asarray(num_agents), 1))
 
 
+def _flown_towards(a: np.ndarray, b: np.ndarray, covered: float) -> tuple[np.ndarray, float]:
+    """Where an agent flying from ``a`` to ``b`` is after ``covered`` of the
+    flight, and how much of the flight that is (at most all of it)."""
+    length = float(np.linalg.norm(b - a))
+    if covered >= length:
+        return b, length
+    return a + (b - a) * (covered / length), covered
+
+
+def route_at(start, home, entry, exit_, scan, return_to_start: bool, at: float) -> tuple[np.ndarray, float, int]:
+    """Host-side, PROBLEM.md's Replanning for one agent flying its route at unit
+    speed: ``(free point (2,), executed, finished)`` at the moment ``at``.
+
+    ``entry``/``exit_`` (k, 2) and ``scan`` (k,) are its areas' modes in visiting
+    order (float64). A scan begun strictly before ``at`` is finished: the agent
+    is free at its exit; otherwise it is free where it is in flight (to its
+    next entry, or home), or at its home (its last exit on an open tour) once
+    the route is done. ``executed`` is the length flown and scanned up to the
+    free point, ``finished`` how many of its areas are finished or finishing.
+    """
+    position, clock = np.asarray(start, np.float64), 0.0
+    for i in range(len(scan)):
+        flight = float(np.linalg.norm(entry[i] - position))
+        if clock + flight >= at:  # in flight, or at the entry exactly at `at`: not begun
+            point, covered = _flown_towards(position, entry[i], at - clock)
+            return point, clock + covered, i
+        clock += flight + float(scan[i])
+        position = np.asarray(exit_[i], np.float64)
+        if clock >= at:  # mid-scan: its agent finishes it
+            return position, clock, i + 1
+    if not return_to_start:
+        return position, clock, len(scan)
+    point, covered = _flown_towards(position, np.asarray(home, np.float64), at - clock)
+    return point, clock + covered, len(scan)
+
+
 def sweep_waypoints(center, half_size, swath, corner: int, pattern: int) -> np.ndarray:
     """Host-side: (2L, 2) float64 waypoints of the boustrophedon sweep of one
     area from ``corner`` with ``pattern`` (0: lanes along x, 1: along y).

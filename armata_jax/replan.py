@@ -157,35 +157,6 @@ def _moment(at: Any) -> float:
     return value
 
 
-def _along(a: np.ndarray, b: np.ndarray, covered: float) -> tuple[np.ndarray, float]:
-    """Where an agent flying from ``a`` to ``b`` is after ``covered`` of the
-    flight, and how much of it that was (at most the whole flight)."""
-    length = float(np.linalg.norm(b - a))
-    if covered >= length:
-        return b, length
-    return a + (b - a) * (covered / length), covered
-
-
-def _cut_route(start, home, route, entry, exit_, scan, rts: bool, at: float):
-    """``(free point, executed, finished areas)`` of one agent's route
-    (``route``: its (area, corner, pattern) in order) at moment ``at``."""
-    pos, clock, finished = start, 0.0, []
-    for j, k, z in route:
-        flight = float(np.linalg.norm(entry[j, k, z] - pos))
-        if clock + flight >= at:  # in flight, or just arrived: the scan has not begun
-            point, covered = _along(pos, entry[j, k, z], at - clock)
-            return point, clock + covered, finished
-        clock += flight + float(scan[j])
-        pos = exit_[j, k, z]
-        finished.append(int(j))
-        if clock >= at:  # mid-scan: finished by this agent, free at its exit
-            return pos, clock, finished
-    if not rts:
-        return pos, clock, finished
-    point, covered = _along(pos, home, at - clock)
-    return point, clock + covered, finished
-
-
 def split(instance: Instance, plan: Solution, at: float, arrived: Any = None) -> Split:
     """Cut ``plan`` (a solution of the map ``instance``) at the moment ``at``
     and add the ``arrived`` areas (None, an Instance whose areas arrive, or a
@@ -208,12 +179,13 @@ def split(instance: Instance, plan: Solution, at: float, arrived: Any = None) ->
     entry, exit_, scan = (np.asarray(x, np.float64) for x in (table.entry, table.exit, table.scan))
     starts, homes = (np.asarray(arrays[k], np.float64) for k in ("agents", "homes"))
     n, m = arrays["half_sizes"].shape[0], starts.shape[0]
-    area, corner, pattern = (np.asarray(getattr(plan, k)).tolist() for k in ("area", "corner", "pattern"))
+    area, corner, pattern = (np.asarray(getattr(plan, k)) for k in ("area", "corner", "pattern"))
     free, executed, finished = np.zeros((m, 2)), np.zeros(m), []
     for a, steps in enumerate(problem.agent_decisions(n, m)):
-        route = [(area[t], corner[t], pattern[t]) for t in steps]
-        free[a], executed[a], done = _cut_route(starts[a], homes[a], route, entry, exit_, scan, rts, at)
-        finished.append(tuple(done))
+        j, k, z = area[steps], corner[steps], pattern[steps]
+        free[a], executed[a], done = problem.route_at(starts[a], homes[a], entry[j, k, z], exit_[j, k, z],
+                                                      scan[j], rts, at)
+        finished.append(tuple(int(x) for x in j[:done]))
     begun = np.zeros(n, bool)
     begun[[j for done in finished for j in done]] = True
     left = np.flatnonzero(~begun)

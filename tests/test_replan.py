@@ -290,3 +290,18 @@ def test_python_api():
     assert later.split.num_left == 3
     assert later.mission_cost == pytest.approx(later.split.executed_cost + later.cost)
     assert later.cost == pytest.approx(reference.instance_costs(later.split.instance, later.solution).sum(), rel=1e-6)
+
+
+def test_an_agent_with_no_area_flies_home():
+    idle = problem.make_instance(
+        [[0.1875, 0.0625], [0.8125, 0.0625], [0.5, 0.0625]], [[0.25, 0.25], [0.75, 0.25]], [0.0625] * 2,
+        swath=0.125, homes=[[0.1875, 0.0625], [0.8125, 0.0625], [0.5, 0.3125]])
+    plan = problem.Solution(agent=jnp.array([0, 1], jnp.int32), area=jnp.array([0, 1], jnp.int32),
+                            corner=jnp.array([0, 1], jnp.int32), pattern=jnp.array([0, 0], jnp.int32))
+    cut = replan.split(idle, plan, 0.125)  # agents 0 and 1 reach their entries exactly now
+    np.testing.assert_array_equal(cut.instance.agents, [[0.1875, 0.1875], [0.8125, 0.1875], [0.5, 0.1875]])
+    np.testing.assert_array_equal(cut.executed, [0.125] * 3)
+    assert cut.finished == ((), (), ()) and cut.num_left == 2
+    cut = replan.split(idle, plan, 1.0)
+    np.testing.assert_array_equal(cut.instance.agents[2], [0.5, 0.3125])
+    assert cut.executed[2] == 0.25 and cut.executed_cost == pytest.approx(float(problem.evaluate(idle, plan)[0]))
