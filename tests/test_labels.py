@@ -124,7 +124,7 @@ def test_a_store_refuses_other_settings_and_extends_to_more_shards(store, tmp_pa
 def test_bad_teachers_and_empty_stores_are_refused(tmp_path):
     with pytest.raises(labels.StoreError, match="labels.teacher"):
         labels.Teacher("greedy+turbo")
-    with pytest.raises(labels.StoreError, match="pyvrp:S"):
+    with pytest.raises(labels.StoreError, match="labels.teacher"):
         labels.Teacher("pyvrp:fast")
     with pytest.raises(labels.StoreError, match="--labels-only"):
         labels.load_store(tmp_path)

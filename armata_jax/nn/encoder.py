@@ -15,6 +15,8 @@ itself. Padded nodes never send messages and never enter the statistics.
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 from flax import linen as nn
@@ -94,6 +96,23 @@ class FeatureNorm(nn.Module):
         return x * jax.lax.rsqrt(jnp.mean(jnp.square(x), axis=-1, keepdims=True) + self.epsilon) * scale + bias
 
 
+@dataclasses.dataclass(frozen=True)
+class Normalisation:
+    """Which normalisation the gated GCN layers apply, and its settings
+    (``kind`` one of :data:`NORMS`; ``momentum`` and ``axis_name`` are batch
+    norm's)."""
+
+    kind: str = "batch"
+    momentum: float = 0.9
+    epsilon: float = 1e-5
+    axis_name: str | tuple[str, ...] | None = None
+
+    def make(self, name: str) -> nn.Module:
+        if self.kind == "batch":
+            return MaskedBatchNorm(self.momentum, self.epsilon, self.axis_name, name=name)
+        return FeatureNorm(self.kind, self.epsilon, name=name)
+
+
 def build_graph(
     positions: jax.Array, node_mask: jax.Array, kind: str, k: int
 ) -> tuple[jax.Array | None, jax.Array, jax.Array]:
@@ -138,20 +157,14 @@ class GatedGCNLayer(nn.Module):
     aggregation: str = "sum"
     gate_norm: bool = True
     update_edges: bool = True
-    bn_momentum: float = 0.9
-    bn_eps: float = 1e-5
-    axis_name: str | tuple[str, ...] | None = None
-    norm: str = "batch"
+    norm: Normalisation = Normalisation()
 
     @nn.compact
     def __call__(self, h, e, neighbours, edge_mask, node_mask, *, train, update_stats):
         # No biases: every linear map here is followed by a normalisation whose
         # shift absorbs them.
         weight = lambda name: Weights(self.d, use_bias=False, name=name)(self.d)[0]
-        if self.norm == "batch":
-            bn = lambda name: MaskedBatchNorm(self.bn_momentum, self.bn_eps, self.axis_name, name=name)
-        else:
-            bn = lambda name: FeatureNorm(self.norm, self.bn_eps, name=name)
+        bn = self.norm.make
         affine = isinstance(e, tuple)
         if affine:
             length, (w_e, b_e) = e
@@ -189,10 +202,7 @@ class GraphEncoder(nn.Module):
     k: int = 20
     aggregation: str = "sum"
     gate_norm: bool = True
-    bn_momentum: float = 0.9
-    bn_eps: float = 1e-5
-    axis_name: str | tuple[str, ...] | None = None
-    norm: str = "batch"
+    norm: Normalisation = Normalisation()
 
     @nn.compact
     def __call__(self, features, positions, node_mask, *, train: bool, update_stats: bool = False):
@@ -206,9 +216,6 @@ class GraphEncoder(nn.Module):
                 self.aggregation,
                 self.gate_norm,
                 update_edges=layer < self.layers - 1,
-                bn_momentum=self.bn_momentum,
-                bn_eps=self.bn_eps,
-                axis_name=self.axis_name,
                 norm=self.norm,
                 name=f"layer_{layer}",
             )(h, e, neighbours, edge_mask, node_mask, train=train, update_stats=update_stats)

@@ -33,7 +33,7 @@ from armata_jax.nn.decoder import (
     CONTEXT_EXTRA, NUM_DYNAMIC, AreaDecoder, AreaFold, AreaTables, PointDecoder, PointFold,
     area_dynamics, home_dynamics,
 )
-from armata_jax.nn.encoder import NORMS, GraphEncoder
+from armata_jax.nn.encoder import NORMS, GraphEncoder, Normalisation
 from armata_jax.nn.weights import Weights
 from armata_jax.problem import Instance
 
@@ -203,7 +203,7 @@ class ARMATA(nn.Module):
         c = self.config
         graph_encoder = lambda graph, name: GraphEncoder(
             c.d, c.layers, graph, c.k, c.aggregation, c.gate_norm,
-            c.bn_momentum, c.bn_eps, self.axis_name, c.norm, name=name,
+            Normalisation(c.norm, c.bn_momentum, c.bn_eps, self.axis_name), name=name,
         )
         self.nodes_encoder = graph_encoder(c.graph, "nodes_encoder")
         if c.agents_encoder:

@@ -19,10 +19,10 @@ A store is a directory, written shard by shard:
 
 :func:`make_store` makes the shards that are missing, on one or more worker
 processes (each pinned to its own core where it can be), so a killed run
-resumes without losing or repeating a shard. The teacher is a method string:
-a model strategy of :mod:`armata_jax.strategies` (``augment:8+refine@0.05``,
-decoded by ``labels.teacher_model``, default the shipped model) or
-``pyvrp:S`` (a slice that checks the teacher). To keep the compiled programs
+resumes without losing or repeating a shard. The teacher is any method of
+:mod:`armata_jax.pipeline`, run on one core: the model's
+(``augment:8+refine@0.05``, decoded by ``labels.teacher_model``, default the
+shipped model), or ``pyvrp:S`` for a slice that checks it. To keep the compiled programs
 few, the teacher solves each shard padded to ``n`` rounded up to a multiple
 of ``labels.pad_areas`` areas, with a route-length bound rounded up to a
 multiple of 4; shards store the maps unpadded.
@@ -44,7 +44,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from armata_jax import decoding, generator, problem, strategies
+from armata_jax import decoding, generator, problem
 from armata_jax.problem import Instance, Solution
 from armata_jax.train import data as data_lib
 from armata_jax.train.schema import Config, DataSection, LabelsSection
@@ -97,7 +97,7 @@ def _padded(instances: Instance, data: DataSection, labels: LabelsSection) -> tu
     """``instances`` padded to the store's program shapes, and the route-length bound."""
     m, n = int(instances.agents.shape[1]), int(instances.centers.shape[1])
     pad_n = -(-n // labels.pad_areas) * labels.pad_areas
-    route_len = min(pad_n, -(-(-(-n // m)) // _ROUTE_LEN_STEP) * _ROUTE_LEN_STEP)
+    route_len = min(pad_n, int(-(-problem.route_length(n, m) // _ROUTE_LEN_STEP)) * _ROUTE_LEN_STEP)
     # Agents stay unpadded: padded agents make every kick of the search slower.
     return _pad(instances, pad_n, m), route_len
 
@@ -113,7 +113,8 @@ def _unpadded(solution: Solution, n: int) -> Solution:
 
 @dataclasses.dataclass
 class Teacher:
-    """Solves batches with a method string (see the module docstring)."""
+    """Solves batches with a method string of :mod:`armata_jax.pipeline` (see
+    the module docstring), on one host thread: a worker holds one core."""
 
     method: str
     model_path: str = ""
@@ -121,24 +122,15 @@ class Teacher:
     model: Any = None
 
     def __post_init__(self) -> None:
-        kind, _, arg = self.method.partition(":")
-        if kind in ("pyvrp", "ortools"):
-            try:
-                self.seconds = float(arg)
-            except ValueError:
-                raise StoreError(f"labels.teacher={self.method!r}: expected {kind}:S, S seconds per map") from None
-            if not self.seconds > 0:
-                raise StoreError(f"labels.teacher={self.method!r}: S must be positive")
-            self.solver = kind
-        else:
-            try:
-                self.spec = strategies.parse(self.method)
-            except ValueError as err:
-                raise StoreError(f"labels.teacher={self.method!r}: {err}") from None
-            self.solver = None
+        from armata_jax import pipeline
 
-    def _variables(self):
-        if self.model is None:
+        try:
+            self.parsed = pipeline.parse_method(self.method)
+        except ValueError as err:
+            raise StoreError(f"labels.teacher={self.method!r}: {err}") from None
+
+    def _model(self):
+        if self.model is None and self.parsed.kind == "model":
             from armata_jax import inference
 
             self.model = inference.load_model(self.model_path or inference.SHIPPED_MODEL)
@@ -146,22 +138,15 @@ class Teacher:
 
     def solve(self, instances: Instance, data: DataSection, labels: LabelsSection, key: jax.Array) -> Solution:
         """The teacher's plans of the unpadded batch ``instances``."""
-        n = int(instances.centers.shape[1])
-        if self.solver is not None:
-            from armata_jax.baselines import run
+        from armata_jax import pipeline
 
-            solution, _, _ = run.solve_instances(instances, self.solver, self.seconds, 1)
-            return solution
-        from armata_jax import inference
-
-        variables, model_config = self._variables()
+        if self.parsed.kind != "model":
+            return pipeline.solve(self.parsed, instances, key=key, threads=1).solution
         padded, route_len = _padded(instances, data, labels)
-        solver = inference.make_solver(model_config, self.spec.decoder, threads=1)
-        began = time.perf_counter()
-        solution, _ = jax.block_until_ready(
-            solver(variables, padded, key, float(strategies.SAMPLE_TEMPERATURE)))
-        solution = self.spec.finish(padded, solution, time.perf_counter() - began, route_len)
-        return _unpadded(solution, n)
+        # Compiled apart, so that a budget is spent searching, not compiling.
+        solved = pipeline.solve(self.parsed, padded, model=self._model(), key=key, threads=1, route_len=route_len,
+                                compile_apart=True)
+        return _unpadded(solved.solution, int(instances.centers.shape[1]))
 
 
 def store_recipe(config: Config) -> dict:
@@ -335,7 +320,7 @@ def _work(config: Config, store: Path, indices: list[int], log: Callable[[str], 
 def _program_key(config: Config, index: int) -> tuple[int, int, int]:
     m, n = shard_size(config.data, config.labels.seed, index)
     pad = config.labels.pad_areas
-    return m, -(-n // pad) * pad, -(-(-(-n // m)) // _ROUTE_LEN_STEP)
+    return m, -(-n // pad) * pad, int(-(-problem.route_length(n, m) // _ROUTE_LEN_STEP))
 
 
 def make_store(config: Config, store: str | os.PathLike | None = None, *,
