@@ -158,19 +158,19 @@ _COMPILED: dict = {}  # (stage, shapes) -> what _run calls for them, compiled
 
 def _run(fn: Callable, args: tuple, compile_apart: bool, stage: Any = None) -> timing.Timed:
     """``fn(*args)``, timed. With ``compile_apart``, compiled first, once per
-    ``stage`` (what identifies the programs; default ``fn``) and shapes: a
-    jitted ``fn`` ahead of time, another by a first call."""
+    ``stage`` (what identifies the programs; default ``fn``), shapes and
+    placements, by a first call. Placements count because ``jax.jit`` compiles
+    again for inputs placed otherwise (an ahead-of-time program's outputs
+    carry a mesh sharding that a threaded stage's do not)."""
     compile_seconds, call = 0.0, fn
     if compile_apart:
-        mark = (fn if stage is None else stage, parallel.shape_key(args))
+        placed = tuple(str(getattr(x, "sharding", None)) for x in jax.tree_util.tree_leaves(args))
+        mark = (fn if stage is None else stage, parallel.shape_key(args), placed)
         call = _COMPILED.get(mark)
         if call is None:
             began = time.perf_counter()
-            if hasattr(fn, "lower"):
-                call = fn.lower(*args).compile()
-            else:
-                jax.block_until_ready(fn(*args))
-                call = fn
+            call = fn.lower(*args).compile() if hasattr(fn, "lower") else fn
+            jax.block_until_ready(call(*args))
             compile_seconds = time.perf_counter() - began
             _COMPILED[mark] = call
     began = time.perf_counter()
