@@ -131,7 +131,8 @@ def plot_runs_against_time(
     title: str = "validation cost (greedy) against training time", until: float | None = None,
 ) -> None:
     """Validation greedy cost of several runs against their cumulative epoch
-    time (``wall_s``, compilation included), one line per run (``runs``: label
+    time (``wall_s``, compilation included, plus an expert iteration's label
+    rounds, ``label_s``), one line per run (``runs``: label
     -> run directory). ``start``: the starting model's validation cost, drawn
     at time 0 for every run (runs from one starting model); ``until``: draw
     only the epochs that end within that many minutes."""
@@ -139,7 +140,7 @@ def plot_runs_against_time(
     fig, ax = plt.subplots(figsize=(8, 5))
     for label, run_dir in runs.items():
         rows = _run_rows(run_dir)
-        minutes = np.cumsum([r["wall_s"] for r in rows]) / 60.0
+        minutes = np.cumsum([r["wall_s"] + r.get("label_s", 0.0) for r in rows]) / 60.0
         cost = [r["val_greedy_cost"] for r in rows]
         if until is not None:
             keep = minutes <= until
