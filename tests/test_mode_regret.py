@@ -49,7 +49,7 @@ def test_expected_regret_weighs_each_mode_by_the_policys_probability(make_batch)
 @pytest.mark.slow
 def test_mode_regret_falls_on_a_fixed_batch(sample_batch):
     # mode_context: the paper's corner and pattern networks can hardly express
-    # "the corner nearest the agent" (README, "Why mode_context"), and indeed
+    # "the corner nearest the agent" (docs/training.md, "Why mode_context"), and indeed
     # their regret does not fall.
     cfg = tiny(**{"reinforce.mode_weight": 10.0, "model.mode_context": True})
     instances, _ = sample_batch(jax.random.PRNGKey(14), cfg.data, 16)
