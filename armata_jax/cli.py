@@ -13,7 +13,7 @@ Subcommands (each also takes ``--help``)::
                  [--method METHOD] [--checkpoint DIR] [--raw-modes] [--seed S] [--workers W]
     armata plot-run RUN_DIR --out FILE.png
     armata compare-runs LABEL=RUN_DIR [LABEL=RUN_DIR ...] --out FILE.png
-                 [--start COST] [--until MINUTES]
+                 [--start COST] [--until MINUTES] [--top COST]
 
 ``solve --method`` takes the method strings of :mod:`armata_jax.pipeline`,
 the same as ``evaluate.py --methods``: the model's ``greedy`` (default),
@@ -247,6 +247,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--until", type=float, default=None, metavar="MINUTES",
                    help="draw only the epochs that end within this many minutes")
     p.add_argument("--out", required=True, metavar="FILE.png")
+    p.add_argument("--top", type=float, default=None, metavar="COST",
+                   help="the highest validation cost drawn (a first epoch far above the rest would flatten them)")
     p.set_defaults(func=cmd_compare_runs)
     return parser
 
@@ -600,7 +602,7 @@ def cmd_compare_runs(args) -> int:
     refuse_overwrite({f"run {label}": os.path.join(d, "metrics.jsonl") for label, d in runs.items()},
                      {"--out": args.out})
     try:
-        plot.plot_runs_against_time(runs, args.out, args.start, until=args.until)
+        plot.plot_runs_against_time(runs, args.out, args.start, until=args.until, top=args.top)
     except ValueError as e:
         raise CLIError(str(e)) from None
     print(f"wrote {args.out}")

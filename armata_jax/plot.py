@@ -129,13 +129,15 @@ def _run_rows(run_dir: str | os.PathLike) -> list[dict]:
 def plot_runs_against_time(
     runs: dict[str, str | os.PathLike], path: str | os.PathLike, start: float | None = None,
     title: str = "validation cost (greedy) against training time", until: float | None = None,
+    top: float | None = None,
 ) -> None:
     """Validation greedy cost of several runs against their cumulative epoch
     time (``wall_s``, compilation included, plus an expert iteration's label
     rounds, ``label_s``), one line per run (``runs``: label
     -> run directory). ``start``: the starting model's validation cost, drawn
     at time 0 for every run (runs from one starting model); ``until``: draw
-    only the epochs that end within that many minutes."""
+    only the epochs that end within that many minutes; ``top``: the highest
+    cost on the axis."""
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(8, 5))
     for label, run_dir in runs.items():
@@ -150,6 +152,8 @@ def plot_runs_against_time(
         ax.plot(minutes, cost, label=label, marker=".", markersize=3)
     ax.set_xlabel("training time, minutes (epoch programs, compilation included)")
     ax.set_ylabel("validation cost, greedy")
+    if top is not None:
+        ax.set_ylim(top=top)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="best")
     ax.set_title(title)
