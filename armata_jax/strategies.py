@@ -57,13 +57,12 @@ from __future__ import annotations
 import abc
 import dataclasses
 import re
-import time
 from typing import Any, Callable, ClassVar, NamedTuple
 
 import jax
 import jax.numpy as jnp
 
-from armata_jax import checks, decoding, env, parallel, problem, refine, symmetries, timing
+from armata_jax import checks, decoding, env, parallel, problem, refine, symmetries
 from armata_jax.decoding import Variables
 from armata_jax.nn.model import ModelConfig
 from armata_jax.problem import Instance, Solution
@@ -299,18 +298,6 @@ class Refine:
         else:
             jax.block_until_ready(refine.refine_within(instances, solution, 0.0, 1, route_len=route_len,
                                                        threads=threads)[0])
-
-    def timed(self, instances: Instance, solution: Solution, spent: float = 0.0,
-              route_len: int | None = None, threads: int | None = None) -> timing.Timed:
-        """:meth:`apply`, compiled apart and then timed (``timing.Timed``). A
-        budget runs once, after :meth:`compile`: its time is what it spends."""
-        if self.seconds is None:
-            return timing.timed(self.refiner(instances, route_len=route_len, threads=threads), solution)
-        began = time.perf_counter()
-        self.compile(instances, solution, route_len, threads)
-        compiled = time.perf_counter()
-        result = jax.block_until_ready(self.apply(instances, solution, spent, route_len, threads))
-        return timing.Timed(result, compiled - began, time.perf_counter() - compiled)
 
     def apply(self, instances: Instance, solution: Solution, spent: float = 0.0,
               route_len: int | None = None, threads: int | None = None) -> Solution:

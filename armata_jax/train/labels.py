@@ -31,7 +31,6 @@ multiple of 4; shards store the maps unpadded.
 from __future__ import annotations
 
 import dataclasses
-import functools
 import json
 import os
 import subprocess
@@ -54,7 +53,7 @@ MANIFEST_FILE = "manifest.json"
 SHARD_GLOB = "shard_*.npz"
 _ROUTE_LEN_STEP = 4
 _BLOCK = 256
-_INSTANCE_KEYS = ("agents", "centers", "half_sizes", "swath", "return_to_start")
+_INSTANCE_KEYS = ("agents", "homes", "centers", "half_sizes", "swath", "return_to_start")
 _SOLUTION_KEYS = ("agent", "area", "corner", "pattern")
 
 
@@ -96,15 +95,19 @@ def shard_maps(data: DataSection, labels: LabelsSection, index: int) -> Instance
 def _padded(instances: Instance, data: DataSection, labels: LabelsSection) -> tuple[Instance, int]:
     """``instances`` padded to the store's program shapes, and the route-length bound."""
     m, n = int(instances.agents.shape[1]), int(instances.centers.shape[1])
-    pad_n = -(-n // labels.pad_areas) * labels.pad_areas
-    route_len = min(pad_n, int(-(-problem.route_length(n, m) // _ROUTE_LEN_STEP)) * _ROUTE_LEN_STEP)
+    pad_n, route_len = _program_shape(m, n, labels.pad_areas)
     # Agents stay unpadded: padded agents make every kick of the search slower.
-    return _pad(instances, pad_n, m), route_len
+    return pad_maps(instances, pad_n, m), route_len
 
 
-@functools.partial(jax.jit, static_argnums=(1, 2))
-def _pad(instances: Instance, num_areas: int, num_agents: int) -> Instance:
-    return jax.vmap(lambda i: problem.pad_instance(i, num_areas, num_agents))(instances)
+def _program_shape(m: int, n: int, pad_areas: int) -> tuple[int, int]:
+    """The padded ``n`` and the route-length bound the teacher solves ``(m, n)`` maps with."""
+    pad_n = -(-n // pad_areas) * pad_areas
+    return pad_n, min(pad_n, int(-(-problem.route_length(n, m) // _ROUTE_LEN_STEP)) * _ROUTE_LEN_STEP)
+
+
+# A batch of maps padded to (num_areas, num_agents), static: one program per shape.
+pad_maps = jax.jit(problem.pad_instance, static_argnums=(1, 2))
 
 
 def _unpadded(solution: Solution, n: int) -> Solution:
@@ -185,8 +188,6 @@ def write_shard(store: str | os.PathLike, index: int, instances: Instance, solut
     record = {**meta, "index": index, "count": int(cost.size), "num_agents": int(instances.agents.shape[1]),
               "num_areas": int(instances.centers.shape[1]), "mean_cost": float(np.mean(cost, dtype=np.float64))}
     arrays = {k: np.asarray(getattr(instances, k)) for k in _INSTANCE_KEYS}
-    if hasattr(instances, "homes"):
-        arrays["homes"] = np.asarray(instances.homes)
     arrays.update({k: np.asarray(getattr(solution, k), np.int32) for k in _SOLUTION_KEYS})
     arrays["cost"] = cost
     arrays["meta"] = np.asarray(json.dumps(record))
@@ -208,17 +209,19 @@ def read_shard(path: str | os.PathLike) -> tuple[Instance, Solution, np.ndarray,
     n = arrays["centers"].shape[1]
     fields = {k: jnp.asarray(arrays[k]) for k in _INSTANCE_KEYS}
     fields.update(area_mask=jnp.ones((count, n), bool), agent_mask=jnp.ones((count, m), bool))
-    names = {f.name for f in dataclasses.fields(Instance)}
-    if "homes" in names:
-        fields["homes"] = jnp.asarray(arrays.get("homes", arrays["agents"]))
     instances = Instance(**fields)
     solution = Solution(**{k: jnp.asarray(arrays[k]) for k in _SOLUTION_KEYS})
     return instances, solution, arrays["cost"], json.loads(str(arrays["meta"]))
 
 
+def shard_index(path: str | os.PathLike) -> int:
+    """The index of the shard at ``path`` (its file name's)."""
+    return int(Path(path).stem.split("_")[1])
+
+
 def shard_indices(store: str | os.PathLike) -> list[int]:
     """Indices of the whole shards in ``store``, sorted."""
-    return sorted(int(p.stem.split("_")[1]) for p in Path(store).glob(SHARD_GLOB))
+    return sorted(shard_index(p) for p in Path(store).glob(SHARD_GLOB))
 
 
 def read_record(path: str | os.PathLike) -> dict:
@@ -263,35 +266,26 @@ def open_store(config: Config, store: str | os.PathLike) -> Path:
     return store
 
 
-def make_shard(config: Config, store: str | os.PathLike, index: int, teacher: Teacher) -> dict:
-    """Make and write shard ``index``; returns its record."""
-    began = time.perf_counter()
-    maps = shard_maps(config.data, config.labels, index)
-    solution = teacher.solve(maps, config.data, config.labels, jax.random.fold_in(shard_key(config.labels.seed, index), 3))
-    meta = {"seed": config.labels.seed, "teacher": config.labels.teacher,
-            "teacher_model": config.labels.teacher_model, "seconds": time.perf_counter() - began}
-    return write_shard(store, index, maps, solution, meta)
-
-
-def improve_shard(config: Config, store: str | os.PathLike, index: int, teacher: Teacher, note: str) -> dict:
-    """Shard ``index`` solved again by ``teacher``: each map keeps the cheaper of
-    its stored label and the new plan (a new shard takes the new plans).
-    Returns the shard's record: ``improved`` counts the maps whose label
-    changed, ``seconds`` adds the teacher's time, ``teacher`` becomes ``note``
-    where any label changed."""
+def solve_shard(config: Config, store: str | os.PathLike, index: int, teacher: Teacher,
+                note: str | None = None) -> dict:
+    """Shard ``index`` solved by ``teacher`` and written: a new shard takes its
+    plans; a stored one keeps, map by map, the cheaper of its label and the
+    new plan. Returns the shard's record: ``improved`` (a stored shard) counts
+    the labels that changed, ``seconds`` adds the teacher's time, and
+    ``teacher`` becomes ``note`` (default the teacher's method) where a label
+    changed."""
+    note = teacher.method if note is None else note
     began = time.perf_counter()
     maps = shard_maps(config.data, config.labels, index)
     new = teacher.solve(maps, config.data, config.labels, jax.random.fold_in(shard_key(config.labels.seed, index), 3))
     path = shard_path(store, index)
-    meta = {"seed": config.labels.seed, "teacher": note, "teacher_model": "", "seconds": 0.0}
+    meta = {"seed": config.labels.seed, "teacher": note, "teacher_model": teacher.model_path, "seconds": 0.0}
     if path.exists():
         _, old, old_cost, meta = read_shard(path)
-        new_cost = np.asarray(_evaluate_batch(maps, new))
-        better = jnp.asarray(new_cost < old_cost)
+        better = jnp.asarray(np.asarray(_evaluate_batch(maps, new)) < old_cost)
         new = jax.tree_util.tree_map(lambda a, b: jnp.where(better[:, None], a, b), new, old)
-        improved = int(np.sum(np.asarray(better)))
-        meta = {**meta, "improved": improved}
-        if improved:
+        meta = {**meta, "improved": int(jnp.sum(better))}
+        if meta["improved"]:
             meta["teacher"] = note
     meta["seconds"] = meta["seconds"] + time.perf_counter() - began
     return write_shard(store, index, maps, new, meta)
@@ -311,7 +305,7 @@ def _work(config: Config, store: Path, indices: list[int], log: Callable[[str], 
     for done, index in enumerate(order):
         if stop_after is not None and done >= stop_after:
             return
-        record = make_shard(config, store, index, teacher)
+        record = solve_shard(config, store, index, teacher)
         rebuild_manifest(store)
         log(f"shard {index}: {record['count']} maps ({record['num_agents']}, {record['num_areas']}), "
             f"mean cost {record['mean_cost']:.4f}, {record['seconds']:.1f} s")
@@ -319,8 +313,7 @@ def _work(config: Config, store: Path, indices: list[int], log: Callable[[str], 
 
 def _program_key(config: Config, index: int) -> tuple[int, int, int]:
     m, n = shard_size(config.data, config.labels.seed, index)
-    pad = config.labels.pad_areas
-    return m, -(-n // pad) * pad, int(-(-problem.route_length(n, m) // _ROUTE_LEN_STEP))
+    return (m, *_program_shape(m, n, config.labels.pad_areas))
 
 
 def make_store(config: Config, store: str | os.PathLike | None = None, *,

@@ -30,7 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from armata_jax import decoding, problem
+from armata_jax import decoding
 from armata_jax.problem import Instance, Solution
 from armata_jax.train import algorithms, data as data_lib, labels as labels_lib
 from armata_jax.train.algorithms import TrainState
@@ -60,7 +60,7 @@ class LabelFeed:
     def _refresh(self) -> list[list[int]]:
         """Read new shards; the indices of each bucket's shards, sorted."""
         for path in labels_lib.load_store(self.store):
-            index = int(path.stem.split("_")[1])
+            index = labels_lib.shard_index(path)
             if index not in self._shards:
                 instances, solution, _, _ = labels_lib.read_shard(path)
                 self._shards[index] = (instances, solution)
@@ -97,16 +97,11 @@ class LabelFeed:
                 instances, solution = self._shards[shards[rng.integers(len(shards))]]
                 rows = rng.choice(instances.agents.shape[0], t.batch_size, replace=False)
                 pick = lambda x: x[rows]
-                rows_i.append(_pad_instances(jax.tree_util.tree_map(pick, instances), n_pad, m_pad))
+                rows_i.append(labels_lib.pad_maps(jax.tree_util.tree_map(pick, instances), n_pad, m_pad))
                 rows_s.append(_pad_solution(jax.tree_util.tree_map(pick, solution), n_pad))
             stack = lambda *xs: jnp.stack(xs)
             feed.append((jax.tree_util.tree_map(stack, *rows_i), jax.tree_util.tree_map(stack, *rows_s)))
         return tuple(feed)
-
-
-@jax.jit(static_argnums=(1, 2))
-def _pad_instances(instances: Instance, num_areas: int, num_agents: int) -> Instance:
-    return problem.pad_instance(instances, num_areas, num_agents)
 
 
 def _pad_solution(solution: Solution, num_areas: int) -> Solution:
@@ -127,7 +122,7 @@ def expert_round(config: Config, variables, epoch: int, log=print) -> dict:
     improved = count = 0
     for j in range(e.shards):
         index = (first + j) % config.labels.shards
-        record = labels_lib.improve_shard(config, store, index, teacher, note)
+        record = labels_lib.solve_shard(config, store, index, teacher, note)
         improved += record.get("improved", record["count"])
         count += record["count"]
     labels_lib.rebuild_manifest(store)
