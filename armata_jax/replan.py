@@ -19,7 +19,11 @@ Where PROBLEM.md is silent:
   ``return_to_start``): it is in flight until it arrives;
 - an area that is not begun is kept whatever its agent's plan was; the areas
   the agents finish are gone from the new instance, and arrived areas may
-  overlap them (not the areas left, nor each other).
+  overlap them (not the areas left, nor each other);
+- the moment may also be one per agent (``T_a``: the distance agent ``a`` has
+  covered on this plan), for a plan whose agents did not all start it at once
+  (an agent finishing a scan when the plan was made starts it only then, as in
+  a mission re-planned several times: ``benchmarks/dynamic.py``).
 
 Positions and lengths are computed in float64 from the map's float32 values;
 the new instance is float32 like every loaded map.
@@ -47,7 +51,7 @@ class Split:
       instance: the new instance (unpadded, one map): agents where they are
         free, the original homes, the areas in ``left`` and then the arrived
         ones. It may hold no area (``num_left == 0``): nothing is left to plan.
-      at: the moment ``T``.
+      at: the moment ``T`` (a float), or (m,) float64 moments, one per agent.
       executed: (m,) float64, what each agent has flown and scanned up to the
         point where it is free.
       finished: per agent, the map's areas it has finished or is finishing, in
@@ -58,7 +62,7 @@ class Split:
     """
 
     instance: Instance
-    at: float
+    at: float | np.ndarray
     executed: np.ndarray
     finished: tuple[tuple[int, ...], ...]
     left: np.ndarray
@@ -157,9 +161,27 @@ def _moment(at: Any) -> float:
     return value
 
 
-def split(instance: Instance, plan: Solution, at: float, arrived: Any = None) -> Split:
+def _moments(at: Any, num_agents: int) -> tuple[float | np.ndarray, np.ndarray]:
+    """``(at as Split keeps it, (m,) float64 moments)``: one number for every
+    agent, or one per agent (``InvalidInputError`` otherwise)."""
+    if np.ndim(at) == 0:
+        value = _moment(at)
+        return value, np.full(num_agents, value)
+    try:
+        values = np.asarray(at, np.float64)
+    except (TypeError, ValueError):
+        raise io.InvalidInputError(f"the moments must be numbers, got {at!r}") from None
+    if values.shape != (num_agents,):
+        raise io.InvalidInputError(
+            f"the moments must be one number or one per agent ({num_agents}), got shape {values.shape}")
+    for value in values:
+        _moment(value)
+    return values, values
+
+
+def split(instance: Instance, plan: Solution, at: float | np.ndarray, arrived: Any = None) -> Split:
     """Cut ``plan`` (a solution of the map ``instance``) at the moment ``at``
-    and add the ``arrived`` areas (None, an Instance whose areas arrive, or a
+    (a number, or (m,) numbers: one per agent) and add the ``arrived`` areas (None, an Instance whose areas arrive, or a
     ``(centers, half_sizes)`` pair), under PROBLEM.md's Replanning rules (see
     the module docstring for the cases it leaves open).
 
@@ -168,8 +190,8 @@ def split(instance: Instance, plan: Solution, at: float, arrived: Any = None) ->
     the map, or arrived areas that are invalid, overlap each other or overlap
     an area not begun.
     """
-    at = _moment(at)
     arrays = _one_map(instance)
+    at, moments = _moments(at, arrays["agents"].shape[0])
     one = problem.make_instance(arrays["agents"], arrays["centers"], arrays["half_sizes"],
                                 float(arrays["swath"]), bool(arrays["return_to_start"]),
                                 homes=arrays["homes"])
@@ -184,7 +206,7 @@ def split(instance: Instance, plan: Solution, at: float, arrived: Any = None) ->
     for a, steps in enumerate(problem.agent_decisions(n, m)):
         j, k, z = area[steps], corner[steps], pattern[steps]
         free[a], executed[a], done = problem.route_at(starts[a], homes[a], entry[j, k, z], exit_[j, k, z],
-                                                      scan[j], rts, at)
+                                                      scan[j], rts, float(moments[a]))
         finished.append(tuple(int(x) for x in j[:done]))
     begun = np.zeros(n, bool)
     begun[[j for done in finished for j in done]] = True
@@ -229,7 +251,7 @@ def _check_arrived(arrays, left, new_centers, new_half, centers, half) -> None:
 def replan(
     instance: Instance,
     plan: Solution,
-    at: float,
+    at: float | np.ndarray,
     arrived: Any = None,
     method: str | pipeline.Method = "greedy",
     *,
