@@ -1,0 +1,156 @@
+"""The dynamic-arrivals simulation (benchmarks/dynamic.py) at a tiny size:
+every plan valid, the mission's cost recomputed from the routes flown, no
+arrival lost, each cut made at its arrival's moment on one clock; and
+replan.split's per-agent moments."""
+
+import importlib.util
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from armata_jax import io, problem, replan
+from tests import reference
+
+_PATH = Path(__file__).resolve().parents[1] / "benchmarks" / "dynamic.py"
+_spec = importlib.util.spec_from_file_location("dynamic_benchmark", _PATH)
+dynamic = importlib.util.module_from_spec(_spec)
+sys.modules[_spec.name] = dynamic
+_spec.loader.exec_module(dynamic)
+
+M, N, COUNT, DYNAMISM = 3, 12, 2, 0.5
+POLICIES = ("heuristic:nearest", "pyvrp:0.05")
+
+
+@pytest.fixture(scope="module")
+def missions():
+    maps = dynamic.generate_maps(M, N, COUNT, seed=7)
+    scenarios = dynamic.make_scenarios(maps, DYNAMISM, seed=7, reference=dynamic.Planner("heuristic:nearest", N, M))
+    return scenarios, {p: [dynamic.run_mission(s, dynamic.Planner(p, N, M)) for s in scenarios] for p in POLICIES}
+
+
+def _walk(instance, plan, agent, moment):
+    """Independently of problem.route_at: ``(executed, areas begun, scan starts)``
+    of one agent flying its route of ``plan`` up to ``moment`` (a scan begun
+    strictly before it is finished)."""
+    w, rts = float(instance.swath), bool(instance.return_to_start)
+    centers, half = np.asarray(instance.centers, np.float64), np.asarray(instance.half_sizes, np.float64)
+    route = reference.routes_from_decisions(int(instance.agents.shape[0]), plan.area, plan.corner,
+                                            plan.pattern)[agent]
+    pos, clock, begun, starts = np.asarray(instance.agents[agent], np.float64), 0.0, [], []
+    for j, k, z in route:
+        entry = reference.corner_xy(centers[j], half[j], k)
+        flight = float(np.linalg.norm(entry - pos))
+        starts.append(clock + flight)
+        if clock + flight >= moment:
+            return moment, begun, starts
+        clock += flight + (reference.lanes(half[j], w) + 1) * 2 * half[j]
+        pos = reference.exit_xy(centers[j], half[j], w, k, z)
+        begun.append(j)
+        if clock >= moment:
+            return clock, begun, starts
+    home = np.asarray(instance.homes[agent], np.float64) if rts else pos
+    return min(moment, clock + float(np.linalg.norm(home - pos))), begun, starts
+
+
+def test_scenarios_are_fixed_and_arrive_in_the_first_half(missions):
+    scenarios, _ = missions
+    again = dynamic.make_scenarios(dynamic.generate_maps(M, N, 1, seed=7), DYNAMISM, seed=7,
+                                   reference=dynamic.Planner("heuristic:nearest", N, M))[0]
+    np.testing.assert_array_equal(again.arrivals, scenarios[0].arrivals)
+    np.testing.assert_allclose(again.times, scenarios[0].times)
+    for s in scenarios:
+        assert len(s.arrivals) == round(DYNAMISM * N)
+        assert sorted(np.concatenate([s.known, s.arrivals]).tolist()) == list(range(N))
+        assert np.all(np.diff(s.times) >= 0) and s.times[0] >= 0
+        assert s.times[-1] <= 0.5 * s.reference_makespan
+
+
+@pytest.mark.parametrize("policy", POLICIES)
+def test_every_plan_is_valid_and_scored_independently(missions, policy):
+    for mission in missions[1][policy]:
+        for instance, plan in zip(mission.instances, mission.plans):
+            io.validate_solutions(instance, plan)
+            mine = float(problem.evaluate(instance, plan)[0])
+            assert mine == pytest.approx(float(np.sum(reference.instance_costs(instance, plan))), rel=1e-5)
+
+
+@pytest.mark.parametrize("policy", POLICIES)
+def test_mission_cost_is_what_was_flown_plus_the_last_plan(missions, policy):
+    for mission in missions[1][policy]:
+        executed = 0.0
+        for p, cut in enumerate(mission.cuts):
+            for a in range(M):
+                flown, begun, _ = _walk(mission.instances[p], mission.plans[p], a, mission.moments[p][a])
+                assert flown == pytest.approx(cut.executed[a], abs=1e-5)
+                executed += flown
+        last = float(np.sum(reference.instance_costs(mission.instances[-1], mission.plans[-1])))
+        assert mission.cost == pytest.approx(executed + last, rel=1e-5)
+
+
+@pytest.mark.parametrize("policy", POLICIES)
+def test_no_arrival_is_lost_and_each_area_is_flown_once(missions, policy):
+    scenarios, runs = missions
+    for s, mission in zip(scenarios, runs[policy]):
+        flown = []
+        for p, cut in enumerate(mission.cuts):
+            flown += [int(mission.ids[p][j]) for done in cut.finished for j in done]
+            instance, ids = mission.instances[p + 1], mission.ids[p + 1]
+            # The arrived area is the new instance's last, exactly, and in no earlier instance.
+            assert ids[-1] == s.arrivals[p]
+            np.testing.assert_array_equal(np.asarray(instance.centers)[-1], np.asarray(s.instance.centers)[s.arrivals[p]])
+            assert not any(s.arrivals[p] in earlier for earlier in mission.ids[:p + 1])
+            np.testing.assert_array_equal(np.asarray(instance.centers),
+                                          np.asarray(s.instance.centers)[ids])
+        flown += [int(j) for j in mission.ids[-1]]
+        assert sorted(flown) == list(range(N))
+
+
+@pytest.mark.parametrize("policy", POLICIES)
+def test_cuts_happen_at_the_arrivals_on_one_clock(missions, policy):
+    """Each agent's clock: a plan made at t starts for it at t + its delay; at
+    the next arrival t', every area it began was begun before t' and the next
+    one not, and its next delay is when it is free again, less t'."""
+    scenarios, runs = missions
+    for s, mission in zip(scenarios, runs[policy]):
+        np.testing.assert_allclose(mission.made_at, [0.0, *s.times])
+        for p, cut in enumerate(mission.cuts):
+            made, arrival = mission.made_at[p], mission.made_at[p + 1]
+            for a in range(M):
+                start = made + mission.delays[p][a]
+                assert mission.moments[p][a] == pytest.approx(max(0.0, arrival - start))
+                flown, begun, starts = _walk(mission.instances[p], mission.plans[p], a, mission.moments[p][a])
+                assert [int(mission.ids[p][j]) for j in cut.finished[a]] == [int(mission.ids[p][j]) for j in begun]
+                assert all(start + t < arrival for t in starts[:len(begun)])
+                if len(starts) > len(begun):
+                    assert start + starts[len(begun)] >= arrival - 1e-9
+                assert mission.delays[p + 1][a] == pytest.approx(max(0.0, start + flown - arrival), abs=1e-6)
+                np.testing.assert_allclose(np.asarray(mission.instances[p + 1].homes[a]), np.asarray(s.instance.homes[a]))
+
+
+def test_split_with_one_moment_per_agent_is_each_agents_own_split(missions):
+    scenarios, runs = missions
+    mission = runs["heuristic:nearest"][0]
+    instance, plan = mission.instances[0], mission.plans[0]
+    moments = np.array([0.0, 0.3, 0.9])
+    cut = replan.split(instance, plan, moments)
+    for a, moment in enumerate(moments):
+        alone = replan.split(instance, plan, float(moment))
+        assert cut.finished[a] == alone.finished[a]
+        assert cut.executed[a] == alone.executed[a]
+        np.testing.assert_array_equal(np.asarray(cut.instance.agents)[a], np.asarray(alone.instance.agents)[a])
+    np.testing.assert_array_equal(cut.at, moments)
+    with pytest.raises(io.InvalidInputError, match="one per agent"):
+        replan.split(instance, plan, [0.1, 0.2])
+    with pytest.raises(io.InvalidInputError, match=">= 0"):
+        replan.split(instance, plan, [0.1, -0.2, 0.3])
+
+
+def test_bad_arguments_are_refused():
+    with pytest.raises(ValueError, match="dynamism"):
+        dynamic.make_scenarios([], 1.5)
+    with pytest.raises(SystemExit):
+        dynamic.main(["--settings", "8by72"])
+    with pytest.raises(SystemExit):
+        dynamic.main(["--policies", "pyvrp:fast"])
