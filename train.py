@@ -1,6 +1,9 @@
 """Train an ARMATA model: ``python train.py --config configs/<name>.yaml [--set key=value ...]``.
 
-See ``armata_jax.train.loop.train`` for what a run directory holds.
+See ``armata_jax.train.loop.train`` for what a run directory holds. On several
+hosts every process runs the same command with ``--coordinator HOST:PORT
+--num-processes N --process-id I`` (or ``--distributed`` where JAX detects the
+cluster), and the run directory must be on a file system they share.
 """
 
 from __future__ import annotations
@@ -13,6 +16,42 @@ from armata_jax.train.labels import StoreError
 from armata_jax.train.loop import TrainingDiverged, train
 
 
+def distributed_options(args: argparse.Namespace) -> dict | None:
+    """``jax.distributed.initialize``'s arguments from the flags, or None for one
+    process; a ``ValueError`` names a bad or missing flag."""
+    explicit = {"--coordinator": args.coordinator, "--num-processes": args.num_processes,
+                "--process-id": args.process_id}
+    given = [name for name, value in explicit.items() if value is not None]
+    if args.heartbeat_timeout < 1:
+        raise ValueError(f"--heartbeat-timeout must be at least 1 second, got {args.heartbeat_timeout}")
+    if not given:
+        return {"heartbeat_timeout_seconds": args.heartbeat_timeout} if args.distributed else None
+    missing = [name for name in explicit if name not in given]
+    if missing:
+        raise ValueError(f"{', '.join(given)} needs {' and '.join(missing)} as well "
+                         "(or --distributed alone, to join a cluster JAX detects)")
+    host, _, port = args.coordinator.rpartition(":")
+    if not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise ValueError(f"--coordinator must be HOST:PORT, got {args.coordinator!r}")
+    if args.num_processes < 1:
+        raise ValueError(f"--num-processes must be at least 1, got {args.num_processes}")
+    if not 0 <= args.process_id < args.num_processes:
+        raise ValueError(f"--process-id must be in 0..{args.num_processes - 1} for --num-processes "
+                         f"{args.num_processes}, got {args.process_id}")
+    return {"coordinator_address": args.coordinator, "num_processes": args.num_processes,
+            "process_id": args.process_id, "heartbeat_timeout_seconds": args.heartbeat_timeout}
+
+
+def start_distributed(options: dict) -> None:
+    """Join the other processes (before anything starts a JAX backend)."""
+    import jax
+
+    # Collectives between the CPU devices of different processes (none by
+    # default); an accelerator's own backend ignores this.
+    jax.config.update("jax_cpu_collectives_implementation", "gloo")
+    jax.distributed.initialize(**options)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--config", required=True, help="YAML config (configs/paper.yaml, cpu.yaml, smoke.yaml)")
@@ -22,7 +61,20 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--resume", action="store_true", help="continue the run in --run-dir from its last checkpoint")
     parser.add_argument("--labels-only", action="store_true",
                         help="make (or finish) the config's label store in labels.dir, then stop")
+    group = parser.add_argument_group("several processes (one per host, all with the same command)")
+    group.add_argument("--coordinator", metavar="HOST:PORT", help="process 0's address, which every process reaches")
+    group.add_argument("--num-processes", type=int, metavar="N", help="how many processes train together")
+    group.add_argument("--process-id", type=int, metavar="I", help="this process's index, 0 to N - 1")
+    group.add_argument("--distributed", action="store_true",
+                       help="join the cluster JAX detects (Slurm, Open MPI, a TPU pod) without the three flags")
+    group.add_argument("--heartbeat-timeout", type=int, default=100, metavar="S",
+                       help="seconds after which a silent process counts as dead and every process stops (default 100)")
     args = parser.parse_args(argv)
+    try:
+        distributed = distributed_options(args)
+    except ValueError as err:
+        print(f"train.py: error: {err}", file=sys.stderr)
+        return 2
     try:
         cfg = config_lib.load(args.config, args.set)
     except config_lib.ConfigError as err:
@@ -30,6 +82,12 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     from pathlib import Path
 
+    if distributed is not None and args.labels_only:
+        print("train.py: error: --labels-only runs on one process (labels.workers spreads it over cores)",
+              file=sys.stderr)
+        return 2
+    if distributed is not None:
+        start_distributed(distributed)
     if args.labels_only:
         from armata_jax.train import labels
 

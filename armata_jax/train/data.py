@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.sharding import Mesh, PartitionSpec
 
 from armata_jax import generator
 from armata_jax.problem import Instance
@@ -90,11 +91,17 @@ def size_buckets(data: DataSection) -> list[SizeBucket]:
 
 
 def sample_batch(
-    key: jax.Array, data: DataSection, batch_size: int, bucket: SizeBucket | None = None
+    key: jax.Array, data: DataSection, batch_size: int, bucket: SizeBucket | None = None,
+    mesh: Mesh | None = None,
 ) -> tuple[Instance, jax.Array]:
     """A batch of one random size, padded to ``(max_agents, max_areas)`` of the
     config (no bucket) or of ``bucket``, and a () bool that is False if
-    generation ran out of tries anywhere."""
+    generation ran out of tries anywhere.
+
+    With ``mesh`` (axis ``"data"``) the batch comes sharded over it, each device
+    drawing only its own maps, and the flag is (devices,), one per share. The
+    maps are the same either way: map ``b`` is drawn from the ``b``-th key.
+    """
     k_size, k_starts, k_rts, k_inst = jax.random.split(key, 4)
     if bucket is None:
         m, n = sample_size(k_size, data)
@@ -114,8 +121,21 @@ def sample_batch(
     draw = lambda k, r: generator.generate_padded(
         k, m, n, pad_m, pad_n, data.swath, r, fixed_agents=fixed
     )
-    instances, ok = jax.vmap(draw)(keys, rts)
-    return instances, jnp.all(ok)
+    if mesh is None:
+        instances, ok = jax.vmap(draw)(keys, rts)
+        return instances, jnp.all(ok)
+
+    # Per device, so that the rejection loops hold no collective: under the batch's
+    # sharding alone their vmapped conditions became an all-reduce per try, and a
+    # collective inside a loop lets XLA:CPU's devices meet different collectives.
+    def local(keys, rts, m, n, fixed):
+        draw = lambda k, r: generator.generate_padded(k, m, n, pad_m, pad_n, data.swath, r, fixed_agents=fixed)
+        instances, ok = jax.vmap(draw)(keys, rts)
+        return instances, jnp.all(ok)[None]
+
+    spec = PartitionSpec("data")
+    return jax.shard_map(local, mesh=mesh, in_specs=(spec, spec, PartitionSpec(), PartitionSpec(), PartitionSpec()),
+                         out_specs=(spec, spec), check_vma=False)(keys, rts, m, n, fixed)
 
 
 def return_to_start_flags(setting: str | bool, count: int) -> jax.Array:

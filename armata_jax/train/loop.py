@@ -8,8 +8,15 @@ validation set, updates the rollout baseline, logs and checkpoints.
 Data parallel: the batch axis of every generated batch is sharded over a 1-D
 device mesh (axis ``"data"``) and the train state is replicated; XLA inserts the
 all-reduces (gradients, batch-norm statistics). One CPU, one GPU or many devices
-run the same code. Multi-host: call ``jax.distributed.initialize()`` in every
-process before anything else; ``jax.devices()`` then spans all hosts.
+run the same code.
+
+Several processes (one per host, ``train.py --coordinator ... --num-processes N
+--process-id I``, after ``jax.distributed.initialize``): the mesh spans every
+process's devices, each device draws only its own maps of each batch (map ``b``
+from the batch's ``b``-th key, so the batch is the one a single process would
+draw), and the gradient is averaged over all of them in the same program.
+Validation, logs, metrics, the progress bar and ``best_model/`` come from
+process 0; checkpoints are written by all processes together (orbax).
 """
 
 from __future__ import annotations
@@ -27,6 +34,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import orbax.checkpoint as ocp
+from jax.experimental import multihost_utils
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from armata_jax import decoding, inference
@@ -118,27 +126,30 @@ def make_train_epoch(
     def one_batch(ts, finite, key, bucket, feed):
         k_data, k_step = jax.random.split(key)
         if fed:  # (maps, labels) read from the label store
-            batch, generated = jax.lax.with_sharding_constraint(feed, batch_sharding), jnp.ones((), bool)
+            batch, generated = jax.lax.with_sharding_constraint(feed, batch_sharding), jnp.ones((1,), bool)
         else:
-            instances, generated = data.sample_batch(k_data, config.data, config.train.batch_size, bucket)
-            batch = jax.lax.with_sharding_constraint(instances, batch_sharding)
+            batch, generated = data.sample_batch(k_data, config.data, config.train.batch_size, bucket, mesh)
         new, metrics, ok = step(config, config.model, optimizer, ts, batch, k_step)
         ok = ok & finite
         ts = jax.tree_util.tree_map(lambda n, o: jnp.where(ok, n, o), new, ts)
-        metrics["generation_failed"] = (~generated).astype(jnp.float32)
-        return ts, ok, metrics
+        return ts, ok, metrics, ~generated
 
     def round_step(carry, xs):
         # One batch per size bucket; each bucket's batch has its own padded shapes.
         ts, finite = carry
         index, key, feeds = xs
         keys = [key] if len(buckets) == 1 else list(jax.random.split(key, len(buckets)))
-        per_bucket = []
+        per_bucket, failed = [], []
         for b, (bucket, k) in enumerate(zip(buckets, keys)):
-            ts, finite, metrics = one_batch(ts, finite, k, bucket, None if feeds is None else feeds[b])
+            ts, finite, metrics, share_failed = one_batch(ts, finite, k, bucket, None if feeds is None else feeds[b])
             per_bucket.append(metrics)
+            failed.append(share_failed)
         metrics = {k: jnp.mean(jnp.stack([m[k] for m in per_bucket])) for k in per_bucket[0]}
-        metrics["generation_failed"] = sum(m["generation_failed"] for m in per_bucket)
+        # Per device share, reduced after the scan: an all-reduce here would be
+        # independent of the step's decision loop, which holds collectives
+        # itself, and XLA:CPU could start the two in different orders on
+        # different devices.
+        metrics["generation_failed"] = jnp.stack(failed)
         if progress is not None and every:
             jax.lax.cond(
                 (index + 1) % every == 0,
@@ -152,8 +163,9 @@ def make_train_epoch(
         (ts, finite), metrics = jax.lax.scan(
             round_step, (ts, jnp.ones((), bool)), (jnp.arange(num_rounds), keys, feeds)
         )
+        failed = metrics.pop("generation_failed")  # (rounds, buckets, shares)
         means = {k: jnp.mean(v) for k, v in metrics.items()}
-        means["generation_failed"] = jnp.sum(metrics["generation_failed"])
+        means["generation_failed"] = jnp.sum(jnp.any(failed, axis=-1)).astype(jnp.float32)
         return ts.replace(epoch=ts.epoch + 1), means, finite
 
     replicated = NamedSharding(mesh, PartitionSpec())
@@ -183,13 +195,14 @@ def maybe_update_rollout_baseline(config: Config, ts: TrainState) -> tuple[Train
     if algorithms.baseline_kind(config) != "rollout":
         return ts, {}
     ev = config.eval
-    key = jax.random.fold_in(jax.random.fold_in(ts.key, 1_000_003), ts.epoch)
+    key = jax.random.fold_in(jax.random.fold_in(_local(ts.key), 1_000_003), _local(ts.epoch))
     count = config.reinforce.baseline_eval_size
     held_out = data.generator.generate_batch(key, ev.val_agents, ev.val_areas, count, config.data.swath)
     held_out = held_out.replace(
         return_to_start=data.return_to_start_flags(config.data.return_to_start, count))
-    policy = np.asarray(_greedy_costs(ts.variables, config.model, held_out), np.float64)
-    frozen = np.asarray(_greedy_costs(ts.baseline.variables, config.model, held_out), np.float64)
+    # Every process decides alike, from its own copy of the state.
+    policy = np.asarray(_greedy_costs(_local(ts.variables), config.model, held_out), np.float64)
+    frozen = np.asarray(_greedy_costs(_local(ts.baseline.variables), config.model, held_out), np.float64)
     p = one_sided_paired_p(policy - frozen)
     replaced = bool(policy.mean() < frozen.mean() and p < config.reinforce.significance)
     if replaced:
@@ -197,10 +210,32 @@ def maybe_update_rollout_baseline(config: Config, ts: TrainState) -> tuple[Train
     return ts, {"baseline_p": p, "baseline_replaced": float(replaced)}
 
 
+def _local(tree):
+    """This process's own copy of a replicated tree; the tree itself on one process
+    (whose programs then run on the mesh as they were compiled)."""
+    if jax.process_count() == 1:
+        return tree
+    return jax.tree_util.tree_map(lambda x: x.addressable_data(0) if isinstance(x, jax.Array) else x, tree)
+
+
+def _scalar(x) -> np.ndarray:
+    """A replicated scalar as a host value, on any number of processes."""
+    return np.asarray(x.addressable_data(0) if isinstance(x, jax.Array) else x)
+
+
+def validation_cost(config: Config, ts: TrainState, val: Instance) -> float:
+    """The mean greedy cost of ``val``: computed by process 0, the same on every process."""
+    if jax.process_count() == 1:
+        return float(jnp.mean(_greedy_costs(ts.variables, config.model, val)))
+    cost = float(jnp.mean(_greedy_costs(_local(ts.variables), config.model, val))) if jax.process_index() == 0 else 0.0
+    return float(multihost_utils.broadcast_one_to_all(np.float32(cost)))
+
+
 class Progress:
     """A text progress bar with ETA for the batches of one epoch (host side)."""
 
     def __init__(self, num_batches: int, stream=sys.stderr):
+        """``stream`` None: silent (a process other than the first)."""
         self.num_batches, self.stream = num_batches, stream
         self.epoch, self.start = 0, time.perf_counter()
         self.tty = hasattr(stream, "isatty") and stream.isatty()
@@ -209,6 +244,8 @@ class Progress:
         self.epoch, self.epochs, self.start = epoch, epochs, time.perf_counter()
 
     def __call__(self, done) -> None:
+        if self.stream is None:
+            return
         done = int(done)
         elapsed = time.perf_counter() - self.start
         eta = elapsed / done * (self.num_batches - done)
@@ -281,6 +318,14 @@ def train(
     """
     run_dir = Path(run_dir)
     mesh = make_mesh()
+    primary = jax.process_index() == 0
+    if jax.process_count() > 1 and config.train.algorithm == "supervised":
+        raise config_lib.ConfigError(
+            "train.algorithm=supervised trains on one process (its label feed is read by one host); "
+            "start it without --coordinator/--distributed"
+        )
+    if not primary:
+        log = lambda line: None
     if config.train.batch_size % mesh.size:
         raise config_lib.ConfigError(
             f"train.batch_size={config.train.batch_size} must be a multiple of the "
@@ -288,6 +333,7 @@ def train(
         )
     manager = _checkpoint_manager(run_dir, config)
     optimizer = algorithms.make_optimizer(config)
+    replicate = lambda tree: jax.device_put(tree, NamedSharding(mesh, PartitionSpec()))
     # On resume the checkpoint replaces the start, so train.init_from is not read.
     start = dataclasses.replace(config, train=dataclasses.replace(config.train, init_from="")) if resume else config
     ts = init_train_state(start, optimizer)
@@ -306,28 +352,29 @@ def train(
                 "(only train.progress_updates, train.init_from and, with a constant learning "
                 "rate, train.epochs may change)"
             )
-        ts = manager.restore(latest, args=ocp.args.StandardRestore(_abstract(ts)))
-        log(f"resumed {run_dir} at epoch {int(ts.epoch)}")
+        # Restored straight onto the mesh: on several processes each reads its own copy.
+        ts = manager.restore(latest, args=ocp.args.StandardRestore(_abstract(replicate(ts))))
+        log(f"resumed {run_dir} at epoch {int(_scalar(ts.epoch))}")
     elif manager.latest_step() is not None:
         raise FileExistsError(f"{run_dir} already holds a run; pass --resume or pick a new run dir")
     run_dir.mkdir(parents=True, exist_ok=True)
-    config_lib.save(config, run_dir / "config.yaml")
+    if primary:
+        config_lib.save(config, run_dir / "config.yaml")
 
-    replicate = lambda tree: jax.device_put(tree, NamedSharding(mesh, PartitionSpec()))
     ts = replicate(ts)
     num_batches = config.train.instances_per_epoch // config.train.batch_size
-    progress = Progress(num_batches)
+    progress = Progress(num_batches, sys.stderr if primary else None)
     train_epoch = make_train_epoch(config, mesh, progress)
     feed = supervised.LabelFeed(config) if config.train.algorithm == "supervised" else None
     ev = config.eval
     val = data.validation_set(ev.val_agents, ev.val_areas, ev.val_size, ev.val_seed, config.data.swath,
                               config.data.return_to_start)
-    metrics_log = MetricsLog(run_dir)
+    metrics_log = MetricsLog(run_dir) if primary else None
     last = config.train.epochs if stop_after_epochs is None else min(
-        config.train.epochs, int(ts.epoch) + stop_after_epochs)
+        config.train.epochs, int(_scalar(ts.epoch)) + stop_after_epochs)
     try:
-        while int(ts.epoch) < last:
-            epoch = int(ts.epoch)
+        while int(_scalar(ts.epoch)) < last:
+            epoch = int(_scalar(ts.epoch))
             progress.begin(epoch, config.train.epochs)
             labelled = {}
             if feed is not None and config.expert.every and epoch % config.expert.every == 0:
@@ -339,7 +386,7 @@ def train(
                 new, metrics, finite = train_epoch(ts)
             else:
                 new, metrics, finite = train_epoch(ts, feed.epoch(config.seed, epoch))
-            finite = bool(finite)
+            finite = bool(_scalar(finite))
             wall = time.perf_counter() - t0
             if not finite:
                 raise TrainingDiverged(
@@ -348,24 +395,31 @@ def train(
                     f"in {run_dir / 'checkpoints'}"
                 )
             ts = new
+            metrics = {k: float(_scalar(v)) for k, v in metrics.items()}
             if metrics["generation_failed"] > 0:
                 log(f"warning: {int(metrics['generation_failed'])} batches hit the generator's try limit")
             ts, extra = maybe_update_rollout_baseline(config, ts)
-            val_cost = float(jnp.mean(_greedy_costs(ts.variables, config.model, val)))
-            record = {"epoch": epoch + 1, **{k: float(v) for k, v in metrics.items()}, **extra, **labelled,
+            val_cost = validation_cost(config, ts, val)
+            record = {"epoch": epoch + 1, **metrics, **extra, **labelled,
                       "val_greedy_cost": val_cost,
                       "samples_per_s": config.train.instances_per_epoch / wall, "wall_s": wall}
-            if val_cost < float(ts.best_val):
+            if val_cost < float(_scalar(ts.best_val)):
                 ts = ts.replace(best_val=jnp.asarray(val_cost, jnp.float32))
-                inference.save_model(run_dir / "best_model", ts.variables, config.model, overwrite=True)
+                if primary:
+                    inference.save_model(run_dir / "best_model", _local(ts.variables), config.model,
+                                         overwrite=True)
                 record["best"] = True
             # Host-side edits above must not change the program's input shardings.
             ts = replicate(ts)
-            metrics_log.write(record)
+            if primary:
+                metrics_log.write(record)
+            # Every process takes part; orbax commits the step only once all have
+            # written their part, so a process that dies leaves no half-written one.
             manager.save(epoch + 1, args=ocp.args.StandardSave(ts))
             manager.wait_until_finished()
             log(" ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in record.items()))
     finally:
-        metrics_log.close()
+        if metrics_log is not None:
+            metrics_log.close()
         manager.close()
     return ts
