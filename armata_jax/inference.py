@@ -143,7 +143,10 @@ def _abstract_variables(model_config: ModelConfig):
 
 def _checkpointer():
     # Synchronous: a model is small, and no background thread outlives the call.
-    return ocp.Checkpointer(ocp.StandardCheckpointHandler())
+    # The calling process alone: among several, one saves a model and each loads it.
+    this = jax.process_index()
+    alone = ocp.options.MultiprocessingOptions(primary_host=this, active_processes={this})
+    return ocp.Checkpointer(ocp.StandardCheckpointHandler(), multiprocessing_options=alone)
 
 
 def save_model(
