@@ -88,14 +88,15 @@ class Method:
 def describe(refinement: strategies.Refine) -> str:
     """A refinement in words, for a command's report."""
     budget = "" if refinement.seconds is None else f", then iterated to {refinement.seconds:g} core-s per map"
-    return f"refine ({refinement.rounds} rounds{budget})"
+    kicks = f", then {refinement.kicks} kicks" if refinement.kicks else ""
+    return f"refine ({refinement.rounds} rounds{kicks}{budget})"
 
 
 def usage() -> str:
     """The method forms in words, for error messages."""
     return (f"{', '.join(strategies.forms())}, heuristic:nearest, heuristic:random, ortools:SECONDS, "
-            "pyvrp:SECONDS or exact, optionally followed by +refine, +refine:ROUNDS, +refine@SECONDS or "
-            "+refine:ROUNDS@SECONDS (a model's also by +raw)")
+            "pyvrp:SECONDS or exact, optionally followed by +refine, +refine:ROUNDS, +refine:ROUNDS/KICKS, "
+            "+refine@SECONDS or +refine:ROUNDS@SECONDS (a model's also by +raw)")
 
 
 def parse_method(name: str) -> Method:

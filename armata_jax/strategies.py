@@ -243,6 +243,9 @@ class Refine:
     """``+refine`` / ``+refine:R``: ``refine.refine`` (local search, then
     optimal modes) in at most ``rounds`` rounds; never costlier.
 
+    ``+refine:R/K``: then ``kicks`` = K rounds of iterated local search, a
+    fixed amount of work: the same plans on any machine, however busy.
+
     ``+refine@S`` / ``+refine:R@S``: then iterated local search
     (``refine.refine_within``) until the whole solve, its first plan
     included, has spent about ``seconds`` core-seconds per map: on a batch
@@ -252,16 +255,23 @@ class Refine:
 
     rounds: int = DEFAULT_REFINE_ROUNDS
     seconds: float | None = None
-    FORM: ClassVar[str] = r"refine(?::(?P<rounds>[1-9][0-9]*))?(?:@(?P<seconds>[0-9]*\.?[0-9]+))?"
-    USAGE: ClassVar[tuple[str, ...]] = ("+refine", "+refine:R", "+refine@S", "+refine:R@S")
+    kicks: int = 0
+    FORM: ClassVar[str] = (r"refine(?::(?P<rounds>[1-9][0-9]*)(?:/(?P<kicks>[1-9][0-9]*))?)?"
+                           r"(?:@(?P<seconds>[0-9]*\.?[0-9]+))?")
+    USAGE: ClassVar[tuple[str, ...]] = ("+refine", "+refine:R", "+refine:R/K", "+refine@S", "+refine:R@S")
 
     def __post_init__(self) -> None:
         checks.int_at_least("rounds", self.rounds, 1)
+        if isinstance(self.kicks, bool) or not isinstance(self.kicks, int) or self.kicks < 0:
+            raise ValueError(f"kicks must be an integer >= 0, got {self.kicks!r}")
         if self.seconds is not None:
             object.__setattr__(self, "seconds", checks.positive_number("seconds", self.seconds))
+            if self.kicks:
+                raise ValueError("+refine takes a number of kicks (R/K) or a budget (@S), not both")
 
     def __str__(self) -> str:
-        return f"refine:{self.rounds}" + ("" if self.seconds is None else f"@{self.seconds:g}")
+        kicks = f"/{self.kicks}" if self.kicks else ""
+        return f"refine:{self.rounds}{kicks}" + ("" if self.seconds is None else f"@{self.seconds:g}")
 
     def wall_budget(self, count: int, spent: float = 0.0, threads: int | None = None) -> float:
         """The wall seconds a budget leaves a batch of ``count`` maps on
@@ -281,8 +291,8 @@ class Refine:
         first plan), in core-seconds: see :meth:`wall_budget`."""
         route_len = refine.max_route_length(instances) if route_len is None else route_len
         if self.seconds is None:
-            return lambda solution: refine.refine(instances, solution, self.rounds, route_len=route_len,
-                                                  threads=threads)
+            return lambda solution: refine.refine(instances, solution, self.rounds, kicks=self.kicks,
+                                                  route_len=route_len, threads=threads)
         budget = self.wall_budget(int(instances.half_sizes.shape[0]), spent, threads)
         return lambda solution: refine.refine_within(
             instances, solution, budget, self.rounds, route_len=route_len, threads=threads)[0]
@@ -294,7 +304,8 @@ class Refine:
         this is the program the budget runs)."""
         route_len = refine.max_route_length(instances) if route_len is None else route_len
         if self.seconds is None:
-            jax.block_until_ready(refine.refine(instances, solution, 1, route_len=route_len, threads=threads))
+            jax.block_until_ready(refine.refine(instances, solution, 1, kicks=min(self.kicks, 1),
+                                                route_len=route_len, threads=threads))
         else:
             jax.block_until_ready(refine.refine_within(instances, solution, 0.0, 1, route_len=route_len,
                                                        threads=threads)[0])
@@ -377,18 +388,19 @@ def usage() -> str:
     refines = _either([f"'{f}'" for f in Refine.USAGE])
     return (f"{_either([repr(f) for f in forms()])}{where}, optionally followed by '+{RAW}' (the "
             f"network's own corners and patterns) or by {refines} "
-            f"(R refinement rounds, default {DEFAULT_REFINE_ROUNDS}; S seconds per map, then spent on "
-            "iterated local search)")
+            f"(R refinement rounds, default {DEFAULT_REFINE_ROUNDS}; then K kicks of iterated local "
+            "search, or S seconds per map spent on it)")
 
 
 def split_refine(name: str) -> tuple[str, Refine | None]:
-    """``name`` without a final ``+refine[:R][@S]``, and that :class:`Refine` (None if absent)."""
+    """``name`` without a final ``+refine[:R[/K]][@S]``, and that :class:`Refine` (None if absent)."""
     match = re.fullmatch(rf"(?P<base>.*?)\+(?:{Refine.FORM})", name)
     if match is None:
         return name, None
-    rounds, seconds = match.group("rounds"), match.group("seconds")
+    rounds, seconds, kicks = match.group("rounds"), match.group("seconds"), match.group("kicks")
     return match.group("base"), Refine(DEFAULT_REFINE_ROUNDS if rounds is None else int(rounds),
-                                       None if seconds is None else float(seconds))
+                                       None if seconds is None else float(seconds),
+                                       0 if kicks is None else int(kicks))
 
 
 def parse_decoder(text: str) -> Decoder | None:

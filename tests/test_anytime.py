@@ -177,6 +177,19 @@ def test_the_pipeline_counts_core_seconds(batch):
     np.testing.assert_allclose(solved.cost, _costs(instances, solved.solution), rtol=1e-6)
 
 
+def test_fixed_kicks_in_the_pipeline_are_refine_with_kicks(batch):
+    # +refine:R/K is refine(kicks=K) after the first plan: no clock, so the same plans however busy.
+    from armata_jax import pipeline
+
+    instances, start = batch
+    solved = pipeline.solve("heuristic:nearest+refine:4/3", instances, threads=1)
+    first = pipeline.solve("heuristic:nearest", instances, threads=1).solution
+    kicked = refine.refine(instances, first, 4, kicks=3, threads=1)
+    np.testing.assert_array_equal(np.asarray(solved.solution.area), np.asarray(kicked.area))
+    np.testing.assert_allclose(solved.cost, _costs(instances, kicked), rtol=1e-6)
+    assert "3 kicks" in solved.steps
+
+
 def test_budget_strings_parse():
     spec = strategies.parse("augment:8+refine@0.05")
     assert spec.refine == strategies.Refine(10, 0.05) and str(spec) == "augment:8+refine:10@0.05"

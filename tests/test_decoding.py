@@ -310,10 +310,16 @@ def test_strategy_strings():
         assert str(parse(text)) == text and parse(parse(text)) == parse(text)
     assert parse(S.Sample(samples=5)) == S.Strategy(S.Sample(samples=5))
     assert S.split_refine("heuristic:random+refine:2") == ("heuristic:random", S.Refine(rounds=2))
+    assert parse("augment:8+refine:10/40") == S.Strategy(S.Augment(samples=0), S.Refine(rounds=10, kicks=40))
+    assert str(parse("augment:8+refine:10/40")) == "augment:8+refine:10/40"
+    with pytest.raises(ValueError, match="a number of kicks .R/K. or a budget .@S., not both"):
+        parse("greedy+refine:4/2@0.1")
     assert S.parse_decoder("heuristic:random") is None
     for bad, message in ((lambda: S.Sample(samples=0), "samples must be >= 1"),
                          (lambda: S.Augment(samples=-1), "samples must be >= 0"),
                          (lambda: S.Refine(rounds=0), "rounds must be >= 1"),
+                         (lambda: S.Refine(rounds=2, kicks=-1), "kicks must be an integer >= 0"),
+                         (lambda: S.Refine(rounds=2, seconds=0.5, kicks=3), "not both"),
                          (lambda: S.Sample(samples=True), "samples must be an int")):
         with pytest.raises(ValueError, match=message):
             bad()
@@ -324,11 +330,12 @@ def test_strategy_strings():
 @pytest.mark.parametrize("strategy", ["", "Greedy", "sample:0", "sample:-1", "sample:x",
                                       "augment:4", "augment:8+sample:0", "sample:2+augment:8",
                                       "greedy ", None, "refine", "+refine", "greedy+refine:0",
-                                      "greedy+refine+refine", "greedy+Refine", "starts:0"])
+                                      "greedy+refine+refine", "greedy+Refine", "starts:0",
+                                      "greedy+refine:4/0", "greedy+refine/4"])
 def test_bad_strategy_is_refused(strategy):
     valid = (r"use 'greedy', 'sample:K', 'augment:8', 'augment:8\+sample:K' or 'starts:K' \(K a positive integer\), "
              r"optionally followed by '\+raw' \(the network's own corners and patterns\) or by '\+refine', "
-             r"'\+refine:R', '\+refine@S' or '\+refine:R@S'")
+             r"'\+refine:R', '\+refine:R/K', '\+refine@S' or '\+refine:R@S'")
     with pytest.raises(ValueError, match=f"unknown strategy {re.escape(repr(strategy))}; {valid}"):
         inference.solve(unpadded_batch(), variables(), CONFIG, strategy)
 
