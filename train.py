@@ -9,6 +9,7 @@ cluster), and the run directory must be on a file system they share.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
 from armata_jax.train import config as config_lib
@@ -105,8 +106,26 @@ def main(argv: list[str] | None = None) -> int:
         train(cfg, run_dir, resume=args.resume)
     except (TrainingDiverged, FileExistsError, FileNotFoundError, config_lib.ConfigError, StoreError) as err:
         print(f"train.py: error: {err}", file=sys.stderr)
-        return 1
+        return _stop(distributed, 1)
+    except BaseException:
+        if distributed is None:
+            raise
+        import traceback
+
+        traceback.print_exc()
+        return _stop(distributed, 1)
     return 0
+
+
+def _stop(distributed: dict | None, code: int) -> int:
+    """``code``, or on several processes an immediate exit with it: the others
+    wait in a collective, and only this process's end tells them to stop (their
+    runtime then ends them within the heartbeat timeout)."""
+    if distributed is None:
+        return code
+    sys.stderr.flush()
+    sys.stdout.flush()
+    os._exit(code)
 
 
 if __name__ == "__main__":

@@ -223,6 +223,16 @@ def _scalar(x) -> np.ndarray:
     return np.asarray(x.addressable_data(0) if isinstance(x, jax.Array) else x)
 
 
+def _replicate(tree, mesh: Mesh):
+    """``tree`` replicated over ``mesh``. On several processes a process's own
+    arrays go through the host: ``device_put`` of a device's array onto a mesh
+    that spans other processes makes an array orbax cannot save."""
+    replicated = NamedSharding(mesh, PartitionSpec())
+    local = jax.process_count() > 1
+    put = lambda x: np.asarray(x) if local and isinstance(x, jax.Array) and x.sharding != replicated else x
+    return jax.device_put(jax.tree_util.tree_map(put, tree), replicated)
+
+
 def validation_cost(config: Config, ts: TrainState, val: Instance) -> float:
     """The mean greedy cost of ``val``: computed by process 0, the same on every process."""
     if jax.process_count() == 1:
@@ -333,7 +343,7 @@ def train(
         )
     manager = _checkpoint_manager(run_dir, config)
     optimizer = algorithms.make_optimizer(config)
-    replicate = lambda tree: jax.device_put(tree, NamedSharding(mesh, PartitionSpec()))
+    replicate = lambda tree: _replicate(tree, mesh)
     # On resume the checkpoint replaces the start, so train.init_from is not read.
     start = dataclasses.replace(config, train=dataclasses.replace(config.train, init_from="")) if resume else config
     ts = init_train_state(start, optimizer)
@@ -405,9 +415,9 @@ def train(
                       "samples_per_s": config.train.instances_per_epoch / wall, "wall_s": wall}
             if val_cost < float(_scalar(ts.best_val)):
                 ts = ts.replace(best_val=jnp.asarray(val_cost, jnp.float32))
-                if primary:
-                    inference.save_model(run_dir / "best_model", _local(ts.variables), config.model,
-                                         overwrite=True)
+                if primary:  # host values: orbax refuses a device's copy of a global array
+                    variables = jax.tree_util.tree_map(np.asarray, _local(ts.variables))
+                    inference.save_model(run_dir / "best_model", variables, config.model, overwrite=True)
                 record["best"] = True
             # Host-side edits above must not change the program's input shardings.
             ts = replicate(ts)
@@ -418,6 +428,10 @@ def train(
             manager.save(epoch + 1, args=ocp.args.StandardSave(ts))
             manager.wait_until_finished()
             log(" ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in record.items()))
+            # A SIGTERM to any process (a preemption, Slurm's scancel) stops them all here.
+            if jax.process_count() > 1 and multihost_utils.reached_preemption_sync_point(epoch + 1):
+                log(f"stopped after epoch {epoch + 1} on a termination signal; continue with --resume")
+                break
     finally:
         if metrics_log is not None:
             metrics_log.close()
