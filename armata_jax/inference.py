@@ -52,6 +52,7 @@ def make_solver(
     strategy: str | strategies.Strategy | strategies.Decoder = "greedy",
     max_parallel: int = DEFAULT_MAX_PARALLEL,
     threads: int | None = None,
+    devices: int | None = None,
 ) -> Callable[..., tuple[Solution, jax.Array]]:
     """The solver ``(variables, instances, key, temperature) -> (Solution, cost)``.
 
@@ -64,8 +65,11 @@ def make_solver(
     CPU's cores on CPU) splits a batch over host threads, with the same
     results, for decoders that draw nothing (``greedy``, ``augment:8``,
     ``starts:K``); then the solver is a Python function that calls the
-    jitted one on each part. With one thread, or a decoder that samples
-    (whose draws depend on the batch), it is the jitted function itself.
+    jitted one on each part. ``devices`` (default: every local device)
+    splits each part, for the same decoders, over that many local devices
+    in one program (``parallel.over_devices``), with the same results. With
+    one thread and one device, or a decoder that samples (whose draws depend
+    on the batch), it is the jitted function itself.
     """
     spec = strategies.parse(strategy)
     if spec.refine is not None:
@@ -75,8 +79,17 @@ def make_solver(
         )
     # One cache key per distinct program (a single candidate ignores max_parallel).
     solver = _make_solver(model_config, spec.decoder, 0 if spec.candidates == 1 else max_parallel)
-    threads = parallel.check_threads(threads)
-    return solver if threads == 1 or spec.decoder.draws else _over_threads(solver, threads)
+    threads, devices = parallel.check_threads(threads), parallel.check_devices(devices)
+    if spec.decoder.draws:
+        return solver
+    if devices > 1:
+        solver = _over_devices(solver, devices)
+    return solver if threads == 1 else _over_threads(solver, threads)
+
+
+@functools.lru_cache(maxsize=64)
+def _over_devices(solver: Callable, devices: int) -> Callable[..., tuple[Solution, jax.Array]]:
+    return parallel.over_devices(solver, devices)
 
 
 @functools.lru_cache(maxsize=64)

@@ -1,20 +1,28 @@
-"""A batch split over host threads: how ``refine`` and the model's decoders use
-every CPU core.
+"""A batch split over host threads (how ``refine`` and the model's decoders use
+every CPU core) or over the local devices (how the model's decoders use every
+GPU of a host).
 
 XLA:CPU runs a small-op program (a search round, a decoding step on a few
 maps) on about one core, so equal parts of a batch, each run from its own
 host thread, use them all; the compiled program releases the GIL.
+
+On several local devices, :func:`over_devices` runs one program that gives
+each device an equal part of the batch (``shard_map``): the maps are solved
+independently, so the program has no collectives, and its results are the
+one-device program's.
 """
 
 from __future__ import annotations
 
 import concurrent.futures
+import functools
 import os
 from typing import Any, Callable, Hashable
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from armata_jax import checks
 
@@ -77,3 +85,53 @@ def shape_key(tree: Any) -> tuple:
     """A hashable key of a pytree's structure, shapes and dtypes."""
     leaves, structure = jax.tree.flatten(tree)
     return structure, tuple((np.shape(x), str(getattr(x, "dtype", type(x)))) for x in leaves)
+
+
+def check_devices(devices: int | None) -> int:
+    """``devices``, or every local device for None; ``ValueError`` unless
+    a positive int at most ``len(jax.local_devices())``."""
+    available = len(jax.local_devices())
+    if devices is None:
+        return available
+    checks.positive_int("devices", devices)
+    if devices > available:
+        raise ValueError(f"devices={devices}, but this process has {available} local device(s)")
+    return devices
+
+
+def over_devices(fn: Callable, devices: int) -> Callable:
+    """``fn(variables, batch, *rest)`` with ``batch`` (a pytree, leading axis
+    B) split in equal parts over the first ``devices`` local devices, one
+    program: ``variables`` and ``rest`` go whole to every device, the batch is
+    padded on the host with copies of its last row to a multiple of
+    ``devices``, and the outputs (pytrees, leading axis B), padding dropped,
+    come back on the first device. ``fn`` must treat the rows independently
+    (a decoder that draws random numbers does not: its draws depend on the
+    batch's shape). Under an outer ``jit`` (traced arguments) it is ``fn`` itself."""
+    mesh = Mesh(np.asarray(jax.local_devices()[:devices]), ("batch",))
+    first = jax.local_devices()[0]
+    whole, parts = NamedSharding(mesh, PartitionSpec()), NamedSharding(mesh, PartitionSpec("batch"))
+
+    # check_vma off: fn's scans start from unsharded constants and carry per-device values,
+    # which the check refuses though each device computes on its own part alone.
+    @functools.partial(jax.jit, in_shardings=(whole, parts, whole))
+    def sharded(variables, batch_args, rest):
+        return jax.shard_map(lambda v, b, r: fn(v, b, *r), mesh=mesh, out_specs=PartitionSpec("batch"),
+                             in_specs=(PartitionSpec(), PartitionSpec("batch"), PartitionSpec()),
+                             check_vma=False)(variables, batch_args, rest)
+
+    def split(variables, batch_args, *rest):
+        args = (variables, batch_args) + rest
+        if any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(args)):
+            return fn(*args)
+        size = jax.tree.leaves(batch_args)[0].shape[0]
+        # Padded on the host, the batch arrives already split: the program then moves no data
+        # between devices (padding inside it would be partitioned with collectives).
+        padded = jax.tree.map(lambda x: np.concatenate([np.asarray(x), np.repeat(np.asarray(x)[-1:], -size % devices,
+                                                                                  axis=0)]), batch_args)
+        out = sharded(*jax.device_put((variables, padded, rest), (whole, parts, whole)))
+        # One device's arrays for what follows (the finish stages run on one device, or on threads).
+        return jax.tree.map(lambda x: x[:size], jax.device_put(out, first))
+
+    split.program = sharded  # for inspection: lower it on abstract (variables, padded batch, rest)
+    return split
