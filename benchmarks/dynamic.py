@@ -110,12 +110,18 @@ def generate_maps(m: int, n: int, count: int, seed: int = SEED) -> list[Instance
             for b in range(count)]
 
 
+FALLBACK = "heuristic:nearest"  # a classical solver's plan when it finds none within its limit
+
+
 class Planner:
     """A policy: a ``pipeline`` method that plans one unpadded map at a time.
 
     The JAX methods (the model's, the heuristics) plan it padded to
     ``num_areas`` areas on one host thread, so that every map of a setting runs
-    one program; the classical solvers plan it as it is.
+    one program; the classical solvers plan it as it is. A classical solver
+    that finds no feasible plan within its limit (PyVRP at 0.1 s on a loaded
+    core can) is not retried: the agents fly the :data:`FALLBACK` plan, its
+    time added to the solver's, and :attr:`fallbacks` counts it.
     """
 
     def __init__(self, method: str, num_areas: int, num_agents: int, model: Any = None) -> None:
@@ -127,6 +133,8 @@ class Planner:
 
             model = inference.load_model()
         self.model = model if self.method.kind == "model" else None
+        self.fallbacks = 0
+        self._fallback: Planner | None = None
 
     def __call__(self, instance: Instance) -> tuple[Solution, float]:
         """``(plan (n',), core-seconds)`` of the unpadded map ``instance``."""
@@ -140,7 +148,18 @@ class Planner:
                                     route_len=int(problem.route_length(self.num_areas, m)))
             plan = jax.tree_util.tree_map(lambda x: np.asarray(x)[0, :n], solved.solution)
         else:
-            solved = pipeline.solve(self.method, batch, workers=1)
+            began = time.perf_counter()
+            try:
+                solved = pipeline.solve(self.method, batch, workers=1)
+            except RuntimeError as e:
+                if "no feasible solution" not in str(e):
+                    raise
+                spent = time.perf_counter() - began
+                if self._fallback is None:
+                    self._fallback = Planner(FALLBACK, self.num_areas, self.num_agents)
+                self.fallbacks += 1
+                plan, seconds = self._fallback(instance)
+                return plan, spent + seconds
             plan = jax.tree_util.tree_map(lambda x: np.asarray(x)[0], solved.solution)
         io.validate_solutions(instance, plan)
         return plan, float(solved.seconds[0])
@@ -190,6 +209,7 @@ class Mission:
         free to start it (0 for the first).
       seconds: per plan, the policy's core-seconds (the first is not an event).
       made_at: per plan, the moment it is made (0, then the arrival times).
+      fallbacks: the plans that are the fallback's (see :class:`Planner`).
     """
 
     policy: str
@@ -201,6 +221,7 @@ class Mission:
     delays: list = dataclasses.field(default_factory=list)
     seconds: list = dataclasses.field(default_factory=list)
     made_at: list = dataclasses.field(default_factory=list)
+    fallbacks: int = 0
 
     @property
     def executed(self) -> float:
@@ -223,6 +244,7 @@ class Mission:
 
 def run_mission(scenario: Scenario, planner: Planner) -> Mission:
     """Fly ``scenario`` with ``planner``, re-planning at every arrival (module docstring)."""
+    fallbacks = planner.fallbacks
     first = known_instance(scenario)
     plan, seconds = planner(first)
     mission = Mission(planner.method.name, [first], [plan], [scenario.known.copy()], seconds=[seconds],
@@ -244,6 +266,7 @@ def run_mission(scenario: Scenario, planner: Planner) -> Mission:
         mission.delays.append(delay)
         mission.seconds.append(seconds)
         mission.made_at.append(float(moment))
+    mission.fallbacks = planner.fallbacks - fallbacks
     return mission
 
 
@@ -273,7 +296,8 @@ def _run_task(task: tuple) -> dict:
         mission = run_mission(scenario, _planner(policy, scenario.num_areas, scenario.num_agents))
         return {"kind": "mission", "setting": setting, "policy": policy, "map": scenario.index,
                 "cost": mission.cost, "executed": mission.executed, "final": mission.final_cost,
-                "first_seconds": mission.seconds[0], "event_seconds": mission.event_seconds.tolist()}
+                "first_seconds": mission.seconds[0], "event_seconds": mission.event_seconds.tolist(),
+                "fallbacks": mission.fallbacks}
     _, (m, n), method, index, instance = task
     plan, seconds = _planner(method, n, m)(instance)
     return {"kind": "bound", "m": m, "n": n, "map": index, "cost": _cost(instance, plan)[0], "seconds": seconds}
@@ -316,11 +340,11 @@ def setting_name(m: int, n: int, dynamism: float) -> str:
     return f"m{m}_n{n}_d{int(round(100 * dynamism))}"
 
 
-def summarise(records: list[dict], bounds: dict, policies: Sequence[str]) -> list[dict]:
-    """Per setting and policy: the mean mission cost, its mean gap to the bound
-    (per map, %), the mean and worst time per event."""
+def summarise(records: list[dict], bounds: dict, policies: Sequence[str], settings: Sequence[str]) -> list[dict]:
+    """Per setting and policy (in these orders): the mean mission cost, its mean
+    gap to the bound (per map, %), the mean and worst time per event."""
     rows = []
-    for setting in dict.fromkeys(r["setting"] for r in records):
+    for setting in settings:
         for policy in policies:
             mine = sorted((r for r in records if r["setting"] == setting and r["policy"] == policy),
                           key=lambda r: r["map"])
@@ -332,16 +356,18 @@ def summarise(records: list[dict], bounds: dict, policies: Sequence[str]) -> lis
             rows.append({"setting": setting, "policy": policy, "maps": len(mine), "events": int(times.size),
                          "mission_cost": float(cost.mean()), "bound": float(bound.mean()),
                          "gap_pct": float(np.mean(100.0 * (cost / bound - 1.0))),
-                         "mean_event_s": float(times.mean()), "worst_event_s": float(times.max())})
+                         "mean_event_s": float(times.mean()), "worst_event_s": float(times.max()),
+                         "fallbacks": int(sum(r["fallbacks"] for r in mine))})
     return rows
 
 
 def markdown(rows: list[dict], bound_method: str) -> str:
     lines = [f"| setting | policy | maps | mission cost | gap to {bound_method} on the whole map | "
-             "mean s / event | worst s / event |", "|---|---|---|---|---|---|---|"]
+             f"mean s / event | worst s / event | {FALLBACK} fallbacks |", "|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['setting']} | {r['policy']} | {r['maps']} | {r['mission_cost']:.3f} | "
-                     f"{r['gap_pct']:.2f}% | {r['mean_event_s']:.4f} | {r['worst_event_s']:.4f} |")
+                     f"{r['gap_pct']:.2f}% | {r['mean_event_s']:.4f} | {r['worst_event_s']:.4f} | "
+                     f"{r['fallbacks']} |")
     return "\n".join(lines)
 
 
@@ -458,16 +484,19 @@ def main(argv: list[str] | None = None) -> None:
           f"{args.workers} worker(s); scenarios made in {time.perf_counter() - began:.1f} s", flush=True)
 
     records, bounds = [], {}
-    for done, record in enumerate(run_tasks(tasks, args.workers), 1):
-        if record["kind"] == "bound":
-            bounds[(f"m{record['m']}_n{record['n']}", record["map"])] = record["cost"]
-        else:
-            records.append(record)
-        if done % 10 == 0 or done == len(tasks):
-            print(f"  {done}/{len(tasks)} tasks, {time.perf_counter() - began:.0f} s", flush=True)
-
-    rows = summarise(records, bounds, args.policies)
     args.out.mkdir(parents=True, exist_ok=True)
+    with open(args.out / "tasks.jsonl", "w") as log:  # each task as it ends, should the run stop early
+        for done, record in enumerate(run_tasks(tasks, args.workers), 1):
+            log.write(json.dumps(record) + "\n")
+            log.flush()
+            if record["kind"] == "bound":
+                bounds[(f"m{record['m']}_n{record['n']}", record["map"])] = record["cost"]
+            else:
+                records.append(record)
+            if done % 10 == 0 or done == len(tasks):
+                print(f"  {done}/{len(tasks)} tasks, {time.perf_counter() - began:.0f} s", flush=True)
+
+    rows = summarise(records, bounds, args.policies, list(scenarios))
     meta = {"count": args.count, "seed": args.seed, "bound": bound_method, "reference": REFERENCE,
             "settings": [list(s) for s in args.settings], "dynamism": args.dynamism, "policies": args.policies,
             "wall_seconds": time.perf_counter() - began,

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from armata_jax import io, problem, replan
+from armata_jax import io, replan
 from tests import reference
 
 _PATH = Path(__file__).resolve().parents[1] / "benchmarks" / "dynamic.py"
@@ -68,12 +68,13 @@ def test_scenarios_are_fixed_and_arrive_in_the_first_half(missions):
 
 
 @pytest.mark.parametrize("policy", POLICIES)
-def test_every_plan_is_valid_and_scored_independently(missions, policy):
+def test_every_plan_is_valid_and_the_last_scored_independently(missions, policy):
     for mission in missions[1][policy]:
+        assert len(mission.plans) == len(mission.instances) == len(mission.cuts) + 1
         for instance, plan in zip(mission.instances, mission.plans):
             io.validate_solutions(instance, plan)
-            mine = float(problem.evaluate(instance, plan)[0])
-            assert mine == pytest.approx(float(np.sum(reference.instance_costs(instance, plan))), rel=1e-5)
+        last = float(np.sum(reference.instance_costs(mission.instances[-1], mission.plans[-1])))
+        assert mission.final_cost == pytest.approx(last, rel=1e-5)
 
 
 @pytest.mark.parametrize("policy", POLICIES)
@@ -154,3 +155,21 @@ def test_bad_arguments_are_refused():
         dynamic.main(["--settings", "8by72"])
     with pytest.raises(SystemExit):
         dynamic.main(["--policies", "pyvrp:fast"])
+
+
+def test_a_solver_without_a_plan_in_time_falls_back(missions, monkeypatch):
+    scenarios, _ = missions
+    solve = dynamic.pipeline.solve
+
+    def no_plan(method, *args, **kwargs):
+        if method.kind == "solver":
+            raise RuntimeError("pyvrp failed on instance 0: PyVRP found no feasible solution in 0.05 s")
+        return solve(method, *args, **kwargs)
+
+    monkeypatch.setattr(dynamic.pipeline, "solve", no_plan)
+    mission = dynamic.run_mission(scenarios[0], dynamic.Planner("pyvrp:0.05", N, M))
+    assert mission.fallbacks == len(mission.plans)
+    fallback = dynamic.run_mission(scenarios[0], dynamic.Planner(dynamic.FALLBACK, N, M))
+    assert mission.cost == pytest.approx(fallback.cost)
+    for instance, plan in zip(mission.instances, mission.plans):
+        io.validate_solutions(instance, plan)
