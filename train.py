@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
 import sys
 
 from armata_jax.train import config as config_lib
@@ -53,6 +54,20 @@ def start_distributed(options: dict) -> None:
     jax.distributed.initialize(**options)
 
 
+def cpu_thread_headroom(environ=os.environ) -> None:
+    """Two XLA:CPU worker threads per CPU device of this process (``PJRT_NPROC``,
+    unless it is set); call before JAX starts its CPU backend."""
+    # XLA:CPU lets a collective start once the loop before it in the schedule has
+    # been launched, not finished, and a device waiting in a rendezvous holds its
+    # worker thread. The decision loop of every training batch holds collectives
+    # (batch norm over the sharded batch): with one worker per device (the
+    # default on 2 cores with 2 devices) one device can wait in a collective after
+    # the loop while the other waits inside it, and neither has a thread to go on.
+    found = re.search(r"xla_force_host_platform_device_count=(\d+)", environ.get("XLA_FLAGS", ""))
+    devices = int(found.group(1)) if found else 1
+    environ.setdefault("PJRT_NPROC", str(max(len(os.sched_getaffinity(0)), 2 * devices)))
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--config", required=True, help="YAML config (configs/paper.yaml, cpu.yaml, smoke.yaml)")
@@ -71,6 +86,7 @@ def main(argv: list[str] | None = None) -> int:
     group.add_argument("--heartbeat-timeout", type=int, default=100, metavar="S",
                        help="seconds after which a silent process counts as dead and every process stops (default 100)")
     args = parser.parse_args(argv)
+    cpu_thread_headroom()
     try:
         distributed = distributed_options(args)
     except ValueError as err:
