@@ -164,6 +164,21 @@ def _place_agents(
     return lax.fori_loop(0, num_agents if num_real is None else num_real, step, init)
 
 
+# Homes drawn apart from the starts use their own stream of the map's key.
+_HOME_STREAM = 7
+
+
+def place_homes(key: jax.Array, instance: Instance, apart) -> tuple[jax.Array, jax.Array]:
+    """``(homes (M, 2), ok)`` for one (padded) map: where ``apart`` (a () bool,
+    traced), homes drawn as the starts are (outside every real square, apart
+    from each other) from their own stream of ``key``; else the starts."""
+    drawn, ok = _place_agents(jax.random.fold_in(key, _HOME_STREAM), instance.agents.shape[0],
+                              instance.centers, instance.half_sizes,
+                              jnp.sum(instance.agent_mask.astype(jnp.int32)), instance.area_mask)
+    homes = jnp.where(apart & instance.agent_mask[:, None], drawn, instance.agents)
+    return homes, ok | ~apart
+
+
 def _check_int(name: str, value, minimum: int = 1) -> int:
     return checks.int_at_least(name, value, minimum)
 
@@ -228,9 +243,13 @@ def generate_padded(
     swath=DEFAULT_SWATH,
     return_to_start=True,
     fixed_agents: jax.Array | None = None,
+    homes_apart: jax.Array | None = None,
 ) -> tuple[Instance, jax.Array]:
     """A random instance of traced size ``(num_agents, num_areas)`` padded to the static
     ``(max_agents, max_areas)``, and its success flag.
+
+    ``homes_apart`` (a () bool, traced; None: False): homes drawn apart from
+    the starts (:func:`place_homes`), else homes at the starts.
 
     Its real part equals ``generate(key, num_agents, num_areas)``, so one compiled
     program draws every training size. Padding follows
@@ -261,7 +280,10 @@ def generate_padded(
         area_mask=area_mask,
         agent_mask=agent_mask,
     )
-    return instance, areas_ok & agents_ok
+    if homes_apart is None:
+        return instance, areas_ok & agents_ok
+    homes, homes_ok = place_homes(key, instance, jnp.asarray(homes_apart, bool))
+    return instance.replace(homes=homes), areas_ok & agents_ok & homes_ok
 
 
 @functools.partial(jax.jit, static_argnames=("num_agents", "num_areas"))

@@ -230,3 +230,49 @@ def test_gym_episode_with_homes(m, n):
     want = reference.instance_costs(inst, sol).sum()
     np.testing.assert_allclose([flown + idle.sum(), info["cost"]], [want, want], rtol=1e-5)
     assert environment.render().shape == (512, 512, 3)
+
+
+def _outside_real_squares(points, instances):
+    inside = np.all(np.abs(np.asarray(points)[:, :, None, :] - np.asarray(instances.centers)[:, None])
+                    <= np.asarray(instances.half_sizes)[:, None, :, None], axis=-1)
+    return ~np.any(inside & np.asarray(instances.area_mask)[:, None, :], axis=-1)
+
+
+def test_training_maps_with_homes_apart():
+    from armata_jax.train import config as config_lib, data as data_lib
+    from armata_jax.train.schema import DataSection
+
+    base = DataSection(min_agents=3, max_agents=5, min_areas=6, max_areas=20, return_to_start="mixed")
+    key = jax.random.PRNGKey(3)
+    starts, ok0 = data_lib.sample_batch(key, base, 64)
+    mixed, ok1 = data_lib.sample_batch(key, base.__class__(**{**base.__dict__, "homes": "mixed"}), 64)
+    assert bool(ok0) and bool(ok1)
+    np.testing.assert_array_equal(np.asarray(starts.homes), np.asarray(starts.agents))
+    # The same maps and starts; only the homes are new, on about half of them, outside every real square.
+    for field in ("agents", "centers", "half_sizes", "return_to_start", "agent_mask"):
+        np.testing.assert_array_equal(np.asarray(getattr(mixed, field)), np.asarray(getattr(starts, field)))
+    moved = np.any(np.asarray(mixed.homes) != np.asarray(mixed.agents), axis=(1, 2))
+    assert 16 < moved.sum() < 48
+    real = np.asarray(mixed.agent_mask)
+    assert np.all(_outside_real_squares(mixed.homes, mixed)[real])
+    np.testing.assert_array_equal(np.asarray(mixed.homes)[~real], np.asarray(mixed.agents)[~real])
+    with pytest.raises(config_lib.ConfigError, match="data.homes"):
+        config_lib.from_dict({"data": {"homes": "elsewhere"}})
+
+
+def test_label_store_maps_with_homes_apart():
+    from armata_jax.train import labels
+    from armata_jax.train.schema import DataSection, LabelsSection
+
+    data = DataSection(min_agents=3, max_agents=5, min_areas=6, max_areas=20, homes="apart")
+    maps = labels.shard_maps(data, LabelsSection(shard_size=8), 0)
+    from armata_jax.io import validation
+    for b in range(8):
+        one = take(maps, b)
+        validation.validate_instances(one.agents, one.centers, one.half_sizes, one.swath, one.return_to_start,
+                                      one.homes)
+    assert np.all(np.any(np.asarray(maps.homes) != np.asarray(maps.agents), axis=(1, 2)))
+    assert np.all(_outside_real_squares(maps.homes, maps))
+    plain = labels.shard_maps(DataSection(min_agents=3, max_agents=5, min_areas=6, max_areas=20),
+                              LabelsSection(shard_size=8), 0)
+    np.testing.assert_array_equal(np.asarray(plain.centers), np.asarray(maps.centers))

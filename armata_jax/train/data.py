@@ -117,25 +117,40 @@ def sample_batch(
         rts = jax.random.bernoulli(k_rts, 0.5, (batch_size,))
     else:
         rts = jnp.full((batch_size,), data.return_to_start == "true")
+    # Homes apart from the starts draw from a stream of their own, so that the
+    # maps of a config with homes at the starts do not change.
+    apart = homes_apart_flags(jax.random.fold_in(k_rts, 1), data.homes, batch_size)
     keys = jax.random.split(k_inst, batch_size)
-    draw = lambda k, r: generator.generate_padded(
-        k, m, n, pad_m, pad_n, data.swath, r, fixed_agents=fixed
-    )
+
+    def local(keys, rts, apart, m, n, fixed):
+        draw = lambda k, r, h: generator.generate_padded(k, m, n, pad_m, pad_n, data.swath, r,
+                                                         fixed_agents=fixed, homes_apart=h)
+        instances, ok = jax.vmap(draw, in_axes=(0, 0, None if apart is None else 0))(keys, rts, apart)
+        return instances, jnp.all(ok)[None]
+
     if mesh is None:
-        instances, ok = jax.vmap(draw)(keys, rts)
-        return instances, jnp.all(ok)
+        instances, ok = local(keys, rts, apart, m, n, fixed)
+        return instances, ok[0]
 
     # Per device, so that the rejection loops hold no collective: under the batch's
     # sharding alone their vmapped conditions became an all-reduce per try, and a
     # collective inside a loop lets XLA:CPU's devices meet different collectives.
-    def local(keys, rts, m, n, fixed):
-        draw = lambda k, r: generator.generate_padded(k, m, n, pad_m, pad_n, data.swath, r, fixed_agents=fixed)
-        instances, ok = jax.vmap(draw)(keys, rts)
-        return instances, jnp.all(ok)[None]
+    spec, whole = PartitionSpec("data"), PartitionSpec()
+    return jax.shard_map(local, mesh=mesh, in_specs=(spec, spec, None if apart is None else spec, whole, whole, whole),
+                         out_specs=(spec, spec), check_vma=False)(keys, rts, apart, m, n, fixed)
 
-    spec = PartitionSpec("data")
-    return jax.shard_map(local, mesh=mesh, in_specs=(spec, spec, PartitionSpec(), PartitionSpec(), PartitionSpec()),
-                         out_specs=(spec, spec), check_vma=False)(keys, rts, m, n, fixed)
+
+def homes_apart_flags(key: jax.Array, setting: str, count: int) -> jax.Array | None:
+    """(count,) bools, which maps get homes apart from their starts, for
+    ``data.homes``: None for ``"starts"`` (none), all for ``"apart"``, each with
+    probability 1/2 for ``"mixed"``."""
+    if setting not in ("starts", "apart", "mixed"):
+        raise ValueError(f"homes must be 'starts', 'apart' or 'mixed', got {setting!r}")
+    if setting == "starts":
+        return None
+    if setting == "apart":
+        return jnp.ones((count,), bool)
+    return jax.random.bernoulli(key, 0.5, (count,))
 
 
 def return_to_start_flags(setting: str | bool, count: int) -> jax.Array:

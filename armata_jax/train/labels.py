@@ -89,7 +89,15 @@ def shard_maps(data: DataSection, labels: LabelsSection, index: int) -> Instance
         rts = jax.random.bernoulli(jax.random.fold_in(key, 2), 0.5, (count,))
     else:
         rts = jnp.full((count,), data.return_to_start == "true")
-    return maps.replace(return_to_start=rts)
+    maps = maps.replace(return_to_start=rts)
+    apart = data_lib.homes_apart_flags(jax.random.fold_in(key, 3), data.homes, count)
+    if apart is None:
+        return maps
+    keys = jax.random.split(jax.random.fold_in(key, 1), count)
+    homes, ok = jax.vmap(generator.place_homes)(keys, maps, apart)
+    if not bool(jnp.all(ok)):
+        raise RuntimeError(f"shard {index}: drawing homes ran out of tries (the map is too crowded)")
+    return maps.replace(homes=homes)
 
 
 def _padded(instances: Instance, data: DataSection, labels: LabelsSection) -> tuple[Instance, int]:
@@ -157,7 +165,10 @@ def store_recipe(config: Config) -> dict:
     labels = dataclasses.asdict(config.labels)
     for name in ("shards", "workers", "dir"):
         labels.pop(name)
-    return {"data": dataclasses.asdict(config.data), "labels": labels}
+    data = dataclasses.asdict(config.data)
+    if data["homes"] == "starts":  # the default: stores made before the option keep their identity
+        data.pop("homes")
+    return {"data": data, "labels": labels}
 
 
 def _atomic_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:

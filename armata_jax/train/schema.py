@@ -35,6 +35,9 @@ class DataSection:
     swath: float = 0.01
     # "true", "false" or "mixed" (each instance draws it).
     return_to_start: str = "true"
+    # "starts" (homes at the starts), "apart" (homes drawn as the starts are)
+    # or "mixed" (each instance draws which, half and half).
+    homes: str = "starts"
     # Split the sizes by n into this many groups of about equal probability, each
     # padded only to its own largest size (1: pad every batch to the largest).
     size_buckets: int = 1
