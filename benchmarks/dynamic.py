@@ -290,17 +290,21 @@ def _planner(method: str, n: int, m: int) -> Planner:
 
 def _run_task(task: tuple) -> dict:
     """A mission (``("mission", setting, policy, scenario)``) or a bound
-    (``("bound", (m, n), method, map index, map)``), summarised."""
+    (``("bound", (m, n), method, map index, map)``), summarised (``wall``: the
+    task's seconds, a first compilation included)."""
+    began = time.perf_counter()
     if task[0] == "mission":
         _, setting, policy, scenario = task
         mission = run_mission(scenario, _planner(policy, scenario.num_areas, scenario.num_agents))
         return {"kind": "mission", "setting": setting, "policy": policy, "map": scenario.index,
+                "wall": time.perf_counter() - began,
                 "cost": mission.cost, "executed": mission.executed, "final": mission.final_cost,
                 "first_seconds": mission.seconds[0], "event_seconds": mission.event_seconds.tolist(),
                 "fallbacks": mission.fallbacks}
     _, (m, n), method, index, instance = task
     plan, seconds = _planner(method, n, m)(instance)
-    return {"kind": "bound", "m": m, "n": n, "map": index, "cost": _cost(instance, plan)[0], "seconds": seconds}
+    return {"kind": "bound", "m": m, "n": n, "map": index, "cost": _cost(instance, plan)[0], "seconds": seconds,
+            "wall": time.perf_counter() - began}
 
 
 def _pinned(numbers: Any) -> None:
