@@ -86,7 +86,6 @@ def main(argv: list[str] | None = None) -> int:
     group.add_argument("--heartbeat-timeout", type=int, default=100, metavar="S",
                        help="seconds after which a silent process counts as dead and every process stops (default 100)")
     args = parser.parse_args(argv)
-    cpu_thread_headroom()
     try:
         distributed = distributed_options(args)
     except ValueError as err:
@@ -103,6 +102,12 @@ def main(argv: list[str] | None = None) -> int:
         print("train.py: error: --labels-only runs on one process (labels.workers spreads it over cores)",
               file=sys.stderr)
         return 2
+    if distributed is not None and cfg.train.algorithm == "supervised":
+        print("train.py: error: train.algorithm=supervised trains on one process (its label feed is read by "
+              "one host); start it without --coordinator/--distributed", file=sys.stderr)
+        return 2
+    if not args.labels_only:  # the label store's workers size their own threads
+        cpu_thread_headroom()
     if distributed is not None:
         start_distributed(distributed)
     if args.labels_only:
@@ -123,9 +128,17 @@ def main(argv: list[str] | None = None) -> int:
     except (TrainingDiverged, FileExistsError, FileNotFoundError, config_lib.ConfigError, StoreError) as err:
         print(f"train.py: error: {err}", file=sys.stderr)
         return _stop(distributed, 1)
-    except BaseException:
+    except BaseException as err:
         if distributed is None:
             raise
+        import jax
+
+        if isinstance(err, jax.errors.JaxRuntimeError):  # a collective with a process that is gone
+            first = str(err).strip().splitlines()[0]
+            print(f"train.py: error: a process of this run stopped ({first}); its last whole checkpoint "
+                  f"is in {Path(run_dir) / 'checkpoints'}: run all processes again with --resume",
+                  file=sys.stderr)
+            return _stop(distributed, 1)
         import traceback
 
         traceback.print_exc()

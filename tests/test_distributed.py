@@ -116,8 +116,9 @@ def test_two_processes_match_two_host_devices(two_process_run):
 @pytest.mark.slow
 def test_a_dead_peer_stops_the_run_and_a_resume_ends_as_the_uninterrupted_run(two_process_run, tmp_path, cache):
     run = tmp_path / "cut"
-    # A short heartbeat: the runtime counts a silent process dead after 5 s.
-    first, second = _processes(run, SHORT, cache, "cut", extra=["--heartbeat-timeout", "5"])
+    # A shorter heartbeat than the default 100 s, long enough for a loaded CI
+    # machine (5 s once ended a healthy process there).
+    first, second = _processes(run, SHORT, cache, "cut", extra=["--heartbeat-timeout", "30"])
     try:
         deadline = time.monotonic() + 600
         while not (run / "checkpoints" / "1").is_dir():
@@ -131,17 +132,16 @@ def test_a_dead_peer_stops_the_run_and_a_resume_ends_as_the_uninterrupted_run(tw
         for p in (first, second):
             p.kill()
             p.wait()
-    # Process 0 stopped by itself, with an error, well within the timeouts.
-    assert code != 0 and time.monotonic() - killed < 60
+    # Process 0 stopped by itself, with an error, within the heartbeat timeout
+    # (its collective fails at once; the heartbeat catches a peer that hangs).
+    assert code != 0 and time.monotonic() - killed < 30 + 30
     log = first.log.read_text()
-    assert "another task died" in log or "train.py: error" in log or "Gloo" in log, log[-3000:]
-    # Only whole checkpoints are listed, and each restores.
+    assert "train.py: error: a process of this run stopped" in log, log[-3000:]
+    # Only whole checkpoints are listed (the resume below restores the last).
     manager = ocp.CheckpointManager(run.absolute() / "checkpoints")
     steps = manager.all_steps()
-    assert steps and steps[0] == 1 and set(steps) <= {1, 2}
-    for step in steps:
-        manager.restore(step)
     manager.close()
+    assert steps and steps[0] == 1 and set(steps) <= {1, 2}
     # Resumed on two processes: the uninterrupted run's end.
     _finish(*_processes(run, SHORT, cache, "resume", extra=["--resume"]))
     uninterrupted, _ = two_process_run
@@ -179,12 +179,16 @@ def test_two_host_devices_under_load_end_as_the_idle_run(tmp_path, cache):
     (["--coordinator", "a:1", "--num-processes", "0", "--process-id", "0"], "--num-processes must be at least 1"),
     (["--distributed", "--heartbeat-timeout", "0"], "--heartbeat-timeout must be at least 1"),
     (["--distributed", "--labels-only"], "--labels-only runs on one process"),
+    (["--config", str(ROOT / "configs" / "supervised.yaml"), "--distributed"],
+     "train.algorithm=supervised trains on one process"),
 ])
 def test_bad_process_flags_are_refused_in_one_line(flags, match, capsys):
-    sys.path.insert(0, str(ROOT))
+    if str(ROOT) not in sys.path:
+        sys.path.insert(0, str(ROOT))
     import train
 
     assert train.main(["--config", SMOKE, *flags]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and err.startswith("train.py: error: ")
     assert re.search(match, err), err
+

@@ -281,6 +281,11 @@ def _start_devices(tmp_path, count):
     flags = f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count={count}".strip()
     env = dict(os.environ, XLA_FLAGS=flags, JAX_PLATFORMS="cpu")
     root = str(Path(__file__).resolve().parents[1])
+    if root not in sys.path:
+        sys.path.insert(0, root)
+    from train import cpu_thread_headroom
+
+    cpu_thread_headroom(env)  # as train.py gives its own process
     # Output to files, not pipes: a full pipe would stall it while this process works.
     out, err = (open(tmp_path / f"run{count}.{name}", "w+") for name in ("out", "err"))
     process = subprocess.Popen(
