@@ -26,8 +26,9 @@ SMOKE = str(ROOT / "configs" / "smoke.yaml")
 # every run of the same program after the first loads it from the cache.
 FAST_FLAGS = "--xla_backend_optimization_level=0 --xla_cpu_use_fusion_emitters=false"
 # Two epochs of two batches: every run below saves, validates and resumes at
-# an epoch boundary at least once.
-SHORT = ["--set", "train.epochs=2", "--set", "train.instances_per_epoch=64"]
+# an epoch boundary at least once. No progress bar: a program with a host
+# callback is not cached, and the runs after the first load theirs.
+SHORT = ["--set", "train.epochs=2", "--set", "train.instances_per_epoch=64", "--set", "train.progress_updates=0"]
 
 @pytest.fixture(scope="module")
 def cache(tmp_path_factory):
