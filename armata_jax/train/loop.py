@@ -237,7 +237,9 @@ def validation_cost(config: Config, ts: TrainState, val: Instance) -> float:
     """The mean greedy cost of ``val``: computed by process 0, the same on every process."""
     if jax.process_count() == 1:
         return float(jnp.mean(_greedy_costs(ts.variables, config.model, val)))
-    cost = float(jnp.mean(_greedy_costs(_local(ts.variables), config.model, val))) if jax.process_index() == 0 else 0.0
+    cost = 0.0
+    if jax.process_index() == 0:
+        cost = float(jnp.mean(_greedy_costs(_local(ts.variables), config.model, val)))
     return float(multihost_utils.broadcast_one_to_all(np.float32(cost)))
 
 
