@@ -1,7 +1,7 @@
 """The epoch program's memory, as XLA plans it: what one device needs per config.
 
     python benchmarks/memory.py [--configs paper,gpu,cpu_wide] [--remat both|on|off]
-                                [--batch-sizes 128,64] [--set key=value ...] [--json OUT]
+                                [--batch-sizes 128,64] [--set key=value ...] [--top K] [--json OUT]
 
 Each config's epoch program (``loop.make_train_epoch``, at the config's batch
 size or the ones given) is lowered from abstract shapes
@@ -24,7 +24,9 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 import os
+import re
 import sys
 import time
 from pathlib import Path
@@ -61,14 +63,18 @@ def abstract_state(config: config_lib.Config):
     return jax.eval_shape(lambda: loop.init_train_state(fresh, optimizer))
 
 
-def plan(config: config_lib.Config, name: str) -> Plan:
-    """Compile ``config``'s epoch program from abstract shapes on one device and read its memory."""
+def plan(config: config_lib.Config, name: str, top: int = 0) -> Plan:
+    """Compile ``config``'s epoch program from abstract shapes on one device
+    and read its memory; with ``top``, print its largest arrays."""
     if config.train.algorithm == "supervised":
         raise ValueError(f"{name}: a supervised epoch reads a label store; measure a generated one")
     began = time.perf_counter()
     epoch = loop.make_train_epoch(config, loop.make_mesh(jax.local_devices()[:1]))
     compiled = epoch.lower(abstract_state(config)).compile()
     seconds = time.perf_counter() - began
+    if top:
+        for size, shape, opcode, op_name in largest_arrays(compiled.as_text(), top):
+            print(f"#   {size / GB:.3f} GB {shape} {opcode} {op_name[-110:]}")
     stats = compiled.memory_analysis()
     if stats is None:
         raise RuntimeError(f"the {jax.default_backend()} backend gives no memory analysis")
@@ -77,6 +83,30 @@ def plan(config: config_lib.Config, name: str) -> Plan:
     # Not XLA's peak_memory_in_bytes: on CPU it counts the arguments and outputs alone.
     peak = args + outs - alias + temp
     return Plan(name, config.train.batch_size, config.train.remat, args, outs, alias, temp, peak, seconds)
+
+
+_ARRAY = re.compile(r"^\s*(?:ROOT )?%\S+ = (\w+)\[([0-9,]*)\]\S* ([\w-]+)\(")
+_OP_NAME = re.compile(r'op_name="([^"]*)"')
+_BYTES = {"f64": 8, "s64": 8, "u64": 8, "f32": 4, "s32": 4, "u32": 4, "bf16": 2, "f16": 2, "s16": 2, "u16": 2,
+          "s8": 1, "u8": 1, "pred": 1}
+
+
+def largest_arrays(hlo: str, top: int) -> list[tuple[int, str, str, str]]:
+    """The ``top`` largest array shapes the optimised HLO ``hlo`` computes:
+    ``(bytes, shape, opcode, op_name)``, one row per shape (its largest op)."""
+    best: dict[str, tuple[int, str, str, str]] = {}
+    for line in hlo.splitlines():
+        match = _ARRAY.match(line)
+        if not match or match.group(1) not in _BYTES:
+            continue
+        dtype, dims, opcode = match.groups()
+        named = _OP_NAME.search(line)
+        op_name = named.group(1) if named else ""
+        size = _BYTES[dtype] * math.prod(int(d) for d in dims.split(",") if d)
+        shape = f"{dtype}[{dims}]"
+        if shape not in best or best[shape][0] < size:
+            best[shape] = (size, shape, opcode, op_name)
+    return sorted(best.values(), reverse=True)[:top]
 
 
 def row(p: Plan, budget_gb: float) -> str:
@@ -94,6 +124,7 @@ def main() -> None:
     parser.add_argument("--set", action="append", default=[], help="a config override, as train.py's")
     parser.add_argument("--budget-gb", type=float, default=80.0, help="a device's memory, for the 'fits' column")
     parser.add_argument("--json", default="", help="also write the rows here")
+    parser.add_argument("--top", type=int, default=0, help="print each program's largest arrays")
     args = parser.parse_args()
     remats = {"both": (False, True), "on": (True,), "off": (False,)}[args.remat]
     batches = [int(b) for b in args.batch_sizes.split(",") if b]
@@ -113,7 +144,7 @@ def main() -> None:
                 train = dataclasses.replace(base.train, remat=remat, batch_size=batch, progress_updates=0,
                                             instances_per_epoch=max(batch, base.train.instances_per_epoch
                                                                     // batch * batch))
-                p = plan(config_lib.validate(dataclasses.replace(base, train=train)), path.stem)
+                p = plan(config_lib.validate(dataclasses.replace(base, train=train)), path.stem, args.top)
                 plans.append(p)
                 print(row(p, args.budget_gb), flush=True)
     if args.json:
