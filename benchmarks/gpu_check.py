@@ -53,8 +53,9 @@ def shrink(cfg: config_lib.Config, tiny: bool, sizes: bool = True, **train) -> c
     """``cfg`` with ``train`` fields replaced; with ``tiny``, also its model
     made small, its batch 4 and, with ``sizes``, its maps (3..4, 6..16)."""
     if tiny:
-        cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, **TINY_MODEL), reinforce=dataclasses.replace(
-            cfg.reinforce, num_samples=min(cfg.reinforce.num_samples, 8)))
+        samples = min(cfg.reinforce.num_samples, 8)
+        cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, **TINY_MODEL),
+                                  reinforce=dataclasses.replace(cfg.reinforce, num_samples=samples))
         if sizes:
             cfg = dataclasses.replace(cfg, data=dataclasses.replace(cfg.data, min_agents=3, max_agents=4, min_areas=6,
                                                                     max_areas=16))
