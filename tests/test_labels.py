@@ -66,6 +66,18 @@ def test_every_label_is_valid_and_costs_what_an_independent_scorer_says(store):
     assert sizes == {(2, 6), (2, 8)}
 
 
+def test_a_shard_made_before_homes_reads_with_homes_at_the_starts(store, tmp_path):
+    _, path, _ = store
+    first = sorted(path.glob("shard_*.npz"))[0]
+    with np.load(first) as f:
+        arrays = {k: f[k] for k in f.files if k != "homes"}
+    old = tmp_path / first.name
+    np.savez(old, **arrays)
+    maps, plans, cost, _ = labels.read_shard(old)
+    np.testing.assert_array_equal(np.asarray(maps.homes), np.asarray(maps.agents))
+    np.testing.assert_array_equal(cost, labels.read_shard(first)[2])
+
+
 def test_the_teacher_is_no_worse_than_its_decoding(store):
     cfg, path, _ = store
     variables, model_config = inference.load_model(inference.SHIPPED_MODEL)

@@ -213,6 +213,8 @@ def read_shard(path: str | os.PathLike) -> tuple[Instance, Solution, np.ndarray,
             arrays = {k: f[k] for k in f.files}
     except (OSError, ValueError) as err:
         raise StoreError(f"{path}: not a readable shard: {err}") from None
+    if "homes" not in arrays and "agents" in arrays:  # a shard made before homes: homes at the starts
+        arrays["homes"] = arrays["agents"]
     missing = [k for k in (*_INSTANCE_KEYS, *_SOLUTION_KEYS, "cost", "meta") if k not in arrays]
     if missing:
         raise StoreError(f"{path}: not a shard (missing {missing})")
