@@ -115,7 +115,7 @@ class ExpertSection:
 
     every: int = 0
     shards: int = 4
-    teacher: str = "greedy+refine@0.05"
+    teacher: str = "greedy+refine:10/16"
 
 
 @dataclass(frozen=True)
@@ -124,8 +124,9 @@ class LabelsSection:
     --labels-only``, read by ``train.algorithm: supervised``."""
 
     dir: str = "data/labels"
-    # A model strategy (decoded by teacher_model) or "pyvrp:S".
-    teacher: str = "augment:8+refine@0.05"
+    # A model strategy (decoded by teacher_model) or "pyvrp:S"; a fixed amount of
+    # search (+refine:R/K), not a time budget, makes labels independent of the load.
+    teacher: str = "augment:8+refine:10/16"
     teacher_model: str = ""  # a saved model directory; "": the shipped model
     shards: int = 100
     shard_size: int = 64  # maps per shard, all of one (m, n)
