@@ -93,11 +93,11 @@ def _solver_task(task: tuple) -> tuple[int, float, float]:
     return b, float(costs[0]), float(seconds[0])
 
 
-def solve_pooled(method: str, maps: list, workers: int) -> tuple[np.ndarray, np.ndarray]:
+def solve_pooled(method: str, maps: list, workers: int, model=None) -> tuple[np.ndarray, np.ndarray]:
     """:func:`solve_all` for a classical solver, the maps spread over ``workers``
     processes (one core each, as ``dynamic.run_tasks``)."""
     if workers == 1 or pipeline.parse_method(method).kind in ("model", "heuristic"):
-        return solve_all(method, maps, 1)
+        return solve_all(method, maps, 1, model)
     costs, seconds = np.zeros(len(maps)), np.zeros(len(maps))
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor
@@ -122,7 +122,11 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--seed", type=int, default=SEED)
     parser.add_argument("--workers", type=dynamic._positive_int, default=1, help="processes for the solvers")
     parser.add_argument("--out", type=Path, default=dynamic.ROOT / "results" / "dynamic" / "mid_mission.json")
+    parser.add_argument("--model", default=None, help="a saved model directory (default: the shipped model)")
     args = parser.parse_args(argv)
+    from armata_jax import inference
+
+    model = inference.load_model(args.model)
     if len(args.against) != 1:
         parser.error("--against takes one method")
     against = args.against[0]
@@ -134,13 +138,13 @@ def main(argv: list[str] | None = None) -> None:
     for m, n in args.settings:
         maps = mid_mission_maps(m, n, args.count, args.seed)
         sizes = [int(x.half_sizes.shape[0]) for x in maps]
-        base, base_s = solve_pooled(against, maps, args.workers)
+        base, base_s = solve_pooled(against, maps, args.workers, model)
         name = f"m{m}_n{n}"
         report[name] = {"sizes": sizes, against: {"cost": base.tolist(), "seconds": base_s.tolist()}}
         lines.append(f"| {name} | {against} | {len(maps)} | {min(sizes)}-{max(sizes)} | {base.mean():.4f} | 0 | "
                      f"{base_s.mean():.3f} |")
         for method in args.methods:
-            cost, seconds = solve_pooled(method, maps, args.workers)
+            cost, seconds = solve_pooled(method, maps, args.workers, model)
             gap = 100.0 * (cost / base - 1.0)
             report[name][method] = {"cost": cost.tolist(), "seconds": seconds.tolist(), "gap_pct": gap.tolist()}
             lines.append(f"| {name} | {method} | {len(maps)} | {min(sizes)}-{max(sizes)} | {cost.mean():.4f} | "
@@ -152,6 +156,7 @@ def main(argv: list[str] | None = None) -> None:
         print(f"  {name} done, {time.perf_counter() - began:.0f} s", flush=True)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     report["meta"] = {"count": args.count, "seed": args.seed, "against": against, "methods": args.methods,
+                      "model": args.model or "shipped",
                       "wall_seconds": time.perf_counter() - began}
     args.out.write_text(json.dumps(report, indent=1))
     print("\n".join(lines + [""] + verdicts))
