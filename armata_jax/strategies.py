@@ -57,6 +57,7 @@ from __future__ import annotations
 import abc
 import dataclasses
 import re
+import time
 from typing import Any, Callable, ClassVar, NamedTuple
 
 import jax
@@ -66,6 +67,11 @@ from armata_jax import checks, decoding, env, parallel, problem, refine, symmetr
 from armata_jax.decoding import Variables
 from armata_jax.nn.model import ModelConfig
 from armata_jax.problem import Instance, Solution
+
+# Per refiner program (shapes, route length, threads): the wall seconds of a
+# zero-budget search, measured by ``Refine.compile``; a budget reserves its
+# share for the round that ends after the deadline (``Refine.reserve``).
+_ZERO_BUDGET_SECONDS: dict[tuple, float] = {}
 
 DEFAULT_REFINE_ROUNDS = 10
 # Rollouts decoded at once by default (further candidates are scanned in chunks).
@@ -247,8 +253,9 @@ class Refine:
     fixed amount of work: the same plans on any machine, however busy.
 
     ``+refine@S`` / ``+refine:R@S``: then iterated local search
-    (``refine.refine_within``) until the whole solve, its first plan
-    included, has spent about ``seconds`` core-seconds per map: on a batch
+    (``refine.refine_within``) until the whole solve, its first plan and
+    the search's last round included (:meth:`reserve`), has spent about
+    ``seconds`` core-seconds per map: on a batch
     of B maps split over T host threads (``parallel.layout``), a wall budget
     of ``S * B / T`` seconds, so that a map gets as much CPU time as a
     classical solver given ``S`` seconds on one core."""
@@ -273,13 +280,33 @@ class Refine:
         kicks = f"/{self.kicks}" if self.kicks else ""
         return f"refine:{self.rounds}{kicks}" + ("" if self.seconds is None else f"@{self.seconds:g}")
 
-    def wall_budget(self, count: int, spent: float = 0.0, threads: int | None = None) -> float:
+    def wall_budget(self, count: int, spent: float = 0.0, threads: int | None = None,
+                    reserve: float = 0.0) -> float:
         """The wall seconds a budget leaves a batch of ``count`` maps on
         ``threads`` host threads (None: ``parallel.default_threads``) after
-        ``spent`` core-seconds: ``(seconds * count - spent) / T``, ``T`` the
-        threads the batch is split over; at least 0 (then one round)."""
+        ``spent`` core-seconds: ``(seconds * count - spent) / T - reserve``,
+        ``T`` the threads the batch is split over, ``reserve`` the wall
+        seconds the search spends past its deadline; at least 0 (then one round)."""
         held = parallel.layout(count, parallel.check_threads(threads))[0]
-        return max(0.0, (self.seconds * count - spent) / held)
+        return max(0.0, (self.seconds * count - spent) / held - reserve)
+
+    @staticmethod
+    def _program(instances: Instance, solution: Solution, route_len: int, threads: int | None) -> tuple:
+        return parallel.shape_key((instances, solution)), route_len, parallel.check_threads(threads)
+
+    @staticmethod
+    def reserve(instances: Instance, solution: Solution, route_len: int, threads: int | None = None) -> float:
+        """The wall seconds a budgeted search of this batch spends past its
+        deadline, as :meth:`compile` measured it (0 if it has not): a
+        zero-budget search (one round per map and the closing modes) takes
+        ``z``; the last chunk of a thread's part finishes its round after the
+        deadline, so the reserve is ``z`` times ``chunk`` over the maps in a part."""
+        key = Refine._program(instances, solution, route_len, threads)
+        if key not in _ZERO_BUDGET_SECONDS:
+            return 0.0
+        count = int(instances.half_sizes.shape[0])
+        size = parallel.layout(count, parallel.check_threads(threads))[1]
+        return _ZERO_BUDGET_SECONDS[key] * min(refine.search.default_chunk(), size) / size
 
     def refiner(self, instances: Instance, spent: float = 0.0, route_len: int | None = None,
                 threads: int | None = None) -> Callable[[Solution], Solution]:
@@ -293,22 +320,38 @@ class Refine:
         if self.seconds is None:
             return lambda solution: refine.refine(instances, solution, self.rounds, kicks=self.kicks,
                                                   route_len=route_len, threads=threads)
-        budget = self.wall_budget(int(instances.half_sizes.shape[0]), spent, threads)
-        return lambda solution: refine.refine_within(
-            instances, solution, budget, self.rounds, route_len=route_len, threads=threads)[0]
+        def within(solution: Solution) -> Solution:
+            reserve = self.reserve(instances, solution, route_len, threads)
+            budget = self.wall_budget(int(instances.half_sizes.shape[0]), spent, threads, reserve)
+            return refine.refine_within(instances, solution, budget, self.rounds, route_len=route_len,
+                                        threads=threads)[0]
+
+        return within
 
     def compile(self, instances: Instance, solution: Solution, route_len: int | None = None,
                 threads: int | None = None) -> None:
         """Compile the refiner's program for these shapes, outside any time
         budget: one round (the round counts and the deadlines are traced, so
-        this is the program the budget runs)."""
+        this is the program the budget runs). With a budget, also time a
+        zero-budget search (the fastest of three) for :meth:`reserve`; once
+        per program and process."""
         route_len = refine.max_route_length(instances) if route_len is None else route_len
         if self.seconds is None:
             jax.block_until_ready(refine.refine(instances, solution, 1, kicks=min(self.kicks, 1),
                                                 route_len=route_len, threads=threads))
-        else:
-            jax.block_until_ready(refine.refine_within(instances, solution, 0.0, 1, route_len=route_len,
-                                                       threads=threads)[0])
+            return
+        key = self._program(instances, solution, route_len, threads)
+        if key in _ZERO_BUDGET_SECONDS:  # compiled, and its reserve measured, in this process
+            return
+        zero = lambda: jax.block_until_ready(refine.refine_within(  # noqa: E731
+            instances, solution, 0.0, 1, route_len=route_len, threads=threads)[0])
+        zero()
+        times = []
+        for _ in range(3):
+            began = time.perf_counter()
+            zero()
+            times.append(time.perf_counter() - began)
+        _ZERO_BUDGET_SECONDS[key] = min(times)
 
     def apply(self, instances: Instance, solution: Solution, spent: float = 0.0,
               route_len: int | None = None, threads: int | None = None) -> Solution:

@@ -166,6 +166,22 @@ def test_a_budget_is_core_seconds_per_map():
     assert budget.wall_budget(16, 10.0, threads=2) == 0.0  # all spent: one round
 
 
+def test_a_budget_reserves_the_round_after_its_deadline(batch):
+    # Compiling a budget's program times a zero-budget search; a budget then
+    # keeps a thread's last map's share of it for the round that ends late.
+    instances, start = batch
+    budget = strategies.Refine(10, 0.05)
+    route_len = refine.max_route_length(instances)
+    other = jax.tree_util.tree_map(lambda x: x[:1], (instances, start))
+    assert budget.reserve(instances, start, route_len, threads=2) == 0.0  # not compiled yet
+    budget.compile(instances, start, route_len, threads=2)
+    reserve = budget.reserve(instances, start, route_len, threads=2)
+    assert reserve > 0.0
+    assert budget.reserve(*other, route_len, threads=2) == 0.0  # another program
+    assert budget.wall_budget(4, threads=2, reserve=reserve) == pytest.approx(0.1 - reserve)
+    assert budget.wall_budget(4, 1.0, threads=2, reserve=reserve) == 0.0
+
+
 def test_the_pipeline_counts_core_seconds(batch):
     from armata_jax import pipeline
 
