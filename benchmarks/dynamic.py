@@ -25,10 +25,14 @@ Policies are ``pipeline`` methods; the model's and the heuristics' maps are
 padded to the setting's ``n`` (one program per setting, compiled before any
 timing: ``pipeline.solve(compile_apart=True)``) and run on one host thread.
 A policy's time per event is ``pipeline.Solved.seconds``, core-seconds. The
-lower bound knows every area from the start: PyVRP at ``--bound-seconds``
+lower bound knows every area from the start: ``--bound`` (PyVRP at 10 s)
 on the whole map (one per map, shared by the degrees of dynamism).
 
     taskset -c 0,1 python benchmarks/dynamic.py --workers 2   # the full run: results/dynamic, docs/dynamic.png
+
+``--reuse OLD/tasks.jsonl`` takes the records of an earlier run of the same
+maps as they are and runs only the tasks it lacks (to re-measure one policy,
+drop its records from a copy of the file).
 """
 
 from __future__ import annotations
@@ -36,6 +40,7 @@ from __future__ import annotations
 import argparse
 import csv
 import dataclasses
+import itertools
 import json
 import math
 import sys
@@ -303,8 +308,28 @@ def _run_task(task: tuple) -> dict:
                 "fallbacks": mission.fallbacks}
     _, (m, n), method, index, instance = task
     plan, seconds = _planner(method, n, m)(instance)
-    return {"kind": "bound", "m": m, "n": n, "map": index, "cost": _cost(instance, plan)[0], "seconds": seconds,
+    return {"kind": "bound", "m": m, "n": n, "map": index, "method": method, "cost": _cost(instance, plan)[0],
+            "seconds": seconds,
             "wall": time.perf_counter() - began}
+
+
+def _task_key(task: tuple) -> tuple:
+    if task[0] == "mission":
+        return "mission", task[1], task[2], task[3].index
+    return "bound", f"m{task[1][0]}_n{task[1][1]}", task[2], task[3]
+
+
+def _record_key(record: dict) -> tuple:
+    if record["kind"] == "mission":
+        return "mission", record["setting"], record["policy"], record["map"]
+    return "bound", f"m{record['m']}_n{record['n']}", record.get("method"), record["map"]
+
+
+def _reused(path: Path, tasks: list) -> list[dict]:
+    """The records of ``path`` (a ``tasks.jsonl``) that are among ``tasks``."""
+    wanted = {_task_key(t) for t in tasks}
+    records = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    return [r for r in records if _record_key(r) in wanted]
 
 
 def _pinned(numbers: Any) -> None:
@@ -468,6 +493,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--seed", type=int, default=SEED)
     parser.add_argument("--workers", type=_positive_int, default=1,
                         help="processes, one core each, over missions and bounds (default 1)")
+    parser.add_argument("--reuse", type=Path, default=None,
+                        help="a tasks.jsonl of an earlier run of the same maps: its tasks are not run again")
     parser.add_argument("--out", type=Path, default=ROOT / "results" / "dynamic")
     parser.add_argument("--figure", type=Path, default=ROOT / "docs" / "dynamic.png")
     args = parser.parse_args(argv)
@@ -487,10 +514,15 @@ def main(argv: list[str] | None = None) -> None:
     print(f"{len(tasks)} tasks ({sum(len(s.times) for v in scenarios.values() for s in v)} events per policy), "
           f"{args.workers} worker(s); scenarios made in {time.perf_counter() - began:.1f} s", flush=True)
 
+    reused = _reused(args.reuse, tasks) if args.reuse else []
+    if reused:
+        done_keys = {_record_key(r) for r in reused}
+        tasks = [t for t in tasks if _task_key(t) not in done_keys]
+        print(f"{len(reused)} tasks reused from {args.reuse}, {len(tasks)} to run", flush=True)
     records, bounds = [], {}
     args.out.mkdir(parents=True, exist_ok=True)
     with open(args.out / "tasks.jsonl", "w") as log:  # each task as it ends, should the run stop early
-        for done, record in enumerate(run_tasks(tasks, args.workers), 1):
+        for done, record in enumerate(itertools.chain(reused, run_tasks(tasks, args.workers)), 1):
             log.write(json.dumps(record) + "\n")
             log.flush()
             if record["kind"] == "bound":
