@@ -152,25 +152,21 @@ def test_a_dead_peer_stops_the_run_and_a_resume_ends_as_the_uninterrupted_run(tw
 
 
 @pytest.mark.slow
-def test_two_host_devices_under_load_end_as_the_idle_run(tmp_path, cache):
-    """Two epochs of configs/smoke.yaml on two host devices, beside two busy
-    loops, end with the idle run's model (the run once deadlocked there)."""
-    # No progress bar: a program with a host callback is not cached, and the
-    # busy run loads the idle run's program.
-    args = ["--set", "train.epochs=2", "--set", "train.progress_updates=0"]
-    idle = _start([*args, "--run-dir", str(tmp_path / "idle")], tmp_path / "idle.log", _env(cache, devices=2))
-    _finish(idle)
+def test_two_host_devices_under_load_end_as_the_idle_run(two_process_run, tmp_path, cache):
+    """The two-host-device run of the fixture, again beside two busy loops,
+    ends with the idle run's model (the run once deadlocked there)."""
     loops = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(2)]
     try:
-        busy = _start([*args, "--run-dir", str(tmp_path / "busy")], tmp_path / "busy.log", _env(cache, devices=2))
+        busy = _start([*SHORT, "--run-dir", str(tmp_path / "busy")], tmp_path / "busy.log", _env(cache, devices=2))
         _finish(busy)
     finally:
         for loop in loops:
             loop.kill()
             loop.wait()
-    for a, b in zip(_best(tmp_path / "busy"), _best(tmp_path / "idle"), strict=True):
+    _, idle = two_process_run
+    for a, b in zip(_best(tmp_path / "busy"), _best(idle), strict=True):
         np.testing.assert_array_equal(a, b)
-    assert _records(tmp_path / "busy") == _records(tmp_path / "idle")
+    assert _records(tmp_path / "busy") == _records(idle)
 
 
 @pytest.mark.parametrize("flags,match", [

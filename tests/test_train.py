@@ -416,6 +416,19 @@ def test_validation_measures_the_objective_the_run_trains_on():
         loop.data.return_to_start_flags("sometimes", 4)
 
 
+def test_training_maps_draw_return_to_start_as_the_setting_says():
+    """The training batch's and the label shards' draw: constant for true and
+    false, a fair coin per map for mixed, the same draw for the same key."""
+    key = jax.random.PRNGKey(5)
+    draw = loop.data.return_to_start_draw
+    assert np.all(np.asarray(draw(key, "true", 64))) and not np.any(np.asarray(draw(key, "false", 64)))
+    mixed = np.asarray(draw(key, "mixed", 256))
+    assert 0.35 < mixed.mean() < 0.65
+    np.testing.assert_array_equal(mixed, np.asarray(draw(key, "mixed", 256)))
+    with pytest.raises(ValueError, match="return_to_start"):
+        draw(key, "sometimes", 4)
+
+
 @pytest.mark.slow
 def test_symmetric_reinforce_samples_each_map_under_its_views(sample_batch):
     cfg = tiny(**{"reinforce.symmetries": 4, "reinforce.num_samples": 8})

@@ -113,10 +113,7 @@ def sample_batch(
     fixed = None
     if data.fixed_agent_starts:
         fixed = jax.random.uniform(k_starts, (pad_m, 2))
-    if data.return_to_start == "mixed":
-        rts = jax.random.bernoulli(k_rts, 0.5, (batch_size,))
-    else:
-        rts = jnp.full((batch_size,), data.return_to_start == "true")
+    rts = return_to_start_draw(k_rts, data.return_to_start, batch_size)
     # Homes apart from the starts draw from a stream of their own, so that the
     # maps of a config with homes at the starts do not change.
     apart = homes_apart_flags(jax.random.fold_in(k_rts, 1), data.homes, batch_size)
@@ -138,6 +135,16 @@ def sample_batch(
     spec, whole = PartitionSpec("data"), PartitionSpec()
     return jax.shard_map(local, mesh=mesh, in_specs=(spec, spec, None if apart is None else spec, whole, whole, whole),
                          out_specs=(spec, spec), check_vma=False)(keys, rts, apart, m, n, fixed)
+
+
+def return_to_start_draw(key: jax.Array, setting: str, count: int) -> jax.Array:
+    """(count,) ``return_to_start`` of training maps for ``data.return_to_start``:
+    all true, all false, or (``"mixed"``) each true with probability 1/2."""
+    if setting not in ("true", "false", "mixed"):
+        raise ValueError(f"return_to_start must be 'true', 'false' or 'mixed', got {setting!r}")
+    if setting == "mixed":
+        return jax.random.bernoulli(key, 0.5, (count,))
+    return jnp.full((count,), setting == "true")
 
 
 def homes_apart_flags(key: jax.Array, setting: str, count: int) -> jax.Array | None:

@@ -85,10 +85,7 @@ def shard_maps(data: DataSection, labels: LabelsSection, index: int) -> Instance
     m, n = shard_size(data, labels.seed, index)
     count = labels.shard_size
     maps = generator.generate_batch(jax.random.fold_in(key, 1), m, n, count, data.swath)
-    if data.return_to_start == "mixed":
-        rts = jax.random.bernoulli(jax.random.fold_in(key, 2), 0.5, (count,))
-    else:
-        rts = jnp.full((count,), data.return_to_start == "true")
+    rts = data_lib.return_to_start_draw(jax.random.fold_in(key, 2), data.return_to_start, count)
     maps = maps.replace(return_to_start=rts)
     apart = data_lib.homes_apart_flags(jax.random.fold_in(key, 3), data.homes, count)
     if apart is None:
@@ -149,15 +146,20 @@ class Teacher:
 
     def solve(self, instances: Instance, data: DataSection, labels: LabelsSection, key: jax.Array) -> Solution:
         """The teacher's plans of the unpadded batch ``instances``."""
+        return self.solved(instances, data, labels, key).solution
+
+    def solved(self, instances: Instance, data: DataSection, labels: LabelsSection, key: jax.Array):
+        """:func:`solve`'s ``pipeline.Solved`` (plans unpadded; its times: core-seconds
+        per map, compilation apart)."""
         from armata_jax import pipeline
 
         if self.parsed.kind != "model":
-            return pipeline.solve(self.parsed, instances, key=key, threads=1).solution
+            return pipeline.solve(self.parsed, instances, key=key, threads=1)
         padded, route_len = _padded(instances, data, labels)
         # Compiled apart, so that a budget is spent searching, not compiling.
         solved = pipeline.solve(self.parsed, padded, model=self._model(), key=key, threads=1, route_len=route_len,
                                 compile_apart=True)
-        return _unpadded(solved.solution, int(instances.centers.shape[1]))
+        return dataclasses.replace(solved, solution=_unpadded(solved.solution, int(instances.centers.shape[1])))
 
 
 def store_recipe(config: Config) -> dict:
