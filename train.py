@@ -77,6 +77,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--resume", action="store_true", help="continue the run in --run-dir from its last checkpoint")
     parser.add_argument("--labels-only", action="store_true",
                         help="make (or finish) the config's label store in labels.dir, then stop")
+    parser.add_argument("--labels-pack", metavar="FILE",
+                        help="write the config's label store's plans (not its maps) to FILE, then stop")
+    parser.add_argument("--labels-unpack", metavar="FILE",
+                        help="add the shards packed in FILE to the config's label store (maps made again "
+                             "from the recipe), then stop; with --labels-only, then make the rest")
     group = parser.add_argument_group("several processes (one per host, all with the same command)")
     group.add_argument("--coordinator", metavar="HOST:PORT", help="process 0's address, which every process reaches")
     group.add_argument("--num-processes", type=int, metavar="N", help="how many processes train together")
@@ -98,18 +103,33 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     from pathlib import Path
 
-    if distributed is not None and args.labels_only:
-        print("train.py: error: --labels-only runs on one process (labels.workers spreads it over cores)",
-              file=sys.stderr)
+    if distributed is not None and (args.labels_only or args.labels_pack or args.labels_unpack):
+        print("train.py: error: --labels-only, --labels-pack and --labels-unpack run on one process "
+              "(labels.workers spreads a store over cores)", file=sys.stderr)
         return 2
     if distributed is not None and cfg.train.algorithm == "supervised":
         print("train.py: error: train.algorithm=supervised trains on one process (its label feed is read by "
               "one host); start it without --coordinator/--distributed", file=sys.stderr)
         return 2
-    if not args.labels_only:  # the label store's workers size their own threads
+    if not (args.labels_only or args.labels_pack or args.labels_unpack):  # the label store's workers size their own threads
         cpu_thread_headroom()
     if distributed is not None:
         start_distributed(distributed)
+    if args.labels_pack or args.labels_unpack:
+        from armata_jax.train import labels
+
+        try:
+            if args.labels_pack:
+                packed = labels.pack_store(cfg.labels.dir, args.labels_pack)
+                print(f"{args.labels_pack}: {packed['shards']} shards, {packed['maps']} maps, "
+                      f"{packed['bytes'] / 2**20:.1f} MiB")
+            if args.labels_unpack:
+                labels.unpack_store(cfg, args.labels_unpack)
+        except labels.StoreError as err:
+            print(f"train.py: error: {err}", file=sys.stderr)
+            return 1
+        if not args.labels_only:
+            return 0
     if args.labels_only:
         from armata_jax.train import labels
 

@@ -117,6 +117,50 @@ def test_a_store_killed_mid_run_resumes_without_lost_or_repeated_shards(store, t
             np.testing.assert_array_equal(got[k], want[k], err_msg=k)
 
 
+def _workers_of(store):
+    """Pids of label workers writing ``store`` (their command line names it)."""
+    pids = []
+    for proc in Path("/proc").iterdir():
+        try:
+            cmd = (proc / "cmdline").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        if b"armata_jax.train.labels" in cmd and str(store).encode() in cmd:
+            pids.append(int(proc.name))
+    return pids
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL])
+def test_stopping_a_store_stops_its_workers(tmp_path, sig):
+    target = tmp_path / "store"
+    config_file = tmp_path / "labels.yaml"
+    from armata_jax.train import config as config_lib
+
+    config_lib.save(store_config(target, **{"labels.workers": 2, "labels.shards": 2000}), config_file)
+    proc = subprocess.Popen([sys.executable, "train.py", "--config", str(config_file), "--labels-only"],
+                            cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.time() + 300
+        while len(_workers_of(target)) < 2 and proc.poll() is None and time.time() < deadline:
+            time.sleep(0.05)
+        assert len(_workers_of(target)) == 2
+        proc.send_signal(sig)
+        proc.wait(timeout=60)
+        deadline = time.time() + 30
+        while _workers_of(target) and time.time() < deadline:
+            time.sleep(0.05)
+        assert _workers_of(target) == []
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        for pid in _workers_of(target):
+            os.kill(pid, signal.SIGKILL)
+    if sig == signal.SIGTERM:
+        assert proc.returncode == 128 + signal.SIGTERM
+        assert not list(target.glob("worker_config.*"))
+
+
 def test_a_store_refuses_other_settings_and_extends_to_more_shards(store, tmp_path):
     cfg, path, _ = store
     with pytest.raises(labels.StoreError, match="labels.seed"):
@@ -131,6 +175,66 @@ def test_a_store_refuses_other_settings_and_extends_to_more_shards(store, tmp_pa
     assert [r["index"] for r in manifest["shards"]] == [0, 1, 2, 3, 4]
     assert "4 of 5 shards done" in lines[0] and len(lines) == 2
     assert json.loads((copy / labels.MANIFEST_FILE).read_text())["maps"] == 40
+
+
+def test_a_packed_store_unpacks_to_the_same_shards(store, tmp_path):
+    cfg, path, manifest = store
+    pack = tmp_path / "labels.npz"
+    packed = labels.pack_store(path, pack)
+    assert (packed["shards"], packed["maps"]) == (4, 32)
+    assert packed["bytes"] < sum(p.stat().st_size for p in labels.load_store(path))
+    into = tmp_path / "unpacked"
+    keep = labels.shard_path(path, 2)  # a shard the new store already holds stays as it is
+    into.mkdir()
+    (into / keep.name).write_bytes(keep.read_bytes())
+    (into / labels.STORE_FILE).write_text((path / labels.STORE_FILE).read_text())
+    again = labels.unpack_store(cfg, pack, into, log=lambda s: None)
+    assert again["shards"] == manifest["shards"]
+    for i in range(4):
+        mine, theirs = _shard_arrays(labels.shard_path(into, i)), _shard_arrays(labels.shard_path(path, i))
+        assert mine.keys() == theirs.keys()
+        for k in mine:
+            np.testing.assert_array_equal(mine[k], theirs[k], err_msg=f"shard {i}, {k}")
+
+
+def test_a_pack_is_refused_by_another_recipe_or_with_altered_costs(store, tmp_path):
+    cfg, path, _ = store
+    pack = tmp_path / "labels.npz"
+    labels.pack_store(path, pack)
+    with pytest.raises(labels.StoreError, match="other settings.*labels.seed"):
+        labels.unpack_store(store_config(tmp_path / "x", **{"labels.seed": 5}), pack)
+    with np.load(pack) as f:
+        arrays = {k: f[k] for k in f.files}
+    arrays["cost_1"] = arrays["cost_1"] + 0.5
+    bad = tmp_path / "bad.npz"
+    np.savez(bad, **arrays)
+    with pytest.raises(labels.StoreError, match="shard 1's maps, made again, give other costs"):
+        labels.unpack_store(cfg, bad, tmp_path / "y", log=lambda s: None)
+    (tmp_path / "junk.npz").write_bytes(b"not a zip")
+    with pytest.raises(labels.StoreError, match="not a readable label pack"):
+        labels.unpack_store(cfg, tmp_path / "junk.npz", tmp_path / "z")
+
+
+def test_train_py_packs_and_unpacks_a_store(store, tmp_path, capsys):
+    cfg, path, manifest = store
+    if str(ROOT) not in sys.path:
+        sys.path.insert(0, str(ROOT))
+    import train
+    from armata_jax.train import config as config_lib
+
+    config_file = tmp_path / "labels.yaml"
+    config_lib.save(cfg, config_file)
+    pack = tmp_path / "labels.npz"
+    assert train.main(["--config", str(config_file), "--labels-pack", str(pack)]) == 0
+    assert "4 shards, 32 maps" in capsys.readouterr().out
+    into = tmp_path / "again"
+    assert train.main(["--config", str(config_file), "--set", f"labels.dir={into}",
+                       "--labels-unpack", str(pack)]) == 0
+    assert labels.rebuild_manifest(into)["shards"] == manifest["shards"]
+    capsys.readouterr()
+    assert train.main(["--config", str(config_file), "--labels-unpack", str(tmp_path / "none.npz")]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("train.py: error: ") and "not a readable label pack" in err and err.count("\n") == 1
 
 
 def test_bad_teachers_and_empty_stores_are_refused(tmp_path):

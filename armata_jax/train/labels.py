@@ -26,6 +26,10 @@ shipped model), or ``pyvrp:S`` for a slice that checks it. To keep the compiled 
 few, the teacher solves each shard padded to ``n`` rounded up to a multiple
 of ``labels.pad_areas`` areas, with a route-length bound rounded up to a
 multiple of 4; shards store the maps unpadded.
+
+:func:`pack_store` writes a store's plans without its maps to one small
+file, and :func:`unpack_store` makes the maps again from the recipe (the
+costs checked equal), so a store can travel in git to a new machine.
 """
 
 from __future__ import annotations
@@ -33,8 +37,10 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Any, Callable
@@ -364,23 +370,116 @@ def _spawn(config: Config, store: Path, workers: int, log: Callable[[str], None]
     config_lib.save(config, config_path)
     cores = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
     procs = []
+    # A terminated parent stops its workers (the finally below); a killed one
+    # takes them with it where the OS can (Linux: the parent-death signal).
+    handler = None
+    if threading.current_thread() is threading.main_thread():
+        handler = signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))
     try:
         for w in range(workers):
-            pin = None
-            if len(cores) >= workers:
-                core = cores[w]
-                pin = lambda core=core: os.sched_setaffinity(0, {core})
+            core = cores[w] if len(cores) >= workers else None
             cmd = [sys.executable, "-m", "armata_jax.train.labels", str(config_path), str(store),
                    "--worker", str(w), "--workers", str(workers)]
-            procs.append(subprocess.Popen(cmd, preexec_fn=pin))
+            procs.append(subprocess.Popen(cmd, preexec_fn=lambda core=core: _worker_setup(core)))
         codes = [p.wait() for p in procs]
     finally:
         for p in procs:
             if p.poll() is None:
                 p.kill()
+                p.wait()
         config_path.unlink(missing_ok=True)
+        if handler is not None:
+            signal.signal(signal.SIGTERM, handler)
     if any(codes):
         raise RuntimeError(f"label workers failed with exit codes {codes}")
+
+
+def _worker_setup(core: int | None) -> None:
+    """In a worker before it runs: pinned to ``core``; killed when its parent dies (Linux)."""
+    if core is not None:
+        os.sched_setaffinity(0, {core})
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        PR_SET_PDEATHSIG = 1
+        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
+
+
+def pack_store(store: str | os.PathLike, path: str | os.PathLike) -> dict:
+    """Write ``store``'s plans, costs and records, without its maps, to one
+    compressed file at ``path`` (atomically); returns ``{"shards", "maps",
+    "bytes"}``. The maps are a pure function of the store's recipe and a
+    shard's index (:func:`shard_maps`), so :func:`unpack_store` makes them
+    again: a pack is a few hundred bytes per map where a shard is kilobytes,
+    small enough to keep a store in git between machines."""
+    store, path = Path(store), Path(path)
+    paths = load_store(store)
+    arrays: dict[str, np.ndarray] = {"recipe": np.asarray((store / STORE_FILE).read_text())}
+    maps = 0
+    for shard in paths:
+        _, solution, cost, record = read_shard(shard)
+        plans = np.stack([np.asarray(getattr(solution, k)) for k in _SOLUTION_KEYS])
+        if plans.min() < 0:
+            raise StoreError(f"{shard}: a plan with padding (-1) cannot be packed")
+        dtype = np.uint8 if plans.max() < 256 else np.int32
+        i = record["index"]
+        arrays[f"plans_{i}"] = plans.astype(dtype)
+        arrays[f"cost_{i}"] = cost
+        arrays[f"meta_{i}"] = np.asarray(json.dumps(record))
+        maps += record["count"]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + f".{os.getpid()}.tmp")
+    with open(tmp, "wb") as f:
+        np.savez_compressed(f, **arrays)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+    return {"shards": len(paths), "maps": maps, "bytes": path.stat().st_size}
+
+
+def unpack_store(config: Config, path: str | os.PathLike, store: str | os.PathLike | None = None, *,
+                 log: Callable[[str], None] = print) -> dict:
+    """Fill ``config``'s store (``labels.dir`` unless ``store``) from a pack
+    of :func:`pack_store`: each shard the store lacks gets its maps made
+    again from the recipe and is written with the packed plans, checked
+    valid and their costs equal to the packed ones (maps made differently,
+    by another JAX version say, are refused). The pack's recipe must be
+    ``config``'s. Returns the manifest."""
+    try:
+        with np.load(path) as f:
+            arrays = {k: f[k] for k in f.files}
+    except (OSError, ValueError) as err:
+        raise StoreError(f"{path}: not a readable label pack: {err}") from None
+    if "recipe" not in arrays:
+        raise StoreError(f"{path}: not a label pack (no recipe)")
+    recipe, mine = json.loads(str(arrays["recipe"])), store_recipe(config)
+    if recipe != mine:
+        differ = sorted(f"{s}.{k}" for s in mine for k in mine[s] if recipe.get(s, {}).get(k) != mine[s][k])
+        raise StoreError(f"{path} packs a store of other settings ({', '.join(differ)}); "
+                         "unpack it with the config that made it")
+    store = open_store(config, config.labels.dir if store is None else store)
+    done = set(shard_indices(store))
+    indices = sorted(int(k.split("_")[1]) for k in arrays if k.startswith("plans_"))
+    for i in indices:
+        if i in done:
+            continue
+        maps = shard_maps(config.data, config.labels, i)
+        plans = arrays[f"plans_{i}"].astype(np.int32)
+        if plans.shape[1:] != (maps.centers.shape[0], maps.centers.shape[1]):
+            raise StoreError(f"{path}: shard {i}'s plans are {plans.shape[1:]}, its maps "
+                             f"{tuple(maps.centers.shape[:2])}: made by another generator")
+        solution = Solution(**{k: jnp.asarray(plans[j]) for j, k in enumerate(_SOLUTION_KEYS)})
+        meta = json.loads(str(arrays[f"meta_{i}"]))
+        cost = np.asarray(_evaluate_batch(maps, solution), np.float32)
+        packed = arrays[f"cost_{i}"]
+        if not np.allclose(cost, packed, rtol=1e-5, atol=1e-5):
+            worst = float(np.max(np.abs(cost - packed)))
+            raise StoreError(f"{path}: shard {i}'s maps, made again, give other costs (by up to {worst:.3g}): "
+                             "made by another generator or JAX version")
+        write_shard(store, i, maps, solution, meta)
+    manifest = rebuild_manifest(store)
+    log(f"{store}: {len(indices)} shards in {path}, {len([i for i in indices if i not in done])} unpacked")
+    return manifest
 
 
 def load_store(store: str | os.PathLike) -> list[Path]:
