@@ -125,8 +125,9 @@ class LabelsSection:
 
     dir: str = "data/labels"
     # A model strategy (decoded by teacher_model) or "pyvrp:S"; a fixed amount of
-    # search (+refine:R/K), not a time budget, makes labels independent of the load.
-    teacher: str = "augment:8+refine:10/16"
+    # search (+refine:R or +refine:R/K), not a time budget, makes labels
+    # independent of the load.
+    teacher: str = "augment:8+refine:10"
     teacher_model: str = ""  # a saved model directory; "": the shipped model
     shards: int = 100
     shard_size: int = 64  # maps per shard, all of one (m, n)
