@@ -77,11 +77,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--resume", action="store_true", help="continue the run in --run-dir from its last checkpoint")
     parser.add_argument("--labels-only", action="store_true",
                         help="make (or finish) the config's label store in labels.dir, then stop")
-    parser.add_argument("--labels-pack", metavar="FILE",
-                        help="write the config's label store's plans (not its maps) to FILE, then stop")
-    parser.add_argument("--labels-unpack", metavar="FILE",
-                        help="add the shards packed in FILE to the config's label store (maps made again "
-                             "from the recipe), then stop; with --labels-only, then make the rest")
+    parser.add_argument("--labels-pack", metavar="PATH",
+                        help="write the config's label store's plans (not its maps) to PATH (a .npz file, or "
+                             "a directory of files of 256 shards each, unchanged ones left as they are), then stop")
+    parser.add_argument("--labels-unpack", metavar="PATH",
+                        help="add the shards packed in PATH (a file or such a directory) to the config's label "
+                             "store, maps made again from the recipe, then stop; with --labels-only, then make the rest")
     group = parser.add_argument_group("several processes (one per host, all with the same command)")
     group.add_argument("--coordinator", metavar="HOST:PORT", help="process 0's address, which every process reaches")
     group.add_argument("--num-processes", type=int, metavar="N", help="how many processes train together")
@@ -122,7 +123,7 @@ def main(argv: list[str] | None = None) -> int:
             if args.labels_pack:
                 packed = labels.pack_store(cfg.labels.dir, args.labels_pack)
                 print(f"{args.labels_pack}: {packed['shards']} shards, {packed['maps']} maps, "
-                      f"{packed['bytes'] / 2**20:.1f} MiB")
+                      f"{packed['bytes'] / 2**20:.1f} MiB, {len(packed['written'])} file(s) written")
             if args.labels_unpack:
                 labels.unpack_store(cfg, args.labels_unpack)
         except labels.StoreError as err:

@@ -232,6 +232,12 @@ def test_train_py_packs_and_unpacks_a_store(store, tmp_path, capsys):
                        "--labels-unpack", str(pack)]) == 0
     assert labels.rebuild_manifest(into)["shards"] == manifest["shards"]
     capsys.readouterr()
+    # A directory of blocks: unchanged blocks are not written again.
+    blocks = tmp_path / "packs"
+    assert labels.pack_store(path, blocks)["written"] == [blocks / "shards_000000-000255.npz"]
+    assert labels.pack_store(path, blocks)["written"] == []
+    assert labels.unpack_store(cfg, blocks, tmp_path / "from_blocks", log=lambda s: None)["shards"] == \
+        manifest["shards"]
     assert train.main(["--config", str(config_file), "--labels-unpack", str(tmp_path / "none.npz")]) == 1
     err = capsys.readouterr().err
     assert err.startswith("train.py: error: ") and "not a readable label pack" in err and err.count("\n") == 1

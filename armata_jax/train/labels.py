@@ -405,25 +405,19 @@ def _worker_setup(core: int | None) -> None:
         ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
 
 
-def pack_store(store: str | os.PathLike, path: str | os.PathLike) -> dict:
-    """Write ``store``'s plans, costs and records, without its maps, to one
-    compressed file at ``path`` (atomically); returns ``{"shards", "maps",
-    "bytes"}``. The maps are a pure function of the store's recipe and a
-    shard's index (:func:`shard_maps`), so :func:`unpack_store` makes them
-    again: a pack is a few hundred bytes per map where a shard is kilobytes,
-    small enough to keep a store in git between machines."""
-    store, path = Path(store), Path(path)
-    paths = load_store(store)
-    arrays: dict[str, np.ndarray] = {"recipe": np.asarray((store / STORE_FILE).read_text())}
+PACK_BLOCK = 256  # shards per file of a packed directory
+
+
+def _write_pack(path: Path, recipe: str, shards: list[Path]) -> int:
+    arrays: dict[str, np.ndarray] = {"recipe": np.asarray(recipe)}
     maps = 0
-    for shard in paths:
+    for shard in shards:
         _, solution, cost, record = read_shard(shard)
         plans = np.stack([np.asarray(getattr(solution, k)) for k in _SOLUTION_KEYS])
         if plans.min() < 0:
             raise StoreError(f"{shard}: a plan with padding (-1) cannot be packed")
-        dtype = np.uint8 if plans.max() < 256 else np.int32
         i = record["index"]
-        arrays[f"plans_{i}"] = plans.astype(dtype)
+        arrays[f"plans_{i}"] = plans.astype(np.uint8 if plans.max() < 256 else np.int32)
         arrays[f"cost_{i}"] = cost
         arrays[f"meta_{i}"] = np.asarray(json.dumps(record))
         maps += record["count"]
@@ -434,51 +428,101 @@ def pack_store(store: str | os.PathLike, path: str | os.PathLike) -> dict:
         f.flush()
         os.fsync(f.fileno())
     os.replace(tmp, path)
-    return {"shards": len(paths), "maps": maps, "bytes": path.stat().st_size}
+    return maps
+
+
+def _pack_records(path: Path) -> dict[int, dict]:
+    with np.load(path) as f:
+        return {int(k.split("_")[1]): json.loads(str(f[k])) for k in f.files if k.startswith("meta_")}
+
+
+def pack_store(store: str | os.PathLike, path: str | os.PathLike) -> dict:
+    """Write ``store``'s plans, costs and records, without its maps, compressed:
+    to one file if ``path`` ends in ``.npz``, else to a directory of files of
+    :data:`PACK_BLOCK` consecutive shard indices each, where a file whose
+    shards have not changed is left as it is (so a store kept in git grows by
+    its new blocks). Each file is written atomically. Returns ``{"shards",
+    "maps", "bytes", "written"}``.
+
+    The maps are a pure function of the store's recipe and a shard's index
+    (:func:`shard_maps`), so :func:`unpack_store` makes them again: a pack
+    holds a few hundred bytes per map where a shard holds kilobytes."""
+    store, path = Path(store), Path(path)
+    paths = load_store(store)
+    recipe = (store / STORE_FILE).read_text()
+    records = {shard_index(p): read_record(p) for p in paths}
+    if path.suffix == ".npz":
+        groups = {path: paths}
+    else:
+        groups: dict[Path, list[Path]] = {}
+        for p in paths:
+            first = shard_index(p) // PACK_BLOCK * PACK_BLOCK
+            groups.setdefault(path / f"shards_{first:06d}-{first + PACK_BLOCK - 1:06d}.npz", []).append(p)
+    written = []
+    for file, shards in groups.items():
+        if file.exists() and path.suffix != ".npz":
+            try:
+                if _pack_records(file) == {shard_index(p): records[shard_index(p)] for p in shards}:
+                    continue
+            except (OSError, ValueError):
+                pass
+        _write_pack(file, recipe, shards)
+        written.append(file)
+    files = [path] if path.suffix == ".npz" else sorted(path.glob("shards_*.npz"))
+    return {"shards": len(paths), "maps": sum(r["count"] for r in records.values()),
+            "bytes": sum(f.stat().st_size for f in files), "written": written}
 
 
 def unpack_store(config: Config, path: str | os.PathLike, store: str | os.PathLike | None = None, *,
                  log: Callable[[str], None] = print) -> dict:
     """Fill ``config``'s store (``labels.dir`` unless ``store``) from a pack
-    of :func:`pack_store`: each shard the store lacks gets its maps made
-    again from the recipe and is written with the packed plans, checked
-    valid and their costs equal to the packed ones (maps made differently,
-    by another JAX version say, are refused). The pack's recipe must be
-    ``config``'s. Returns the manifest."""
-    try:
-        with np.load(path) as f:
-            arrays = {k: f[k] for k in f.files}
-    except (OSError, ValueError) as err:
-        raise StoreError(f"{path}: not a readable label pack: {err}") from None
-    if "recipe" not in arrays:
-        raise StoreError(f"{path}: not a label pack (no recipe)")
-    recipe, mine = json.loads(str(arrays["recipe"])), store_recipe(config)
-    if recipe != mine:
-        differ = sorted(f"{s}.{k}" for s in mine for k in mine[s] if recipe.get(s, {}).get(k) != mine[s][k])
-        raise StoreError(f"{path} packs a store of other settings ({', '.join(differ)}); "
-                         "unpack it with the config that made it")
-    store = open_store(config, config.labels.dir if store is None else store)
-    done = set(shard_indices(store))
-    indices = sorted(int(k.split("_")[1]) for k in arrays if k.startswith("plans_"))
-    for i in indices:
-        if i in done:
-            continue
-        maps = shard_maps(config.data, config.labels, i)
-        plans = arrays[f"plans_{i}"].astype(np.int32)
-        if plans.shape[1:] != (maps.centers.shape[0], maps.centers.shape[1]):
-            raise StoreError(f"{path}: shard {i}'s plans are {plans.shape[1:]}, its maps "
-                             f"{tuple(maps.centers.shape[:2])}: made by another generator")
-        solution = Solution(**{k: jnp.asarray(plans[j]) for j, k in enumerate(_SOLUTION_KEYS)})
-        meta = json.loads(str(arrays[f"meta_{i}"]))
-        cost = np.asarray(_evaluate_batch(maps, solution), np.float32)
-        packed = arrays[f"cost_{i}"]
-        if not np.allclose(cost, packed, rtol=1e-5, atol=1e-5):
-            worst = float(np.max(np.abs(cost - packed)))
-            raise StoreError(f"{path}: shard {i}'s maps, made again, give other costs (by up to {worst:.3g}): "
-                             "made by another generator or JAX version")
-        write_shard(store, i, maps, solution, meta)
+    of :func:`pack_store` (a file, or a directory of them): each shard the
+    store lacks gets its maps made again from the recipe and is written with
+    the packed plans, checked valid and their costs equal to the packed ones
+    (maps made differently, by another JAX version say, are refused). The
+    pack's recipe must be ``config``'s. Returns the manifest."""
+    path = Path(path)
+    files = sorted(path.glob("shards_*.npz")) if path.is_dir() else [path]
+    if not files:
+        raise StoreError(f"{path}: no label pack (shards_*.npz) in this directory")
+    mine = store_recipe(config)
+    store = None if store is None else Path(store)
+    packed = unpacked = 0
+    for file in files:
+        try:
+            with np.load(file) as f:
+                arrays = {k: f[k] for k in f.files}
+        except (OSError, ValueError) as err:
+            raise StoreError(f"{file}: not a readable label pack: {err}") from None
+        if "recipe" not in arrays:
+            raise StoreError(f"{file}: not a label pack (no recipe)")
+        recipe = json.loads(str(arrays["recipe"]))
+        if recipe != mine:
+            differ = sorted(f"{s}.{k}" for s in mine for k in mine[s] if recipe.get(s, {}).get(k) != mine[s][k])
+            raise StoreError(f"{file} packs a store of other settings ({', '.join(differ)}); "
+                             "unpack it with the config that made it")
+        store = open_store(config, config.labels.dir if store is None else store)
+        done = set(shard_indices(store))
+        indices = sorted(int(k.split("_")[1]) for k in arrays if k.startswith("plans_"))
+        packed += len(indices)
+        for i in indices:
+            if i in done:
+                continue
+            maps = shard_maps(config.data, config.labels, i)
+            plans = arrays[f"plans_{i}"].astype(np.int32)
+            if plans.shape[1:] != tuple(maps.centers.shape[:2]):
+                raise StoreError(f"{file}: shard {i}'s plans are {plans.shape[1:]}, its maps "
+                                 f"{tuple(maps.centers.shape[:2])}: made by another generator")
+            solution = Solution(**{k: jnp.asarray(plans[j]) for j, k in enumerate(_SOLUTION_KEYS)})
+            cost = np.asarray(_evaluate_batch(maps, solution), np.float32)
+            if not np.allclose(cost, arrays[f"cost_{i}"], rtol=1e-5, atol=1e-5):
+                worst = float(np.max(np.abs(cost - arrays[f"cost_{i}"])))
+                raise StoreError(f"{file}: shard {i}'s maps, made again, give other costs (by up to "
+                                 f"{worst:.3g}): made by another generator or JAX version")
+            write_shard(store, i, maps, solution, json.loads(str(arrays[f"meta_{i}"])))
+            unpacked += 1
     manifest = rebuild_manifest(store)
-    log(f"{store}: {len(indices)} shards in {path}, {len([i for i in indices if i not in done])} unpacked")
+    log(f"{store}: {packed} shards in {path}, {unpacked} unpacked")
     return manifest
 
 
