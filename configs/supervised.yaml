@@ -6,9 +6,10 @@
 # The data section is the shipped model's training distribution; the teacher
 # is the shipped model with augment:8 and a descent of 10 rounds per map: a
 # fixed amount of work, so the labels are the same however busy the machine
-# (a time budget, augment:8+refine@0.05, is not). It is 0.67% above PyVRP at
-# 2 s for 0.061 core-s per map; kicks of iterated local search (+refine:10/K)
-# buy 0.3% more at 4x the cost (benchmarks/teacher_cost.py, docs/recipes.md).
+# (a time budget, augment:8+refine@0.05, is not). It is 0.78% above PyVRP at
+# 2 s for 0.058 core-s per map; kicks of iterated local search (+refine:10/K)
+# buy 0.44% more at 4x the cost, 0.91% at 13x (benchmarks/teacher_cost.py,
+# docs/recipes.md).
 # The model is the shipped size with layer norm: no batch statistics.
 seed: 0
 model: {d: 64, layers: 2, heads: 4, d_corner: 64, d_pattern: 64, graph: knn, k: 10, agents_encoder: false,
