@@ -58,6 +58,9 @@ class RolloutResult:
       batch_stats: updated running averages when ``update_stats``, else the input's.
       step_regret: (B, N) expected mode regret per decision (:func:`decide`),
         when :func:`score` was given ``mode_regret``; else None.
+      step_agree: (B, N) bools, the scored decision is the one the policy
+        takes greedily in that state (area, corner and pattern), when
+        :func:`score` was given ``agreement``; else None.
     """
 
     solution: Solution
@@ -68,6 +71,7 @@ class RolloutResult:
     step_entropy: jax.Array
     batch_stats: Any
     step_regret: jax.Array | None = None
+    step_agree: jax.Array | None = None
 
 
 @struct.dataclass
@@ -473,7 +477,7 @@ def sample(
 def score(
     variables: Variables, config: ModelConfig, instances: Instance, solutions: Solution, *,
     train: bool = False, remat: bool = False, samples: int = 1,
-    mode_regret: jax.Array | None = None,
+    mode_regret: jax.Array | None = None, agreement: bool = False,
 ) -> RolloutResult:
     """Teacher-forced re-scoring of given ``solutions``, all decisions at once.
 
@@ -488,6 +492,8 @@ def score(
     backward pass instead of storing them. ``mode_regret``
     (B * samples, N, 8): each decision's regret of every mode; the result's
     ``step_regret`` then holds the expected regret of each decision.
+    ``agreement``: also decide greedily in every state (a second pass of the
+    decision network, no gradient), for the result's ``step_agree``.
     """
     folded = fold(variables, config)
     cache, stats = encode_batch(variables, config, instances, train=train, folded=folded)
@@ -507,7 +513,14 @@ def score(
                 mode_regret=reg)
             if remat:
                 step = jax.checkpoint(step)
-            return jax.vmap(step)(obs, aa, rr)[1:]
+            out = jax.vmap(step)(obs, aa, rr)[1:]
+            if agreement:
+                greedy = jax.vmap(lambda o: decide(
+                    variables, config, c, o, folded=folded, train=train, axis_name=axis)[0])(obs)
+                greedy = jax.lax.stop_gradient(greedy)
+                out = (*out, (greedy.area == aa.area) & (greedy.corner == aa.corner)
+                       & (greedy.pattern == aa.pattern))
+            return out
 
         return jax.vmap(each, axis_name=SAMPLE_AXIS)(a, r)
 
@@ -528,6 +541,7 @@ def score(
         step_entropy=entropy,
         batch_stats=stats,
         step_regret=per_step[2] if mode_regret is not None else None,
+        step_agree=(per_step[-1] & real) if agreement else None,
     )
 
 

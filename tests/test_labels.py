@@ -287,6 +287,27 @@ def test_the_supervised_loss_falls_on_a_fixed_batch(store):
     assert losses[-1] < 0.9 * losses[0]
 
 
+def test_the_differs_loss_moves_only_decisions_unlike_the_greedy_policy(store):
+    cfg, path, _ = store
+    cfg = store_config(path, **{"supervised.loss": "differs"})
+    feed = supervised.LabelFeed(cfg).epoch(cfg.seed, 0)
+    instances, _ = jax.tree_util.tree_map(lambda x: x[0], feed[0])
+    variables = loop.init_train_state(cfg, algorithms.make_optimizer(cfg))
+    variables = {"params": variables.params, "batch_stats": variables.batch_stats}
+    greedy = decoding.rollout(variables, cfg.model, instances, jax.random.PRNGKey(0), greedy=True).solution
+    own = decoding.score(variables, cfg.model, instances, greedy, agreement=True)
+    real = np.arange(instances.centers.shape[1])[None] < np.asarray(instances.num_areas)[:, None]
+    # The policy's own greedy plan agrees at every real decision: nothing to move.
+    np.testing.assert_array_equal(np.asarray(own.step_agree), real)
+    assert float(supervised.supervised_loss(own.step_logp, instances, ~own.step_agree)) == 0.0
+    # A label that differs somewhere is moved there only, and the loss falls.
+    batch = jax.tree_util.tree_map(lambda x: x[0], feed[0])
+    losses = metric_over_steps(cfg, supervised.supervised_step, batch, jax.random.PRNGKey(0), 30, "loss")
+    agree = metric_over_steps(cfg, supervised.supervised_step, batch, jax.random.PRNGKey(0), 30, "agree")
+    assert losses[-1] < 0.9 * losses[0]
+    assert agree[-1] > agree[0]
+
+
 def test_an_interrupted_supervised_run_resumes_to_the_same_parameters(store, tmp_path):
     cfg, path, _ = store
     cfg = store_config(path, **{"train.epochs": 2, "train.instances_per_epoch": 16})

@@ -46,6 +46,7 @@ _CHOICES = {
     "ppo.baseline": ("rollout", "shared", "ema"),
     "train.algorithm": ("reinforce", "ppo", "self_improve", "supervised"),
     "optim.schedule": ("constant", "cosine"),
+    "supervised.loss": ("cross_entropy", "differs"),
 }
 _POSITIVE = {
     "data.min_agents", "data.min_areas", "data.swath", "data.size_buckets",

@@ -104,6 +104,10 @@ class SupervisedSection:
     # Random views (a symmetry of the square and a renumbering of the agents)
     # each label of a batch is trained on.
     views: int = 1
+    # "cross_entropy": every decision of a label; "differs": only the decisions
+    # where the label is not what the policy would choose greedily in that
+    # state (the others' gradient would only sharpen a choice already made).
+    loss: str = "cross_entropy"
 
 
 @dataclass(frozen=True)

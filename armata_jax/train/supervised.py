@@ -19,6 +19,10 @@ Device side, :func:`supervised_step`: every label is trained on under
 ``supervised.views`` random views, each a random symmetry of the unit square
 and a random renumbering of the agents (the label re-expressed in the new
 round-robin order, at the same cost): 8 m! views of a label with m agents.
+``supervised.loss: differs`` keeps only the decisions where the label is not
+the policy's greedy choice in that state (a second, gradient-free pass of
+the decision network finds them; metric ``agree``: the share that is), so
+that near-ties the policy already gets right are not sharpened.
 """
 
 from __future__ import annotations
@@ -130,10 +134,12 @@ def expert_round(config: Config, variables, epoch: int, log=print) -> dict:
     return {"expert_improved": improved / max(count, 1)}
 
 
-def supervised_loss(step_logp: jax.Array, instances: Instance) -> jax.Array:
-    """Mean over the batch's real decisions of ``-log p`` (area, corner and pattern)."""
+def supervised_loss(step_logp: jax.Array, instances: Instance, weight: jax.Array | None = None) -> jax.Array:
+    """Sum over the batch's decisions of ``-weight * log p`` (area, corner and
+    pattern; ``weight`` (B, N), default 1) over the number of real decisions."""
     decisions = jnp.maximum(jnp.sum(instances.num_areas), 1)
-    return -jnp.sum(step_logp) / decisions
+    weighted = step_logp if weight is None else weight * step_logp
+    return -jnp.sum(weighted) / decisions
 
 
 def supervised_step(
@@ -149,10 +155,14 @@ def supervised_step(
     views, view_labels = algorithms.augment_labels(
         key, instances, labels, config.supervised.views - 1, identity_first=False)
 
+    differs = config.supervised.loss == "differs"
+
     def loss_fn(params):
         variables = {"params": params, "batch_stats": ts.batch_stats}
-        scored = decoding.score(variables, model, views, view_labels, train=False, remat=config.train.remat)
-        return supervised_loss(scored.step_logp, views), scored
+        scored = decoding.score(variables, model, views, view_labels, train=False, remat=config.train.remat,
+                                agreement=differs)
+        weight = (~scored.step_agree).astype(jnp.float32) if differs else None
+        return supervised_loss(scored.step_logp, views, weight), scored
 
     (loss, scored), grads = jax.value_and_grad(loss_fn, has_aux=True)(ts.params)
     updates, opt_state = optimizer.update(grads, ts.opt_state, ts.params)
@@ -163,4 +173,7 @@ def supervised_step(
         "entropy": jnp.sum(scored.entropy) / jnp.maximum(jnp.sum(views.num_areas), 1),
         "grad_norm": optax.global_norm(grads),
     }
+    if differs:  # the share of real decisions the policy already takes as the label does
+        real = jnp.arange(scored.step_agree.shape[-1])[None] < views.num_areas[:, None]
+        metrics["agree"] = jnp.sum(scored.step_agree) / jnp.maximum(jnp.sum(real), 1)
     return new, metrics, algorithms.all_finite((loss, grads))
