@@ -267,6 +267,11 @@ def rebuild_manifest(store: str | os.PathLike) -> dict:
     return manifest
 
 
+def _differences(saved: dict, recipe: dict) -> list[str]:
+    """The ``section.key`` names whose values in ``saved`` are not ``recipe``'s."""
+    return sorted(f"{s}.{k}" for s in recipe for k in recipe[s] if saved.get(s, {}).get(k) != recipe[s][k])
+
+
 def open_store(config: Config, store: str | os.PathLike) -> Path:
     """Create ``store`` for ``config``, or check that it was made with the same
     recipe (:func:`store_recipe`); removes temporary files a killed run left."""
@@ -277,7 +282,7 @@ def open_store(config: Config, store: str | os.PathLike) -> Path:
     if path.exists():
         saved = json.loads(path.read_text())
         if saved != recipe:
-            differ = sorted(f"{s}.{k}" for s in recipe for k in recipe[s] if saved.get(s, {}).get(k) != recipe[s][k])
+            differ = _differences(saved, recipe)
             raise StoreError(f"label store {store} was made with other settings ({', '.join(differ)}); "
                              "use another labels.dir or the same settings")
     else:
@@ -498,7 +503,7 @@ def unpack_store(config: Config, path: str | os.PathLike, store: str | os.PathLi
             raise StoreError(f"{file}: not a label pack (no recipe)")
         recipe = json.loads(str(arrays["recipe"]))
         if recipe != mine:
-            differ = sorted(f"{s}.{k}" for s in mine for k in mine[s] if recipe.get(s, {}).get(k) != mine[s][k])
+            differ = _differences(recipe, mine)
             raise StoreError(f"{file} packs a store of other settings ({', '.join(differ)}); "
                              "unpack it with the config that made it")
         store = open_store(config, config.labels.dir if store is None else store)
