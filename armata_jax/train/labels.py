@@ -179,10 +179,10 @@ def store_recipe(config: Config) -> dict:
     return {"data": data, "labels": labels}
 
 
-def _atomic_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
+def _atomic_npz(path: Path, arrays: dict[str, np.ndarray], compressed: bool = False) -> None:
     tmp = path.with_name(path.name + f".{os.getpid()}.tmp")
     with open(tmp, "wb") as f:
-        np.savez(f, **arrays)
+        (np.savez_compressed if compressed else np.savez)(f, **arrays)
         f.flush()
         os.fsync(f.fileno())
     os.replace(tmp, path)
@@ -427,12 +427,7 @@ def _write_pack(path: Path, recipe: str, shards: list[Path]) -> int:
         arrays[f"meta_{i}"] = np.asarray(json.dumps(record))
         maps += record["count"]
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + f".{os.getpid()}.tmp")
-    with open(tmp, "wb") as f:
-        np.savez_compressed(f, **arrays)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    _atomic_npz(path, arrays, compressed=True)
     return maps
 
 
