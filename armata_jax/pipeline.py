@@ -157,6 +157,15 @@ def _heuristic(name: str) -> Callable[[Instance, jax.Array], Solution]:
 _COMPILED: dict = {}  # (stage, shapes) -> what _run calls for them, compiled
 
 
+def clear_compiled() -> None:
+    """Drop every program this process has compiled (the stages compiled apart
+    here and ``jax``'s own caches). A process that meets hundreds of shapes
+    (a label store's worker) runs out of mapped memory otherwise; a
+    persistent compilation cache, where one is set, still has them on disk."""
+    _COMPILED.clear()
+    jax.clear_caches()
+
+
 def _run(fn: Callable, args: tuple, compile_apart: bool, stage: Any = None) -> timing.Timed:
     """``fn(*args)``, timed. With ``compile_apart``, compiled first, once per
     ``stage`` (what identifies the programs; default ``fn``), shapes and

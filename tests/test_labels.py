@@ -66,6 +66,18 @@ def test_every_label_is_valid_and_costs_what_an_independent_scorer_says(store):
     assert sizes == {(2, 6), (2, 8)}
 
 
+def test_a_shards_maps_are_the_generators_maps_of_its_size(store):
+    # One padded program draws every size; its maps must be generate_batch's.
+    cfg, _, _ = store
+    for index in range(4):
+        m, n = labels.shard_size(cfg.data, cfg.labels.seed, index)
+        want = generator.generate_batch(jax.random.fold_in(labels.shard_key(cfg.labels.seed, index), 1), m, n,
+                                        cfg.labels.shard_size, cfg.data.swath)
+        got = labels.shard_maps(cfg.data, cfg.labels, index)
+        for k in ("agents", "centers", "half_sizes", "swath", "area_mask", "agent_mask"):
+            np.testing.assert_array_equal(np.asarray(getattr(got, k)), np.asarray(getattr(want, k)), err_msg=k)
+
+
 def test_a_shard_made_before_homes_reads_with_homes_at_the_starts(store, tmp_path):
     _, path, _ = store
     first = sorted(path.glob("shard_*.npz"))[0]

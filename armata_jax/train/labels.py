@@ -35,6 +35,7 @@ costs checked equal), so a store can travel in git to a new machine.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import os
 import signal
@@ -58,7 +59,7 @@ STORE_FILE = "store.json"
 MANIFEST_FILE = "manifest.json"
 SHARD_GLOB = "shard_*.npz"
 _ROUTE_LEN_STEP = 4
-_BLOCK = 256
+_BLOCK = 1024  # shards per block of the work order: a store stopped early holds every size
 _INSTANCE_KEYS = ("agents", "homes", "centers", "half_sizes", "swath", "return_to_start")
 _SOLUTION_KEYS = ("agent", "area", "corner", "pattern")
 
@@ -85,12 +86,33 @@ def shard_size(data: DataSection, seed: int, index: int) -> tuple[int, int]:
     return int(m), int(n)
 
 
+@functools.partial(jax.jit, static_argnums=(3, 4))
+def _draw_padded(keys: jax.Array, m: jax.Array, n: jax.Array, max_m: int, max_n: int,
+                 swath: jax.Array) -> tuple[Instance, jax.Array]:
+    return jax.vmap(lambda k: generator.generate_padded(k, m, n, max_m, max_n, swath))(keys)
+
+
+def _maps(key: jax.Array, m: int, n: int, count: int, data: DataSection) -> Instance:
+    """``generator.generate_batch(key, m, n, count, data.swath)``, drawn by one
+    program for every size (``generator.generate_padded``, whose real part is
+    the same), so that a store's hundreds of sizes compile once."""
+    keys = jax.random.split(key, count)
+    padded, ok = _draw_padded(keys, jnp.int32(m), jnp.int32(n), data.max_agents, data.max_areas,
+                              jnp.float32(data.swath))
+    if not bool(jnp.all(ok)):
+        raise RuntimeError(f"instance generation failed for {int(jnp.sum(~ok))} of {count} maps with m={m}, "
+                           f"n={n}: the map is too crowded")
+    return padded.replace(agents=padded.agents[:, :m], homes=padded.homes[:, :m], centers=padded.centers[:, :n],
+                          half_sizes=padded.half_sizes[:, :n], area_mask=padded.area_mask[:, :n],
+                          agent_mask=padded.agent_mask[:, :m])
+
+
 def shard_maps(data: DataSection, labels: LabelsSection, index: int) -> Instance:
     """Shard ``index``'s maps, unpadded, with their ``return_to_start``."""
     key = shard_key(labels.seed, index)
     m, n = shard_size(data, labels.seed, index)
     count = labels.shard_size
-    maps = generator.generate_batch(jax.random.fold_in(key, 1), m, n, count, data.swath)
+    maps = _maps(jax.random.fold_in(key, 1), m, n, count, data)
     rts = data_lib.return_to_start_draw(jax.random.fold_in(key, 2), data.return_to_start, count)
     maps = maps.replace(return_to_start=rts)
     apart = data_lib.homes_apart_flags(jax.random.fold_in(key, 3), data.homes, count)
@@ -328,9 +350,20 @@ def _work(config: Config, store: Path, indices: list[int], log: Callable[[str], 
     # In blocks of consecutive indices, so that a run stopped early holds every
     # size; within a block, shards of one program shape run together.
     order = sorted(indices, key=lambda i: (i // _BLOCK, _program_key(config, i), i))
+    shape = None
     for done, index in enumerate(order):
         if stop_after is not None and done >= stop_after:
             return
+        if _program_key(config, index) != shape:
+            # The shards of one program shape are consecutive within a block, so
+            # dropping the compiled programs at each new shape recompiles nothing
+            # the block needs again (a worker that kept its hundreds of programs
+            # ran out of mapped memory); the store's compilation cache reloads
+            # them for the next block.
+            from armata_jax import pipeline
+
+            pipeline.clear_compiled()
+            shape = _program_key(config, index)
         record = solve_shard(config, store, index, teacher)
         rebuild_manifest(store)
         log(f"shard {index}: {record['count']} maps ({record['num_agents']}, {record['num_areas']}), "
