@@ -354,7 +354,8 @@ def _work(config: Config, store: Path, indices: list[int], log: Callable[[str], 
     for done, index in enumerate(order):
         if stop_after is not None and done >= stop_after:
             return
-        if _program_key(config, index) != shape:
+        key = _program_key(config, index)
+        if key != shape:
             # The shards of one program shape are consecutive within a block, so
             # dropping the compiled programs at each new shape recompiles nothing
             # the block needs again (a worker that kept its hundreds of programs
@@ -363,7 +364,7 @@ def _work(config: Config, store: Path, indices: list[int], log: Callable[[str], 
             from armata_jax import pipeline
 
             pipeline.clear_compiled()
-            shape = _program_key(config, index)
+            shape = key
         record = solve_shard(config, store, index, teacher)
         rebuild_manifest(store)
         log(f"shard {index}: {record['count']} maps ({record['num_agents']}, {record['num_areas']}), "
@@ -446,9 +447,8 @@ def _worker_setup(core: int | None) -> None:
 PACK_BLOCK = 256  # shards per file of a packed directory
 
 
-def _write_pack(path: Path, recipe: str, shards: list[Path]) -> int:
+def _write_pack(path: Path, recipe: str, shards: list[Path]) -> None:
     arrays: dict[str, np.ndarray] = {"recipe": np.asarray(recipe)}
-    maps = 0
     for shard in shards:
         _, solution, cost, record = read_shard(shard)
         plans = np.stack([np.asarray(getattr(solution, k)) for k in _SOLUTION_KEYS])
@@ -458,10 +458,8 @@ def _write_pack(path: Path, recipe: str, shards: list[Path]) -> int:
         arrays[f"plans_{i}"] = plans.astype(np.uint8 if plans.max() < 256 else np.int32)
         arrays[f"cost_{i}"] = cost
         arrays[f"meta_{i}"] = np.asarray(json.dumps(record))
-        maps += record["count"]
     path.parent.mkdir(parents=True, exist_ok=True)
     _atomic_npz(path, arrays, compressed=True)
-    return maps
 
 
 def _pack_records(path: Path) -> dict[int, dict]:
