@@ -13,7 +13,7 @@ Subcommands (each also takes ``--help``)::
                  [--method METHOD] [--checkpoint DIR] [--raw-modes] [--seed S] [--workers W]
     armata plot-run RUN_DIR --out FILE.png
     armata compare-runs LABEL=RUN_DIR [LABEL=RUN_DIR ...] --out FILE.png
-                 [--start COST] [--until MINUTES] [--top COST]
+                 [--start COST] [--until MINUTES] [--top COST] [--offset LABEL=MINUTES ...]
 
 ``solve --method`` takes the method strings of :mod:`armata_jax.pipeline`,
 the same as ``evaluate.py --methods``: the model's ``greedy`` (default),
@@ -249,6 +249,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, metavar="FILE.png")
     p.add_argument("--top", type=float, default=None, metavar="COST",
                    help="the highest validation cost drawn (a first epoch far above the rest would flatten them)")
+    p.add_argument("--offset", action="append", default=[], metavar="LABEL=MINUTES",
+                   help="minutes that count to a run before its first epoch (its label store's teacher "
+                        "time): its line starts that far right; repeatable")
     p.set_defaults(func=cmd_compare_runs)
     return parser
 
@@ -599,10 +602,20 @@ def cmd_compare_runs(args) -> int:
         if not sep or not label or not run_dir:
             raise CLIError(f"{item!r} is not of the form LABEL=RUN_DIR")
         runs[label] = run_dir
+    offsets = {}
+    for item in args.offset:
+        label, sep, minutes = item.rpartition("=")
+        try:
+            offsets[label] = float(minutes)
+        except ValueError:
+            sep = ""
+        if not sep or not label or not offsets.get(label, -1.0) >= 0.0:
+            raise CLIError(f"--offset {item!r} is not of the form LABEL=MINUTES (minutes >= 0)")
     refuse_overwrite({f"run {label}": os.path.join(d, "metrics.jsonl") for label, d in runs.items()},
                      {"--out": args.out})
     try:
-        plot.plot_runs_against_time(runs, args.out, args.start, until=args.until, top=args.top)
+        plot.plot_runs_against_time(runs, args.out, args.start, until=args.until, top=args.top,
+                                    offsets=offsets)
     except ValueError as e:
         raise CLIError(str(e)) from None
     print(f"wrote {args.out}")

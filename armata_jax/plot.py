@@ -129,15 +129,21 @@ def _run_rows(run_dir: str | os.PathLike) -> list[dict]:
 def plot_runs_against_time(
     runs: dict[str, str | os.PathLike], path: str | os.PathLike, start: float | None = None,
     title: str = "validation cost (greedy) against training time", until: float | None = None,
-    top: float | None = None,
+    top: float | None = None, offsets: dict[str, float] | None = None,
 ) -> None:
     """Validation greedy cost of several runs against their cumulative epoch
     time (``wall_s``, compilation included, plus an expert iteration's label
     rounds, ``label_s``), one line per run (``runs``: label
     -> run directory). ``start``: the starting model's validation cost, drawn
     at time 0 for every run (runs from one starting model); ``until``: draw
-    only the epochs that end within that many minutes; ``top``: the highest
-    cost on the axis."""
+    only the epochs that end within that many minutes of the run's own time;
+    ``top``: the highest cost on the axis; ``offsets``: label -> minutes spent
+    before a run's first epoch that count to it (a label store's teacher
+    time), added to its times after ``until`` is applied."""
+    offsets = dict(offsets or {})
+    unknown = sorted(set(offsets) - set(runs))
+    if unknown:
+        raise ValueError(f"offsets for runs not drawn: {', '.join(unknown)}")
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(8, 5))
     for label, run_dir in runs.items():
@@ -149,7 +155,10 @@ def plot_runs_against_time(
             minutes, cost = minutes[keep], [c for c, k in zip(cost, keep) if k]
         if start is not None:
             minutes, cost = np.concatenate([[0.0], minutes]), [start] + cost
-        ax.plot(minutes, cost, label=label, marker=".", markersize=3)
+        shift = float(offsets.get(label, 0.0))
+        if shift:
+            label = f"{label} (+{shift:g} min before its first epoch)"
+        ax.plot(minutes + shift, cost, label=label, marker=".", markersize=3)
     ax.set_xlabel("training time, minutes (epoch programs, compilation included)")
     ax.set_ylabel("validation cost, greedy")
     if top is not None:

@@ -391,3 +391,24 @@ def test_compare_runs_draws_runs_against_time(tmp_path, capsys):
     (tmp_path / "empty" / "metrics.jsonl").write_text("")
     code, _, err = run(capsys, "compare-runs", f"e={tmp_path / 'empty'}", "--out", out)
     assert code != 0 and "no epochs yet" in err
+
+
+def test_compare_runs_offsets_a_run_by_its_label_time(tmp_path, capsys, monkeypatch):
+    (tmp_path / "a").mkdir()
+    rows = [{"epoch": i + 1, "val_greedy_cost": c, "wall_s": 60.0} for i, c in enumerate([3.0, 2.5, 2.4])]
+    (tmp_path / "a" / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    from armata_jax import plot
+
+    drawn = {}
+    real = plot.plot_runs_against_time
+    monkeypatch.setattr(plot, "plot_runs_against_time",
+                        lambda runs, out, start, **kw: drawn.update(kw) or real(runs, out, start, **kw))
+    out = tmp_path / "cmp.png"
+    code, _, _ = run(capsys, "compare-runs", f"a={tmp_path / 'a'}", "--offset", "a=190", "--until", "2",
+                     "--out", out)
+    assert code == 0 and drawn["offsets"] == {"a": 190.0} and out.stat().st_size > 1000
+    for bad in ("a=-1", "a=x", "=3", "a"):
+        code, _, err = run(capsys, "compare-runs", f"a={tmp_path / 'a'}", "--offset", bad, "--out", out)
+        assert code != 0 and "LABEL=MINUTES" in err, bad
+    code, _, err = run(capsys, "compare-runs", f"a={tmp_path / 'a'}", "--offset", "b=3", "--out", out)
+    assert code != 0 and "offsets for runs not drawn: b" in err

@@ -1,6 +1,7 @@
 """The label store and supervised training on it: shards, resume after a kill,
 valid labels and their costs, augmented views, the loss, resume, normalisations."""
 
+import dataclasses
 import json
 import os
 import signal
@@ -291,6 +292,27 @@ def test_the_feed_pads_each_bucket_and_depends_on_the_epoch_only(store):
         io.validate_solutions(*flat)
 
 
+def test_the_feed_reads_a_rewritten_shard_again(store, tmp_path):
+    # An expert round rewrites shards in place; the next epoch must train on the new labels.
+    cfg, path, _ = store
+    copy = tmp_path / "copy"
+    copy.mkdir()
+    for p in path.iterdir():
+        if p.is_file():
+            (copy / p.name).write_bytes(p.read_bytes())
+    cfg = store_config(copy, **{"train.instances_per_epoch": 16})
+    feed = supervised.LabelFeed(cfg)
+    before = feed.epoch(cfg.seed, 0)
+    maps, solution, _, record = labels.read_shard(labels.shard_path(copy, 0))
+    # The same order with every area entered at the next corner: another valid label.
+    shifted = dataclasses.replace(solution, corner=(solution.corner + 1) % 4)
+    labels.write_shard(copy, 0, maps, shifted, {k: record[k] for k in ("seed", "teacher", "teacher_model", "seconds")})
+    again = feed.epoch(cfg.seed, 0)
+    fresh = supervised.LabelFeed(cfg).epoch(cfg.seed, 0)
+    assert leaves_equal(again, fresh)
+    assert not leaves_equal(again, before)
+
+
 def test_the_supervised_loss_falls_on_a_fixed_batch(store):
     cfg, path, _ = store
     feed = supervised.LabelFeed(cfg).epoch(cfg.seed, 0)
@@ -329,6 +351,32 @@ def test_an_interrupted_supervised_run_resumes_to_the_same_parameters(store, tmp
     assert int(resumed.epoch) == 2
     assert leaves_equal(full.params, resumed.params)
     assert leaves_equal(full.opt_state, resumed.opt_state)
+
+
+def test_a_branched_run_resumes_as_the_uninterrupted_one(store, tmp_path):
+    # benchmarks/branch_run.py: two arms continue one checkpoint; with the config
+    # unchanged the branch must end where the uninterrupted run does.
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("branch_run", ROOT / "benchmarks" / "branch_run.py")
+    branch_run = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(branch_run)
+    cfg, path, _ = store
+    cfg = store_config(path, **{"train.epochs": 2, "train.instances_per_epoch": 16})
+    full = train(cfg, tmp_path / "full")
+    train(cfg, tmp_path / "cut", stop_after_epochs=1)
+    assert branch_run.branch(tmp_path / "cut", tmp_path / "arm", []) == 1
+    arm = loop.config_lib.load(tmp_path / "arm" / "config.yaml")
+    resumed = train(arm, tmp_path / "arm", resume=True)
+    assert leaves_equal(full.params, resumed.params) and leaves_equal(full.opt_state, resumed.opt_state)
+    epochs = [json.loads(line)["epoch"] for line in (tmp_path / "arm" / "metrics.jsonl").read_text().splitlines()]
+    assert epochs == [1, 2]
+    # An override lands in the branch's config; the source run is left alone.
+    branch_run.branch(tmp_path / "cut", tmp_path / "arm2", ["supervised.loss=differs"])
+    assert loop.config_lib.load(tmp_path / "arm2" / "config.yaml").supervised.loss == "differs"
+    assert loop.config_lib.load(tmp_path / "cut" / "config.yaml").supervised.loss == "cross_entropy"
+    with pytest.raises(SystemExit, match="exists"):
+        branch_run.branch(tmp_path / "cut", tmp_path / "arm", [])
 
 
 @pytest.mark.parametrize("norm", ["layer", "rms", "none", "batch"])

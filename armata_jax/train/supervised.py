@@ -8,7 +8,8 @@ so a label is scored as the policy that decodes would score it.
 
 Host side, :class:`LabelFeed` reads the store's shards
 (:mod:`armata_jax.train.labels`) when an epoch starts, so shards written by a
-labelling run still going join the next epoch. Each round of an epoch takes one
+labelling run still going, or rewritten by an expert round, join the next
+epoch. Each round of an epoch takes one
 batch per size bucket (``data.size_buckets``), each batch ``train.batch_size``
 labels of one shard of that bucket (the shard uniform among the bucket's, its
 rows drawn without replacement), padded to the bucket's shapes. The choice
@@ -56,18 +57,23 @@ class LabelFeed:
         self.store = Path(config.labels.dir if store is None else store)
         self.buckets = data_lib.size_buckets(config.data) if config.data.size_buckets > 1 else [None]
         self._shards: dict[int, tuple[Instance, Solution]] = {}
+        self._stamps: dict[int, tuple[int, int]] = {}
 
     def _shapes(self, b: int) -> tuple[int, int]:
         bucket, d = self.buckets[b], self.config.data
         return (d.max_agents, d.max_areas) if bucket is None else (bucket.max_agents, bucket.max_areas)
 
     def _refresh(self) -> list[list[int]]:
-        """Read new shards; the indices of each bucket's shards, sorted."""
+        """Read new and rewritten shards; the indices of each bucket's shards, sorted."""
         for path in labels_lib.load_store(self.store):
             index = labels_lib.shard_index(path)
-            if index not in self._shards:
+            # A shard is replaced by a rename, so a rewritten one has a new stamp.
+            info = path.stat()
+            stamp = (info.st_mtime_ns, info.st_ino)
+            if self._stamps.get(index) != stamp:
                 instances, solution, _, _ = labels_lib.read_shard(path)
                 self._shards[index] = (instances, solution)
+                self._stamps[index] = stamp
         per_bucket: list[list[int]] = [[] for _ in self.buckets]
         batch = self.config.train.batch_size
         for index in sorted(self._shards):
