@@ -40,6 +40,15 @@ def store(tmp_path_factory):
     return cfg, Path(cfg.labels.dir), manifest
 
 
+def _copy_store(path, copy):
+    """A copy of the store's files (shards and manifest) in ``copy``, for a test that changes them."""
+    copy.mkdir()
+    for p in path.iterdir():
+        if p.is_file():
+            (copy / p.name).write_bytes(p.read_bytes())
+    return copy
+
+
 def _shard_arrays(path):
     with np.load(path) as f:
         return {k: f[k] for k in f.files if k != "meta"}
@@ -178,11 +187,7 @@ def test_a_store_refuses_other_settings_and_extends_to_more_shards(store, tmp_pa
     cfg, path, _ = store
     with pytest.raises(labels.StoreError, match="labels.seed"):
         labels.make_store(store_config(path, **{"labels.seed": 5}), log=lambda s: None)
-    copy = tmp_path / "copy"
-    copy.mkdir()
-    for p in path.iterdir():
-        if p.is_file():
-            (copy / p.name).write_bytes(p.read_bytes())
+    copy = _copy_store(path, tmp_path / "copy")
     lines = []
     manifest = labels.make_store(store_config(copy, **{"labels.shards": 5}), log=lines.append)
     assert [r["index"] for r in manifest["shards"]] == [0, 1, 2, 3, 4]
@@ -295,11 +300,7 @@ def test_the_feed_pads_each_bucket_and_depends_on_the_epoch_only(store):
 def test_the_feed_reads_a_rewritten_shard_again(store, tmp_path):
     # An expert round rewrites shards in place; the next epoch must train on the new labels.
     cfg, path, _ = store
-    copy = tmp_path / "copy"
-    copy.mkdir()
-    for p in path.iterdir():
-        if p.is_file():
-            (copy / p.name).write_bytes(p.read_bytes())
+    copy = _copy_store(path, tmp_path / "copy")
     cfg = store_config(copy, **{"train.instances_per_epoch": 16})
     feed = supervised.LabelFeed(cfg)
     before = feed.epoch(cfg.seed, 0)
@@ -404,11 +405,7 @@ def test_models_saved_before_norm_existed_load_as_batch_norm(tmp_path):
 
 def test_expert_rounds_keep_the_cheaper_label_of_each_map(store, tmp_path):
     cfg, path, _ = store
-    copy = tmp_path / "expert"
-    copy.mkdir()
-    for p in path.iterdir():
-        if p.is_file():
-            (copy / p.name).write_bytes(p.read_bytes())
+    copy = _copy_store(path, tmp_path / "expert")
     before = {i: labels.read_shard(labels.shard_path(copy, i))[2] for i in range(4)}
     cfg = store_config(copy, **{"expert.every": 1, "expert.shards": 3, "expert.teacher": "greedy+refine:3",
                                 "labels.shards": 5, "train.epochs": 2, "train.instances_per_epoch": 16})
