@@ -604,13 +604,14 @@ def cmd_compare_runs(args) -> int:
         runs[label] = run_dir
     offsets = {}
     for item in args.offset:
-        label, sep, minutes = item.rpartition("=")
+        label, sep, text = item.rpartition("=")
         try:
-            offsets[label] = float(minutes)
+            minutes = float(text)
         except ValueError:
-            sep = ""
-        if not sep or not label or not offsets.get(label, -1.0) >= 0.0:
+            minutes = float("nan")
+        if not sep or not label or not minutes >= 0.0:  # also refuses nan
             raise CLIError(f"--offset {item!r} is not of the form LABEL=MINUTES (minutes >= 0)")
+        offsets[label] = minutes
     refuse_overwrite({f"run {label}": os.path.join(d, "metrics.jsonl") for label, d in runs.items()},
                      {"--out": args.out})
     try:
