@@ -426,3 +426,24 @@ def test_expert_rounds_keep_the_cheaper_label_of_each_map(store, tmp_path):
         np.testing.assert_allclose(cost, decoding.evaluate_batch(maps, solution), rtol=1e-6)
         if record.get("improved"):
             assert "policy before epoch" in record["teacher"]
+
+
+def test_a_store_of_the_models_own_greedy_plans_is_at_distance_zero(store, tmp_path):
+    # benchmarks/label_distance.py: the shipped model agrees with its own greedy
+    # plans at every decision; the search's labels (the fixture's) it does not.
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("label_distance", ROOT / "benchmarks" / "label_distance.py")
+    label_distance = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(label_distance)
+    cfg, path, _ = store
+    own = store_config(tmp_path / "own", **{"labels.teacher": "greedy+raw", "labels.shards": 2})
+    labels.make_store(own, log=lambda s: None)
+    model = inference.load_model()
+    near = label_distance.distance(model, own.labels.dir, [0, 1])
+    decisions = sum(int(np.sum(labels.read_shard(labels.shard_path(own.labels.dir, i))[0].num_areas)) for i in (0, 1))
+    assert near["agree"] == 1.0 and near["decisions"] == decisions
+    assert near["label_cost"] == pytest.approx(near["greedy_raw"], rel=1e-5)
+    far = label_distance.distance(model, str(path), [0, 1])
+    assert far["agree"] < 1.0 and far["nll"] > near["nll"]
+    assert far["label_cost"] < far["greedy"]
