@@ -83,6 +83,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--labels-unpack", metavar="PATH",
                         help="add the shards packed in PATH (a file or such a directory) to the config's label "
                              "store, maps made again from the recipe, then stop; with --labels-only, then make the rest")
+    parser.add_argument("--labels-merge", metavar="STORE", nargs="+",
+                        help="write into the config's label store every shard of these stores of its maps, "
+                             "each map's cheapest label kept, then stop")
     group = parser.add_argument_group("several processes (one per host, all with the same command)")
     group.add_argument("--coordinator", metavar="HOST:PORT", help="process 0's address, which every process reaches")
     group.add_argument("--num-processes", type=int, metavar="N", help="how many processes train together")
@@ -104,22 +107,27 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     from pathlib import Path
 
-    if distributed is not None and (args.labels_only or args.labels_pack or args.labels_unpack):
-        print("train.py: error: --labels-only, --labels-pack and --labels-unpack run on one process "
+    labels_job = args.labels_only or args.labels_pack or args.labels_unpack or args.labels_merge
+    if distributed is not None and labels_job:
+        print("train.py: error: --labels-only, --labels-pack, --labels-unpack and --labels-merge run on one process "
               "(labels.workers spreads a store over cores)", file=sys.stderr)
         return 2
     if distributed is not None and cfg.train.algorithm == "supervised":
         print("train.py: error: train.algorithm=supervised trains on one process (its label feed is read by "
               "one host); start it without --coordinator/--distributed", file=sys.stderr)
         return 2
-    if not (args.labels_only or args.labels_pack or args.labels_unpack):  # the label store's workers size their own threads
+    if not labels_job:  # the label store's workers size their own threads
         cpu_thread_headroom()
     if distributed is not None:
         start_distributed(distributed)
-    if args.labels_pack or args.labels_unpack:
+    if args.labels_pack or args.labels_unpack or args.labels_merge:
         from armata_jax.train import labels
 
         try:
+            if args.labels_merge:
+                merged = labels.merge_stores(cfg, args.labels_merge)
+                print(f"{cfg.labels.dir}: {len(merged['shards'])} shards, {merged['maps']} maps, "
+                      f"mean cost {merged['mean_cost']:.4f}")
             if args.labels_pack:
                 packed = labels.pack_store(cfg.labels.dir, args.labels_pack)
                 print(f"{args.labels_pack}: {packed['shards']} shards, {packed['maps']} maps, "

@@ -449,3 +449,47 @@ def test_a_store_of_the_models_own_greedy_plans_is_at_distance_zero(store, tmp_p
     far = label_distance.distance(model, str(path), [0, 1])
     assert far["agree"] < 1.0 and far["nll"] > near["nll"]
     assert far["label_cost"] < far["greedy"]
+
+
+def test_merged_stores_keep_each_maps_cheapest_label(store, tmp_path, capsys):
+    cfg, path, _ = store
+    other = store_config(tmp_path / "greedy", **{"labels.teacher": "greedy+raw", "labels.shards": 3})
+    labels.make_store(other, log=lambda s: None)
+    into = store_config(tmp_path / "merged")
+    manifest = labels.merge_stores(into, [other.labels.dir, path], log=lambda s: None)
+    assert [r["index"] for r in manifest["shards"]] == [0, 1, 2, 3]
+    assert json.loads((tmp_path / "merged" / labels.STORE_FILE).read_text())["labels"]["teacher"] == \
+        "best of: greedy+raw; greedy+refine:1"
+    gave = {"greedy+raw": 0, "greedy+refine:1": 0}
+    for i in range(4):
+        maps, solution, cost, record = labels.read_shard(labels.shard_path(tmp_path / "merged", i))
+        io.validate_solutions(maps, solution)
+        np.testing.assert_allclose(cost, decoding.evaluate_batch(maps, solution), rtol=1e-6)
+        sources = [labels.read_shard(labels.shard_path(s, i)) for s in (other.labels.dir, path)
+                   if labels.shard_path(s, i).exists()]
+        np.testing.assert_array_equal(np.asarray(maps.centers), np.asarray(sources[0][0].centers))
+        np.testing.assert_allclose(cost, np.min([s[2] for s in sources], axis=0), rtol=1e-6)
+        assert sum(record["from"].values()) == 8
+        assert record["seconds"] == pytest.approx(sum(s[3]["seconds"] for s in sources))
+        for teacher, count in record["from"].items():
+            gave[teacher] += count
+    assert gave["greedy+refine:1"] > 0 and gave["greedy+raw"] < 24  # the search wins most maps, not all
+    # Stores of other maps, or the merged store as its own source, are refused.
+    seeded = store_config(tmp_path / "seed5", **{"labels.seed": 5, "labels.shards": 1})
+    labels.make_store(seeded, log=lambda s: None)
+    with pytest.raises(labels.StoreError, match="other maps.*labels.seed"):
+        labels.merge_stores(into, [path, seeded.labels.dir], tmp_path / "bad", log=lambda s: None)
+    with pytest.raises(labels.StoreError, match="cannot be one of its sources"):
+        labels.merge_stores(into, [path], path, log=lambda s: None)
+    if str(ROOT) not in sys.path:
+        sys.path.insert(0, str(ROOT))
+    import train
+    from armata_jax.train import config as config_lib
+
+    config_file = tmp_path / "labels.yaml"
+    config_lib.save(store_config(tmp_path / "by_flag"), config_file)
+    assert train.main(["--config", str(config_file), "--labels-merge", str(path), str(other.labels.dir)]) == 0
+    assert "4 shards, 32 maps" in capsys.readouterr().out
+    assert train.main(["--config", str(config_file), "--set", "labels.seed=5",
+                       "--labels-merge", str(path)]) == 1
+    assert "other maps" in capsys.readouterr().err

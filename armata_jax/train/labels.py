@@ -27,6 +27,9 @@ few, the teacher solves each shard padded to ``n`` rounded up to a multiple
 of ``labels.pad_areas`` areas, with a route-length bound rounded up to a
 multiple of 4; shards store the maps unpadded.
 
+:func:`merge_stores` makes a store of several stores of the same maps, each
+map's cheapest label kept (teachers compared, or combined, at no solving cost).
+
 :func:`pack_store` writes a store's plans without its maps to one small
 file, and :func:`unpack_store` makes the maps again from the recipe (the
 costs checked equal), so a store can travel in git to a new machine.
@@ -554,6 +557,69 @@ def unpack_store(config: Config, path: str | os.PathLike, store: str | os.PathLi
             unpacked += 1
     manifest = rebuild_manifest(store)
     log(f"{store}: {packed} shards in {path}, {unpacked} unpacked")
+    return manifest
+
+
+# Settings of a recipe that change who solves a store's maps, not the maps.
+_TEACHER_KEYS = ("teacher", "teacher_model", "pad_areas")
+
+
+def merge_stores(config: Config, sources: list[str | os.PathLike], store: str | os.PathLike | None = None, *,
+                 log: Callable[[str], None] = print) -> dict:
+    """Write into ``config``'s store (``labels.dir`` unless ``store``) every
+    shard of ``sources``, keeping map by map the cheapest of their labels
+    (the first source's on a tie). The sources must hold the maps of
+    ``config``'s recipe: their ``data`` and ``labels.seed`` are its; their
+    teachers may differ. The merged store's teacher reads ``best of: A; B``
+    and a shard's ``seconds`` add its sources' (every teacher's time went
+    into its labels); a shard's ``from`` counts the labels each teacher gave.
+    Shards already in the store are merged again. Returns the manifest."""
+    sources = [Path(s) for s in sources]
+    if not sources:
+        raise StoreError("no stores to merge")
+    mine = store_recipe(config)
+    recipes = []
+    for source in sources:
+        load_store(source)
+        recipe = json.loads((source / STORE_FILE).read_text())
+        neutral = {s: {k: v for k, v in mine[s].items() if s != "labels" or k not in _TEACHER_KEYS} for s in mine}
+        theirs = {s: {k: v for k, v in recipe.get(s, {}).items() if s != "labels" or k not in _TEACHER_KEYS}
+                  for s in mine}
+        if theirs != neutral:
+            raise StoreError(f"{source} holds other maps than the config's ({', '.join(_differences(theirs, neutral))})")
+        recipes.append(recipe)
+    teachers = list(dict.fromkeys(r["labels"]["teacher"] for r in recipes))
+    merged = {**mine, "labels": {**mine["labels"], "teacher": "best of: " + "; ".join(teachers),
+                                 "teacher_model": ""}}
+    store = Path(config.labels.dir if store is None else store)
+    if store.resolve() in {s.resolve() for s in sources}:
+        raise StoreError(f"{store}: the merged store cannot be one of its sources")
+    store.mkdir(parents=True, exist_ok=True)
+    path = store / STORE_FILE
+    if path.exists() and json.loads(path.read_text()) != merged:
+        raise StoreError(f"{store} holds another store; merge into a new labels.dir")
+    _atomic_json(path, merged)
+    indices = sorted(set().union(*(shard_indices(s) for s in sources)))
+    for i in indices:
+        shards = [(recipe["labels"]["teacher"], read_shard(shard_path(s, i)))
+                  for s, recipe in zip(sources, recipes) if shard_path(s, i).exists()]
+        maps = shards[0][1][0]
+        for teacher, (other, _, _, _) in shards[1:]:
+            if not all(np.array_equal(np.asarray(getattr(maps, k)), np.asarray(getattr(other, k)))
+                       for k in _INSTANCE_KEYS):
+                raise StoreError(f"shard {i}: {teacher}'s maps are not {shards[0][0]}'s")
+        costs = np.stack([cost for _, (_, _, cost, _) in shards])
+        best = np.argmin(costs, axis=0)
+        solution = jax.tree_util.tree_map(
+            lambda *a: jnp.asarray(np.stack([np.asarray(x) for x in a])[best, np.arange(best.size)]),
+            *[sol for _, (_, sol, _, _) in shards])
+        given = [int(np.sum(best == j)) for j in range(len(shards))]
+        meta = {"seed": config.labels.seed, "teacher": merged["labels"]["teacher"], "teacher_model": "",
+                "seconds": sum(record["seconds"] for _, (_, _, _, record) in shards),
+                "from": {teacher: count for (teacher, _), count in zip(shards, given)}}
+        write_shard(store, i, maps, solution, meta)
+    manifest = rebuild_manifest(store)
+    log(f"{store}: {len(indices)} shards merged from {len(sources)} stores")
     return manifest
 
 
