@@ -1,6 +1,11 @@
 """Two saved models side by side on the test sets: mean cost per strategy.
 
-    python benchmarks/compare_models.py OLD NEW [--count 256] [--strategies greedy,sample:16]
+    python benchmarks/compare_models.py OLD NEW [--count 256] [--strategies greedy,greedy+raw,sample:16]
+
+A strategy is any model method of ``armata solve`` (``inference.solve``):
+``greedy`` gets DP-optimal corners and patterns, ``greedy+raw`` keeps the
+network's own, ``+refine`` runs the search; ``--temperature`` is the
+sampling strategies' (default ``armata solve``'s).
 
 For every test set (closed tours, as defined) and for each set's maps as open
 tours (``return_to_start`` false), the mean cost of each strategy for both
@@ -17,7 +22,7 @@ import argparse
 import jax
 import numpy as np
 
-from armata_jax import evaluation, generator, inference
+from armata_jax import evaluation, generator, inference, strategies
 
 
 def main() -> None:
@@ -27,6 +32,8 @@ def main() -> None:
     ap.add_argument("--count", type=int, default=256)
     ap.add_argument("--strategies", default="greedy,sample:16")
     ap.add_argument("--sets", default=",".join(generator.TEST_SETS))
+    ap.add_argument("--temperature", type=float, default=strategies.SAMPLE_TEMPERATURE,
+                    help="the sampling strategies' temperature (default %(default)s, armata solve's)")
     args = ap.parse_args()
     models = [inference.load_model(p) for p in (args.old, args.new)]
     print(f"| set | tours | strategy | {args.old} | {args.new} | change | ± (95%) | near % old | near % new |")
@@ -38,7 +45,8 @@ def main() -> None:
             for strategy in args.strategies.split(","):
                 costs, near = [], []
                 for variables, cfg in models:
-                    sol, cost = inference.make_solver(cfg, strategy)(variables, maps, jax.random.PRNGKey(0), 1.0)
+                    sol, cost = inference.solve(maps, variables, cfg, strategy, jax.random.PRNGKey(0),
+                                                temperature=args.temperature)
                     share, _ = jax.vmap(evaluation.split_statistics)(maps, sol)
                     costs.append(np.asarray(cost, np.float64))
                     near.append(100 * float(np.mean(share)))

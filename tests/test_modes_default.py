@@ -53,3 +53,29 @@ def test_cli_raw_modes_is_checked(tmp_path, capsys):
     assert "apply to --policy model" in capsys.readouterr().err
     assert cli.main(["solve", str(maps), "--strategy", "greedy+raw", "--refine", "--out", out]) == 2
     assert "give one" in capsys.readouterr().err
+
+
+def test_compare_models_greedy_gets_optimal_modes(capsys, monkeypatch):
+    # benchmarks/compare_models.py: a strategy means what it means in armata solve.
+    import importlib.util
+    import sys
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "compare_models.py"
+    spec = importlib.util.spec_from_file_location("compare_models", path)
+    compare = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(compare)
+    shipped = str(inference.SHIPPED_MODEL)
+    monkeypatch.setattr(sys, "argv", ["compare_models.py", shipped, shipped, "--count", "8", "--sets", "m4_n24",
+                                      "--strategies", "greedy,greedy+raw"])
+    compare.main()
+    rows = [line.split("|") for line in capsys.readouterr().out.splitlines()[2:]]
+    cost = {(r[2].strip(), r[3].strip()): float(r[4]) for r in rows}
+    maps = generator.make_test_set("m4_n24", 8)
+    variables, cfg = inference.load_model(shipped)
+    _, greedy = inference.solve(maps, variables, cfg, "greedy")
+    _, raw = inference.solve(maps, variables, cfg, "greedy+raw")
+    assert cost["closed", "greedy"] == pytest.approx(float(np.mean(greedy)), abs=1e-3)
+    assert cost["closed", "greedy+raw"] == pytest.approx(float(np.mean(raw)), abs=1e-3)
+    assert cost["closed", "greedy"] < cost["closed", "greedy+raw"]
+    assert all(float(r[6].strip().rstrip("%")) == 0 for r in rows)  # a model against itself
