@@ -465,3 +465,25 @@ def test_mode_lr_scale_scales_only_the_mode_networks_steps():
         np.testing.assert_allclose(steps[10.0][name]["kernel"], 10 * steps[1.0][name]["kernel"], rtol=1e-6)
     with pytest.raises(config_lib.ConfigError, match="optim.mode_lr_scale"):
         tiny(**{"optim.mode_lr_scale": 0})
+
+
+def test_validation_cost_benchmark_reproduces_a_runs_best_validation(tiny_run, capsys):
+    # benchmarks/validation_cost.py: a run's best model, greedy with its own
+    # modes on the run's validation maps, costs the run's best val_greedy_cost.
+    import importlib.util
+
+    cfg, run, _ = tiny_run
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "validation_cost.py"
+    spec = importlib.util.spec_from_file_location("validation_cost", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    assert module.main([str(run / "best_model"), "--config", str(run / "config.yaml"),
+                        "--methods", "greedy+raw,greedy"]) == 0
+    row = capsys.readouterr().out.splitlines()[2].split("|")
+    raw, optimal = float(row[2]), float(row[3])
+    best = min(m["val_greedy_cost"] for m in read_metrics(run))
+    assert raw == pytest.approx(best, abs=1e-3)
+    assert optimal <= raw + 1e-6
+    with pytest.raises(SystemExit):
+        module.main([str(run / "best_model"), "--methods", "greedy+turbo"])
+    assert "--methods: unknown" in capsys.readouterr().err
