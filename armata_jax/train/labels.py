@@ -578,13 +578,17 @@ def merge_stores(config: Config, sources: list[str | os.PathLike], store: str | 
     if not sources:
         raise StoreError("no stores to merge")
     mine = store_recipe(config)
+
+    def maps_recipe(recipe: dict) -> dict:
+        return {s: {k: v for k, v in recipe.get(s, {}).items() if s != "labels" or k not in _TEACHER_KEYS}
+                for s in mine}
+
+    neutral = maps_recipe(mine)
     recipes = []
     for source in sources:
         load_store(source)
         recipe = json.loads((source / STORE_FILE).read_text())
-        neutral = {s: {k: v for k, v in mine[s].items() if s != "labels" or k not in _TEACHER_KEYS} for s in mine}
-        theirs = {s: {k: v for k, v in recipe.get(s, {}).items() if s != "labels" or k not in _TEACHER_KEYS}
-                  for s in mine}
+        theirs = maps_recipe(recipe)
         if theirs != neutral:
             raise StoreError(f"{source} holds other maps than the config's ({', '.join(_differences(theirs, neutral))})")
         recipes.append(recipe)
