@@ -5,7 +5,9 @@ every store of one recipe's ``data`` and ``labels.seed``), the model scores
 every label decision given the label's earlier ones (``decoding.score``):
 
 - ``nll``: the mean negative log-likelihood per real decision (area, corner
-  and pattern together), in nats;
+  and pattern together), in nats; labels with optimal modes get a large one
+  from a few mode decisions the network all but rules out, whatever their
+  area orders, so ``agree`` is the measure of how far the orders are;
 - ``agree``: the share of real decisions where the model's greedy choice in
   the label's state is the label's (area, corner and pattern);
 - the labels' mean cost against the model's own greedy plans on the same
