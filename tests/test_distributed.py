@@ -175,7 +175,9 @@ def test_two_host_devices_under_load_end_as_the_idle_run(two_process_run, tmp_pa
     (["--coordinator", "127.0.0.1", "--num-processes", "2", "--process-id", "0"], "--coordinator must be HOST:PORT"),
     (["--coordinator", "a:1", "--num-processes", "0", "--process-id", "0"], "--num-processes must be at least 1"),
     (["--distributed", "--heartbeat-timeout", "0"], "--heartbeat-timeout must be at least 1"),
-    (["--distributed", "--labels-only"], "--labels-only, --labels-pack and --labels-unpack run on one process"),
+    (["--distributed", "--labels-only"],
+     "--labels-only, --labels-pack, --labels-unpack and --labels-merge run on one process"),
+    (["--distributed", "--labels-merge", "data/labels"], "--labels-merge run on one process"),
     (["--config", str(ROOT / "configs" / "supervised.yaml"), "--distributed"],
      "train.algorithm=supervised trains on one process"),
 ])

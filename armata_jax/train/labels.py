@@ -590,7 +590,8 @@ def merge_stores(config: Config, sources: list[str | os.PathLike], store: str | 
         recipe = json.loads((source / STORE_FILE).read_text())
         theirs = maps_recipe(recipe)
         if theirs != neutral:
-            raise StoreError(f"{source} holds other maps than the config's ({', '.join(_differences(theirs, neutral))})")
+            differ = ", ".join(_differences(theirs, neutral))
+            raise StoreError(f"{source} holds other maps than the config's ({differ})")
         recipes.append(recipe)
     teachers = list(dict.fromkeys(r["labels"]["teacher"] for r in recipes))
     merged = {**mine, "labels": {**mine["labels"], "teacher": "best of: " + "; ".join(teachers),
