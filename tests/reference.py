@@ -3,7 +3,9 @@ route by route with plain Python and numpy, used to check the JAX code."""
 
 from __future__ import annotations
 
+import importlib.util
 import math
+from pathlib import Path
 
 import numpy as np
 
@@ -79,3 +81,12 @@ def instance_costs(instance, solution):
         bool(instance.return_to_start), np.asarray(solution.area), np.asarray(solution.corner),
         np.asarray(solution.pattern), homes=instance.homes,
     )
+
+
+def load_benchmark(name: str):
+    """The module ``benchmarks/<name>.py`` (benchmarks are scripts, not a package)."""
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module

@@ -49,16 +49,6 @@ def _copy_store(path, copy):
     return copy
 
 
-def _benchmark(name):
-    """The module ``benchmarks/<name>.py`` (benchmarks are scripts, not a package)."""
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location(name, ROOT / "benchmarks" / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 def _shard_arrays(path):
     with np.load(path) as f:
         return {k: f[k] for k in f.files if k != "meta"}
@@ -367,7 +357,7 @@ def test_an_interrupted_supervised_run_resumes_to_the_same_parameters(store, tmp
 def test_a_branched_run_resumes_as_the_uninterrupted_one(store, tmp_path):
     # benchmarks/branch_run.py: two arms continue one checkpoint; with the config
     # unchanged the branch must end where the uninterrupted run does.
-    branch_run = _benchmark("branch_run")
+    branch_run = reference.load_benchmark("branch_run")
     cfg, path, _ = store
     cfg = store_config(path, **{"train.epochs": 2, "train.instances_per_epoch": 16})
     full = train(cfg, tmp_path / "full")
@@ -437,7 +427,7 @@ def test_expert_rounds_keep_the_cheaper_label_of_each_map(store, tmp_path):
 def test_a_store_of_the_models_own_greedy_plans_is_at_distance_zero(store, tmp_path):
     # benchmarks/label_distance.py: the shipped model agrees with its own greedy
     # plans at every decision; the search's labels (the fixture's) it does not.
-    label_distance = _benchmark("label_distance")
+    label_distance = reference.load_benchmark("label_distance")
     cfg, path, _ = store
     own = store_config(tmp_path / "own", **{"labels.teacher": "greedy+raw", "labels.shards": 2})
     labels.make_store(own, log=lambda s: None)

@@ -57,14 +57,11 @@ def test_cli_raw_modes_is_checked(tmp_path, capsys):
 
 def test_compare_models_greedy_gets_optimal_modes(capsys, monkeypatch):
     # benchmarks/compare_models.py: a strategy means what it means in armata solve.
-    import importlib.util
     import sys
-    from pathlib import Path
 
-    path = Path(__file__).resolve().parents[1] / "benchmarks" / "compare_models.py"
-    spec = importlib.util.spec_from_file_location("compare_models", path)
-    compare = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(compare)
+    from tests import reference
+
+    compare = reference.load_benchmark("compare_models")
     shipped = str(inference.SHIPPED_MODEL)
     monkeypatch.setattr(sys, "argv", ["compare_models.py", shipped, shipped, "--count", "8", "--sets", "m4_n24",
                                       "--strategies", "greedy,greedy+raw"])

@@ -470,13 +470,10 @@ def test_mode_lr_scale_scales_only_the_mode_networks_steps():
 def test_validation_cost_benchmark_reproduces_a_runs_best_validation(tiny_run, capsys):
     # benchmarks/validation_cost.py: a run's best model, greedy with its own
     # modes on the run's validation maps, costs the run's best val_greedy_cost.
-    import importlib.util
+    from tests import reference
 
     cfg, run, _ = tiny_run
-    path = Path(__file__).resolve().parents[1] / "benchmarks" / "validation_cost.py"
-    spec = importlib.util.spec_from_file_location("validation_cost", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
+    module = reference.load_benchmark("validation_cost")
     assert module.main([str(run / "best_model"), "--config", str(run / "config.yaml"),
                         "--methods", "greedy+raw,greedy"]) == 0
     row = capsys.readouterr().out.splitlines()[2].split("|")
