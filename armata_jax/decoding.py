@@ -169,9 +169,14 @@ def _network_1(variables, config, folded, cache, obs, train, axis_name):
     # A finished state has no legal area; score all of them there so that the
     # softmaxes stay finite (the result is discarded).
     safe = jnp.where(jnp.any(obs.mask), obs.mask, True)
-    query = ARMATA(config, axis_name).apply(variables, folded, cache, obs, train, method=ARMATA.query)
-    logits, raw = decoder.area_logits(
-        cache.area, query, safe, config.clip, folded.area, ARMATA.dynamics(cache, obs))
+    model = ARMATA(config, axis_name)
+    query = model.apply(variables, folded, cache, obs, train, method=ARMATA.query)
+    dynamics = ARMATA.dynamics(cache, obs)
+    tables = cache.area
+    if config.step_layers:
+        tables, extra = model.apply(variables, folded, cache, obs, dynamics, method=ARMATA.step_tables)
+        query = query + extra
+    logits, raw = decoder.area_logits(tables, query, safe, config.clip, folded.area, dynamics)
     return safe, logits, raw
 
 

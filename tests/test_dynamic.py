@@ -3,21 +3,13 @@ every plan valid, the mission's cost recomputed from the routes flown, no
 arrival lost, each cut made at its arrival's moment on one clock; and
 replan.split's per-agent moments."""
 
-import importlib.util
-import sys
-from pathlib import Path
-
 import numpy as np
 import pytest
 
 from armata_jax import io, replan
 from tests import reference
 
-_PATH = Path(__file__).resolve().parents[1] / "benchmarks" / "dynamic.py"
-_spec = importlib.util.spec_from_file_location("dynamic_benchmark", _PATH)
-dynamic = importlib.util.module_from_spec(_spec)
-sys.modules[_spec.name] = dynamic
-_spec.loader.exec_module(dynamic)
+dynamic = reference.load_benchmark("dynamic")
 
 M, N, COUNT, DYNAMISM = 3, 12, 2, 0.5
 POLICIES = ("heuristic:nearest", "pyvrp:0.05")

@@ -376,10 +376,11 @@ def test_a_branched_run_resumes_as_the_uninterrupted_one(store, tmp_path):
         branch_run.branch(tmp_path / "cut", tmp_path / "arm", [])
 
 
-@pytest.mark.parametrize("norm", ["layer", "rms", "none", "batch"])
-def test_each_normalisation_trains_and_decodes(store, norm):
+@pytest.mark.parametrize("norm,step_layers", [("layer", 0), ("rms", 0), ("none", 0), ("batch", 0), ("layer", 1)])
+def test_each_normalisation_trains_and_decodes(store, norm, step_layers):
     cfg, path, _ = store
-    cfg = store_config(path, **{"model.norm": norm, "optim.learning_rate": 1e-3})
+    step = {"model.step_layers": step_layers, "model.dynamic_features": True} if step_layers else {}
+    cfg = store_config(path, **{"model.norm": norm, "optim.learning_rate": 1e-3, **step})
     feed = supervised.LabelFeed(cfg).epoch(cfg.seed, 0)
     batch = jax.tree_util.tree_map(lambda x: x[0], feed[0])
     losses = metric_over_steps(cfg, supervised.supervised_step, batch, jax.random.PRNGKey(0), 10, "loss")

@@ -247,7 +247,9 @@ def test_bad_configs_are_refused(raw, match):
 
 def test_shipped_configs_load():
     root = Path(__file__).resolve().parents[1] / "configs"
-    for name in ("paper", "cpu", "cpu_wide", "cpu_dynamic", "gpu", "smoke"):
+    names = sorted(path.stem for path in root.glob("*.yaml"))
+    assert {"paper", "cpu", "cpu_wide", "cpu_dynamic", "gpu", "smoke", "supervised", "supervised_step"} <= set(names)
+    for name in names:
         cfg = config_lib.load(root / f"{name}.yaml")
         assert cfg.train.instances_per_epoch % cfg.train.batch_size == 0
     paper = config_lib.load(root / "paper.yaml")

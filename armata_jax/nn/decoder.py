@@ -27,6 +27,11 @@ This is the same function as the unfolded networks; only the float rounding
 differs (``tests/test_decode_reference.py`` checks decisions and
 log-probabilities against the unfolded code).
 
+Optionally (``ModelConfig.step_layers``, not in the paper) :class:`StepEncoder`
+re-encodes the remaining problem before every decision of Network I: a few
+transformer layers over the free areas and the agents, whose output replaces
+the static area embeddings in Network I's keys and values for that decision.
+
 Logits of masked candidates are :data:`MASKED_LOGIT` (finite, so softmax,
 entropy and their gradients stay NaN-free).
 """
@@ -38,12 +43,15 @@ import jax.numpy as jnp
 from flax import linen as nn
 from flax import struct
 
+from armata_jax import problem
 from armata_jax.nn.weights import Weights
 
 MASKED_LOGIT = -1e9
 CONTEXT_EXTRA = 5  # unit(home - centre), unit(free centroid - centre), free fraction
 # Per-area features of a decision (ModelConfig.dynamic_features), see area_dynamics.
 NUM_DYNAMIC = 8
+# Per-area features of what is left (ModelConfig.free_features), see free_dynamics.
+NUM_FREE = 3
 _NO_OTHER = 2.0  # a distance beyond any on the unit map: "no other agent"
 
 
@@ -100,6 +108,7 @@ class AreaDecoder(nn.Module):
     heads: int = 8
     clip: float = 10.0
     dynamic: int = 0  # number of per-area dynamic features (0: none)
+    free: int = 0  # number of per-area features of the free areas (0: none), after the dynamic ones
 
     def setup(self):
         w = lambda name: Weights(self.d, use_bias=False, name=name)
@@ -118,6 +127,8 @@ class AreaDecoder(nn.Module):
         if self.dynamic:
             # Zero at the start, so adding the features to a trained model changes nothing.
             self.dynamic_embed = self.param("dynamic_embed", nn.initializers.zeros, (self.dynamic, self.d))
+        if self.free:
+            self.free_embed = self.param("free_embed", nn.initializers.zeros, (self.free, self.d))
 
     def fold(self) -> AreaFold:
         d = self.d
@@ -125,7 +136,8 @@ class AreaDecoder(nn.Module):
         out = self.w_o(d)[0]
         out_logit = out @ self.w_logit_q(d)[0] @ self.w_logit_k(d)[0].T
         placeholders = jnp.stack([self.first_placeholder, self.last_placeholder, self.area_placeholder])
-        dyn_logit = (self.dynamic_embed @ out_logit.T) / jnp.sqrt(d) if self.dynamic else None
+        embeds = ([self.dynamic_embed] if self.dynamic else []) + ([self.free_embed] if self.free else [])
+        dyn_logit = (jnp.concatenate(embeds) @ out_logit.T) / jnp.sqrt(d) if embeds else None
         return AreaFold(q_blocks, out, out_logit, placeholders, dyn_logit)
 
     def tables(
@@ -149,9 +161,66 @@ class AreaDecoder(nn.Module):
             logit_k=(node_h @ fold.out_logit.T) / jnp.sqrt(d),
         )
 
+    def step_keys(self, fold: AreaFold, x: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+        """``(glimpse_k, glimpse_v, logit_k)`` of :class:`AreaTables` for area
+        embeddings ``x`` (N, d) of one decision (:class:`StepEncoder`'s)."""
+        n, d, heads = x.shape[0], self.d, self.heads
+        heads_major = lambda y: y.reshape(n, heads, d // heads).transpose(1, 2, 0)
+        return (heads_major(x @ self.w_k(d)[0]) / jnp.sqrt(d // heads), heads_major(x @ self.w_v(d)[0]),
+                (x @ fold.out_logit.T) / jnp.sqrt(d))
+
     def __call__(self):
         """Touch every parameter (init)."""
         return self.fold()
+
+
+class StepEncoder(nn.Module):
+    """Re-encodes the remaining problem at one decision
+    (``ModelConfig.step_layers``): ``layers`` pre-norm transformer layers over
+    N area tokens and M agent tokens.
+
+    An area's token is its static embedding plus its dynamic features
+    (:func:`area_dynamics`) through a (F, d) map; an agent's is an affine map
+    of its current position, its home and whether it moves now. Attention
+    reads only the free areas and the real agents, so a token sees what is
+    left to do and who is where. Returns the areas' new embeddings (N, d) for
+    Network I's keys and values, and a (d,) term of the glimpse query from the
+    moving agent's token. Every map into the residual stream (the feature and
+    agent maps, each layer's output projections, the query term) starts at
+    zero: an untrained step encoder returns the static embeddings, so a trained
+    model with it added decides exactly as before until it trains.
+    """
+
+    d: int
+    heads: int
+    layers: int
+    hidden: int  # feed-forward width
+
+    @nn.compact
+    def __call__(
+        self, node_h: jax.Array, dynamics: jax.Array, free: jax.Array, position: jax.Array,
+        homes: jax.Array, agent: jax.Array, agent_mask: jax.Array,
+    ) -> tuple[jax.Array, jax.Array]:
+        d, heads = self.d, self.heads
+        zeros = nn.initializers.zeros
+        n, m = node_h.shape[0], position.shape[0]
+        mover = (jnp.arange(m) == agent).astype(node_h.dtype)[:, None]
+        areas = node_h + nn.Dense(d, use_bias=False, kernel_init=zeros, name="area_in")(dynamics)
+        agents = nn.Dense(d, kernel_init=zeros, name="agent_in")(jnp.concatenate([position, homes, mover], axis=1))
+        x = jnp.concatenate([areas, agents])
+        keep = jnp.concatenate([free, agent_mask])
+        for i in range(self.layers):
+            y = nn.LayerNorm(name=f"attn_norm_{i}")(x)
+            qkv = nn.Dense(3 * d, use_bias=False, name=f"qkv_{i}")(y).reshape(n + m, 3, heads, d // heads)
+            scores = jnp.einsum("ihc,jhc->hij", qkv[:, 0], qkv[:, 1]) / jnp.sqrt(d // heads)
+            attn = jax.nn.softmax(jnp.where(keep[None, None], scores, MASKED_LOGIT), axis=-1)
+            out = jnp.einsum("hij,jhc->ihc", attn, qkv[:, 2]).reshape(n + m, d)
+            x = x + nn.Dense(d, use_bias=False, kernel_init=zeros, name=f"attn_out_{i}")(out)
+            y = nn.LayerNorm(name=f"ff_norm_{i}")(x)
+            y = jax.nn.relu(nn.Dense(self.hidden, name=f"ff_in_{i}")(y))
+            x = x + nn.Dense(d, kernel_init=zeros, name=f"ff_out_{i}")(y)
+        query = nn.Dense(d, use_bias=False, kernel_init=zeros, name="query_out")(x[n + agent])
+        return x[:n], query
 
 
 def _nearest_other(dist: jax.Array, agent: jax.Array, agent_mask: jax.Array) -> jax.Array:
@@ -198,6 +267,24 @@ def area_dynamics(
     d2 = _squared_distances(centers, position)
     own, other = jnp.sqrt(d2[:, agent]), jnp.sqrt(_nearest_other(d2, agent, agent_mask))
     return jnp.concatenate([jnp.stack(_relative(own, other), axis=1), homes[agent]], axis=1)
+
+
+def free_dynamics(
+    centers: jax.Array, neighbours: jax.Array, neighbour_dist: jax.Array, free: jax.Array
+) -> jax.Array:
+    """(N, :data:`NUM_FREE`) features of every area at one decision: what is
+    left around it. The share of its nearest real areas (``neighbours`` (N, k),
+    ``neighbour_dist`` (N, k), ``inf`` past the real ones) still free, the
+    distance to the nearest of them that is free (2, beyond any on the unit
+    map, when none is), and the distance to the centroid of the free areas
+    (``free`` (N,); 0 when none is)."""
+    real = jnp.isfinite(neighbour_dist)
+    near_free = free[neighbours] & real
+    share = jnp.sum(near_free, axis=1) / jnp.maximum(jnp.sum(real, axis=1), 1)
+    nearest = jnp.min(jnp.where(near_free, neighbour_dist, _NO_OTHER), axis=1)
+    centroid, count = problem.free_centroid(centers, free)
+    to_centroid = jnp.where(count > 0, jnp.linalg.norm(centers - centroid, axis=1), 0.0)
+    return jnp.stack([share.astype(centers.dtype), nearest, to_centroid], axis=1)
 
 
 def area_logits(

@@ -9,7 +9,9 @@
 - :meth:`ARMATA.encode` -> :class:`Cache`, everything that stays fixed while
   decoding (area embeddings, Network I's tables, corner and exit coordinates);
 - :meth:`ARMATA.query`: Network I's glimpse query for one decision (re-encodes
-  the agents' current positions when the agents encoder is on).
+  the agents' current positions when the agents encoder is on);
+- :meth:`ARMATA.step_tables`: with ``ModelConfig.step_layers``, Network I's
+  keys and values re-encoded for one decision, and a query term.
 
 The rest of a decision (Network I's attention and logits, Networks II/III) is
 parameter-free given the fold and the cache: ``armata_jax.decoding``.
@@ -30,8 +32,8 @@ from flax import struct
 from armata_jax import checks, env, problem
 from armata_jax.env import Observation
 from armata_jax.nn.decoder import (
-    CONTEXT_EXTRA, NUM_DYNAMIC, AreaDecoder, AreaFold, AreaTables, PointDecoder, PointFold,
-    area_dynamics, home_dynamics,
+    CONTEXT_EXTRA, NUM_DYNAMIC, NUM_FREE, AreaDecoder, AreaFold, AreaTables, PointDecoder, PointFold,
+    StepEncoder, area_dynamics, free_dynamics, home_dynamics,
 )
 from armata_jax.nn.encoder import NORMS, GraphEncoder, Normalisation
 from armata_jax.nn.weights import Weights
@@ -73,6 +75,18 @@ class ModelConfig:
         home against the nearest other agent's; ``decoder.area_dynamics``),
         added to the area embeddings through a learned (8, d) map that starts
         at zero (not in the paper; a cheap stand-in for its agents encoder).
+      free_features: Network I also sees, at every decision, what is left
+        around each area (the share of its ``k`` nearest areas still free, the
+        distance to the nearest free one, the distance to the free areas'
+        centroid; ``decoder.free_dynamics``), through a learned (3, d) map
+        that starts at zero, as ``dynamic_features`` (not in the paper).
+        Needs ``dynamic_features``.
+      step_layers: transformer layers that re-encode the free areas and the
+        agents before every decision (``decoder.StepEncoder``; not in the
+        paper, which encodes the areas once). 0: none. Needs
+        ``dynamic_features``. Costs about ``N (N + M) d`` per layer and
+        decision instead of ``N d``; starts as the identity, so it can be added
+        to a trained model.
     """
 
     d: int = 128
@@ -91,13 +105,21 @@ class ModelConfig:
     mode_context: bool = False
     dynamic_features: bool = False
     norm: str = "batch"
+    free_features: bool = False
+    step_layers: int = 0
 
     def __post_init__(self):
         for name in ("d", "layers", "heads", "d_corner", "d_pattern", "k"):
             checks.positive_int(f"ModelConfig.{name}", getattr(self, name))
+        if isinstance(self.step_layers, bool) or not isinstance(self.step_layers, int) or self.step_layers < 0:
+            raise ValueError(f"ModelConfig.step_layers must be an int >= 0, got {self.step_layers!r}")
+        if self.step_layers and not self.dynamic_features:
+            raise ValueError("ModelConfig.step_layers needs dynamic_features=True (its area tokens read them)")
+        if self.free_features and not self.dynamic_features:
+            raise ValueError("ModelConfig.free_features needs dynamic_features=True (they extend them)")
         if self.d % self.heads:
             raise ValueError(f"ModelConfig.heads={self.heads} must divide d={self.d}")
-        for name in ("gate_norm", "agents_encoder", "mode_context", "dynamic_features"):
+        for name in ("gate_norm", "agents_encoder", "mode_context", "dynamic_features", "free_features"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"ModelConfig.{name} must be a bool, got {getattr(self, name)!r}")
         if self.norm not in NORMS:
@@ -175,6 +197,9 @@ class Cache:
         without ``dynamic_features``).
       home_xy: (M, 2) the agents' homes (``Instance.homes``).
       centers, area_mask, agent_mask: the instance's, read by the step.
+      neighbours, neighbour_dist: (N, k) each area's ``k`` nearest real areas
+        and their distances (``problem.nearest_areas``), for
+        ``free_features`` (None without).
     """
 
     node_h: jax.Array
@@ -187,6 +212,8 @@ class Cache:
     centers: jax.Array
     area_mask: jax.Array
     agent_mask: jax.Array
+    neighbours: jax.Array | None = None
+    neighbour_dist: jax.Array | None = None
 
 
 class ARMATA(nn.Module):
@@ -213,9 +240,12 @@ class ARMATA(nn.Module):
             self.agents_embed = Weights(c.d, name="agents_embed")
         context = 2 * c.d + CONTEXT_EXTRA if c.mode_context else 0
         self.network_1 = AreaDecoder(
-            c.d, c.heads, c.clip, NUM_DYNAMIC if c.dynamic_features else 0, name="network_1")
+            c.d, c.heads, c.clip, NUM_DYNAMIC if c.dynamic_features else 0,
+            NUM_FREE if c.free_features else 0, name="network_1")
         self.network_2 = PointDecoder(c.d_corner, c.clip, context, name="network_2")
         self.network_3 = PointDecoder(c.d_pattern, c.clip, context, name="network_3")
+        if c.step_layers:
+            self.step_encoder = StepEncoder(c.d, c.heads, c.step_layers, 2 * c.d, name="step_encoder")
 
     def embed_agents(
         self, positions: jax.Array, agent_mask: jax.Array, train: bool = False,
@@ -255,6 +285,11 @@ class ARMATA(nn.Module):
         )
         start_h = self.embed_agents(instance.agents, instance.agent_mask, train, update_stats)
         _, exits = problem.mode_points(instance)
+        neighbours = neighbour_dist = None
+        if self.config.free_features:
+            n = instance.centers.shape[0]
+            neighbours, neighbour_dist = problem.nearest_areas(
+                instance.centers, instance.area_mask, max(1, min(self.config.k, n - 1)))
         return Cache(
             node_h=node_h,
             area=self.network_1.tables(fold.area, node_h, instance.area_mask, start_h),
@@ -269,6 +304,8 @@ class ARMATA(nn.Module):
             centers=instance.centers,
             area_mask=instance.area_mask,
             agent_mask=instance.agent_mask,
+            neighbours=neighbours,
+            neighbour_dist=neighbour_dist,
         )
 
     def query(self, fold: Fold, cache: Cache, obs: Observation, train: bool = False) -> jax.Array:
@@ -293,19 +330,37 @@ class ARMATA(nn.Module):
         return (t.q_const + row(t.q_first, obs.first) + row(t.q_last, last) + t.q_start[a]
                 + current + row(t.q_own, obs.own))
 
+    def step_tables(
+        self, fold: Fold, cache: Cache, obs: Observation, dynamics: jax.Array
+    ) -> tuple[AreaTables, jax.Array]:
+        """Network I's tables with keys and values of the areas re-encoded for
+        this decision (``step_layers``), and the (d,) term the step encoder adds
+        to the glimpse query. ``dynamics``: :meth:`dynamics` of ``obs``."""
+        x, query = self.step_encoder(
+            cache.node_h, dynamics, obs.mask, obs.position, cache.home_xy, obs.agent, cache.agent_mask)
+        glimpse_k, glimpse_v, logit_k = self.network_1.step_keys(fold.area, x)
+        return cache.area.replace(glimpse_k=glimpse_k, glimpse_v=glimpse_v, logit_k=logit_k), query
+
     @staticmethod
     def dynamics(cache: Cache, obs: Observation) -> jax.Array | None:
-        """Network I's (N, F) per-area features for a decision, or None
+        """Network I's (N, F) per-area features for a decision (the dynamic
+        features, then the free ones with ``free_features``), or None
         (``ModelConfig.dynamic_features`` off)."""
         if cache.homes is None:
             return None
-        return area_dynamics(cache.centers, cache.homes, obs.position, obs.agent, cache.agent_mask)
+        features = area_dynamics(cache.centers, cache.homes, obs.position, obs.agent, cache.agent_mask)
+        if cache.neighbours is None:
+            return features
+        free = free_dynamics(cache.centers, cache.neighbours, cache.neighbour_dist, obs.mask)
+        return jnp.concatenate([features, free], axis=1)
 
     def __call__(self, instance: Instance, train: bool = False):
         """Touch every sub-network once (used by ``init``)."""
         fold = self.fold()
         cache = self.encode(instance, fold, train)
         obs = env.observation(env.reset(instance))
+        if self.config.step_layers:
+            self.step_tables(fold, cache, obs, self.dynamics(cache, obs))
         return self.query(fold, cache, obs, train)
 
 
