@@ -84,9 +84,9 @@ class ModelConfig:
       step_layers: transformer layers that re-encode the free areas and the
         agents before every decision (``decoder.StepEncoder``; not in the
         paper, which encodes the areas once). 0: none. Needs
-        ``dynamic_features``. Costs about ``N (N + M) d`` per layer and
-        decision instead of ``N d``; starts as the identity, so it can be added
-        to a trained model.
+        ``dynamic_features``. Costs about ``N (N + M) d + 8 N d^2`` per layer
+        and decision where Network I costs ``N d``; starts as the identity, so
+        it can be added to a trained model.
     """
 
     d: int = 128
