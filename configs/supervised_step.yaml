@@ -17,8 +17,8 @@ model: {d: 64, layers: 2, heads: 4, d_corner: 64, d_pattern: 64, graph: knn, k: 
 data: {min_agents: 4, max_agents: 12, min_areas: 20, max_areas: 150, return_to_start: mixed,
        size_buckets: 4}
 labels: {dir: data/labels, teacher: "augment:8+refine:10", shards: 2000, shard_size: 64, seed: 0}
-# remat: the per-decision activations of 150-area maps do not fit otherwise
-# (one CPU run was killed for memory at about 13 GB).
+# remat: without it the scorer keeps every decision's attention at once, more
+# than 13 GB for a batch of 150-area maps.
 train: {algorithm: supervised, epochs: 200, instances_per_epoch: 8192, batch_size: 64, progress_updates: 0,
         remat: true}
 supervised: {views: 1}
