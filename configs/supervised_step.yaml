@@ -6,7 +6,7 @@
 # are out of the shipped decoder's reach (its students plateau 2.5% behind the
 # shipped model, docs/recipes.md); whether a decoder that sees the remaining
 # problem reaches them is what this run measures. On a CPU core the step
-# encoder trains 35-40 times slower than the shipped decoder
+# encoder trains 35-40 times slower than the shipped decoder with one layer, about 70 with two
 # (benchmarks/bench_step_encoder.py), too slow to tell there.
 #   python train.py --config configs/supervised.yaml --labels-unpack results/labels/store
 #   python train.py --config configs/supervised_step.yaml
