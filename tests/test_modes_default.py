@@ -1,11 +1,14 @@
 """Optimal modes by default: the model's area orders get DP-optimal corners and
 patterns unless ``+raw`` / ``--raw-modes`` keeps the network's own."""
 
+import sys
+
 import jax
 import numpy as np
 import pytest
 
 from armata_jax import cli, evaluation, generator, inference, io, problem, refine, strategies
+from tests import reference
 
 
 @pytest.fixture(scope="module")
@@ -57,10 +60,6 @@ def test_cli_raw_modes_is_checked(tmp_path, capsys):
 
 def test_compare_models_greedy_gets_optimal_modes(capsys, monkeypatch):
     # benchmarks/compare_models.py: a strategy means what it means in armata solve.
-    import sys
-
-    from tests import reference
-
     compare = reference.load_benchmark("compare_models")
     shipped = str(inference.SHIPPED_MODEL)
     monkeypatch.setattr(sys, "argv", ["compare_models.py", shipped, shipped, "--count", "8", "--sets", "m4_n24",

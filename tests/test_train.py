@@ -16,6 +16,7 @@ from jax.sharding import NamedSharding, PartitionSpec
 
 from armata_jax import inference, symmetries
 from armata_jax.train import algorithms, config as config_lib, loop
+from tests import reference
 
 # Compile options for the programs these tests compile (XLA:CPU): without LLVM
 # optimisation and fusion emitters a training program compiles about four times
@@ -472,8 +473,6 @@ def test_mode_lr_scale_scales_only_the_mode_networks_steps():
 def test_validation_cost_benchmark_reproduces_a_runs_best_validation(tiny_run, capsys):
     # benchmarks/validation_cost.py: a run's best model, greedy with its own
     # modes on the run's validation maps, costs the run's best val_greedy_cost.
-    from tests import reference
-
     cfg, run, _ = tiny_run
     module = reference.load_benchmark("validation_cost")
     assert module.main([str(run / "best_model"), "--config", str(run / "config.yaml"),

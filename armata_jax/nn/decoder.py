@@ -144,27 +144,27 @@ class AreaDecoder(nn.Module):
         self, fold: AreaFold, node_h: jax.Array, area_mask: jax.Array, agent_start_h: jax.Array
     ) -> AreaTables:
         """Tables of one instance: area embeddings (N, d), start embeddings (M, d)."""
-        n, d, heads = node_h.shape[0], self.d, self.heads
         w = area_mask.astype(node_h.dtype)
         graph = (w @ node_h) / jnp.maximum(jnp.sum(w), 1.0)
         row = lambda b, placeholder: jnp.concatenate([node_h, placeholder[None]]) @ fold.q_blocks[b]
-        # (N, d) -> (H, d/H, N): the step reduces over d/H with N contiguous.
-        heads_major = lambda x: x.reshape(n, heads, d // heads).transpose(1, 2, 0)
+        glimpse_k, glimpse_v, logit_k = self.keys(fold, node_h)
         return AreaTables(
             q_const=graph @ fold.q_blocks[0],
             q_first=row(1, fold.placeholders[0]),
             q_last=row(2, fold.placeholders[1]),
             q_own=row(5, fold.placeholders[2]),
             q_start=agent_start_h @ fold.q_blocks[3],
-            glimpse_k=heads_major(node_h @ self.w_k(d)[0]) / jnp.sqrt(d // heads),
-            glimpse_v=heads_major(node_h @ self.w_v(d)[0]),
-            logit_k=(node_h @ fold.out_logit.T) / jnp.sqrt(d),
+            glimpse_k=glimpse_k,
+            glimpse_v=glimpse_v,
+            logit_k=logit_k,
         )
 
-    def step_keys(self, fold: AreaFold, x: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+    def keys(self, fold: AreaFold, x: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
         """``(glimpse_k, glimpse_v, logit_k)`` of :class:`AreaTables` for area
-        embeddings ``x`` (N, d) of one decision (:class:`StepEncoder`'s)."""
+        embeddings ``x`` (N, d): the static ones, or a decision's
+        (:class:`StepEncoder`'s)."""
         n, d, heads = x.shape[0], self.d, self.heads
+        # (N, d) -> (H, d/H, N): the step reduces over d/H with N contiguous.
         heads_major = lambda y: y.reshape(n, heads, d // heads).transpose(1, 2, 0)
         return (heads_major(x @ self.w_k(d)[0]) / jnp.sqrt(d // heads), heads_major(x @ self.w_v(d)[0]),
                 (x @ fold.out_logit.T) / jnp.sqrt(d))

@@ -113,6 +113,12 @@ class Normalisation:
         return FeatureNorm(self.kind, self.epsilon, name=name)
 
 
+def nearest_neighbours(positions: jax.Array, node_mask: jax.Array, k: int) -> tuple[jax.Array, jax.Array]:
+    """``problem.nearest_areas`` with ``K = min(k, N-1)`` (at least 1): the
+    knn graph's neighbours and their distances (``inf`` past the real ones)."""
+    return problem.nearest_areas(positions, node_mask, max(1, min(k, positions.shape[0] - 1)))
+
+
 def build_graph(
     positions: jax.Array, node_mask: jax.Array, kind: str, k: int
 ) -> tuple[jax.Array | None, jax.Array, jax.Array]:
@@ -131,7 +137,7 @@ def build_graph(
         dist = problem.distance(positions[:, None], positions[None, :])
         candidate = node_mask[:, None] & node_mask[None, :] & ~jnp.eye(n, dtype=bool)
         return None, candidate, jnp.where(candidate, dist, 0.0)
-    nbr, dist = problem.nearest_areas(positions, node_mask, max(1, min(k, n - 1)))
+    nbr, dist = nearest_neighbours(positions, node_mask, k)
     valid = jnp.isfinite(dist) & node_mask[:, None]
     # Sanitised: an inf on a masked edge would give NaN gradients through Dense.
     return nbr, valid, jnp.where(valid, dist, 0.0)

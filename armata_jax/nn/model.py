@@ -35,7 +35,7 @@ from armata_jax.nn.decoder import (
     CONTEXT_EXTRA, NUM_DYNAMIC, NUM_FREE, AreaDecoder, AreaFold, AreaTables, PointDecoder, PointFold,
     StepEncoder, area_dynamics, free_dynamics, home_dynamics,
 )
-from armata_jax.nn.encoder import NORMS, GraphEncoder, Normalisation
+from armata_jax.nn.encoder import NORMS, GraphEncoder, Normalisation, nearest_neighbours
 from armata_jax.nn.weights import Weights
 from armata_jax.problem import Instance
 
@@ -197,9 +197,9 @@ class Cache:
         without ``dynamic_features``).
       home_xy: (M, 2) the agents' homes (``Instance.homes``).
       centers, area_mask, agent_mask: the instance's, read by the step.
-      neighbours, neighbour_dist: (N, k) each area's ``k`` nearest real areas
-        and their distances (``problem.nearest_areas``), for
-        ``free_features`` (None without).
+      neighbours, neighbour_dist: (N, K) each area's ``K = min(k, N - 1)``
+        nearest real areas and their distances (``encoder.nearest_neighbours``),
+        for ``free_features`` (None without).
     """
 
     node_h: jax.Array
@@ -287,9 +287,7 @@ class ARMATA(nn.Module):
         _, exits = problem.mode_points(instance)
         neighbours = neighbour_dist = None
         if self.config.free_features:
-            n = instance.centers.shape[0]
-            neighbours, neighbour_dist = problem.nearest_areas(
-                instance.centers, instance.area_mask, max(1, min(self.config.k, n - 1)))
+            neighbours, neighbour_dist = nearest_neighbours(instance.centers, instance.area_mask, self.config.k)
         return Cache(
             node_h=node_h,
             area=self.network_1.tables(fold.area, node_h, instance.area_mask, start_h),
@@ -338,7 +336,7 @@ class ARMATA(nn.Module):
         to the glimpse query. ``dynamics``: :meth:`dynamics` of ``obs``."""
         x, query = self.step_encoder(
             cache.node_h, dynamics, obs.mask, obs.position, cache.home_xy, obs.agent, cache.agent_mask)
-        glimpse_k, glimpse_v, logit_k = self.network_1.step_keys(fold.area, x)
+        glimpse_k, glimpse_v, logit_k = self.network_1.keys(fold.area, x)
         return cache.area.replace(glimpse_k=glimpse_k, glimpse_v=glimpse_v, logit_k=logit_k), query
 
     @staticmethod
