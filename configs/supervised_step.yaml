@@ -6,8 +6,8 @@
 # are out of the shipped decoder's reach (its students plateau 2.5% behind the
 # shipped model, docs/recipes.md); whether a decoder that sees the remaining
 # problem reaches them is what this run measures. On a CPU core the step
-# encoder trains 35-40 times slower than the shipped decoder with one layer, about 70 with two
-# (benchmarks/bench_step_encoder.py), too slow to tell there.
+# encoder trains 20-50 times slower than the shipped decoder with one layer, 35-55 with two
+# (benchmarks/bench_per_decision.py), too slow to tell there.
 #   python train.py --config configs/supervised.yaml --labels-unpack results/labels/store
 #   python train.py --config configs/supervised_step.yaml
 seed: 0
