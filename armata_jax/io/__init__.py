@@ -11,6 +11,8 @@ from armata_jax.io.formats import (
     file_format,
     read_instances,
     read_solutions,
+    areas_from_json,
+    instance_from_json,
     load_areas,
     load_instance,
     load_instances,
@@ -21,6 +23,8 @@ from armata_jax.io.formats import (
     save_instances,
     save_solution_json,
     save_solutions,
+    solution_from_json,
+    solution_json,
     solution_to_routes,
 )
 from armata_jax.io.validation import (
@@ -37,6 +41,10 @@ __all__ = [
     "read_solutions",
     "GEOMETRY_TOLERANCE",
     "InvalidInputError",
+    "areas_from_json",
+    "instance_from_json",
+    "solution_from_json",
+    "solution_json",
     "load_areas",
     "load_instance",
     "save_instance",

@@ -45,6 +45,12 @@ Solutions
     ``solution_to_routes(solution, num_agents)`` / ``routes_to_solution(routes)``
         The conversion between decision order and routes on its own.
 
+Decoded JSON
+    ``instance_from_json(data)``, ``areas_from_json(data)``,
+    ``solution_from_json(data, num_agents)`` and ``solution_json(solution,
+    cost, makespan, num_agents)``: the JSON formats as Python objects (what
+    ``json.loads`` gives), with the same validation: the service's bodies.
+
 Either format
     ``file_format(path) -> "npz" | "json"`` decides by content (a zip archive,
     or text opening with ``{``), else by suffix; other files are refused with a
@@ -248,33 +254,50 @@ def _json_numbers(value: Any, name: str, shape_hint: str) -> list:
     return value
 
 
+def instance_from_json(data: Any) -> Instance:
+    """One instance from PROBLEM.md's JSON object, already decoded (validated;
+    float32): what :func:`load_instance` reads, and ``armata serve``'s body."""
+    _check_json_object(data, "an instance", _INSTANCE_JSON_KEYS)
+    _require_keys(data, ("agents", "centers", "half_sizes"), "the instance")
+    agents = _json_numbers(data["agents"], "agents", "of [x, y] pairs")
+    centers = _json_numbers(data["centers"], "centers", "of [x, y] pairs")
+    half_sizes = _json_numbers(data["half_sizes"], "half_sizes", "of numbers")
+    swath = data.get("swath", problem.DEFAULT_SWATH)
+    if isinstance(swath, bool) or not isinstance(swath, numbers.Real):
+        raise InvalidInputError(f"swath must be a number, got {_brief(swath)}")
+    rts = data.get("return_to_start", True)
+    if not isinstance(rts, bool):
+        raise InvalidInputError(f"return_to_start must be true or false, got {_brief(rts)}")
+    arrays = (
+        np.asarray(agents, np.float64).reshape(-1, 2),
+        np.asarray(centers, np.float64).reshape(-1, 2),
+        np.asarray(half_sizes, np.float64).reshape(-1),
+    )
+    homes = None
+    if "homes" in data:
+        homes = np.asarray(_json_numbers(data["homes"], "homes", "of [x, y] pairs"), np.float64).reshape(-1, 2)
+    validate_instances(*arrays, np.float64(swath), rts, homes)
+    return problem.make_instance(*arrays, swath=float(swath), return_to_start=rts, homes=homes)
+
+
 def load_instance(path: PathLike) -> Instance:
     """One instance from PROBLEM.md's JSON format (validated; float32)."""
     data = _read_json(path)
     try:
-        _check_json_object(data, "an instance file", _INSTANCE_JSON_KEYS)
-        _require_keys(data, ("agents", "centers", "half_sizes"), "the instance")
-        agents = _json_numbers(data["agents"], "agents", "of [x, y] pairs")
-        centers = _json_numbers(data["centers"], "centers", "of [x, y] pairs")
-        half_sizes = _json_numbers(data["half_sizes"], "half_sizes", "of numbers")
-        swath = data.get("swath", problem.DEFAULT_SWATH)
-        if isinstance(swath, bool) or not isinstance(swath, numbers.Real):
-            raise InvalidInputError(f"swath must be a number, got {_brief(swath)}")
-        rts = data.get("return_to_start", True)
-        if not isinstance(rts, bool):
-            raise InvalidInputError(f"return_to_start must be true or false, got {_brief(rts)}")
-        arrays = (
-            np.asarray(agents, np.float64).reshape(-1, 2),
-            np.asarray(centers, np.float64).reshape(-1, 2),
-            np.asarray(half_sizes, np.float64).reshape(-1),
-        )
-        homes = None
-        if "homes" in data:
-            homes = np.asarray(_json_numbers(data["homes"], "homes", "of [x, y] pairs"), np.float64).reshape(-1, 2)
-        validate_instances(*arrays, np.float64(swath), rts, homes)
+        return instance_from_json(data)
     except InvalidInputError as e:
         raise _prefixed(path, e) from None
-    return problem.make_instance(*arrays, swath=float(swath), return_to_start=rts, homes=homes)
+
+
+def areas_from_json(data: Any) -> tuple[np.ndarray, np.ndarray]:
+    """``(centers (k, 2), half_sizes (k,))`` float64 from a decoded areas object
+    (module docstring), validated as a map's areas."""
+    _check_json_object(data, "an areas object", _AREAS_JSON_KEYS)
+    _require_keys(data, _AREAS_JSON_KEYS, "the areas")
+    centers = np.asarray(_json_numbers(data["centers"], "centers", "of [x, y] pairs"), np.float64).reshape(-1, 2)
+    half_sizes = np.asarray(_json_numbers(data["half_sizes"], "half_sizes", "of numbers"), np.float64).reshape(-1)
+    validate_instances(np.full((1, 2), 0.5), centers, half_sizes)
+    return centers, half_sizes
 
 
 def load_areas(path: PathLike) -> tuple[np.ndarray, np.ndarray]:
@@ -282,14 +305,9 @@ def load_areas(path: PathLike) -> tuple[np.ndarray, np.ndarray]:
     (module docstring), validated as a map's areas."""
     data = _read_json(path)
     try:
-        _check_json_object(data, "an areas file", _AREAS_JSON_KEYS)
-        _require_keys(data, _AREAS_JSON_KEYS, "the areas")
-        centers = np.asarray(_json_numbers(data["centers"], "centers", "of [x, y] pairs"), np.float64).reshape(-1, 2)
-        half_sizes = np.asarray(_json_numbers(data["half_sizes"], "half_sizes", "of numbers"), np.float64).reshape(-1)
-        validate_instances(np.full((1, 2), 0.5), centers, half_sizes)
+        return areas_from_json(data)
     except InvalidInputError as e:
         raise _prefixed(path, e) from None
-    return centers, half_sizes
 
 
 def save_instance(path: PathLike, instance: Instance) -> None:
@@ -454,24 +472,36 @@ def load_solution_json(path: PathLike, num_agents: int) -> Solution:
     return _load_solution_json(path, num_agents)[0]
 
 
+def solution_from_json(data: Any, num_agents: int) -> tuple[Solution, float | None]:
+    """``(solution, stored cost or None)`` of a decoded solution object
+    (PROBLEM.md's JSON routes), validated; ``num_agents`` must equal the
+    number of routes."""
+    _check_json_object(data, "a solution", _SOLUTION_JSON_KEYS)
+    _require_keys(data, ("routes",), "the solution")
+    for key in ("cost", "makespan"):
+        if key in data:
+            v = data[key]
+            if isinstance(v, bool) or not isinstance(v, numbers.Real) or not math.isfinite(v):
+                raise InvalidInputError(f"{key} must be a finite number, got {_brief(v)}")
+    routes = data["routes"]
+    if isinstance(routes, list) and len(routes) != num_agents:
+        raise InvalidInputError(f"there are {len(routes)} routes, but the instance has m={num_agents} agents")
+    return routes_to_solution(routes), (float(data["cost"]) if "cost" in data else None)
+
+
 def _load_solution_json(path: PathLike, num_agents: int) -> tuple[Solution, float | None]:
     """``(solution, stored cost or None)`` of a JSON solution file."""
     data = _read_json(path)
     try:
-        _check_json_object(data, "a solution file", _SOLUTION_JSON_KEYS)
-        _require_keys(data, ("routes",), "the solution")
-        for key in ("cost", "makespan"):
-            if key in data:
-                v = data[key]
-                if isinstance(v, bool) or not isinstance(v, numbers.Real) or not math.isfinite(v):
-                    raise InvalidInputError(f"{key} must be a finite number, got {_brief(v)}")
-        routes = data["routes"]
-        if isinstance(routes, list) and len(routes) != num_agents:
-            raise InvalidInputError(f"there are {len(routes)} routes, but the instance has m={num_agents} agents")
-        solution = routes_to_solution(routes)
+        return solution_from_json(data, num_agents)
     except InvalidInputError as e:
         raise _prefixed(path, e) from None
-    return solution, (float(data["cost"]) if "cost" in data else None)
+
+
+def solution_json(solution: Solution, cost: float, makespan: float, num_agents: int) -> dict[str, Any]:
+    """One instance's solution as PROBLEM.md's JSON object (validated)."""
+    return {"routes": solution_to_routes(solution, num_agents), "cost": _finite_number("cost", cost),
+            "makespan": _finite_number("makespan", makespan)}
 
 
 def save_solution_json(
@@ -486,9 +516,7 @@ def save_solution_json(
     if num_agents is None:
         _validate_decisions(arrays, batched=False, num_agents=None)
         num_agents = int(arrays["agent"].max()) + 1
-    routes = solution_to_routes(solution, num_agents)
-    cost, makespan = _finite_number("cost", cost), _finite_number("makespan", makespan)
-    text = json.dumps({"routes": routes, "cost": cost, "makespan": makespan}, allow_nan=False) + "\n"
+    text = json.dumps(solution_json(solution, cost, makespan, num_agents), allow_nan=False) + "\n"
     _atomic_write(path, lambda f: f.write(text), binary=False)
 
 
