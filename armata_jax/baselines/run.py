@@ -65,6 +65,33 @@ def _check_arguments(method, seconds, workers) -> tuple[float, int]:
     return checks.positive_number("seconds", seconds), checks.positive_int("workers", workers)
 
 
+def _solve_all(count: int, workers: int, next_graph, finish, task) -> None:
+    """Solve maps ``0..count-1``: ``task(b, graph)`` gives ``solve_graph``'s
+    arguments, ``finish(b, graph, get)`` takes a result; in this process, or
+    in ``workers`` spawned ones with at most 2 tasks each in flight."""
+    if workers == 1 or count == 1:
+        for b in range(count):
+            graph = next_graph(b)
+            finish(b, graph, lambda: solve_graph(*task(b, graph)))
+        return
+    context = multiprocessing.get_context("spawn")
+    with concurrent.futures.ProcessPoolExecutor(min(workers, count), mp_context=context) as pool:
+        # At most 2 tasks per worker in flight, so that at most that many graphs are in memory.
+        pending: collections.deque = collections.deque()
+        try:
+            for b in range(count):
+                graph = next_graph(b)
+                pending.append((b, graph, pool.submit(solve_graph, *task(b, graph))))
+                while len(pending) >= 2 * workers or (b == count - 1 and pending):
+                    done_b, done_graph, future = pending.popleft()
+                    finish(done_b, done_graph, future.result)
+        except BaseException:
+            # Do not spend the remaining time limits on a batch that failed.
+            pool.shutdown(wait=True, cancel_futures=True)
+            raise
+
+
+
 def solve_instances(instances, method: str, seconds: float, workers: int, targets=None):
     """Solve every instance of an unpadded batch (leading dim ``B``) with ``method``.
 
@@ -132,28 +159,15 @@ def solve_instances(instances, method: str, seconds: float, workers: int, target
         except Exception as e:  # name the instance, keep the solver's message
             raise RuntimeError(f"{method} failed on instance {b}: {e}") from e
         wall[b] += seconds_b
+        bar.update(1)
 
-    if workers == 1 or count == 1:
-        for b in range(count):
-            graph = next_graph(b)
-            finish(b, graph, lambda: solve_graph(method, graph, seconds, target_of(b)))
-    else:
-        context = multiprocessing.get_context("spawn")
-        with concurrent.futures.ProcessPoolExecutor(min(workers, count), mp_context=context) as pool:
-            # At most 2 tasks per worker in flight, so that at most that many graphs are in memory.
-            pending: collections.deque = collections.deque()
-            try:
-                for b in range(count):
-                    graph = next_graph(b)
-                    pending.append((b, graph, pool.submit(solve_graph, method, graph, seconds, target_of(b))))
-                    while len(pending) >= 2 * workers or (b == count - 1 and pending):
-                        done_b, done_graph, future = pending.popleft()
-                        finish(done_b, done_graph, future.result)
-            except BaseException:
-                # Do not spend the remaining time limits on a batch that failed.
-                pool.shutdown(wait=True, cancel_futures=True)
-                raise
+    from tqdm.auto import tqdm
 
+    # On a terminal only (disable=None), and not for one map: a plan per map is long work.
+    bar = tqdm(total=count, desc=method if method == "exact" else f"{method} {seconds:g} s/map", unit="map",
+               disable=None if count > 1 else True, leave=False, dynamic_ncols=True)
+    with bar:
+        _solve_all(count, workers, next_graph, finish, lambda b, graph: (method, graph, seconds, target_of(b)))
     solution = problem.Solution(
         **{key: jnp.asarray(np.stack([d[key] for d in decisions]), jnp.int32) for key in ("agent", "area", "corner", "pattern")}
     )

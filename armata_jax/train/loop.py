@@ -244,30 +244,31 @@ def validation_cost(config: Config, ts: TrainState, val: Instance) -> float:
 
 
 class Progress:
-    """A text progress bar with ETA for the batches of one epoch (host side)."""
+    """The batches of one epoch as a tqdm bar with its ETA (host side; quiet off a terminal)."""
 
     def __init__(self, num_batches: int, stream=sys.stderr):
         """``stream`` None: silent (a process other than the first)."""
         self.num_batches, self.stream = num_batches, stream
-        self.epoch, self.start = 0, time.perf_counter()
-        self.tty = hasattr(stream, "isatty") and stream.isatty()
+        self.bar = None
 
     def begin(self, epoch: int, epochs: int) -> None:
-        self.epoch, self.epochs, self.start = epoch, epochs, time.perf_counter()
+        from tqdm.auto import tqdm
+
+        self.close()
+        if self.stream is not None:
+            self.bar = tqdm(total=self.num_batches, desc=f"epoch {epoch + 1}/{epochs}", unit="batch",
+                            file=self.stream, disable=None, leave=False, dynamic_ncols=True)
 
     def __call__(self, done) -> None:
-        if self.stream is None:
-            return
-        done = int(done)
-        elapsed = time.perf_counter() - self.start
-        eta = elapsed / done * (self.num_batches - done)
-        filled = int(30 * done / self.num_batches)
-        line = (f"epoch {self.epoch + 1}/{self.epochs} [{'#' * filled}{'.' * (30 - filled)}] "
-                f"{done}/{self.num_batches} batches, {elapsed:5.0f} s, ETA {eta:5.0f} s")
-        self.stream.write(("\r" + line) if self.tty else line + "\n")
-        if self.tty and done == self.num_batches:
-            self.stream.write("\n")
-        self.stream.flush()
+        if self.bar is not None:
+            self.bar.update(int(done) - self.bar.n)
+            if self.bar.n >= self.num_batches:
+                self.close()
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+            self.bar = None
 
 
 class MetricsLog:
@@ -435,6 +436,7 @@ def train(
                 log(f"stopped after epoch {epoch + 1} on a termination signal; continue with --resume")
                 break
     finally:
+        progress.close()
         if metrics_log is not None:
             metrics_log.close()
         manager.close()
