@@ -80,22 +80,25 @@ def make_instance(
     dtype=jnp.float32,
     *,
     homes=None,
+    host: bool = False,
 ) -> Instance:
     """An unpadded :class:`Instance` from array-likes (no validation; see ``io``);
-    ``homes`` None: the starts."""
-    agents = jnp.asarray(agents, dtype)
-    centers = jnp.asarray(centers, dtype)
-    half_sizes = jnp.asarray(half_sizes, dtype)
+    ``homes`` None: the starts. ``host``: numpy arrays, built without a
+    dispatch to the device (for maps that are stacked into a batch first)."""
+    xp = np if host else jnp
+    agents = xp.asarray(agents, dtype)
+    centers = xp.asarray(centers, dtype)
+    half_sizes = xp.asarray(half_sizes, dtype)
     batch = half_sizes.shape[:-1]
     return Instance(
         agents=agents,
-        homes=agents if homes is None else jnp.asarray(homes, dtype),
+        homes=agents if homes is None else xp.asarray(homes, dtype),
         centers=centers,
         half_sizes=half_sizes,
-        swath=jnp.broadcast_to(jnp.asarray(swath, dtype), batch),
-        return_to_start=jnp.broadcast_to(jnp.asarray(return_to_start, bool), batch),
-        area_mask=jnp.ones(half_sizes.shape, bool),
-        agent_mask=jnp.ones(agents.shape[:-1], bool),
+        swath=xp.broadcast_to(xp.asarray(swath, dtype), batch),
+        return_to_start=xp.broadcast_to(xp.asarray(return_to_start, bool), batch),
+        area_mask=xp.ones(half_sizes.shape, bool),
+        agent_mask=xp.ones(agents.shape[:-1], bool),
     )
 
 

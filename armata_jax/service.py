@@ -147,7 +147,8 @@ class Engine:
         self._thread = threading.Thread(target=self._loop, name="armata-engine", daemon=True)
         self.ready = threading.Event()
         self.warm_error: str | None = None
-        self.solved = 0
+        self.solved = 0  # requests answered
+        self.batches = 0  # solves they took
 
     def start(self, warm: list[tuple[int, int]], method) -> None:
         self._thread.start()
@@ -214,7 +215,9 @@ class Engine:
             return
         for job, result in zip(jobs, results):
             job.future.set_result(result)
-        self.solved += len(jobs) if jobs[0].kind != "warm" else 0
+        if jobs[0].kind != "warm":
+            self.solved += len(jobs)
+            self.batches += 1
 
     def _warm_up(self, job: _Job) -> list[None]:
         """Solve batches of 1, 2, 4, ... of ``job.instance``'s maps: one program per batch a burst meets."""
@@ -361,7 +364,7 @@ def _instance(data: Any, limits: Limits, what: str = "the map") -> Any:
         raise RequestError(f"{what} must be a JSON object, got {_json_type(data)}")
     _check_size(data, limits, what)
     try:
-        return io.instance_from_json(data)
+        return io.instance_from_json(data, host=True)
     except io.InvalidInputError as e:
         raise RequestError(_one_line(e)) from None
 
@@ -488,7 +491,9 @@ def create_app(model: Any, *, method: str = DEFAULT_METHOD, warm: list[tuple[int
 
     ``method``: the default of requests without one (``ValueError`` when it
     does not parse); ``warm``: ``(m, n)`` sizes compiled before ``/health``
-    answers 200.
+    answers 200; ``threads``: the host threads a batch is split over (None:
+    one, which leaves the other cores to the requests' parsing and answers:
+    on 2 cores that serves 8 clients faster than splitting).
     """
     from starlette.applications import Starlette
     from starlette.requests import Request
@@ -500,7 +505,7 @@ def create_app(model: Any, *, method: str = DEFAULT_METHOD, warm: list[tuple[int
         default = parse_method(method, limits.timeout)
     except RequestError as e:
         raise ValueError(str(e)) from None
-    engine = Engine(model, limits, threads)
+    engine = Engine(model, limits, 1 if threads is None else threads)
 
     def refuse(message: str, status: int) -> JSONResponse:
         return JSONResponse({"error": _one_line(message)}, status_code=status)
@@ -539,7 +544,8 @@ def create_app(model: Any, *, method: str = DEFAULT_METHOD, warm: list[tuple[int
 
     async def health(request: Request) -> JSONResponse:
         body = {"status": "ok" if engine.ready.is_set() else "warming",
-                "warm": [f"{m}x{n}" for m, n in warm or []], "method": default.name, "solved": engine.solved}
+                "warm": [f"{m}x{n}" for m, n in warm or []], "method": default.name,
+                "solved": engine.solved, "batches": engine.batches}
         if engine.warm_error:
             body["warning"] = engine.warm_error
         return JSONResponse(body, status_code=200 if engine.ready.is_set() else 503)

@@ -254,9 +254,10 @@ def _json_numbers(value: Any, name: str, shape_hint: str) -> list:
     return value
 
 
-def instance_from_json(data: Any) -> Instance:
+def instance_from_json(data: Any, *, host: bool = False) -> Instance:
     """One instance from PROBLEM.md's JSON object, already decoded (validated;
-    float32): what :func:`load_instance` reads, and ``armata serve``'s body."""
+    float32): what :func:`load_instance` reads, and ``armata serve``'s body
+    (``host``: numpy arrays, ``problem.make_instance``'s)."""
     _check_json_object(data, "an instance", _INSTANCE_JSON_KEYS)
     _require_keys(data, ("agents", "centers", "half_sizes"), "the instance")
     agents = _json_numbers(data["agents"], "agents", "of [x, y] pairs")
@@ -277,7 +278,7 @@ def instance_from_json(data: Any) -> Instance:
     if "homes" in data:
         homes = np.asarray(_json_numbers(data["homes"], "homes", "of [x, y] pairs"), np.float64).reshape(-1, 2)
     validate_instances(*arrays, np.float64(swath), rts, homes)
-    return problem.make_instance(*arrays, swath=float(swath), return_to_start=rts, homes=homes)
+    return problem.make_instance(*arrays, swath=float(swath), return_to_start=rts, homes=homes, host=host)
 
 
 def load_instance(path: PathLike) -> Instance:
