@@ -21,10 +21,10 @@ Modules: ``problem`` (every rule and the cost), ``env`` (decision process),
 ``generator`` (random instances, test sets), ``io`` (file formats, validation),
 ``policies`` (heuristics), ``nn`` / ``decoding`` (the ARMATA model and its
 decision step), ``strategies`` (greedy, sampling, augmentation, refinement:
-one registry), ``pipeline`` (the method strings and the one solve path),
-``replan`` (a plan cut mid-mission and re-made),
-``symmetries`` (of the unit square), ``inference`` (solve, load and save
-models), ``train`` (REINFORCE / PPO / self-improvement), ``refine`` (mode DP
+one registry), ``pipeline`` (the method strings, their one parser and the one
+solve path), ``solver`` (the model's compiled programs), ``replan`` (a plan
+cut mid-mission and re-made), ``symmetries`` (of the unit square),
+``inference`` (load and save models), ``train`` (REINFORCE / PPO / self-improvement), ``refine`` (mode DP
 and local search), ``baselines`` (OR-Tools, PyVRP, exact), ``evaluation``,
 ``timing``, ``checks`` and ``plot``.
 """

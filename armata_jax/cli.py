@@ -179,13 +179,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("instances", metavar="MAPS", help="maps: an .npz batch or one map as JSON")
     p.add_argument("--out", required=True, metavar="PLANS",
                    help="output: JSON routes if it ends in .json (one map only), else .npz solutions")
+    from armata_jax import pipeline  # the method grammar's words
+
     p.add_argument("--method", default=None, metavar="METHOD",
-                   help=f"default {DEFAULT_METHOD}; the model: greedy, sample:K, augment:8, augment:8+sample:K, "
-                   "starts:K (+raw: the network's own corners and patterns); heuristic:nearest, "
-                   "heuristic:random; ortools:S, pyvrp:S (S seconds per map), exact; any of them followed by "
-                   "+refine, +refine:R, +refine@S or +refine:R@S: local search of at most R rounds (default 10), "
-                   "with @S then iterated local search until the solve has spent S core-seconds per map "
-                   "(on T host threads the batch's wall budget is S * B / T). The same strings as "
+                   help=f"default {DEFAULT_METHOD}; {pipeline.method_help()}. The same strings as "
                    "evaluate.py --methods (armata_jax.pipeline)")
     p.add_argument("--checkpoint", default=None, metavar="DIR",
                    help="model directory for the model's methods (a run's best_model/; default: the shipped model)")
@@ -387,7 +384,7 @@ def _number(value: float) -> str:
 def _legacy_method(args) -> str | None:
     """The method the deprecated flags ask for (None: none given), each
     noted on stderr; ``CLIError`` for a combination they never allowed."""
-    from armata_jax import strategies
+    from armata_jax import pipeline
 
     used = [name for name in DEPRECATED if getattr(args, name) not in (None, False)]
     if not used:
@@ -405,7 +402,7 @@ def _legacy_method(args) -> str | None:
         raise CLIError("--rounds applies to --refine or --time-limit", EXIT_INVALID)
     if policy == MODEL:
         try:
-            spec = strategies.parse(args.strategy or DEFAULT_METHOD)
+            spec = pipeline.parse_method(args.strategy or DEFAULT_METHOD, model_only=True)
         except ValueError as e:
             raise CLIError(str(e), EXIT_INVALID) from None
         if spec.refine is not None and (args.refine or args.time_limit is not None):
@@ -434,7 +431,7 @@ def _legacy_method(args) -> str | None:
 def _solve_method(args):
     """The parsed method of ``armata solve`` (``pipeline.Method``), checked
     against the other options before any work."""
-    from armata_jax import pipeline, strategies
+    from armata_jax import pipeline
 
     text = _legacy_method(args) or args.method or DEFAULT_METHOD
     try:
@@ -446,10 +443,9 @@ def _solve_method(args):
                        EXIT_INVALID)
     if args.raw_modes and not method.raw:
         try:
-            strategies.Strategy(method.decoder, method.refine, raw=True)
+            method = dataclasses.replace(method, raw=True)  # checked as any method is
         except ValueError as e:
             raise CLIError(f"--raw-modes: {e}", EXIT_INVALID) from None
-        method = dataclasses.replace(method, raw=True)
     if args.workers is not None and method.kind not in ("solver", "exact"):
         raise CLIError(f"--workers applies to the classical solvers (ortools, pyvrp, exact), not {method.name}",
                        EXIT_INVALID)

@@ -40,14 +40,6 @@ def _take(tree, count: int):
     return jax.tree_util.tree_map(lambda x: x[:count], tree)
 
 
-def solve_with(method: Method, instances: Instance, model=None, workers: int = 1, seed: int = 0):
-    """``(solution, core-seconds per map (B,))`` of one method on a batch
-    (``pipeline.solve``, each stage compiled before it is timed)."""
-    solved = pipeline.solve(method, instances, model=model, key=jax.random.PRNGKey(seed), workers=workers,
-                            compile_apart=True)
-    return solved.solution, solved.seconds
-
-
 def split_statistics(instance: Instance, solution: Solution) -> tuple[jax.Array, jax.Array]:
     """How a solution of one instance splits the areas among the agents:
     ``(share, excess)``, the fraction of the real areas given to the agent whose
@@ -154,7 +146,10 @@ def evaluate(
         for method in parsed:
             b = min(solver_count or size, size) if method.kind in ("solver", "exact") else size
             part = _take(instances, b)
-            solution, seconds = solve_with(method, part, model, workers, seed)
+            # Each stage compiled before it is timed: the times are the solving's alone.
+            solved = pipeline.solve(method, part, model=model, key=jax.random.PRNGKey(seed), workers=workers,
+                                    compile_apart=True)
+            solution, seconds = solved.solution, solved.seconds
             io.validate_solutions(part, solution)
             cost, span = _evaluate_batch(part, solution)
             cost, span = np.asarray(cost, np.float64), np.asarray(span, np.float64)

@@ -1,15 +1,6 @@
-"""Solving instances with a trained ARMATA model, and saving/loading models.
-
-:func:`solve` takes any strategy string of :mod:`armata_jax.strategies`
-(``greedy``, ``sample:K``, ``augment:8``, ``augment:8+sample:K``, ``starts:K``, each
-optionally followed by ``+raw`` or ``+refine[:R][@S]``) and runs it through
-:func:`armata_jax.pipeline.solve`; :func:`make_solver` compiles the decoding
-alone (no ``+refine``). Every returned solution is a solution of the instance
-given, and its cost is recomputed on it with ``problem.evaluate``. Unless the
-strategy ends in ``+raw``, :func:`solve` gives every solution DP-optimal
-corners and patterns for its area orders. Decoding runs in eval mode (batch
-norm with running averages), so an instance's result does not depend on the
-other instances of the batch or on padding.
+"""Trained models on disk: :class:`Model`, :func:`save_model`, :func:`load_model`
+and :data:`SHIPPED_MODEL`. Solving with one is :func:`armata_jax.pipeline.solve`'s
+(``armata_jax.solve`` for the public API).
 
 A saved model is a directory: ``model_config.json`` (the :class:`ModelConfig`
 fields) and ``variables/`` (an orbax checkpoint of ``{"params", "batch_stats"}``).
@@ -17,26 +8,24 @@ fields) and ``variables/`` (an orbax checkpoint of ``{"params", "batch_stats"}``
 
 from __future__ import annotations
 
-import functools
 import json
 import os
 import shutil
-from typing import Any, Callable, NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import orbax.checkpoint as ocp
 from flax.traverse_util import flatten_dict
 
-from armata_jax import parallel, problem, strategies
+from armata_jax import problem
 from armata_jax.nn.model import ModelConfig, init_params
-from armata_jax.problem import Instance, Solution
+from armata_jax.problem import Instance
 
 CONFIG_FILE = "model_config.json"
 VARIABLES_DIR = "variables"
 # The model shipped with the package, the default of ``armata solve``,
 # ``evaluate.py`` and ``armata_jax.solve`` (how it was trained: docs/training.md).
 SHIPPED_MODEL = os.path.join(os.path.dirname(os.path.abspath(__file__)), "models", "armata_cpu_mixed")
-DEFAULT_MAX_PARALLEL = strategies.DEFAULT_MAX_PARALLEL
 
 
 class Model(NamedTuple):
@@ -45,103 +34,6 @@ class Model(NamedTuple):
 
     variables: Any
     config: ModelConfig
-
-
-def make_solver(
-    model_config: ModelConfig,
-    strategy: str | strategies.Strategy | strategies.Decoder = "greedy",
-    max_parallel: int = DEFAULT_MAX_PARALLEL,
-    threads: int | None = None,
-    devices: int | None = None,
-) -> Callable[..., tuple[Solution, jax.Array]]:
-    """The solver ``(variables, instances, key, temperature) -> (Solution, cost)``.
-
-    ``strategy``: a decoder (``strategies.parse``; ``ValueError`` for one with
-    ``+refine``, which runs outside ``jit``: see :func:`solve`).
-    ``temperature`` is a float (traced: changing it does not recompile).
-    Cached per arguments, so repeated calls reuse the compiled program (one
-    compilation per input shape). Time it with ``armata_jax.timing.timed``.
-    ``threads`` (default :func:`armata_jax.parallel.default_threads`: the
-    CPU's cores on CPU) splits a batch over host threads, with the same
-    results, for decoders that draw nothing (``greedy``, ``augment:8``,
-    ``starts:K``); then the solver is a Python function that calls the
-    jitted one on each part. ``devices`` (default: every local device)
-    splits each part, for the same decoders, over that many local devices
-    in one program (``parallel.over_devices``), with the same results. With
-    one thread and one device, or a decoder that samples (whose draws depend
-    on the batch), it is the jitted function itself.
-    """
-    spec = strategies.parse(strategy)
-    if spec.refine is not None:
-        raise ValueError(
-            f"make_solver compiles the decoding only, so strategy {str(spec)!r} cannot have "
-            f"'+refine'; use inference.solve, or strategies.Refine on its solutions"
-        )
-    # One cache key per distinct program (a single candidate ignores max_parallel).
-    solver = _make_solver(model_config, spec.decoder, 0 if spec.candidates == 1 else max_parallel)
-    threads, devices = parallel.check_threads(threads), parallel.check_devices(devices)
-    if spec.decoder.draws:
-        return solver
-    if devices > 1:
-        solver = _over_devices(solver, devices)
-    return solver if threads == 1 else _over_threads(solver, threads)
-
-
-@functools.lru_cache(maxsize=64)
-def _over_devices(solver: Callable, devices: int) -> Callable[..., tuple[Solution, jax.Array]]:
-    return parallel.over_devices(solver, devices)
-
-
-@functools.lru_cache(maxsize=64)
-def _over_threads(solver: Callable, threads: int) -> Callable[..., tuple[Solution, jax.Array]]:
-    def threaded(variables, instances: Instance, key: jax.Array, temperature):
-        return parallel.over_parts(lambda _, part: solver(variables, part, key, temperature), instances, threads,
-                                   (solver, parallel.shape_key(instances)))
-
-    return threaded
-
-
-@functools.lru_cache(maxsize=64)
-def _make_solver(model_config: ModelConfig, decoder: strategies.Decoder, max_parallel: int):
-    @jax.jit
-    def solver(variables, instances: Instance, key: jax.Array, temperature):
-        return decoder.decode(strategies.DecodeCall(variables, model_config, instances, key, temperature,
-                                                    max_parallel))
-
-    return solver
-
-
-def solve(
-    instances: Instance,
-    variables: Any,
-    model_config: ModelConfig,
-    strategy: str | strategies.Strategy | strategies.Decoder = "greedy",
-    key: jax.Array | None = None,
-    *,
-    temperature: float = strategies.SAMPLE_TEMPERATURE,
-    max_parallel: int = DEFAULT_MAX_PARALLEL,
-) -> tuple[Solution, jax.Array]:
-    """Solve a batch of instances (leading axis B) with a model.
-
-    ``variables``: the model's ``{"params", "batch_stats"}`` (as returned by
-    :func:`init_params` / :func:`load_model`). ``strategy``: see
-    ``strategies.parse``; the decoded orders then get optimal corners and
-    patterns (``strategies.optimal_modes``; ``+raw``: the network's own), or
-    a ``+refine`` step runs after the compiled decoding.
-    ``key``: randomness of the sampling strategies (None: ``PRNGKey(0)``);
-    ``temperature``: theirs (default ``strategies.SAMPLE_TEMPERATURE``).
-    With a time budget (``+refine@S``: ``S`` core-seconds per map) the call
-    returns after about ``S * B / T`` seconds on ``T`` host threads
-    (``strategies.Refine``), counted from its start (a first call on new
-    shapes spends part of it compiling: call once to compile).
-    Returns ``(Solution (B, N), cost (B,))``, costs from ``problem.evaluate``.
-    """
-    from armata_jax import pipeline
-
-    method = pipeline.Method.from_strategy(strategy)  # refuse a bad string before anything else
-    solved = pipeline.solve(method, instances, model=(variables, model_config), key=key, temperature=temperature,
-                            max_parallel=max_parallel)
-    return solved.solution, solved.cost
 
 
 def _example_instance() -> Instance:
@@ -246,6 +138,4 @@ def load_model(path: str | os.PathLike | None = None) -> Model:
     return Model(variables, model_config)
 
 
-__all__ = [
-    "Model", "make_solver", "solve", "save_model", "load_model", "load_model_config", "init_params", "ModelConfig",
-]
+__all__ = ["Model", "save_model", "load_model", "load_model_config", "init_params", "ModelConfig"]

@@ -1,7 +1,9 @@
 """One way to solve a batch: a method string, parsed once, run by :func:`solve`.
 
-``armata solve --method``, ``evaluate.py --methods``, ``armata_jax.solve``
-and ``inference.solve`` all go through here. The grammar (:func:`parse_method`):
+``armata solve --method``, ``evaluate.py --methods``, ``armata_jax.solve``,
+``replan``, the label store's teacher and the Gym ``ModelPolicy`` all go
+through here. The grammar (:func:`parse_method`, the one parser; :func:`usage`
+names it in words):
 
 - the learned model: a decoder of :mod:`armata_jax.strategies` (``greedy``,
   ``sample:K``, ``augment:8``, ``augment:8+sample:K``, ``starts:K``), whose
@@ -11,10 +13,16 @@ and ``inference.solve`` all go through here. The grammar (:func:`parse_method`):
   deprecated name), ``heuristic:random``: the simple policies;
 - ``ortools:S``, ``pyvrp:S``: a classical solver with ``S`` seconds per map;
   ``exact``: the exact solver (small maps only);
-- any of them followed by ``+refine``, ``+refine:R``, ``+refine@S`` or
-  ``+refine:R@S`` (:class:`strategies.Refine`: local search and mode DP in at
-  most ``R`` rounds, default 10; with ``@S``, then iterated local search
-  until the method has spent ``S`` core-seconds per map).
+- any of them followed by ``+refine``, ``+refine:R``, ``+refine:R/K``,
+  ``+refine@S`` or ``+refine:R@S`` (:class:`strategies.Refine`: local search
+  and mode DP in at most ``R`` rounds, default 10; with ``/K``, then ``K``
+  kicks of iterated local search; with ``@S``, then iterated local search
+  until the method has spent ``S`` core-seconds per map). A model's method
+  takes ``+raw`` or ``+refine``, not both.
+
+A model's method without ``+refine`` is one compiled program per shape
+(:func:`armata_jax.solver.make_solver`: the decoding, the optimal modes and
+the cost); a refinement runs after its first plan.
 
 Time is counted in core-seconds per map, the same for every method: a
 classical solver's maps each run on one core, so a map's time is its own;
@@ -35,54 +43,50 @@ from typing import Any, Callable
 import jax
 import numpy as np
 
-from armata_jax import checks, decoding, parallel, strategies, timing
+from armata_jax import checks, decoding, parallel, problem, solver, strategies, timing
 from armata_jax.problem import Instance, Solution
 
+KINDS = ("model", "heuristic", "solver", "exact")
 SOLVER = re.compile(r"^(ortools|pyvrp):([0-9]*\.?[0-9]+)$")
 HEURISTICS = ("nearest", "random")
 DEPRECATED = {"heuristic:greedy": "heuristic:nearest"}
+RAW = "raw"  # the suffix that keeps the network's own corners and patterns
 
 
 @dataclasses.dataclass(frozen=True)
 class Method:
-    """A parsed method string (module docstring)."""
+    """A parsed method string (module docstring), checked when made: a
+    model's method has a decoder, and only it; ``raw`` is a model's, and not
+    with a refinement (which ends with the same DP)."""
 
     name: str  # as given
-    kind: str  # "model", "heuristic", "solver" or "exact"
+    kind: str  # one of KINDS
     arg: str  # the decoder, heuristic or solver
     seconds: float = 0.0  # a solver's time limit per map
     refine: strategies.Refine | None = None
     raw: bool = False  # the model's own corners and patterns, not the DP's
     decoder: strategies.Decoder | None = None  # the model's
 
-    @classmethod
-    def from_strategy(cls, strategy: str | strategies.Strategy | strategies.Decoder) -> Method:
-        """The model method of a strategy (``strategies.parse``)."""
-        spec = strategies.parse(strategy)
-        return cls(str(spec), "model", str(spec.decoder), refine=spec.refine, raw=spec.raw, decoder=spec.decoder)
+    def __post_init__(self) -> None:
+        if self.kind not in KINDS:
+            raise ValueError(f"a method's kind is one of {', '.join(KINDS)}, not {self.kind!r}")
+        if (self.kind == "model") != isinstance(self.decoder, strategies.Decoder):
+            raise ValueError("a model's method has a decoder of strategies.DECODERS, and only it")
+        if self.raw and self.kind != "model":
+            raise ValueError(f"'+{RAW}' keeps the network's corners and patterns: a model's method alone has it")
+        if self.raw and self.refine is not None:
+            raise ValueError(f"'+{RAW}' keeps the network's corners and patterns and '+refine' replaces "
+                             "them: give one")
 
     @property
-    def strategy(self) -> strategies.Strategy:
-        """A model method as a :class:`strategies.Strategy`."""
-        if self.kind != "model":
-            raise ValueError(f"method {self.name!r} does not use the model")
-        return strategies.Strategy(self.decoder, self.refine, self.raw)
+    def optimal_modes(self) -> bool:
+        """Whether the first plan gets ``strategies.optimal_modes``: a model's,
+        neither ``raw`` nor refined (whose last step is the same DP)."""
+        return self.kind == "model" and not self.raw and self.refine is None
 
     @property
     def file_stem(self) -> str:
         return re.sub(r"[^A-Za-z0-9_.-]+", "_", self.name)
-
-    def finish(self, instances: Instance, solution: Solution, spent: float = 0.0,
-               route_len: int | None = None, threads: int | None = None) -> Solution:
-        """The first plan ``solution`` of the (concrete) batch ``instances``
-        finished as the method says: refined (``spent``: the core-seconds of
-        the first plan, counted in a budget), for the model given optimal
-        modes unless ``raw`` (``Strategy.finish``), else as it is."""
-        if self.kind == "model":
-            return self.strategy.finish(instances, solution, spent, route_len, threads)
-        if self.refine is not None:
-            return self.refine.apply(instances, solution, spent, route_len, threads)
-        return solution
 
 
 def describe(refinement: strategies.Refine) -> str:
@@ -92,33 +96,85 @@ def describe(refinement: strategies.Refine) -> str:
     return f"refine ({refinement.rounds} rounds{kicks}{budget})"
 
 
-def usage() -> str:
-    """The method forms in words, for error messages."""
-    return (f"{', '.join(strategies.forms())}, heuristic:nearest, heuristic:random, ortools:SECONDS, "
-            "pyvrp:SECONDS or exact, optionally followed by +refine, +refine:ROUNDS, +refine:ROUNDS/KICKS, "
-            "+refine@SECONDS or +refine:ROUNDS@SECONDS (a model's also by +raw)")
+def _either(items: list[str]) -> str:
+    return items[0] if len(items) == 1 else ", ".join(items[:-1]) + f" or {items[-1]}"
 
 
-def parse_method(name: str) -> Method:
-    """Parse a method string (module docstring); ``ValueError`` naming the forms otherwise."""
-    base, refinement = strategies.split_refine(name)
-    model_base, raw = strategies.split_raw(base)
-    decoder = strategies.parse_decoder(model_base)
+def usage(model_only: bool = False) -> str:
+    """The method forms in words, for error messages. ``model_only``: the
+    model's methods alone, each form quoted (the deprecated ``armata solve
+    --strategy``'s message)."""
+    quote = (lambda form: f"'{form}'") if model_only else str
+    models = _either([quote(f) for cls in strategies.DECODERS for f in cls.USAGE])
+    refines = _either([quote(f) for f in strategies.Refine.USAGE])
+    model = (f"{models} (the model; K a positive integer), each optionally followed by {quote('+' + RAW)} "
+             "(the network's own corners and patterns)")
+    rounds = (f"(R refinement rounds, default {strategies.DEFAULT_REFINE_ROUNDS}; then K kicks of iterated local "
+              "search, or iterated local search until S core-seconds per map are spent)")
+    if model_only:
+        return f"{model} or by {refines} {rounds}"
+    heuristics = ", ".join(f"heuristic:{h}" for h in HEURISTICS)
+    return (f"{model} rather than +refine; {heuristics}; ortools:S, pyvrp:S (S seconds per map) or exact; any of "
+            f"them optionally followed by {refines} {rounds}")
+
+
+def method_help() -> str:
+    """:func:`usage` for a command's help: how a budget splits over threads, and the times."""
+    return (f"{usage()}. With @S, a batch of B maps on T host threads gets a wall budget of S * B / T seconds; "
+            "times are core-seconds per map")
+
+
+def _split_refine(name: str) -> tuple[str, strategies.Refine | None]:
+    """``name`` without a final ``+refine[:R[/K]][@S]``, and that ``Refine`` (None if absent)."""
+    match = re.fullmatch(rf"(?P<base>.*?)\+(?:{strategies.Refine.FORM})", name)
+    if match is None:
+        return name, None
+    rounds, seconds, kicks = match.group("rounds"), match.group("seconds"), match.group("kicks")
+    return match.group("base"), strategies.Refine(
+        strategies.DEFAULT_REFINE_ROUNDS if rounds is None else int(rounds),
+        None if seconds is None else float(seconds), 0 if kicks is None else int(kicks))
+
+
+def _split_raw(name: str) -> tuple[str, bool]:
+    """``name`` without a final ``+raw``, and whether it had one."""
+    suffix = f"+{RAW}"
+    return (name[: -len(suffix)], True) if name.endswith(suffix) else (name, False)
+
+
+def _decoder(text: str) -> strategies.Decoder | None:
+    """The decoder of ``strategies.DECODERS`` whose ``FORM`` matches all of ``text``, or None."""
+    for cls in strategies.DECODERS:
+        match = re.fullmatch(cls.FORM, text)
+        if match is not None:
+            return cls.from_match(match)
+    return None
+
+
+def parse_method(name: str, model_only: bool = False) -> Method:
+    """Parse a method string (module docstring); ``ValueError`` naming the
+    forms otherwise. ``model_only``: a model's method alone, anything else
+    refused as an unknown strategy (the deprecated ``armata solve --strategy``'s words)."""
+    if not isinstance(name, str):
+        raise ValueError(f"unknown method {name!r}; use {usage()}")
+    base, refinement = _split_refine(name)
+    model_base, raw = _split_raw(base)
+    decoder = _decoder(model_base)
     if decoder is not None:
         try:
-            strategies.Strategy(decoder, refinement, raw)
+            return Method(name, "model", str(decoder), refine=refinement, raw=raw, decoder=decoder)
         except ValueError as e:
             raise ValueError(f"method {name!r}: {e}") from None
-        return Method(name, "model", str(decoder), refine=refinement, raw=raw, decoder=decoder)
+    if model_only:
+        raise ValueError(f"unknown strategy {name!r}; use {usage(model_only=True)}")
     if base in DEPRECATED:
         print(f"note: method {base!r} is deprecated; use {DEPRECATED[base]!r}", file=sys.stderr)
         base = DEPRECATED[base]
     kind, _, arg = base.partition(":")
     if kind == "heuristic" and arg in HEURISTICS:
         return Method(name, "heuristic", arg, refine=refinement)
-    solver = SOLVER.match(base)
-    if solver and float(solver.group(2)) > 0:
-        return Method(name, "solver", solver.group(1), float(solver.group(2)), refinement)
+    solver_match = SOLVER.match(base)
+    if solver_match and float(solver_match.group(2)) > 0:
+        return Method(name, "solver", solver_match.group(1), float(solver_match.group(2)), refinement)
     if base == "exact":
         return Method(name, "exact", "exact", refine=refinement)
     raise ValueError(f"unknown method {name!r}; use {usage()}")
@@ -135,7 +191,8 @@ class Solved:
       wall: the batch's wall seconds (after compilation with ``compile_apart``).
       compile_seconds: the compilations timed apart (0 without ``compile_apart``).
       threads: the host threads the JAX stages split the batch over.
-      steps: what ran after the first plan: ``" + optimal modes"``, ``" + refine (...)"`` or ``""``.
+      steps: the first plan's finish: ``" + optimal modes"`` (in the decoding's program),
+        ``" + refine (...)"`` or ``""``.
     """
 
     solution: Solution
@@ -191,6 +248,13 @@ def _run(fn: Callable, args: tuple, compile_apart: bool, stage: Any = None) -> t
 _evaluate_batch = jax.jit(decoding.evaluate_batch)
 
 
+def _route_length(instances: Instance) -> int:
+    """``refine.max_route_length`` of a concrete batch, counted on the host
+    (the masks' sums as JAX ops would each compile a program of their own)."""
+    n, m = (np.sum(np.asarray(mask), axis=-1) for mask in (instances.area_mask, instances.agent_mask))
+    return max(1, int(np.max(problem.route_length(n, m))))
+
+
 def solve(
     method: str | Method,
     instances: Instance,
@@ -213,14 +277,16 @@ def solve(
     ``PRNGKey(0)``), ``temperature`` the sampling's. ``workers``: processes
     of the classical solvers. ``threads``: host threads of the JAX stages
     (None: :func:`armata_jax.parallel.default_threads`). ``route_len``: a
-    static bound at least every map's ``ceil(n / m)`` for the finish
-    (``strategies.Refine.refiner``; None: the batch's). ``compile_apart``:
-    compile each JAX stage before timing it (its first call on new shapes is
-    then run twice), so that neither ``seconds`` nor a ``@S`` budget carries
-    compilation; otherwise each stage runs once and a budget counts from
-    the call's start, compilation included.
+    static bound at least every map's ``ceil(n / m)`` for the finish (the
+    optimal modes, ``strategies.Refine.refiner``; None: the batch's).
+    ``compile_apart``: compile each JAX stage (a model's program,
+    :func:`armata_jax.solver.make_solver`; a heuristic; a refinement) before
+    timing it (its first call on new shapes is then run twice), so that
+    neither ``seconds`` nor a ``@S`` budget carries compilation; otherwise
+    each stage runs once and a budget counts from the call's start,
+    compilation included.
     """
-    if isinstance(method, str):
+    if not isinstance(method, Method):
         method = parse_method(method)
     if np.ndim(instances.half_sizes) != 2:
         raise ValueError(
@@ -234,15 +300,17 @@ def solve(
     key = jax.random.PRNGKey(0) if key is None else key
     cost = None
     if method.kind == "model":
-        from armata_jax import inference
-
         if model is None:
             raise ValueError(f"method {method.name!r} needs a model: (variables, config)")
         if not (isinstance(temperature, (int, float)) and temperature > 0):
             raise ValueError(f"temperature must be a positive number, got {temperature!r}")
         checks.positive_int("max_parallel", max_parallel)
         variables, config = model
-        fn = inference.make_solver(config, method.decoder, max_parallel, threads)
+        # The optimal modes and the cost run in the decoding's program: one compilation, not three.
+        modes = None
+        if method.optimal_modes:
+            modes = _route_length(instances) if route_len is None else route_len
+        fn = solver.make_solver(config, method.decoder, max_parallel, threads, route_len=modes)
         first = _run(fn, (variables, instances, key, float(temperature)), compile_apart)
         solution, cost = first.result
     elif method.kind == "heuristic":
@@ -257,22 +325,21 @@ def solve(
     # Core-seconds: a classical solver's own per map; a JAX stage's wall time on the cores it holds.
     seconds = np.asarray(per_map, np.float64) if method.kind in ("solver", "exact") else \
         np.full(count, first.seconds * held / count)
-    finish, steps = None, ""
-    if method.refine is not None or (method.kind == "model" and not method.raw):
+    wall, compile_seconds = first.seconds, first.compile_seconds
+    steps = " + optimal modes" if method.optimal_modes else ""
+    if method.refine is not None:
         spent = float(np.sum(seconds))
-        fn = lambda inst, sol: method.finish(inst, sol, spent, route_len, threads)  # noqa: E731
-        if compile_apart and method.refine is not None and method.refine.seconds is not None:
+        route = _route_length(instances) if route_len is None else route_len
+        fn = lambda inst, sol: method.refine.apply(inst, sol, spent, route, threads)  # noqa: E731
+        if compile_apart and method.refine.seconds is not None:
             # A budget runs once, after its program is compiled: its time is what it spends.
             began = time.perf_counter()
-            method.refine.compile(instances, solution, route_len, threads)
+            method.refine.compile(instances, solution, route, threads)
             finish = _run(fn, (instances, solution), False)
             finish = timing.Timed(finish.result, time.perf_counter() - began - finish.seconds, finish.seconds)
         else:
-            stage = ("finish", method.refine, method.kind == "model" and not method.raw, route_len, threads)
-            finish = _run(fn, (instances, solution), compile_apart, stage)
-        steps = " + optimal modes" if method.refine is None else f" + {describe(method.refine)}"
-    wall, compile_seconds = first.seconds, first.compile_seconds
-    if finish is not None:
+            finish = _run(fn, (instances, solution), compile_apart, ("refine", method.refine, route, threads))
+        steps = f" + {describe(method.refine)}"
         solution, cost = finish.result, None
         seconds = seconds + finish.seconds * held / count
         wall, compile_seconds = wall + finish.seconds, compile_seconds + finish.compile_seconds

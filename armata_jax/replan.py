@@ -277,9 +277,8 @@ def replan(
     solved = pipeline.solve(parsed, batch, model=model if parsed.kind == "model" else None, key=key,
                             workers=workers, compile_apart=True)
     io.validate_solutions(batch, solved.solution)
-    cost = float(jax.jit(jax.vmap(problem.evaluate))(batch, solved.solution)[0][0])
-    return Replan(split=cut, solution=jax.tree_util.tree_map(lambda x: x[0], solved.solution), cost=cost,
-                  seconds=float(np.sum(solved.seconds)))
+    return Replan(split=cut, solution=jax.tree_util.tree_map(lambda x: x[0], solved.solution),
+                  cost=float(solved.cost[0]), seconds=float(np.sum(solved.seconds)))
 
 
 __all__ = ["Split", "Replan", "split", "replan"]

@@ -1,7 +1,6 @@
-"""Decoding strategies: the ways of solving with a model that ``armata solve``,
-``inference.solve`` / ``inference.make_solver`` and ``evaluate.py`` accept.
-
-Strategy strings (exact):
+"""The model's decoders and the steps after them, which the method strings of
+:mod:`armata_jax.pipeline` name (its :func:`~armata_jax.pipeline.parse_method`
+is the one parser of the grammar):
 
 - ``greedy``: one argmax decode (:class:`Greedy`);
 - ``sample:K``: K sampled solutions per instance, the cheapest kept (:class:`Sample`);
@@ -11,24 +10,19 @@ Strategy strings (exact):
   (:class:`Augment`);
 - ``starts:K``: multi-start greedy, the first decision forced to each of the
   K areas the policy ranks highest there (:class:`Starts`);
-- each of these returns its solutions with DP-optimal corners and patterns
-  for the decoded area orders (:func:`optimal_modes`, about 0.1 ms per map);
-  followed by ``+raw`` (``greedy+raw``, ...) it keeps the network's own
-  corners and patterns (the paper's numbers);
-- any of these followed by ``+refine`` or ``+refine:R``: the solutions then
-  improved by local search and mode DP in at most R rounds, default 10
-  (:class:`Refine`, :mod:`armata_jax.refine`); ``+refine@S`` or
-  ``+refine:R@S``: then iterated local search until the solve has spent
-  about S core-seconds per map (:class:`Refine`).
+- :func:`optimal_modes`: DP-optimal corners and patterns for the decoded
+  area orders (about 0.1 ms per map), the finish of a decode unless ``+raw``;
+- :class:`Refine` (``+refine``, ``+refine:R``, ``+refine:R/K``,
+  ``+refine@S``, ``+refine:R@S``): local search and mode DP in at most R
+  rounds, default 10 (:mod:`armata_jax.refine`), then K kicks of iterated
+  local search, or iterated local search until the solve has spent about S
+  core-seconds per map.
 
-Each is a small frozen dataclass. :func:`parse` is the one parser: it reads a
-string into a :class:`Strategy`, a decoder from :data:`DECODERS` and an
-optional :class:`Refine` (:func:`split_refine` and :func:`parse_decoder` are
-its two halves, for :mod:`armata_jax.pipeline`, where ``+refine`` follows any
-method: a heuristic's or a classical solver's too). A
-decoder's ``decode`` is traceable (``inference.make_solver`` jits it), runs in
-eval mode and returns solutions of the instances given, costed with
-``problem.evaluate``; ``Refine.apply`` runs after it on concrete instances.
+Each is a small frozen dataclass. A decoder's ``decode`` is traceable
+(:func:`armata_jax.solver.make_solver` jits it, with the optimal modes and
+the cost in the same program), runs in eval mode and returns solutions of the
+instances given, costed with ``problem.evaluate``; ``Refine.apply`` runs after
+it on concrete instances.
 
 A new decoder is one class and one entry in :data:`DECODERS`: ``FORM`` (a
 regular expression whose named groups are the integer fields), ``USAGE`` (the
@@ -76,7 +70,7 @@ _ZERO_BUDGET_SECONDS: dict[tuple, float] = {}
 DEFAULT_REFINE_ROUNDS = 10
 # Rollouts decoded at once by default (further candidates are scanned in chunks).
 DEFAULT_MAX_PARALLEL = 4096
-# The temperature ``inference.solve``, ``armata solve`` and ``evaluate.py``
+# The temperature ``pipeline.solve``, ``armata solve`` and ``evaluate.py``
 # sample at. Chosen for the shipped model on validation maps of every test
 # size (``python benchmarks/tune_temperature.py``): at 0.5 ``sample:16`` beats
 # greedy on all five, and beats 1.0 on the four largest; at 1.0 it is worse
@@ -103,7 +97,7 @@ class DecodeCall(NamedTuple):
 class Decoder(abc.ABC):
     """A way of decoding a batch with the model (subclasses: frozen dataclasses).
 
-    ``FORM``: the regular expression a strategy string matches in full, its
+    ``FORM``: the regular expression a method's decoder matches in full, its
     named groups the (integer) fields; ``USAGE``: the forms error messages name.
     """
 
@@ -237,7 +231,7 @@ class Starts(Counted):
         return multi_start(call.variables, call.config, call.instances, self.starts, call.max_parallel)
 
 
-# The registry: every decoder a strategy string may name.
+# The registry: every decoder a method string may name.
 DECODERS: tuple[type[Decoder], ...] = (Greedy, Sample, Augment, Starts)
 
 
@@ -359,52 +353,7 @@ class Refine:
         return self.refiner(instances, spent, route_len, threads)(solution)
 
 
-# --- The parser -----------------------------------------------------------------
-
-
-RAW = "raw"  # the suffix that keeps the network's own corners and patterns
-
-
-@dataclasses.dataclass(frozen=True)
-class Strategy:
-    """A parsed strategy string: a decoder, then optimal modes (unless ``raw``)
-    or a refinement (which ends with optimal modes)."""
-
-    decoder: Decoder
-    refine: Refine | None = None
-    raw: bool = False
-
-    def __post_init__(self) -> None:
-        if self.raw and self.refine is not None:
-            raise ValueError(f"'+{RAW}' keeps the network's corners and patterns and '+refine' replaces "
-                             "them: give one")
-
-    def __str__(self) -> str:
-        return (str(self.decoder) + (f"+{RAW}" if self.raw else "")
-                + ("" if self.refine is None else f"+{self.refine}"))
-
-    @property
-    def candidates(self) -> int:
-        """Solutions decoded per instance."""
-        return self.decoder.candidates
-
-    @property
-    def optimal_modes(self) -> bool:
-        """Whether the decoded solutions get :func:`optimal_modes` (neither
-        ``raw`` nor refined, whose last step is the same DP)."""
-        return not self.raw and self.refine is None
-
-    def finish(self, instances: Instance, solution: Solution, spent: float = 0.0,
-               route_len: int | None = None, threads: int | None = None) -> Solution:
-        """The decoded ``solution`` of the (concrete) batch ``instances`` finished
-        as the string says: refined (``spent``: the decoding's core-seconds,
-        counted in a budget), given optimal modes, or (``raw``) as it is.
-        ``route_len`` and ``threads``: as in :meth:`Refine.refiner`."""
-        if self.refine is not None:
-            return self.refine.apply(instances, solution, spent, route_len, threads)
-        if self.optimal_modes:
-            return optimal_modes(instances, solution, route_len)
-        return solution
+# --- The default finish ---------------------------------------------------------
 
 
 def optimal_modes(instances: Instance, solution: Solution, route_len: int | None = None) -> Solution:
@@ -413,71 +362,6 @@ def optimal_modes(instances: Instance, solution: Solution, route_len: int | None
     ``route_len``: a static bound at least every map's ``ceil(n / m)``."""
     route_len = refine.max_route_length(instances) if route_len is None else route_len
     return refine.refine_modes(instances, solution, route_len=route_len)
-
-
-def forms() -> list[str]:
-    """Every decoder form of :data:`DECODERS` (``USAGE``), in order."""
-    return [f for cls in DECODERS for f in cls.USAGE]
-
-
-def _either(items: list[str]) -> str:
-    return items[0] if len(items) == 1 else ", ".join(items[:-1]) + f" or {items[-1]}"
-
-
-def usage() -> str:
-    """The valid strategy strings in words, for error messages."""
-    letters = sorted({x for f in forms() for x in re.findall(r":([A-Z]+)", f)})
-    where = f" ({', '.join(letters)} a positive integer)" if letters else ""
-    refines = _either([f"'{f}'" for f in Refine.USAGE])
-    return (f"{_either([repr(f) for f in forms()])}{where}, optionally followed by '+{RAW}' (the "
-            f"network's own corners and patterns) or by {refines} "
-            f"(R refinement rounds, default {DEFAULT_REFINE_ROUNDS}; then K kicks of iterated local "
-            "search, or S seconds per map spent on it)")
-
-
-def split_refine(name: str) -> tuple[str, Refine | None]:
-    """``name`` without a final ``+refine[:R[/K]][@S]``, and that :class:`Refine` (None if absent)."""
-    match = re.fullmatch(rf"(?P<base>.*?)\+(?:{Refine.FORM})", name)
-    if match is None:
-        return name, None
-    rounds, seconds, kicks = match.group("rounds"), match.group("seconds"), match.group("kicks")
-    return match.group("base"), Refine(DEFAULT_REFINE_ROUNDS if rounds is None else int(rounds),
-                                       None if seconds is None else float(seconds),
-                                       0 if kicks is None else int(kicks))
-
-
-def parse_decoder(text: str) -> Decoder | None:
-    """The decoder of :data:`DECODERS` whose ``FORM`` matches all of ``text``, or None."""
-    for cls in DECODERS:
-        match = re.fullmatch(cls.FORM, text)
-        if match is not None:
-            return cls.from_match(match)
-    return None
-
-
-def parse(strategy: str | Strategy | Decoder) -> Strategy:
-    """Parse a strategy string (module docstring); ``ValueError`` naming the valid forms otherwise.
-
-    A :class:`Strategy` is returned as it is, a :class:`Decoder` wrapped.
-    """
-    if isinstance(strategy, Strategy):
-        return strategy
-    if isinstance(strategy, Decoder):
-        return Strategy(strategy)
-    decoder = None
-    if isinstance(strategy, str):
-        base, refinement = split_refine(strategy)
-        base, raw = split_raw(base)
-        decoder = parse_decoder(base)
-    if decoder is None:
-        raise ValueError(f"unknown strategy {strategy!r}; use {usage()}")
-    return Strategy(decoder, refinement, raw)
-
-
-def split_raw(name: str) -> tuple[str, bool]:
-    """``name`` without a final ``+raw``, and whether it had one."""
-    suffix = f"+{RAW}"
-    return (name[: -len(suffix)], True) if name.endswith(suffix) else (name, False)
 
 
 # --- Best of K samples and/or the 8 symmetries ----------------------------------

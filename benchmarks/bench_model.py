@@ -22,7 +22,7 @@ import jax
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import matmul_gflops, model_flops, timed  # noqa: E402
 
-from armata_jax import generator, inference  # noqa: E402
+from armata_jax import generator, pipeline, solver  # noqa: E402
 from armata_jax.nn import ModelConfig, init_params, param_count  # noqa: E402
 
 
@@ -51,11 +51,11 @@ def main() -> None:
     print("| strategy | batch | compile (s) | s / batch | ms / instance | instances / s | GFLOP/s | % of matmul |")
     print("|---|------:|------------:|----------:|--------------:|--------------:|--------:|------------:|")
     for strategy in ("greedy", "sample:1"):
-        solver = inference.make_solver(config, strategy)
+        decode = solver.make_solver(config, pipeline.parse_method(strategy).decoder)  # the network's modes
         for batch in batches:
             part = jax.tree_util.tree_map(lambda x: x[:batch], instances)
             repeats = 5 if batch <= 16 else (2 if batch <= 256 else 1)
-            run = timed(solver, variables, part, key, 1.0, repeats=repeats, warmup=1)
+            run = timed(decode, variables, part, key, 1.0, repeats=repeats, warmup=1)
             compile_s, seconds = run.compile_seconds, run.seconds
             gflops = (enc + dec) * batch / seconds / 1e9
             print(f"| {strategy} | {batch} | {compile_s:.1f} | {seconds:.3f} | {1e3 * seconds / batch:.2f} | "

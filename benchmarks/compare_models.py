@@ -2,7 +2,7 @@
 
     python benchmarks/compare_models.py OLD NEW [--count 256] [--strategies greedy,greedy+raw,sample:16]
 
-A strategy is any model method of ``armata solve`` (``inference.solve``):
+A strategy is any model method of ``armata solve`` (``pipeline.solve``):
 ``greedy`` gets DP-optimal corners and patterns, ``greedy+raw`` keeps the
 network's own, ``+refine`` runs the search; ``--temperature`` is the
 sampling strategies' (default ``armata solve``'s).
@@ -22,7 +22,7 @@ import argparse
 import jax
 import numpy as np
 
-from armata_jax import evaluation, generator, inference, strategies
+from armata_jax import evaluation, generator, inference, pipeline, strategies
 
 
 def main() -> None:
@@ -45,8 +45,9 @@ def main() -> None:
             for strategy in args.strategies.split(","):
                 costs, near = [], []
                 for variables, cfg in models:
-                    sol, cost = inference.solve(maps, variables, cfg, strategy, jax.random.PRNGKey(0),
-                                                temperature=args.temperature)
+                    solved = pipeline.solve(strategy, maps, model=(variables, cfg), key=jax.random.PRNGKey(0),
+                                            temperature=args.temperature)
+                    sol, cost = solved.solution, solved.cost
                     share, _ = jax.vmap(evaluation.split_statistics)(maps, sol)
                     costs.append(np.asarray(cost, np.float64))
                     near.append(100 * float(np.mean(share)))

@@ -38,7 +38,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import bench_train  # noqa: E402
 from _common import matmul_gflops, timed  # noqa: E402
 
-from armata_jax import generator, inference  # noqa: E402
+from armata_jax import generator, solver, strategies  # noqa: E402
 from armata_jax.nn import ModelConfig, init_params  # noqa: E402
 from armata_jax.train import algorithms, config as config_lib, loop  # noqa: E402
 
@@ -121,10 +121,10 @@ def greedy(tiny: bool) -> None:
     for name, config in models.items():
         config = dataclasses.replace(config, **TINY_MODEL) if tiny else config
         variables = init_params(jax.random.PRNGKey(0), config, jax.tree.map(lambda x: x[0], instances))
-        solver = inference.make_solver(config, "greedy")
+        decode = solver.make_solver(config, strategies.Greedy())  # the decoding alone (the network's modes)
         for batch in batches:
             part = jax.tree.map(lambda x: x[:batch], instances)
-            run = timed(solver, variables, part, jax.random.PRNGKey(0), 1.0, repeats=3 if batch < 100 else 1,
+            run = timed(decode, variables, part, jax.random.PRNGKey(0), 1.0, repeats=3 if batch < 100 else 1,
                         warmup=1)
             print(f"| {name} | {batch} | {run.compile_seconds:.1f} | {1e3 * run.seconds / batch:.3f} |", flush=True)
 

@@ -15,7 +15,7 @@ import argparse
 
 import jax
 
-from armata_jax import generator, inference, policies, problem, refine
+from armata_jax import generator, inference, pipeline, policies, problem, refine
 
 
 def main() -> None:
@@ -33,7 +33,7 @@ def main() -> None:
         inst = generator.make_test_set(name, args.count)
         route_len = refine.max_route_length(inst)
         row = [name]
-        for sol in (inference.solve(inst, variables, config, "greedy+raw")[0],
+        for sol in (pipeline.solve("greedy+raw", inst, model=(variables, config)).solution,
                     policies.solve_batch(inst, "greedy", jax.random.PRNGKey(0))):
             before = cost(inst, sol)
             after = cost(inst, refine.refine_modes(inst, sol, route_len=route_len))

@@ -22,7 +22,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import best_known, timed  # noqa: E402
 
-from armata_jax import generator, inference  # noqa: E402
+from armata_jax import generator, inference, pipeline  # noqa: E402
 
 DEFAULT = ("augment:8,starts:8,starts:16,sample:16,"
            "augment:8+refine,starts:8+refine,starts:16+refine,sample:16+refine")
@@ -44,8 +44,8 @@ def main() -> None:
         instances = generator.make_test_set(name, args.count)
         best, pyvrp = best_known(args.front, name, instances)
         for strategy in args.strategies.split(","):
-            run = timed(lambda: inference.solve(instances, variables, config, strategy))
-            cost, ms = np.asarray(run.result[1]), 1000 * run.seconds / args.count
+            run = timed(lambda: pipeline.solve(strategy, instances, model=(variables, config)))
+            cost, ms = np.asarray(run.result.cost), 1000 * run.seconds / args.count
             print(f"| {name} | {strategy} | {100 * np.mean(cost / best - 1):.2f} | "
                   f"{100 * (cost.mean() / pyvrp.mean() - 1):.2f} | {ms:.1f} |", flush=True)
 

@@ -15,7 +15,7 @@ import argparse
 import jax
 import numpy as np
 
-from armata_jax import generator, inference
+from armata_jax import generator, inference, pipeline
 
 
 def main() -> None:
@@ -34,12 +34,12 @@ def main() -> None:
     for spec in generator.TEST_SETS.values():
         m, n = spec.num_agents, spec.num_areas
         maps = generator.generate_batch(jax.random.PRNGKey(args.seed + m + n), m, n, args.count)
-        _, greedy = inference.solve(maps, variables, config, "greedy+raw")
-        greedy = float(np.mean(greedy))
+        greedy = float(np.mean(pipeline.solve("greedy+raw", maps, model=(variables, config)).cost))
         cells = []
         for t in temperatures:
-            _, cost = inference.solve(maps, variables, config, strategy, jax.random.PRNGKey(1), temperature=t)
-            cost = float(np.mean(cost))
+            solved = pipeline.solve(strategy, maps, model=(variables, config), key=jax.random.PRNGKey(1),
+                                    temperature=t)
+            cost = float(np.mean(solved.cost))
             cells.append(f"{cost:.3f} ({100 * (cost / greedy - 1):+.1f}%)")
         print(f"| ({m}, {n}) | {greedy:.3f} | " + " | ".join(cells) + " |", flush=True)
 

@@ -32,7 +32,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from armata_jax import generator, inference, policies, problem, refine
+from armata_jax import generator, inference, pipeline, policies, problem, refine
 from armata_jax.baselines import exact, modes
 
 # The model shipped when the reference was recorded (stage 3), kept as a test
@@ -118,8 +118,9 @@ def record() -> dict[str, np.ndarray]:
     for name in tours:
         inst = unpadded[name]
         for strategy in SAMPLED:
-            sol, cost = inference.solve(inst, variables, config, raw(strategy), jax.random.PRNGKey(3),
-                                        temperature=1.0)
+            solved = pipeline.solve(raw(strategy), inst, model=(variables, config), key=jax.random.PRNGKey(3),
+                                    temperature=1.0)
+            sol, cost = solved.solution, solved.cost
             for field in FIELDS:
                 out[f"{name}/{strategy}/{field}"] = np.asarray(getattr(sol, field))
             out[f"{name}/{strategy}/cost"] = np.asarray(cost)
@@ -137,8 +138,9 @@ def record() -> dict[str, np.ndarray]:
     for strategy in STRATEGIES:
         if strategy not in SAMPLED:
             # Temperature 1: the default when the reference was recorded.
-            solutions[strategy] = inference.solve(batch, variables, config, raw(strategy), jax.random.PRNGKey(3),
-                                                  temperature=1.0)
+            solved = pipeline.solve(raw(strategy), batch, model=(variables, config), key=jax.random.PRNGKey(3),
+                                    temperature=1.0)
+            solutions[strategy] = solved.solution, solved.cost
     greedy_sol = solutions["greedy"][0]
     decision_costs = per_decision(batch, greedy_sol)
     heur = policies.solve_batch(batch, "greedy", jax.random.PRNGKey(0))

@@ -149,7 +149,7 @@ def test_refine_within_refuses_bad_arguments(batch):
 
 
 def test_a_budget_the_decoding_spent_gives_one_round(batch):
-    # inference.solve's first call compiles the decoding inside the budget.
+    # pipeline.solve's first call, not compiled apart, compiles the decoding inside the budget.
     instances, start = batch
     out = strategies.Refine(10, 1e-6).apply(instances, start, spent=1.0)
     np.testing.assert_array_equal(np.asarray(out.area), np.asarray(refine.refine(instances, start, 1).area))
@@ -207,13 +207,18 @@ def test_fixed_kicks_in_the_pipeline_are_refine_with_kicks(batch):
 
 
 def test_budget_strings_parse():
-    spec = strategies.parse("augment:8+refine@0.05")
-    assert spec.refine == strategies.Refine(10, 0.05) and str(spec) == "augment:8+refine:10@0.05"
-    assert strategies.parse("greedy+refine:3@2").refine == strategies.Refine(3, 2.0)
-    assert strategies.parse(str(strategies.parse("sample:4+refine:3@0.5"))) == strategies.parse("sample:4+refine:3@0.5")
+    from armata_jax import pipeline
+
+    method = pipeline.parse_method("augment:8+refine@0.05")
+    assert method.refine == strategies.Refine(10, 0.05) and str(method.refine) == "refine:10@0.05"
+    assert method.decoder == strategies.Augment() and not method.raw
+    assert pipeline.parse_method("greedy+refine:3@2").refine == strategies.Refine(3, 2.0)
+    again = pipeline.parse_method("sample:4+" + str(pipeline.parse_method("sample:4+refine:3@0.5").refine))
+    assert again.refine == strategies.Refine(3, 0.5)
+    assert pipeline.parse_method("heuristic:nearest+refine@0.5").refine == strategies.Refine(10, 0.5)
     for bad in ("greedy+refine@0", "greedy+refine@x", "greedy+refine@"):
         with pytest.raises(ValueError):
-            strategies.parse(bad)
+            pipeline.parse_method(bad)
 
 
 def test_cli_time_limit(tmp_path, capsys, batch):

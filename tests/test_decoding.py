@@ -3,13 +3,15 @@ symmetries, padding and batch independence, compilation counts.
 
 Compiling a decoding program takes seconds on CPU, so the tests share a few
 programs: the padded batch ``P`` (greedy + sampling + re-scoring in one
-program) and the unpadded batch ``U`` (the cached ``inference`` solvers).
+program) and the unpadded batch ``U`` (the cached ``solver`` programs).
 """
 
 from __future__ import annotations
 
 import functools
 import re
+import subprocess
+import sys
 
 import chex
 import jax
@@ -18,7 +20,7 @@ import numpy as np
 import pytest
 from flax.traverse_util import flatten_dict
 
-from armata_jax import decoding, env, inference, problem, strategies, symmetries
+from armata_jax import decoding, env, pipeline, problem, solver, strategies, symmetries
 from armata_jax.nn import ModelConfig, init_params
 from tests.conftest import random_batch, take
 
@@ -82,9 +84,15 @@ def padded_batch():
     return concat(*(problem.pad_instance(p, 12, 4) for p in parts))
 
 
+def solve(instances, method, key=None, **options):
+    """``(solution, cost)`` of ``pipeline.solve`` with the test model."""
+    solved = pipeline.solve(method, instances, model=(variables(), CONFIG), key=key, **options)
+    return solved.solution, solved.cost
+
+
 def solve_greedy(instances):
-    """Greedy through the cached inference solver (one program per shape)."""
-    return inference.solve(instances, variables(), CONFIG, "greedy")
+    """Greedy through the cached solver (one program per shape)."""
+    return solve(instances, "greedy")
 
 
 @functools.partial(fast_jit, static_argnums=1)
@@ -113,7 +121,7 @@ def decoded_padded(seed: int = 7):
 def test_solve_one_compilation_per_input_shape_and_batch_independence(monkeypatch):
     # Fresh solvers (whatever ran before), whose greedy decoding fails when
     # traced more than twice: once for U's shape and once for P's, each needs one.
-    inference._make_solver.cache_clear()
+    solver._jitted.cache_clear()
     chex.clear_trace_counter()
     monkeypatch.setattr(strategies.Greedy, "decode", chex.assert_max_traces(strategies.Greedy.decode, n=2))
     u = unpadded_batch()
@@ -151,7 +159,7 @@ def test_greedy_and_sampled_solutions_are_feasible_and_rescored_exactly():
 def test_greedy_is_deterministic_and_ignores_the_key():
     instances = padded_batch()
     a, cost_a = solve_greedy(instances)
-    b, cost_b = inference.solve(instances, variables(), CONFIG, "greedy", jax.random.PRNGKey(9))
+    b, cost_b = solve(instances, "greedy", jax.random.PRNGKey(9))
     assert_same_solution(a, b, 12)
     np.testing.assert_array_equal(cost_a, cost_b)
     _, _, _, g_again, _ = decoded_padded(7)
@@ -288,43 +296,52 @@ def test_sampling_strategies_are_valid_on_the_original_instances(strategy):
     v = variables()
     key = jax.random.PRNGKey(3)
     # max_parallel=6 < candidates x B: several chunks are scanned, one padded.
-    sol, cost = inference.solve(instances, v, CONFIG, strategy, key, max_parallel=6)
+    sol, cost = solve(instances, strategy, key, max_parallel=6)
     check_solutions(instances, sol, cost)
-    again = inference.solve(instances, v, CONFIG, strategy, key, max_parallel=6)
+    again = solve(instances, strategy, key, max_parallel=6)
     np.testing.assert_array_equal(again[1], cost)
-    other = inference.solve(instances, v, CONFIG, strategy, jax.random.PRNGKey(4), max_parallel=6)
+    other = solve(instances, strategy, jax.random.PRNGKey(4), max_parallel=6)
     assert not np.array_equal(np.asarray(other[0].area), np.asarray(sol.area))
 
 
-def test_strategy_strings():
-    parse, S = strategies.parse, strategies
-    assert parse("greedy") == S.Strategy(S.Greedy())
-    assert parse("sample:12") == S.Strategy(S.Sample(samples=12))
-    assert parse("augment:8") == S.Strategy(S.Augment(samples=0))
-    assert parse("augment:8+sample:3") == S.Strategy(S.Augment(samples=3))
-    assert parse("augment:8+sample:3").candidates == 24
-    assert parse("starts:6+raw") == S.Strategy(S.Starts(starts=6), raw=True) and parse("starts:6").candidates == 6
-    assert parse("sample:2+refine") == S.Strategy(S.Sample(samples=2), S.Refine(rounds=10))
-    assert parse("augment:8+sample:3+refine:4") == S.Strategy(S.Augment(samples=3), S.Refine(rounds=4))
-    for text in ("greedy", "sample:12", "augment:8", "augment:8+sample:3", "starts:5", "greedy+refine:4"):
-        assert str(parse(text)) == text and parse(parse(text)) == parse(text)
-    assert parse(S.Sample(samples=5)) == S.Strategy(S.Sample(samples=5))
-    assert S.split_refine("heuristic:random+refine:2") == ("heuristic:random", S.Refine(rounds=2))
-    assert parse("augment:8+refine:10/40") == S.Strategy(S.Augment(samples=0), S.Refine(rounds=10, kicks=40))
-    assert str(parse("augment:8+refine:10/40")) == "augment:8+refine:10/40"
+def test_method_strings():
+    S = strategies
+
+    def parse(text):
+        method = pipeline.parse_method(text)
+        return method.decoder, method.refine, method.raw
+
+    assert parse("greedy") == (S.Greedy(), None, False)
+    assert parse("sample:12") == (S.Sample(samples=12), None, False)
+    assert parse("augment:8") == (S.Augment(samples=0), None, False)
+    assert parse("augment:8+sample:3") == (S.Augment(samples=3), None, False)
+    assert pipeline.parse_method("augment:8+sample:3").decoder.candidates == 24
+    assert parse("starts:6+raw") == (S.Starts(starts=6), None, True) and parse("starts:6")[0].candidates == 6
+    assert parse("sample:2+refine") == (S.Sample(samples=2), S.Refine(rounds=10), False)
+    assert parse("augment:8+sample:3+refine:4") == (S.Augment(samples=3), S.Refine(rounds=4), False)
+    for text in ("greedy", "sample:12", "augment:8", "augment:8+sample:3", "starts:5"):
+        assert str(parse(text)[0]) == text and pipeline.parse_method(text).arg == text
+    assert str(parse("greedy+refine:4")[1]) == "refine:4"
+    assert pipeline.parse_method("heuristic:random+refine:2").refine == S.Refine(rounds=2)
+    assert parse("augment:8+refine:10/40") == (S.Augment(samples=0), S.Refine(rounds=10, kicks=40), False)
+    assert str(parse("augment:8+refine:10/40")[1]) == "refine:10/40"
     with pytest.raises(ValueError, match="a number of kicks .R/K. or a budget .@S., not both"):
         parse("greedy+refine:4/2@0.1")
-    assert S.parse_decoder("heuristic:random") is None
+    assert pipeline.parse_method("heuristic:random").decoder is None
     for bad, message in ((lambda: S.Sample(samples=0), "samples must be >= 1"),
                          (lambda: S.Augment(samples=-1), "samples must be >= 0"),
                          (lambda: S.Refine(rounds=0), "rounds must be >= 1"),
                          (lambda: S.Refine(rounds=2, kicks=-1), "kicks must be an integer >= 0"),
                          (lambda: S.Refine(rounds=2, seconds=0.5, kicks=3), "not both"),
-                         (lambda: S.Sample(samples=True), "samples must be an int")):
+                         (lambda: S.Sample(samples=True), "samples must be an int"),
+                         (lambda: pipeline.Method("x", "model", "greedy"), "has a decoder"),
+                         (lambda: pipeline.Method("x", "heuristic", "nearest", raw=True), "a model's method alone"),
+                         (lambda: pipeline.Method("x", "model", "greedy", refine=S.Refine(), raw=True,
+                                                  decoder=S.Greedy()), "give one")):
         with pytest.raises(ValueError, match=message):
             bad()
-    with pytest.raises(ValueError, match="cannot have '[+]refine'"):
-        inference.make_solver(CONFIG, "greedy+refine")
+    with pytest.raises(TypeError, match="strategies.Decoder"):
+        solver.make_solver(CONFIG, "greedy")
 
 
 @pytest.mark.parametrize("strategy", ["", "Greedy", "sample:0", "sample:-1", "sample:x",
@@ -333,11 +350,33 @@ def test_strategy_strings():
                                       "greedy+refine+refine", "greedy+Refine", "starts:0",
                                       "greedy+refine:4/0", "greedy+refine/4"])
 def test_bad_strategy_is_refused(strategy):
-    valid = (r"use 'greedy', 'sample:K', 'augment:8', 'augment:8\+sample:K' or 'starts:K' \(K a positive integer\), "
-             r"optionally followed by '\+raw' \(the network's own corners and patterns\) or by '\+refine', "
-             r"'\+refine:R', '\+refine:R/K', '\+refine@S' or '\+refine:R@S'")
-    with pytest.raises(ValueError, match=f"unknown strategy {re.escape(repr(strategy))}; {valid}"):
-        inference.solve(unpadded_batch(), variables(), CONFIG, strategy)
+    valid = re.escape(pipeline.usage())
+    assert pipeline.usage().startswith("greedy, sample:K, augment:8, augment:8+sample:K or starts:K (the model; K a "
+                                       "positive integer), each optionally followed by +raw")
+    with pytest.raises(ValueError, match=f"unknown method {re.escape(repr(strategy))}; use {valid}"):
+        solve(unpadded_batch(), strategy)
+    # The deprecated --strategy's words: the model's forms alone, quoted.
+    model_forms = (r"use 'greedy', 'sample:K', 'augment:8', 'augment:8\+sample:K' or 'starts:K' \(the model; K a "
+                   r"positive integer\), each optionally followed by '\+raw' \(the network's own corners and "
+                   r"patterns\) or by '\+refine', '\+refine:R', '\+refine:R/K', '\+refine@S' or '\+refine:R@S'")
+    if strategy is not None:
+        with pytest.raises(ValueError, match=f"unknown strategy {re.escape(repr(strategy))}; {model_forms}"):
+            pipeline.parse_method(strategy, model_only=True)
+
+
+def test_one_parser_and_inference_imports_no_solving():
+    # inference is model I/O: it imports neither the solve path nor the decoders.
+    code = ("import sys, armata_jax.inference; "
+            "assert not {'armata_jax.pipeline', 'armata_jax.strategies', 'armata_jax.solver'} & set(sys.modules)")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert not hasattr(pipeline.solver, "pipeline") and not hasattr(strategies, "pipeline")
+    for name in ("parse", "Strategy", "usage", "split_refine", "split_raw", "parse_decoder", "forms"):
+        assert not hasattr(strategies, name), name
+    for name in ("solve", "make_solver"):
+        from armata_jax import inference
+
+        assert not hasattr(inference, name), name
 
 
 @pytest.mark.parametrize("train", [False, True], ids=["eval", "train"])
@@ -370,8 +409,8 @@ def test_multi_start_forces_each_first_choice_and_never_loses_to_greedy():
     # P: padded, one map with only 4 real areas (fewer than the 6 starts).
     instances = padded_batch()
     v = variables()
-    greedy_sol, greedy_cost = inference.solve(instances, v, CONFIG, "greedy+raw")
-    one_sol, one_cost = inference.solve(instances, v, CONFIG, "starts:1+raw")
+    greedy_sol, greedy_cost = solve(instances, "greedy+raw")
+    one_sol, one_cost = solve(instances, "starts:1+raw")
     assert_same_solution(one_sol, greedy_sol, 12)
     # max_parallel=8 < 6 starts x 4 maps: the starts are scanned in chunks.
     sol, cost = jax.jit(lambda: strategies.multi_start(v, CONFIG, instances, 6, max_parallel=8))()
@@ -394,15 +433,54 @@ def test_solvers_split_a_batch_over_threads_with_the_same_results():
     params = variables()
     instances = random_batch(5, 3, 8, 5)
     key = jax.random.PRNGKey(1)
+    decoder = lambda text: pipeline.parse_method(text).decoder  # noqa: E731
     for strategy in ("greedy", "augment:8", "starts:3"):
-        one = inference.make_solver(CONFIG, strategy, threads=1)
-        split = inference.make_solver(CONFIG, strategy, threads=2)
-        assert hasattr(one, "lower") and not hasattr(split, "lower")
-        for a, b in zip(jax.tree.leaves(one(params, instances, key, 0.5)),
-                        jax.tree.leaves(split(params, instances, key, 0.5))):
-            assert a.shape == b.shape
-            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
-    assert hasattr(inference.make_solver(CONFIG, "sample:4", threads=2), "lower")
-    assert hasattr(inference.make_solver(CONFIG, "augment:8+sample:2", threads=2), "lower")
+        for route_len in (None, 3):  # the network's modes; the optimal ones in the same program
+            one = solver.make_solver(CONFIG, decoder(strategy), threads=1, route_len=route_len)
+            split = solver.make_solver(CONFIG, decoder(strategy), threads=2, route_len=route_len)
+            assert hasattr(one, "lower") and not hasattr(split, "lower")
+            for a, b in zip(jax.tree.leaves(one(params, instances, key, 0.5)),
+                            jax.tree.leaves(split(params, instances, key, 0.5))):
+                assert a.shape == b.shape
+                np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert hasattr(solver.make_solver(CONFIG, decoder("sample:4"), threads=2), "lower")
+    assert hasattr(solver.make_solver(CONFIG, decoder("augment:8+sample:2"), threads=2, route_len=3), "lower")
     with pytest.raises(ValueError, match="threads must be"):
-        inference.make_solver(CONFIG, "greedy", threads=0)
+        solver.make_solver(CONFIG, decoder("greedy"), threads=0)
+
+
+@pytest.mark.parametrize("strategy", ["greedy", "sample:3"])
+def test_one_program_decodes_gives_optimal_modes_and_costs(strategy):
+    # The fused program's plans and costs are the three stages' apart, bit for bit, and it compiles once.
+    params, instances, key = variables(), unpadded_batch(), jax.random.PRNGKey(2)
+    decoder = pipeline.parse_method(strategy).decoder
+    fused = solver.make_solver(CONFIG, decoder, threads=1, route_len=4)
+    raw, _ = solver.make_solver(CONFIG, decoder, threads=1)(params, instances, key, 0.5)
+    apart = jax.jit(strategies.optimal_modes, static_argnums=2)(instances, raw, 4)
+    cost = jax.jit(decoding.evaluate_batch)(instances, apart)
+    got, got_cost = fused(params, instances, key, 0.5)
+    for field in ("agent", "area", "corner", "pattern"):
+        np.testing.assert_array_equal(np.asarray(getattr(got, field)), np.asarray(getattr(apart, field)))
+    np.testing.assert_array_equal(np.asarray(got_cost), np.asarray(cost))
+    solved = pipeline.solve(strategy, instances, model=(params, CONFIG), key=key, threads=1, temperature=0.5)
+    np.testing.assert_array_equal(np.asarray(solved.cost), np.asarray(cost))
+    assert solved.steps == " + optimal modes"
+
+
+@pytest.mark.parametrize("compile_apart", [False, True])
+def test_a_model_method_traces_one_program(compile_apart):
+    # A map of a shape no other test solves, on fresh solvers: the decoding, the optimal modes and
+    # the cost are one program, traced and compiled once (compiled apart or not).
+    solver._jitted.cache_clear()
+    maps = random_batch(30 + compile_apart, 2, 13, 1)
+    key, model = jax.random.PRNGKey(0), (variables(), CONFIG)
+    jax.block_until_ready((maps, key))
+    traced = []
+    listener = lambda name, *_, **__: traced.append(name)  # noqa: E731
+    jax.monitoring.register_event_duration_secs_listener(listener)
+    try:
+        solved = pipeline.solve("augment:8", maps, model=model, key=key, compile_apart=compile_apart)
+    finally:
+        jax.monitoring.unregister_event_duration_listener(listener)
+    assert traced.count("/jax/core/compile/jaxpr_trace_duration") == 1, traced
+    assert (solved.compile_seconds > 0) == compile_apart and solved.steps == " + optimal modes"

@@ -11,13 +11,13 @@ from pathlib import Path
 import jax
 import pytest
 
-from armata_jax import inference, parallel
+from armata_jax import parallel, solver, strategies
 from armata_jax.nn import ModelConfig
 
 _SCRIPT = """
 import json, re, sys
 import jax, numpy as np
-from armata_jax import generator, inference, pipeline
+from armata_jax import generator, pipeline, solver
 from armata_jax.nn import ModelConfig, init_params
 
 config = ModelConfig(d=16, layers=1, heads=2, d_corner=16, d_pattern=16, k=4, agents_encoder=False)
@@ -26,8 +26,9 @@ variables = init_params(jax.random.PRNGKey(0), config, jax.tree.map(lambda x: x[
 key, out = jax.random.PRNGKey(1), {"devices": jax.local_device_count()}
 abstract = lambda tree: jax.tree.map(lambda x: jax.ShapeDtypeStruct(np.shape(x), np.asarray(x).dtype), tree)
 for strategy in ("greedy", "augment:8", "starts:3"):
-    one = inference.make_solver(config, strategy, threads=1, devices=1)(variables, maps, key, 1.0)
-    split = inference.make_solver(config, strategy, threads=1)
+    decoder = pipeline.parse_method(strategy).decoder
+    one = solver.make_solver(config, decoder, threads=1, devices=1, route_len=3)(variables, maps, key, 1.0)
+    split = solver.make_solver(config, decoder, threads=1, route_len=3)  # with the optimal modes and costs
     two = split(variables, maps, key, 1.0)
     padded = jax.tree.map(lambda x: np.concatenate([x, x[-1:]]), maps)  # 6 maps: 3 per device
     hlo = split.program.lower(*abstract((variables, padded, (key, 1.0)))).compile().as_text()
@@ -39,7 +40,8 @@ for strategy in ("greedy", "augment:8", "starts:3"):
     }
 # The one solve path (armata solve, evaluate.py) on both devices, against one device's decode.
 solved = pipeline.solve("greedy+raw", maps, model=(variables, config), threads=1)
-one = inference.make_solver(config, "greedy", threads=1, devices=1)(variables, maps, key, 1.0)[0]
+one = solver.make_solver(config, pipeline.parse_method("greedy").decoder, threads=1, devices=1)(
+    variables, maps, key, 1.0)[0]
 out["pipeline_equal"] = all(np.array_equal(a, b) for a, b in zip(jax.tree.leaves(one),
                                                                   jax.tree.leaves(solved.solution)))
 print(json.dumps(out))
@@ -65,7 +67,7 @@ def test_two_host_devices_solve_as_one():
 def test_samplers_are_not_split_over_devices():
     # A sampler's draws depend on the batch's shape: it stays one jitted program.
     config = ModelConfig(d=16, layers=1, heads=2, d_corner=16, d_pattern=16, k=4, agents_encoder=False)
-    assert hasattr(inference.make_solver(config, "sample:4", threads=1), "lower")
+    assert hasattr(solver.make_solver(config, strategies.Sample(4), threads=1), "lower")
 
 
 def test_device_count_is_checked():

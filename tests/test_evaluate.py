@@ -5,7 +5,7 @@ import jax
 import numpy as np
 import pytest
 
-from armata_jax import evaluation, inference, io, generator, problem
+from armata_jax import evaluation, inference, io, generator, pipeline, problem
 from armata_jax.cli import main as armata_main
 
 # Every test takes its m4_n24 maps from the first COUNT of the set (what
@@ -102,16 +102,16 @@ def test_cli_solves_with_the_shipped_model_by_default(tmp_path, capsys):
     assert armata_main(["score", str(path), str(tmp_path / "r.npz")]) == 0
     _, refined, _ = io.load_solutions(tmp_path / "r.npz")
     assert np.all(refined <= plain + 1e-5)
-    # The same refinement as a method, from the CLI (the deprecated flags above), from inference.solve
+    # The same refinement as a method, from the CLI (the deprecated flags above), from pipeline.solve
     # and from armata_jax.solve.
     assert armata_main(["solve", str(path), "--out", str(tmp_path / "s.npz"),
                         "--method", "augment:8+refine:2"]) == 0
     sol, again, _ = io.load_solutions(tmp_path / "s.npz")
     np.testing.assert_array_equal(again, refined)
     variables, config = inference.load_model(inference.SHIPPED_MODEL)
-    sol_api, cost_api = inference.solve(open_inst, variables, config, "augment:8+refine:2")
-    np.testing.assert_allclose(cost_api, refined, rtol=1e-6)
-    np.testing.assert_array_equal(sol_api.area, sol.area)
+    solved = pipeline.solve("augment:8+refine:2", open_inst, model=(variables, config))
+    np.testing.assert_allclose(solved.cost, refined, rtol=1e-6)
+    np.testing.assert_array_equal(solved.solution.area, sol.area)
     import armata_jax as aj
 
     solutions = aj.solve(open_inst, method="augment:8+refine:2", model=(variables, config))

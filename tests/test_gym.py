@@ -12,7 +12,7 @@ import jax
 import numpy as np
 from gymnasium.utils.env_checker import check_env
 
-from armata_jax import generator, inference, io, plot, problem
+from armata_jax import generator, inference, io, pipeline, plot, problem
 from armata_jax import gym as agym
 from tests.conftest import assert_valid_solution, take
 
@@ -289,30 +289,44 @@ def test_vector_env_from_make_vec_and_render():
     assert len(frames) == 2 and all(f.shape == (512, 512, 3) and f.dtype == np.uint8 for f in frames)
 
 
+def policy_episode(policy, inst, decide=None):
+    """``(actions (n, 3), return, last info, last observation)`` of an episode
+    on ``inst`` driven by ``policy``, or by ``decide(policy, obs)`` where given."""
+    env = agym.ArmataEnv(instance=inst)
+    obs, _ = env.reset(seed=0)
+    ret, terminated, actions = 0.0, False, []
+    while not terminated:
+        action = policy(obs) if decide is None else decide(policy, obs)
+        assert action.shape == (3,) and action.dtype == np.int64
+        actions.append(action)
+        obs, reward, terminated, _, info = env.step(action)
+        ret += reward
+    return np.stack(actions), ret, info, obs
+
+
+def plan_actions(solution):
+    return np.stack([np.asarray(solution.area[0]), np.asarray(solution.corner[0]),
+                     np.asarray(solution.pattern[0])], axis=1)
+
+
 def test_model_policy_equals_greedy_solve():
     maps = io.load_instances(EXAMPLES)
     policy = agym.ModelPolicy()
     variables, config = inference.load_model(inference.SHIPPED_MODEL)
+    # Off the plan, decision by decision: the model's greedy decisions.
+    per_decision = lambda p, obs: p._decide(p._plan(obs), agym._as_observation(obs))  # noqa: E731
     for b in (0, 1):
         inst = take(maps, b)
-        env = agym.ArmataEnv(instance=inst)
-        obs, _ = env.reset(seed=0)
-        ret, terminated, actions = 0.0, False, []
-        while not terminated:
-            action = policy(obs)
-            assert action.shape == (3,) and action.dtype == np.int64
-            actions.append(action)
-            obs, reward, terminated, _, info = env.step(action)
-            ret += reward
+        actions, ret, info, obs = policy_episode(policy, inst)
         # The network's own corners and patterns: what the episode's actions are.
-        solution, cost = inference.solve(jax.tree_util.tree_map(lambda x: x[None], inst), variables, config,
-                                         "greedy+raw")
-        expected = np.stack([np.asarray(solution.area[0]), np.asarray(solution.corner[0]),
-                             np.asarray(solution.pattern[0])], axis=1)
-        np.testing.assert_array_equal(np.stack(actions), expected)
-        np.testing.assert_allclose(-ret, float(cost[0]), rtol=1e-5)
-        np.testing.assert_allclose(info["cost"], float(cost[0]), rtol=1e-5)
-    assert len(policy._caches) == 2  # one encoding per map
+        solved = pipeline.solve("greedy+raw", jax.tree_util.tree_map(lambda x: x[None], inst),
+                                model=(variables, config))
+        cost = float(solved.cost[0])
+        np.testing.assert_array_equal(actions, plan_actions(solved.solution))
+        np.testing.assert_array_equal(policy_episode(policy, inst, per_decision)[0], actions)
+        np.testing.assert_allclose(-ret, cost, rtol=1e-5)
+        np.testing.assert_allclose(info["cost"], cost, rtol=1e-5)
+    assert len(policy._caches) == 2  # one plan per map
     with pytest.raises(ValueError, match="no decision left"):
         policy(obs)
     # A batch of observations (vector env): one action per env, the same decisions.
@@ -324,6 +338,38 @@ def test_model_policy_equals_greedy_solve():
         np.testing.assert_array_equal(batch[1], policy({k: v[1] for k, v in obs.items()}))
         obs, *_ = vec.step(batch)
     np.testing.assert_array_equal(policy(obs), np.zeros((2, 3)))  # finished envs: ignored zeros
+
+
+def test_model_policy_plays_a_method_plan_and_decides_off_it():
+    inst = take(io.load_instances(EXAMPLES), 0)
+    policy, greedy = agym.ModelPolicy(method="augment:8"), agym.ModelPolicy()
+    solved = pipeline.solve("augment:8", jax.tree_util.tree_map(lambda x: x[None], inst),
+                            model=(policy.variables, policy.config))
+    actions, ret, info, _ = policy_episode(policy, inst)
+    np.testing.assert_array_equal(actions, plan_actions(solved.solution))
+    np.testing.assert_allclose(-ret, float(solved.cost[0]), rtol=1e-5)
+    np.testing.assert_allclose(info["cost"], float(solved.cost[0]), rtol=1e-5)
+    assert not np.array_equal(actions, policy_episode(greedy, inst)[0])  # another plan than greedy's
+    # Someone else's first decision (the plan's area, entered from another corner): the policy
+    # then decides as the model does, decision by decision, until the observations meet the plan again.
+    env = agym.ArmataEnv(instance=inst)
+    obs, _ = env.reset(seed=0)
+    first = actions[0].copy()
+    first[1] = (first[1] + 1) % problem.NUM_CORNERS
+    obs, *_ = env.step(first)
+    terminated, own = False, []
+    while not terminated:
+        action = policy(obs)
+        on_plan = policy._plan(obs).follows(agym._as_observation(obs))
+        want = actions[int(obs["step"])] if on_plan else greedy(obs)
+        np.testing.assert_array_equal(action, want)
+        own.append(on_plan)
+        obs, _, terminated, _, info = env.step(action)
+    assert not own[0] and not all(own)
+    io.validate_solutions(jax.tree_util.tree_map(lambda x: x[None], inst),
+                          jax.tree_util.tree_map(lambda x: np.asarray(x)[None], env.unwrapped.solution))
+    with pytest.raises(ValueError, match="unknown method"):
+        agym.ModelPolicy(method="augment:4")
 
 
 def test_module_docstring_examples_run(capsys):

@@ -188,7 +188,7 @@ def test_padding_keeps_homes():
 
 
 def test_model_reads_homes_and_scores_with_them():
-    from armata_jax import decoding, inference
+    from armata_jax import decoding, inference, pipeline
     from armata_jax.nn.decoder import home_dynamics
 
     variables, config = inference.load_model(inference.SHIPPED_MODEL)
@@ -200,10 +200,11 @@ def test_model_reads_homes_and_scores_with_them():
         np.testing.assert_allclose(np.asarray(cache.homes), np.asarray(want), rtol=1e-6)
     plans = {}
     for strategy in ("greedy+raw", "greedy"):
-        plans[strategy], cost = inference.solve(maps, variables, config, strategy)
-        assert_scored(maps, plans[strategy], cost)
+        solved = pipeline.solve(strategy, maps, model=(variables, config))
+        plans[strategy] = solved.solution
+        assert_scored(maps, solved.solution, solved.cost)
     # The homes change the plans: the same maps with homes at the starts decode otherwise.
-    at_starts, _ = inference.solve(maps.replace(homes=maps.agents), variables, config, "greedy+raw")
+    at_starts = pipeline.solve("greedy+raw", maps.replace(homes=maps.agents), model=(variables, config)).solution
     assert not all(np.array_equal(np.asarray(getattr(at_starts, k)), np.asarray(getattr(plans["greedy+raw"], k)))
                    for k in ("area", "corner", "pattern"))
 

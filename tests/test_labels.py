@@ -14,7 +14,7 @@ import jax
 import numpy as np
 import pytest
 
-from armata_jax import decoding, generator, inference, io
+from armata_jax import decoding, generator, inference, io, pipeline
 from armata_jax.nn.model import ModelConfig, init_params
 from armata_jax.train import algorithms, labels, loop, supervised
 from tests import reference
@@ -105,7 +105,7 @@ def test_the_teacher_is_no_worse_than_its_decoding(store):
     variables, model_config = inference.load_model(inference.SHIPPED_MODEL)
     for p in labels.load_store(path):
         instances, _, cost, _ = labels.read_shard(p)
-        _, greedy = inference.solve(instances, variables, model_config, "greedy")
+        greedy = pipeline.solve("greedy", instances, model=(variables, model_config)).cost
         assert np.all(cost <= np.asarray(greedy) + 1e-5)
 
 
@@ -388,7 +388,7 @@ def test_each_normalisation_trains_and_decodes(store, norm, step_layers):
     variables = init_params(jax.random.PRNGKey(0), cfg.model, batch[0])
     assert bool(jax.tree_util.tree_leaves(variables["batch_stats"])) == (norm == "batch")
     instances = generator.generate_batch(jax.random.PRNGKey(2), 2, 6, 3)
-    solution, cost = inference.solve(instances, variables, cfg.model, "greedy")
+    solution = pipeline.solve("greedy", instances, model=(variables, cfg.model)).solution
     io.validate_solutions(instances, solution)
 
 

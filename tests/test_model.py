@@ -12,7 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from armata_jax import decoding, inference, problem
+from armata_jax import decoding, inference, pipeline, problem
 from armata_jax.nn import ModelConfig, init_params, param_count
 from armata_jax.nn.encoder import GraphEncoder, MaskedBatchNorm, build_graph
 from tests.conftest import random_batch, take
@@ -194,10 +194,11 @@ def test_save_and_load_round_trip(tmp_path):
     assert jax.tree_util.tree_structure(v) == jax.tree_util.tree_structure(loaded)
     batch = random_batch(1, 3, 10, 3)  # the shape test_decoding compiles
     # Committed to the device as loaded arrays are: one solver program for both.
-    sol_a, cost_a = inference.solve(batch, jax.device_put(v, jax.tree_util.tree_leaves(loaded)[0].sharding), CONFIG)
-    sol_b, cost_b = inference.solve(batch, loaded, cfg)
-    np.testing.assert_array_equal(cost_a, cost_b)
-    np.testing.assert_array_equal(sol_a.area, sol_b.area)
+    placed = jax.device_put(v, jax.tree_util.tree_leaves(loaded)[0].sharding)
+    a = pipeline.solve("greedy", batch, model=(placed, CONFIG))
+    b = pipeline.solve("greedy", batch, model=(loaded, cfg))
+    np.testing.assert_array_equal(a.cost, b.cost)
+    np.testing.assert_array_equal(a.solution.area, b.solution.area)
     # Replacing needs overwrite=True.
     with pytest.raises(FileExistsError):
         inference.save_model(path, v, CONFIG)

@@ -7,7 +7,7 @@ import jax
 import numpy as np
 import pytest
 
-from armata_jax import cli, evaluation, generator, inference, io, problem, refine, strategies
+from armata_jax import cli, evaluation, generator, inference, io, pipeline, problem, refine, strategies
 from tests import reference
 
 
@@ -16,26 +16,32 @@ def shipped():
     return inference.load_model(inference.SHIPPED_MODEL)
 
 
+def solve(instances, model, method):
+    solved = pipeline.solve(method, instances, model=model)
+    return solved.solution, solved.cost
+
+
 def test_raw_strings_parse():
-    S = strategies
-    assert S.parse("greedy+raw") == S.Strategy(S.Greedy(), None, True)
-    assert str(S.parse("augment:8+sample:2+raw")) == "augment:8+sample:2+raw"
-    assert S.parse("greedy").optimal_modes and not S.parse("greedy+raw").optimal_modes
-    assert not S.parse("greedy+refine").optimal_modes  # refine ends with the same DP
+    parse = pipeline.parse_method
+    raw = parse("greedy+raw")
+    assert (raw.decoder, raw.refine, raw.raw) == (strategies.Greedy(), None, True)
+    assert parse("augment:8+sample:2+raw").decoder == strategies.Augment(samples=2)
+    assert parse("greedy").optimal_modes and not parse("greedy+raw").optimal_modes
+    assert not parse("greedy+refine").optimal_modes  # refine ends with the same DP
+    assert not parse("heuristic:nearest").optimal_modes
     with pytest.raises(ValueError, match="give one"):
-        S.parse("greedy+raw+refine")
-    with pytest.raises(ValueError, match="unknown strategy"):
-        S.parse("greedy+refine+raw")
+        parse("greedy+raw+refine")
+    with pytest.raises(ValueError, match="unknown method"):
+        parse("greedy+refine+raw")
     assert evaluation.parse_method("sample:4+raw").raw and not evaluation.parse_method("sample:4").raw
     with pytest.raises(ValueError, match="unknown method"):
         evaluation.parse_method("heuristic:greedy+raw")
 
 
 def test_solve_gives_the_decoded_orders_optimal_modes(shipped):
-    variables, config = shipped
     instances = generator.make_test_set("m4_n24", 4)
-    raw, raw_cost = inference.solve(instances, variables, config, "greedy+raw")
-    dp, dp_cost = inference.solve(instances, variables, config, "greedy")
+    raw, raw_cost = solve(instances, shipped, "greedy+raw")
+    dp, dp_cost = solve(instances, shipped, "greedy")
     np.testing.assert_array_equal(np.asarray(dp.area), np.asarray(raw.area))
     io.validate_solutions(instances, dp)
     expected = refine.refine_modes(instances, raw)
@@ -69,8 +75,8 @@ def test_compare_models_greedy_gets_optimal_modes(capsys, monkeypatch):
     cost = {(r[2].strip(), r[3].strip()): float(r[4]) for r in rows}
     maps = generator.make_test_set("m4_n24", 8)
     variables, cfg = inference.load_model(shipped)
-    _, greedy = inference.solve(maps, variables, cfg, "greedy")
-    _, raw = inference.solve(maps, variables, cfg, "greedy+raw")
+    _, greedy = solve(maps, (variables, cfg), "greedy")
+    _, raw = solve(maps, (variables, cfg), "greedy+raw")
     assert cost["closed", "greedy"] == pytest.approx(float(np.mean(greedy)), abs=1e-3)
     assert cost["closed", "greedy+raw"] == pytest.approx(float(np.mean(raw)), abs=1e-3)
     assert cost["closed", "greedy"] < cost["closed", "greedy+raw"]

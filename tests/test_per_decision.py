@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 from flax.traverse_util import flatten_dict, unflatten_dict
 
-from armata_jax import decoding, inference, problem
+from armata_jax import decoding, inference, pipeline, problem
 from armata_jax.nn import ModelConfig, decoder, init_params
 from armata_jax.train import loop
 from tests.conftest import random_batch, take
@@ -40,6 +40,12 @@ def with_active_options(variables):
     return {"params": unflatten_dict(flat, sep="/"), "batch_stats": variables["batch_stats"]}
 
 
+def solve_raw(instances, variables, config):
+    """``(solution, cost)`` of the network's greedy decisions (``greedy+raw``)."""
+    solved = pipeline.solve("greedy+raw", instances, model=(variables, config))
+    return solved.solution, solved.cost
+
+
 @pytest.mark.parametrize("option", OPTIONS)
 def test_an_added_option_changes_no_decision(tmp_path, option):
     config = OPTIONS[option]
@@ -47,14 +53,14 @@ def test_an_added_option_changes_no_decision(tmp_path, option):
     base = init_params(jax.random.PRNGKey(1), BASE, instances)
     inference.save_model(tmp_path / "base", base, BASE)
     added = loop.merge_saved_variables(init_params(jax.random.PRNGKey(2), config, instances), str(tmp_path / "base"))
-    solution, cost = inference.solve(instances, base, BASE, "greedy+raw")
-    again, cost_again = inference.solve(instances, added, config, "greedy+raw")
+    solution, cost = solve_raw(instances, base, BASE)
+    again, cost_again = solve_raw(instances, added, config)
     assert_same_solution(solution, again, 11)
     np.testing.assert_array_equal(cost, cost_again)
     scored = fast_jit(lambda v, c, s: decoding.score(v, c, instances, s).step_logp, static_argnums=1)
     np.testing.assert_allclose(scored(added, config, solution), scored(base, BASE, solution), rtol=1e-5, atol=1e-5)
     # Drawn at random, the added maps change the decisions.
-    other, _ = inference.solve(instances, with_active_options(added), config, "greedy+raw")
+    other, _ = solve_raw(instances, with_active_options(added), config)
     assert (np.asarray(other.area) != np.asarray(solution.area)).any()
 
 
@@ -91,7 +97,7 @@ def test_every_added_parameter_gets_a_gradient():
     both = dataclasses.replace(STEP, free_features=True)
     instances = random_batch(7, 3, 9, 2)
     variables = with_active_options(init_params(jax.random.PRNGKey(1), both, instances))
-    solution, _ = inference.solve(instances, variables, both, "greedy+raw")
+    solution, _ = solve_raw(instances, variables, both)
 
     @fast_jit
     def grads(params):
