@@ -14,11 +14,13 @@ from typing import Any
 import jax
 import numpy as np
 
-from armata_jax import inference, io, pipeline, problem
+from armata_jax import compile_cache, inference, io, pipeline, problem
 from armata_jax.inference import Model
 from armata_jax.problem import Instance, Solution
 
 PathLike = str | os.PathLike
+
+compile_cache.enable()  # before this process compiles anything (armata_jax.compile_cache)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -110,7 +112,7 @@ def solve(
     if key is None or isinstance(key, int):
         key = jax.random.PRNGKey(key or 0)
     solved = pipeline.solve(parsed, batch, model=_model(model) if parsed.kind == "model" else None, key=key,
-                            workers=workers, threads=threads, compile_apart=True)
+                            workers=workers, threads=threads, compile_apart=True, bucket=True)
     io.validate_solutions(batch, solved.solution)
     cost, span = _costs(batch, solved.solution)
     fields = {k: np.asarray(getattr(solved.solution, k), np.int32) for k in ("agent", "area", "corner", "pattern")}

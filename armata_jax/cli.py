@@ -11,6 +11,9 @@ Subcommands (each also takes ``--help``)::
                  [--time-limit S])
     armata replan MAP PLAN --at T [--add NEW.json] --out NEWPLAN [--map-out NEWMAP]
                  [--method METHOD] [--checkpoint DIR] [--raw-modes] [--seed S] [--workers W]
+    armata serve [--host H] [--port P] [--warm MxN[,MxN...]] [--method METHOD] [--checkpoint DIR]
+                 [--timeout S] [--max-areas N] [--max-agents M]
+    armata warm --sizes MxN[,MxN...] [--method METHOD] [--checkpoint DIR]
     armata plot-run RUN_DIR --out FILE.png
     armata compare-runs LABEL=RUN_DIR [LABEL=RUN_DIR ...] --out FILE.png
                  [--start COST] [--until MINUTES] [--top COST] [--offset LABEL=MINUTES ...]
@@ -47,6 +50,11 @@ apart by content, else by suffix: :func:`armata_jax.io.file_format`).
 ``solve --out`` writes JSON routes when it ends in ``.json`` (one map only),
 else ``.npz``. No command writes over a file it reads: an output that is an
 input (by any path) is refused before any work.
+
+Every command that compiles keeps the programs in the persistent
+compilation cache of :mod:`armata_jax.compile_cache` (``ARMATA_CACHE_DIR``
+moves it, ``ARMATA_CACHE_DIR=off`` turns it off), so that a second call
+loads what the first compiled.
 
 User errors (missing files, invalid input, bad arguments) print one line
 starting with ``armata: error:`` on stderr and return a non-zero status: 2 for
@@ -228,6 +236,33 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=_nonnegative_int, default=0, help="as for solve")
     p.add_argument("--workers", type=_positive_int, default=None, help="as for solve")
     p.set_defaults(func=cmd_replan, **{name: None for name in DEPRECATED})  # solve's old flags: none
+
+    p = sub.add_parser("serve", help="answer plans over HTTP from a warm process (POST /solve, /replan)",
+                       description="Serve PROBLEM.md's JSON over HTTP: POST /solve (one map, optional "
+                       '"method" and "seed"), POST /replan, GET /health (200 once the --warm sizes are '
+                       "compiled), GET /methods, GET /openapi.json. SIGTERM or Ctrl-C finishes the requests in "
+                       "flight and exits (armata_jax.service).")
+    p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1)")
+    p.add_argument("--port", type=_nonnegative_int, default=8000, help="port (default 8000; 0: a free one)")
+    p.add_argument("--warm", default=None, metavar="MxN[,MxN...]",
+                   help="map sizes (agents x areas) to compile before /health answers 200, e.g. 5x40,8x72")
+    p.add_argument("--method", default=None, metavar="METHOD",
+                   help=f"the method of requests that name none (default {DEFAULT_METHOD}; as for solve)")
+    p.add_argument("--checkpoint", default=None, metavar="DIR", help="as for solve")
+    p.add_argument("--timeout", type=_positive_float, default=None, metavar="SECONDS",
+                   help="seconds a request may wait for its plan (default 30)")
+    p.add_argument("--max-areas", type=_positive_int, default=None, help="largest map taken (default 1000 areas)")
+    p.add_argument("--max-agents", type=_positive_int, default=None, help="most agents taken (default 100)")
+    p.set_defaults(func=cmd_serve)
+
+    p = sub.add_parser("warm", help="compile the programs of some map sizes into the compilation cache",
+                       description="Solve one random map of each size with METHOD, so that later calls "
+                       "(armata solve, armata serve, armata_jax.solve) load the compiled programs from the "
+                       "persistent compilation cache instead of compiling them (armata_jax.compile_cache).")
+    p.add_argument("--sizes", required=True, metavar="MxN[,MxN...]", help="map sizes, e.g. 5x40,8x72")
+    p.add_argument("--method", default=None, metavar="METHOD", help=f"as for solve (default {DEFAULT_METHOD})")
+    p.add_argument("--checkpoint", default=None, metavar="DIR", help="as for solve")
+    p.set_defaults(func=cmd_warm)
 
     p = sub.add_parser("plot-run", help="plot a training run's learning curves",
                        description="Draw the per-epoch metrics of a training run (RUN_DIR/metrics.jsonl).")
@@ -491,7 +526,7 @@ def cmd_solve(args) -> int:
         raise CLIError(f"--plot-index {args.plot_index} is out of range for {count} instances", EXIT_INVALID)
     try:
         solved = pipeline.solve(method, instances, model=model, key=jax.random.PRNGKey(args.seed),
-                                workers=args.workers or 1, compile_apart=True)
+                                workers=args.workers or 1, compile_apart=True, bucket=True)
     except ValueError as e:  # e.g. too many areas for the exact solver
         raise CLIError(f"--method {method.name}: {e}", EXIT_INVALID) from None
     except RuntimeError as e:
@@ -577,6 +612,77 @@ def cmd_replan(args) -> int:
     return 0
 
 
+def _sizes(text: str, flag: str) -> list[tuple[int, int]]:
+    from armata_jax import service
+
+    try:
+        return service.parse_sizes(text)
+    except ValueError as e:
+        raise CLIError(f"{flag}: {e}", EXIT_INVALID) from None
+
+
+def _service_method(args) -> str:
+    from armata_jax import pipeline
+
+    text = args.method or DEFAULT_METHOD
+    try:
+        method = pipeline.parse_method(text)
+    except ValueError as e:
+        raise CLIError(str(e), EXIT_INVALID) from None
+    if method.kind != "model" and args.checkpoint:
+        raise CLIError(f"--checkpoint applies to the model's methods, not {method.name}", EXIT_INVALID)
+    return text
+
+
+def cmd_serve(args) -> int:
+    from armata_jax import compile_cache, service
+
+    warm = _sizes(args.warm, "--warm")
+    method = _service_method(args)
+    limits = service.Limits()
+    changes = {k: v for k, v in (("timeout", args.timeout), ("max_areas", args.max_areas),
+                                 ("max_agents", args.max_agents)) if v is not None}
+    limits = dataclasses.replace(limits, **changes)
+    model = _load_model(args)[0]
+    cache = compile_cache.current()
+
+    def listening(url: str) -> None:
+        sizes = f"; compiling {args.warm} before /health answers 200" if warm else ""
+        print(f"armata serve: listening on {url} (default method {method}; compilation cache "
+              f"{cache or 'off'}{sizes})", flush=True)
+
+    try:
+        service.serve(model, host=args.host, port=args.port, method=method, warm=warm, limits=limits,
+                      on_listen=listening)
+    except ValueError as e:
+        raise CLIError(str(e), EXIT_INVALID) from None
+    print("armata serve: stopped", flush=True)
+    return 0
+
+
+def cmd_warm(args) -> int:
+    import time
+
+    from armata_jax import api, buckets, compile_cache
+
+    sizes = _sizes(args.sizes, "--sizes")
+    if not sizes:
+        raise CLIError("--sizes: give at least one MxN size", EXIT_INVALID)
+    method = _service_method(args)
+    model = _load_model(args)[0]
+    for m, n in sizes:
+        began = time.perf_counter()
+        try:
+            api.solve(api.generate(num_agents=m, num_areas=n, count=1, seed=0), method, model=model)
+        except ValueError as e:
+            raise CLIError(f"--method {method}: {e}", EXIT_INVALID) from None
+        size = buckets.bucket(m, n)
+        print(f"{m}x{n}: {method} ready in {time.perf_counter() - began:.2f} s "
+              f"(programs of the bucket {size[0]}x{size[1]})", flush=True)
+    print(f"compilation cache: {compile_cache.current() or 'off (nothing kept)'}")
+    return 0
+
+
 def cmd_plot_run(args) -> int:
     from armata_jax import plot
 
@@ -633,6 +739,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
+        if args.func not in (cmd_plot_run, cmd_compare_runs):
+            from armata_jax import compile_cache
+
+            compile_cache.enable()
         return args.func(args)
     except SystemExit as e:  # --help / --version
         return e.code if isinstance(e.code, int) else (0 if e.code is None else EXIT_FAILURE)

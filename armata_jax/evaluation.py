@@ -137,6 +137,11 @@ def evaluate(
 
     results: dict = {"count": count, "solver_count": solver_count, "checkpoint": checkpoint, "sets": {},
                      "sizes": {}, "files": {name: str(path) for name, path in zip(names[len(sets):], files)}}
+    from tqdm.auto import tqdm
+
+    # Each (source, method) is one step; a classical solver draws its maps' own bar below it.
+    progress = tqdm(total=len(sources) * len(parsed), desc="evaluate", unit="run", disable=None, leave=False,
+                    dynamic_ncols=True)
     for set_name, load in sources:
         instances = load()
         size = int(instances.half_sizes.shape[0])
@@ -144,6 +149,7 @@ def evaluate(
         costs: dict[str, np.ndarray] = {}
         rows: dict[str, dict] = {}
         for method in parsed:
+            progress.set_postfix_str(f"{set_name} {method.name}")
             b = min(solver_count or size, size) if method.kind in ("solver", "exact") else size
             part = _take(instances, b)
             # Each stage compiled before it is timed: the times are the solving's alone.
@@ -163,6 +169,7 @@ def evaluate(
                                  "home_excess": float(excess.mean())}
             log(f"{set_name} {method.name}: {b} instances, mean cost {cost.mean():.4f}, "
                 f"{seconds.mean():.4g} core-s per map")
+            progress.update(1)
         # Gaps on the instances every method solved, so that they are comparable.
         common = min(c.size for c in costs.values())
         best = np.min(np.stack([c[:common] for c in costs.values()]), axis=0)
@@ -179,6 +186,7 @@ def evaluate(
                                      f"{set_name}: gap to the best solution found")
         except ImportError as e:  # matplotlib missing
             log(f"no histogram: {e}")
+    progress.close()
     try:
         from armata_jax import plot
 

@@ -722,7 +722,8 @@ class ModelPolicy:
             return self._caches[key]
         instance = problem.make_instance(*arrays[:3], swath=float(arrays[3]), return_to_start=rts, homes=arrays[4])
         model = (self.variables, self.config) if self.method.kind == "model" else None
-        solved = pipeline.solve(self.method, jax.tree_util.tree_map(lambda x: x[None], instance), model=model)
+        solved = pipeline.solve(self.method, jax.tree_util.tree_map(lambda x: x[None], instance), model=model,
+                                bucket=True)
         sol = jax.device_get(solved.solution)
         actions = np.stack([sol.area[0], sol.corner[0], sol.pattern[0]], axis=1).astype(np.int64)
         seen = _trajectory(instance, env.Action(*jnp.asarray(actions.T, jnp.int32)))

@@ -84,7 +84,8 @@ def over_parts(run: Callable[[int, Any], Any], args: Any, threads: int, key: Has
 def shape_key(tree: Any) -> tuple:
     """A hashable key of a pytree's structure, shapes and dtypes."""
     leaves, structure = jax.tree.flatten(tree)
-    return structure, tuple((np.shape(x), str(getattr(x, "dtype", type(x)))) for x in leaves)
+    # dtype objects hash and compare as their names do, without formatting them (a service calls this per batch).
+    return structure, tuple((np.shape(x), getattr(x, "dtype", type(x))) for x in leaves)
 
 
 def check_devices(devices: int | None) -> int:

@@ -43,7 +43,7 @@ from typing import Any, Callable
 import jax
 import numpy as np
 
-from armata_jax import checks, decoding, parallel, problem, solver, strategies, timing
+from armata_jax import buckets, checks, decoding, parallel, problem, solver, strategies, timing
 from armata_jax.problem import Instance, Solution
 
 KINDS = ("model", "heuristic", "solver", "exact")
@@ -231,7 +231,7 @@ def _run(fn: Callable, args: tuple, compile_apart: bool, stage: Any = None) -> t
     carry a mesh sharding that a threaded stage's do not)."""
     compile_seconds, call = 0.0, fn
     if compile_apart:
-        placed = tuple(str(getattr(x, "sharding", None)) for x in jax.tree_util.tree_leaves(args))
+        placed = tuple(getattr(x, "sharding", None) for x in jax.tree_util.tree_leaves(args))
         mark = (fn if stage is None else stage, parallel.shape_key(args), placed)
         call = _COMPILED.get(mark)
         if call is None:
@@ -267,6 +267,7 @@ def solve(
     max_parallel: int = strategies.DEFAULT_MAX_PARALLEL,
     route_len: int | None = None,
     compile_apart: bool = False,
+    bucket: bool = False,
 ) -> Solved:
     """Solve a batch (leading axis B) with ``method``: its first plan (the
     model's decoding, a heuristic or a classical solver), then its
@@ -284,7 +285,10 @@ def solve(
     timing it (its first call on new shapes is then run twice), so that
     neither ``seconds`` nor a ``@S`` budget carries compilation; otherwise
     each stage runs once and a budget counts from the call's start,
-    compilation included.
+    compilation included. ``bucket``: a batch of the model's or a
+    heuristic's of at most ``buckets.MAX_BATCH`` maps is padded to its shape
+    bucket (:mod:`armata_jax.buckets`), so that nearby sizes share one
+    program; the plans are the maps' own (unpadded).
     """
     if not isinstance(method, Method):
         method = parse_method(method)
@@ -295,6 +299,13 @@ def solve(
             "jax.tree_util.tree_map(lambda x: x[None], instance)."
         )
     count = int(instances.half_sizes.shape[0])
+    if bucket and method.kind in ("model", "heuristic") and count <= buckets.MAX_BATCH:
+        size = buckets.bucket(*buckets.shape(instances))
+        route = max(_route_length(instances), buckets.route_length(size)) if route_len is None else route_len
+        solved = solve(method, buckets.pad(instances, size), model=model, key=key, workers=workers, threads=threads,
+                       temperature=temperature, max_parallel=max_parallel, route_len=route,
+                       compile_apart=compile_apart)
+        return dataclasses.replace(solved, solution=buckets.unpad(solved.solution, buckets.shape(instances)[1]))
     threads = parallel.check_threads(threads)
     held = parallel.layout(count, threads)[0]  # the cores the JAX stages hold
     key = jax.random.PRNGKey(0) if key is None else key

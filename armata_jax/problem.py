@@ -102,12 +102,14 @@ def make_instance(
     )
 
 
-def pad_instance(instance: Instance, num_areas: int, num_agents: int) -> Instance:
+def pad_instance(instance: Instance, num_areas: int, num_agents: int, host: bool = False) -> Instance:
     """Pad one (or a batch of) instance(s) to ``num_areas`` areas and ``num_agents`` agents.
 
     Padded areas are tiny squares far outside the map and padded agents start
     and end at the origin; the masks make them impossible to choose or to act.
+    ``host``: with numpy, on the host (nothing traced or compiled per shape).
     """
+    xp = np if host else jnp
     n, m = instance.half_sizes.shape[-1], instance.agents.shape[-2]
     if num_areas < n or num_agents < m:
         raise ValueError(
@@ -116,7 +118,7 @@ def pad_instance(instance: Instance, num_areas: int, num_agents: int) -> Instanc
     def pad(x, target, axis_from_end, value):
         widths = [(0, 0)] * x.ndim
         widths[x.ndim - axis_from_end] = (0, target - x.shape[x.ndim - axis_from_end])
-        return jnp.pad(x, widths, constant_values=value)
+        return xp.pad(xp.asarray(x), widths, constant_values=value)
 
     return instance.replace(
         agents=pad(instance.agents, num_agents, 2, 0.0),

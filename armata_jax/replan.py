@@ -275,7 +275,7 @@ def replan(
         model = inference.load_model()
     batch = jax.tree_util.tree_map(lambda x: x[None], cut.instance)
     solved = pipeline.solve(parsed, batch, model=model if parsed.kind == "model" else None, key=key,
-                            workers=workers, compile_apart=True)
+                            workers=workers, compile_apart=True, bucket=True)
     io.validate_solutions(batch, solved.solution)
     return Replan(split=cut, solution=jax.tree_util.tree_map(lambda x: x[0], solved.solution),
                   cost=float(solved.cost[0]), seconds=float(np.sum(solved.seconds)))

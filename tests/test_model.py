@@ -186,8 +186,15 @@ def test_save_and_load_round_trip(tmp_path):
     v = variables()
     path = tmp_path / "model"
     inference.save_model(path, v, CONFIG)
-    assert sorted(os.listdir(path)) == ["model_config.json", "variables"]
+    assert sorted(os.listdir(path)) == ["model_config.json", "variables", "variables.npz"]
     loaded, cfg = inference.load_model(str(path))
+    # The flat .npz and the orbax checkpoint hold the same arrays.
+    os.rename(path / "variables.npz", tmp_path / "aside.npz")
+    through_orbax, _ = inference.load_model(str(path))
+    os.rename(tmp_path / "aside.npz", path / "variables.npz")
+    for x, y in zip(jax.tree_util.tree_leaves(through_orbax), jax.tree_util.tree_leaves(loaded)):
+        np.testing.assert_array_equal(x, y)
+        assert x.dtype == y.dtype
     assert cfg == CONFIG
     for x, y in zip(jax.tree_util.tree_leaves(v), jax.tree_util.tree_leaves(loaded)):
         np.testing.assert_array_equal(x, y)
@@ -224,7 +231,14 @@ def test_load_errors_are_clear(tmp_path):
     (path / "model_config.json").write_text(json.dumps({**CONFIG.to_dict(), "d": 64}))
     with pytest.raises(ValueError, match="corrupt model.*variables"):
         inference.load_model(path)
+    (path / "model_config.json").write_text(json.dumps({**CONFIG.to_dict(), "d": 64}))
+    with pytest.raises(ValueError, match="corrupt model.*variables.npz does not match"):
+        inference.load_model(path)
     (path / "model_config.json").write_text(CONFIG.to_json())
+    (path / "variables.npz").write_bytes(b"not a zip archive")
+    with pytest.raises(ValueError, match="corrupt model.*cannot read variables.npz"):
+        inference.load_model(path)
+    (path / "variables.npz").unlink()  # an older model: orbax alone
     for item in (path / "variables").iterdir():  # damaged checkpoint
         if item.is_file():
             item.unlink()

@@ -37,3 +37,17 @@ def test_training_epochs_show_progress_on_a_terminal_only(tty):
     silent.begin(0, 2)
     silent(10)
     assert silent.bar is None
+
+
+@pytest.mark.parametrize("tty", [False, True])
+def test_evaluate_shows_progress_on_a_terminal_only(make_batch, tmp_path, monkeypatch, tty):
+    from armata_jax import evaluation, io
+
+    maps = tmp_path / "maps.npz"
+    io.save_instances(maps, make_batch(2, 5, count=2, seed=1))
+    stream = Terminal() if tty else stdio.StringIO()
+    monkeypatch.setattr(sys, "stderr", stream)
+    evaluation.evaluate([], ["heuristic:nearest", "exact"], tmp_path / "out", instances=[maps],
+                        log=lambda line: None)
+    text = stream.getvalue()
+    assert ("evaluate" in text and "/2" in text) if tty else text == ""

@@ -348,7 +348,19 @@ def missing_shards(config: Config, store: str | os.PathLike) -> list[int]:
 
 
 def _work(config: Config, store: Path, indices: list[int], log: Callable[[str], None],
-          stop_after: int | None = None) -> None:
+          stop_after: int | None = None, bar: bool = False) -> None:
+    """Solve the shards ``indices``; ``bar``: show a progress bar on a terminal
+    (a worker process logs lines instead)."""
+    from tqdm.auto import tqdm
+
+    total = len(indices) if stop_after is None else min(stop_after, len(indices))
+    with tqdm(total=total, desc="label shards", unit="shard", disable=None if bar else True,
+              leave=False, dynamic_ncols=True) as progress:
+        _work_shards(config, store, indices, log, stop_after, progress)
+
+
+def _work_shards(config: Config, store: Path, indices: list[int], log: Callable[[str], None],
+                 stop_after: int | None, progress) -> None:
     teacher = Teacher(config.labels.teacher, config.labels.teacher_model)
     # In blocks of consecutive indices, so that a run stopped early holds every
     # size; within a block, shards of one program shape run together.
@@ -370,8 +382,13 @@ def _work(config: Config, store: Path, indices: list[int], log: Callable[[str], 
             shape = key
         record = solve_shard(config, store, index, teacher)
         rebuild_manifest(store)
-        log(f"shard {index}: {record['count']} maps ({record['num_agents']}, {record['num_areas']}), "
-            f"mean cost {record['mean_cost']:.4f}, {record['seconds']:.1f} s")
+        line = (f"shard {index}: {record['count']} maps ({record['num_agents']}, {record['num_areas']}), "
+                f"mean cost {record['mean_cost']:.4f}, {record['seconds']:.1f} s")
+        if progress.disable:
+            log(line)
+        else:
+            progress.write(line)
+        progress.update(1)
 
 
 def _program_key(config: Config, index: int) -> tuple[int, int, int]:
@@ -392,9 +409,9 @@ def make_store(config: Config, store: str | os.PathLike | None = None, *,
     log(f"label store {store}: {config.labels.shards - len(todo)} of {config.labels.shards} shards done")
     workers = config.labels.workers
     if workers == 1 or len(todo) <= 1:
-        _work(config, store, todo, log, stop_after)
+        _work(config, store, todo, log, stop_after, bar=log is print)
     else:
-        _spawn(config, store, workers, log)
+        _spawn(config, store, workers, log, len(todo))
     return rebuild_manifest(store)
 
 
@@ -405,7 +422,9 @@ def _compilation_cache(store: Path) -> None:
         jax.config.update("jax_compilation_cache_dir", str((store / ".jax_cache").absolute()))
 
 
-def _spawn(config: Config, store: Path, workers: int, log: Callable[[str], None]) -> None:
+def _spawn(config: Config, store: Path, workers: int, log: Callable[[str], None], todo: int) -> None:
+    from tqdm.auto import tqdm
+
     from armata_jax.train import config as config_lib
 
     config_path = store / f"worker_config.{os.getpid()}.yaml"
@@ -423,6 +442,13 @@ def _spawn(config: Config, store: Path, workers: int, log: Callable[[str], None]
             cmd = [sys.executable, "-m", "armata_jax.train.labels", str(config_path), str(store),
                    "--worker", str(w), "--workers", str(workers)]
             procs.append(subprocess.Popen(cmd, preexec_fn=lambda core=core: _worker_setup(core)))
+        # The workers log their shards; on a terminal the parent also draws the store's progress.
+        with tqdm(total=todo, desc="label shards", unit="shard", disable=None, leave=False,
+                  dynamic_ncols=True) as progress:
+            while any(p.poll() is None for p in procs):
+                time.sleep(2.0)
+                if not progress.disable:
+                    progress.update(todo - len(missing_shards(config, store)) - progress.n)
         codes = [p.wait() for p in procs]
     finally:
         for p in procs:
