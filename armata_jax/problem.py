@@ -116,9 +116,15 @@ def pad_instance(instance: Instance, num_areas: int, num_agents: int, host: bool
             f"cannot pad an instance with n={n}, m={m} down to n={num_areas}, m={num_agents}"
         )
     def pad(x, target, axis_from_end, value):
+        x = xp.asarray(x)
+        axis = x.ndim - axis_from_end
+        if host:  # a filled array and one copy: several times faster than np.pad on small maps
+            out = np.full(x.shape[:axis] + (target,) + x.shape[axis + 1:], value, x.dtype)
+            out[(slice(None),) * axis + (slice(0, x.shape[axis]),)] = x
+            return out
         widths = [(0, 0)] * x.ndim
-        widths[x.ndim - axis_from_end] = (0, target - x.shape[x.ndim - axis_from_end])
-        return xp.pad(xp.asarray(x), widths, constant_values=value)
+        widths[axis] = (0, target - x.shape[axis])
+        return jnp.pad(x, widths, constant_values=value)
 
     return instance.replace(
         agents=pad(instance.agents, num_agents, 2, 0.0),

@@ -59,3 +59,11 @@ def test_large_batches_keep_their_own_size(make_batch):
     solved = pipeline.solve("heuristic:nearest", maps, bucket=True)
     assert solved.solution.area.shape == (buckets.MAX_BATCH + 1, 5)
     assert buckets.pad(maps, (2, 5)) is maps
+
+
+def test_padding_on_the_host_is_problems_padding(make_batch):
+    maps = make_batch(3, 7, count=2, seed=4)
+    on_device, on_host = problem.pad_instance(maps, 12, 5), problem.pad_instance(jax.device_get(maps), 12, 5, host=True)
+    for a, b in zip(jax.tree_util.tree_leaves(on_device), jax.tree_util.tree_leaves(on_host)):
+        assert isinstance(b, np.ndarray) and a.dtype == b.dtype
+        np.testing.assert_array_equal(a, b)
