@@ -23,8 +23,10 @@ Endpoints:
 
 One thread runs every solve (:class:`Engine`): requests that share a method
 and a shape bucket (:mod:`armata_jax.buckets`) and draw nothing are solved
-as one batch, so throughput grows with the clients. A budget (``+refine@S``)
-is per map, so each map of a batch gets its ``S`` core-seconds. Bad input
+as one batch, so throughput grows with the clients. A batch is a power of two
+maps (padded by repeating one; a budgeted batch by taking fewer), so that a
+few programs serve every burst. A budget (``+refine@S``) is per map, so each
+map of a batch gets its ``S`` core-seconds. Bad input
 gets a 4xx with the one-line message the command line prints, as
 ``{"error": ...}``; a solve that fails answers 500 and the server goes on.
 """
@@ -32,6 +34,7 @@ gets a 4xx with the one-line message the command line prints, as
 from __future__ import annotations
 
 import asyncio
+import collections
 import contextlib
 import dataclasses
 import functools
@@ -127,6 +130,11 @@ class _Job:
         return self.method.name, buckets.bucket(*buckets.shape(self.instance))
 
 
+def _budgeted(method) -> bool:
+    """Whether a method spends a time budget per map (``+refine@S``)."""
+    return method.refine is not None and method.refine.seconds is not None
+
+
 def _draws(method) -> bool:
     """Whether a method's plans depend on the key and the map's place in its batch."""
     if method.kind == "heuristic":
@@ -181,25 +189,37 @@ class Engine:
         self._thread.join()
 
     def _loop(self) -> None:
-        held: _Job | None = None
+        pending: collections.deque[_Job] = collections.deque()  # taken off the queue, not yet run
+        stopping = False
         while True:
-            job = held if held is not None else self._queue.get()
-            held = None
-            if job is None:
-                return
-            batch = [job]
-            key = job.batch_key()
+            if not pending:
+                if stopping:
+                    return
+                pending.append(self._queue.get())
+            while len(pending) < self.limits.max_queue:  # everything waiting, in order
+                try:
+                    pending.append(self._queue.get_nowait())
+                except queue.Empty:
+                    break
+            if None in pending:  # stop: the jobs already queued are still run
+                stopping = True
+                pending = collections.deque(j for j in pending if j is not None)
+                continue
+            batch = [pending.popleft()]
+            key = batch[0].batch_key()
             if key is not None:
-                while len(batch) < self.limits.max_batch:
-                    try:
-                        other = self._queue.get_nowait()
-                    except queue.Empty:
-                        break
-                    if other is not None and other.batch_key() == key:
-                        batch.append(other)
-                    else:
-                        held = other  # a different job ends the batch and goes next
-                        break
+                others: collections.deque[_Job] = collections.deque()
+                while pending and len(batch) < self.limits.max_batch:
+                    job = pending.popleft()
+                    (batch if job.batch_key() == key else others).append(job)
+                if _budgeted(batch[0].method):
+                    # A power of two maps without padding: a budget is spent per map, so a budgeted
+                    # batch is not padded, and a few programs still serve every burst.
+                    keep = 1 << (len(batch).bit_length() - 1)
+                    others.extendleft(reversed(batch[keep:]))
+                    batch = batch[:keep]
+                others.extend(pending)
+                pending = others
             live = [j for j in batch if j.future.set_running_or_notify_cancel()]
             if live:
                 self._run(live)
@@ -232,9 +252,7 @@ class Engine:
 
         maps = [job.instance for job in jobs]
         method = jobs[0].method
-        if method.refine is None or method.refine.seconds is None:
-            # A batch of a power of two maps, the last repeated: a few programs serve every batch.
-            # A budget is spent per map, so a budgeted batch is not padded.
+        if not _budgeted(method):  # a power of two maps, the last repeated: a few programs serve every burst
             maps += maps[-1:] * (batch_size(len(maps)) - len(maps))
         solved = api.solve(_stack(maps), method, model=self.model, key=jobs[0].seed, threads=self.threads)
         m = int(jobs[0].instance.agents.shape[0])

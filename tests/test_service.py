@@ -303,3 +303,28 @@ def test_sizes_and_batches():
         with pytest.raises(ValueError, match="MxN"):
             service.parse_sizes(bad)
     assert [service.batch_size(k) for k in (1, 2, 3, 5, 8, 9)] == [1, 2, 4, 8, 8, 16]
+
+
+def test_the_engine_batches_by_method_and_bucket_in_powers_of_two():
+    """Without a server: the jobs waiting when the engine looks are grouped as the docs say."""
+    ran = []
+
+    class Recording(service.Engine):
+        def _run(self, jobs):
+            ran.append([(job.method.name, job.instance.half_sizes.shape[0]) for job in jobs])
+            for job in jobs:
+                job.future.set_result(None)
+
+    engine = Recording(None, service.Limits(max_batch=8))
+    small, large, other = _one(5, 40, seed=1), _one(6, 37, seed=2), _one(3, 20, seed=3)
+    greedy, budget, drawn = (service.parse_method(m, 30.0) for m in ("greedy", "greedy+refine@0.01", "sample:2"))
+    jobs = ([service._Job("solve", budget, 0, instance=small) for _ in range(7)]
+            + [service._Job("solve", greedy, 0, instance=i) for i in (small, other, large)]
+            + [service._Job("solve", drawn, 0, instance=small) for _ in range(2)])
+    for job in jobs:
+        engine.submit(job)
+    engine._thread.start()
+    engine.stop()
+    assert [len(b) for b in ran] == [4, 2, 1, 2, 1, 1, 1]  # 7 budgeted as 4 + 2 + 1, one at a time when drawn
+    assert ran[3] == [("greedy", 40), ("greedy", 37)]  # one bucket (8x40); the (3, 20) map is another
+    assert all(job.future.done() for job in jobs)
