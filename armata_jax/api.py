@@ -8,6 +8,7 @@ the same way.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import os
 from typing import Any
 
@@ -64,6 +65,12 @@ def _costs(instances: Instance, solution: Solution) -> tuple[np.ndarray, np.ndar
 _evaluate = jax.jit(jax.vmap(problem.evaluate))
 
 
+@functools.lru_cache(maxsize=256)
+def _seed_key(seed: int) -> jax.Array:
+    """``PRNGKey(seed)``, made once per seed (each is a dispatch to the device)."""
+    return jax.random.PRNGKey(seed)
+
+
 def read_instances(path: PathLike) -> Instance:
     """The maps of a file: an ``.npz`` batch, or one JSON map as a batch of one (validated)."""
     return io.read_instances(path)[0]
@@ -110,7 +117,7 @@ def solve(
     batch, single = _as_batch(instances)
     parsed = pipeline.parse_method(method) if isinstance(method, str) else method
     if key is None or isinstance(key, int):
-        key = jax.random.PRNGKey(key or 0)
+        key = _seed_key(key or 0)
     solved = pipeline.solve(parsed, batch, model=_model(model) if parsed.kind == "model" else None, key=key,
                             workers=workers, threads=threads, compile_apart=True, bucket=True)
     io.validate_solutions(batch, solved.solution)

@@ -146,7 +146,7 @@ class Engine:
     """The thread that runs every solve, batching compatible requests.
 
     ``model``: ``(variables, config)``; ``threads``: the host threads a
-    batch is split over (None: the CPU's cores).
+    batch is split over (None: see :func:`create_app`).
     """
 
     def __init__(self, model: Any, limits: Limits, threads: int | None = None):
@@ -156,6 +156,10 @@ class Engine:
         self.ready = threading.Event()
         self.warm_error: str | None = None
         self.solved = 0  # requests answered
+        # Requests being read and checked, not yet queued (the event loop's count): while some are,
+        # the engine waits up to ``gather`` seconds for them to join its batch. A lone client waits never.
+        self.arriving = 0
+        self.gather = 0.002
         self.batches = 0  # solves they took
 
     def start(self, warm: list[tuple[int, int]], method) -> None:
@@ -196,11 +200,18 @@ class Engine:
                 if stopping:
                     return
                 pending.append(self._queue.get())
+            deadline = time.perf_counter() + self.gather
             while len(pending) < self.limits.max_queue:  # everything waiting, in order
                 try:
                     pending.append(self._queue.get_nowait())
                 except queue.Empty:
-                    break
+                    wait = deadline - time.perf_counter()
+                    if self.arriving <= 0 or wait <= 0:
+                        break
+                    try:
+                        pending.append(self._queue.get(timeout=wait))
+                    except queue.Empty:
+                        break
             if None in pending:  # stop: the jobs already queued are still run
                 stopping = True
                 pending = collections.deque(j for j in pending if j is not None)
@@ -254,7 +265,10 @@ class Engine:
         method = jobs[0].method
         if not _budgeted(method):  # a power of two maps, the last repeated: a few programs serve every burst
             maps += maps[-1:] * (batch_size(len(maps)) - len(maps))
-        solved = api.solve(_stack(maps), method, model=self.model, key=jobs[0].seed, threads=self.threads)
+        # A search's budget is core-seconds per map, so a budgeted batch takes every core; a decode leaves
+        # the other cores to the requests' parsing.
+        threads = None if _budgeted(method) and self.threads is None else self.threads or 1
+        solved = api.solve(_stack(maps), method, model=self.model, key=jobs[0].seed, threads=threads)
         m = int(jobs[0].instance.agents.shape[0])
         out = []
         for b in range(len(jobs)):
@@ -510,8 +524,9 @@ def create_app(model: Any, *, method: str = DEFAULT_METHOD, warm: list[tuple[int
     ``method``: the default of requests without one (``ValueError`` when it
     does not parse); ``warm``: ``(m, n)`` sizes compiled before ``/health``
     answers 200; ``threads``: the host threads a batch is split over (None:
-    one, which leaves the other cores to the requests' parsing and answers:
-    on 2 cores that serves 8 clients faster than splitting).
+    one for a decode, which leaves the other cores to the requests' parsing
+    and answers: on 2 cores that serves 8 clients faster than splitting;
+    every core for a budgeted search, whose budget is per map).
     """
     from starlette.applications import Starlette
     from starlette.requests import Request
@@ -523,7 +538,7 @@ def create_app(model: Any, *, method: str = DEFAULT_METHOD, warm: list[tuple[int
         default = parse_method(method, limits.timeout)
     except RequestError as e:
         raise ValueError(str(e)) from None
-    engine = Engine(model, limits, 1 if threads is None else threads)
+    engine = Engine(model, limits, threads)
 
     def refuse(message: str, status: int) -> JSONResponse:
         return JSONResponse({"error": _one_line(message)}, status_code=status)
@@ -543,9 +558,13 @@ def create_app(model: Any, *, method: str = DEFAULT_METHOD, warm: list[tuple[int
 
     def endpoint(make_job: Callable[[Any, Limits, str], _Job]):
         async def handle(request: Request) -> JSONResponse:
+            engine.arriving += 1
             try:
-                job = make_job(await read(request), limits, method)
-                future = engine.submit(job)
+                try:
+                    job = make_job(await read(request), limits, method)
+                    future = engine.submit(job)
+                finally:
+                    engine.arriving -= 1
                 result = await asyncio.wait_for(asyncio.wrap_future(future), limits.timeout)
             except RequestError as e:
                 return refuse(str(e), e.status)

@@ -109,10 +109,10 @@ class Served:
         errors = [0]
         lock = threading.Lock()
 
-        def client(c):
+        def client(c, count):
             conn = http.client.HTTPConnection("127.0.0.1", self.port, timeout=300)
             mine = []
-            for k in range(requests // clients):
+            for k in range(count // clients):
                 body = bodies[(c + k * clients) % len(bodies)]
                 began = time.perf_counter()
                 status, _ = self._call("POST", "/solve", body, conn)
@@ -124,15 +124,20 @@ class Served:
             with lock:
                 lat.extend(mine)
 
-        for body in bodies:  # every map's programs compiled (and the pool warm) before timing
-            self._call("POST", "/solve", body)
-        threads = [threading.Thread(target=client, args=(c,)) for c in range(clients)]
-        began = time.perf_counter()
-        for t in threads:
-            t.start()
-        for t in threads:
-            t.join()
-        wall = time.perf_counter() - began
+        def burst(count):
+            threads = [threading.Thread(target=client, args=(c, count)) for c in range(clients)]
+            began = time.perf_counter()
+            for t in threads:
+                t.start()
+            for t in threads:
+                t.join()
+            return time.perf_counter() - began
+
+        # The batch sizes this many clients meet compiled before the clock runs.
+        burst(4 * clients)
+        lat.clear()
+        errors[0] = 0
+        wall = burst(requests)
         return {**_percentiles(lat), "per_second": len(lat) / wall, "errors": errors[0], "requests": len(lat)}
 
     def stop(self) -> None:

@@ -32,6 +32,7 @@ against them as well (batch size, ``n``, the order for their ``m``).
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import Any, Callable
 
@@ -216,7 +217,7 @@ def validate_instances(
 
     num_batch, n = A.shape[0], R.shape[1]
     if n * n <= _CHUNK_ELEMENTS:  # every pair, a chunk of maps at once
-        upper = np.triu(np.ones((n, n), bool), k=1)
+        upper = _upper(n)
 
         def overlap(rows: slice) -> np.ndarray:
             c, r = C[rows], R[rows]
@@ -231,6 +232,14 @@ def validate_instances(
     if idx is not None:
         b, i, j = idx
         raise InvalidInputError(f"{_where(batched, b)}{_area(C, R, b, i)} overlaps {_area(C, R, b, j)}")
+
+
+@functools.lru_cache(maxsize=64)
+def _upper(n: int) -> np.ndarray:
+    """The pairs ``i < j`` of ``n`` areas (read-only: shared between calls)."""
+    upper = np.triu(np.ones((n, n), bool), k=1)
+    upper.flags.writeable = False
+    return upper
 
 
 def _area(centers: np.ndarray, half_sizes: np.ndarray, b: int, i: int) -> str:
