@@ -3,14 +3,12 @@ the model's matrix-product FLOPs counted from its architecture."""
 
 from __future__ import annotations
 
-import glob
 import importlib.util
 import sys
 from pathlib import Path
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from armata_jax.nn import ModelConfig
 
@@ -63,15 +61,3 @@ def model_flops(c: ModelConfig, m: int, n: int) -> tuple[float, float]:
             step += (2 * d + 7) * dp + points * 2 * dp
     return 2.0 * encode, 2.0 * n * step
 
-
-def best_known(front: str, name: str, instances) -> tuple[np.ndarray, np.ndarray]:
-    """``(best, pyvrp_2s)`` (count,) costs on ``instances`` (the first maps of
-    set ``name``): the cheapest solution any method of ``evaluate.py``'s front
-    run in ``front`` found for each map, and its PyVRP 2 s solution's cost."""
-    from armata_jax import io
-
-    files = glob.glob(f"{front}/{name}__*.npz")
-    if not files:
-        raise SystemExit(f"no {front}/{name}__*.npz: run the README's front command (evaluate.py) first")
-    best = np.min(np.stack([io.load_solutions(f, instances=instances)[1] for f in files]), axis=0)
-    return best, io.load_solutions(f"{front}/{name}__pyvrp_2.npz", instances=instances)[1]
