@@ -31,7 +31,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import dynamic  # noqa: E402
 
-from armata_jax import io, pipeline, problem, replan  # noqa: E402
+from armata_jax import io, missions, pipeline, problem, replan  # noqa: E402
 from armata_jax.train import labels  # noqa: E402
 
 SEED = 26_000
@@ -41,15 +41,15 @@ TARGET_PCT = 2.0
 
 
 def mid_mission_maps(m: int, n: int, count: int, seed: int = SEED, dynamism: float = 0.25,
-                     reference: dynamic.Planner | None = None) -> list:
+                     reference: missions.Planner | None = None) -> list:
     """``count`` unpadded mid-mission maps of the setting ``(m, n)`` (module docstring)."""
-    reference = reference or dynamic.Planner(dynamic.REFERENCE, n, m)
-    scenarios = dynamic.make_scenarios(dynamic.generate_maps(m, n, count, seed), dynamism, seed, reference)
+    reference = reference or missions.Planner(missions.REFERENCE, n, m)
+    scenarios = missions.make_scenarios(missions.generate_maps(m, n, count, seed), dynamism, seed, reference)
     out = []
     for s in scenarios:
         rng = np.random.default_rng([seed, m, n, s.index])
         e = int(rng.integers(len(s.times)))
-        first = dynamic.known_instance(s)
+        first = missions.known_instance(s)
         plan, _ = reference(first)
         arrived = s.arrivals[:e + 1]
         centers, half = np.asarray(s.instance.centers)[arrived], np.asarray(s.instance.half_sizes)[arrived]

@@ -1,4 +1,4 @@
-"""The dynamic-arrivals simulation (benchmarks/dynamic.py) at a tiny size:
+"""The dynamic-arrivals simulation (``missions``) at a tiny size:
 every plan valid, the mission's cost recomputed from the routes flown, no
 arrival lost, each cut made at its arrival's moment on one clock; and
 replan.split's per-agent moments."""
@@ -6,20 +6,18 @@ replan.split's per-agent moments."""
 import numpy as np
 import pytest
 
-from armata_jax import io, replan
+from armata_jax import io, missions, replan
 from tests import reference
-
-dynamic = reference.load_benchmark("dynamic")
 
 M, N, COUNT, DYNAMISM = 3, 12, 2, 0.5
 POLICIES = ("heuristic:nearest", "pyvrp:0.05")
 
 
 @pytest.fixture(scope="module")
-def missions():
-    maps = dynamic.generate_maps(M, N, COUNT, seed=7)
-    scenarios = dynamic.make_scenarios(maps, DYNAMISM, seed=7, reference=dynamic.Planner("heuristic:nearest", N, M))
-    return scenarios, {p: [dynamic.run_mission(s, dynamic.Planner(p, N, M)) for s in scenarios] for p in POLICIES}
+def simulated():
+    maps = missions.generate_maps(M, N, COUNT, seed=7)
+    scenarios = missions.make_scenarios(maps, DYNAMISM, seed=7, reference=missions.Planner("heuristic:nearest", N, M))
+    return scenarios, {p: [missions.run_mission(s, missions.Planner(p, N, M)) for s in scenarios] for p in POLICIES}
 
 
 def _walk(instance, plan, agent, moment):
@@ -46,10 +44,10 @@ def _walk(instance, plan, agent, moment):
     return min(moment, clock + float(np.linalg.norm(home - pos))), begun, starts
 
 
-def test_scenarios_are_fixed_and_arrive_in_the_first_half(missions):
-    scenarios, _ = missions
-    again = dynamic.make_scenarios(dynamic.generate_maps(M, N, 1, seed=7), DYNAMISM, seed=7,
-                                   reference=dynamic.Planner("heuristic:nearest", N, M))[0]
+def test_scenarios_are_fixed_and_arrive_in_the_first_half(simulated):
+    scenarios, _ = simulated
+    again = missions.make_scenarios(missions.generate_maps(M, N, 1, seed=7), DYNAMISM, seed=7,
+                                   reference=missions.Planner("heuristic:nearest", N, M))[0]
     np.testing.assert_array_equal(again.arrivals, scenarios[0].arrivals)
     np.testing.assert_allclose(again.times, scenarios[0].times)
     for s in scenarios:
@@ -60,8 +58,8 @@ def test_scenarios_are_fixed_and_arrive_in_the_first_half(missions):
 
 
 @pytest.mark.parametrize("policy", POLICIES)
-def test_every_plan_is_valid_and_the_last_scored_independently(missions, policy):
-    for mission in missions[1][policy]:
+def test_every_plan_is_valid_and_the_last_scored_independently(simulated, policy):
+    for mission in simulated[1][policy]:
         assert len(mission.plans) == len(mission.instances) == len(mission.cuts) + 1
         for instance, plan in zip(mission.instances, mission.plans):
             io.validate_solutions(instance, plan)
@@ -70,21 +68,21 @@ def test_every_plan_is_valid_and_the_last_scored_independently(missions, policy)
 
 
 @pytest.mark.parametrize("policy", POLICIES)
-def test_mission_cost_is_what_was_flown_plus_the_last_plan(missions, policy):
-    for mission in missions[1][policy]:
+def test_mission_cost_is_what_was_flown_plus_the_last_plan(simulated, policy):
+    for mission in simulated[1][policy]:
         executed = 0.0
         for p, cut in enumerate(mission.cuts):
             for a in range(M):
                 flown, begun, _ = _walk(mission.instances[p], mission.plans[p], a, mission.moments[p][a])
                 assert flown == pytest.approx(cut.executed[a], abs=1e-5)
-                executed += flown
+                executed += simulated
         last = float(np.sum(reference.instance_costs(mission.instances[-1], mission.plans[-1])))
         assert mission.cost == pytest.approx(executed + last, rel=1e-5)
 
 
 @pytest.mark.parametrize("policy", POLICIES)
-def test_no_arrival_is_lost_and_each_area_is_flown_once(missions, policy):
-    scenarios, runs = missions
+def test_no_arrival_is_lost_and_each_area_is_flown_once(simulated, policy):
+    scenarios, runs = simulated
     for s, mission in zip(scenarios, runs[policy]):
         flown = []
         for p, cut in enumerate(mission.cuts):
@@ -97,15 +95,15 @@ def test_no_arrival_is_lost_and_each_area_is_flown_once(missions, policy):
             np.testing.assert_array_equal(np.asarray(instance.centers),
                                           np.asarray(s.instance.centers)[ids])
         flown += [int(j) for j in mission.ids[-1]]
-        assert sorted(flown) == list(range(N))
+        assert sorted(simulated) == list(range(N))
 
 
 @pytest.mark.parametrize("policy", POLICIES)
-def test_cuts_happen_at_the_arrivals_on_one_clock(missions, policy):
+def test_cuts_happen_at_the_arrivals_on_one_clock(simulated, policy):
     """Each agent's clock: a plan made at t starts for it at t + its delay; at
     the next arrival t', every area it began was begun before t' and the next
     one not, and its next delay is when it is free again, less t'."""
-    scenarios, runs = missions
+    scenarios, runs = simulated
     for s, mission in zip(scenarios, runs[policy]):
         np.testing.assert_allclose(mission.made_at, [0.0, *s.times])
         for p, cut in enumerate(mission.cuts):
@@ -122,8 +120,8 @@ def test_cuts_happen_at_the_arrivals_on_one_clock(missions, policy):
                 np.testing.assert_allclose(np.asarray(mission.instances[p + 1].homes[a]), np.asarray(s.instance.homes[a]))
 
 
-def test_split_with_one_moment_per_agent_is_each_agents_own_split(missions):
-    scenarios, runs = missions
+def test_split_with_one_moment_per_agent_is_each_agents_own_split(simulated):
+    scenarios, runs = simulated
     mission = runs["heuristic:nearest"][0]
     instance, plan = mission.instances[0], mission.plans[0]
     moments = np.array([0.0, 0.3, 0.9])
@@ -142,26 +140,24 @@ def test_split_with_one_moment_per_agent_is_each_agents_own_split(missions):
 
 def test_bad_arguments_are_refused():
     with pytest.raises(ValueError, match="dynamism"):
-        dynamic.make_scenarios([], 1.5)
-    with pytest.raises(SystemExit):
-        dynamic.main(["--settings", "8by72"])
-    with pytest.raises(SystemExit):
-        dynamic.main(["--policies", "pyvrp:fast"])
+        missions.make_scenarios([], 1.5)
+    with pytest.raises(ValueError, match="pyvrp"):
+        missions.Planner("pyvrp:fast", N, M)
 
 
-def test_a_solver_without_a_plan_in_time_falls_back(missions, monkeypatch):
-    scenarios, _ = missions
-    solve = dynamic.pipeline.solve
+def test_a_solver_without_a_plan_in_time_falls_back(simulated, monkeypatch):
+    scenarios, _ = simulated
+    solve = missions.pipeline.solve
 
     def no_plan(method, *args, **kwargs):
         if method.kind == "solver":
             raise RuntimeError("pyvrp failed on instance 0: PyVRP found no feasible solution in 0.05 s")
         return solve(method, *args, **kwargs)
 
-    monkeypatch.setattr(dynamic.pipeline, "solve", no_plan)
-    mission = dynamic.run_mission(scenarios[0], dynamic.Planner("pyvrp:0.05", N, M))
+    monkeypatch.setattr(missions.pipeline, "solve", no_plan)
+    mission = missions.run_mission(scenarios[0], missions.Planner("pyvrp:0.05", N, M))
     assert mission.fallbacks == len(mission.plans)
-    fallback = dynamic.run_mission(scenarios[0], dynamic.Planner(dynamic.FALLBACK, N, M))
+    fallback = missions.run_mission(scenarios[0], missions.Planner(missions.FALLBACK, N, M))
     assert mission.cost == pytest.approx(fallback.cost)
     for instance, plan in zip(mission.instances, mission.plans):
         io.validate_solutions(instance, plan)
