@@ -75,7 +75,7 @@ def test_mission_cost_is_what_was_flown_plus_the_last_plan(simulated, policy):
             for a in range(M):
                 flown, begun, _ = _walk(mission.instances[p], mission.plans[p], a, mission.moments[p][a])
                 assert flown == pytest.approx(cut.executed[a], abs=1e-5)
-                executed += simulated
+                executed += flown
         last = float(np.sum(reference.instance_costs(mission.instances[-1], mission.plans[-1])))
         assert mission.cost == pytest.approx(executed + last, rel=1e-5)
 
@@ -95,7 +95,7 @@ def test_no_arrival_is_lost_and_each_area_is_flown_once(simulated, policy):
             np.testing.assert_array_equal(np.asarray(instance.centers),
                                           np.asarray(s.instance.centers)[ids])
         flown += [int(j) for j in mission.ids[-1]]
-        assert sorted(simulated) == list(range(N))
+        assert sorted(flown) == list(range(N))
 
 
 @pytest.mark.parametrize("policy", POLICIES)
