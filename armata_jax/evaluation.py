@@ -19,12 +19,13 @@ from __future__ import annotations
 import json
 import re
 from pathlib import Path
+from typing import Iterator
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from armata_jax import checks, generator, io, pipeline, problem
+from armata_jax import checks, generator, io, pipeline, problem, strategies
 from armata_jax.pipeline import Method, parse_method
 from armata_jax.problem import Instance, Solution
 
@@ -57,6 +58,29 @@ def split_statistics(instance: Instance, solution: Solution) -> tuple[jax.Array,
     share = jnp.sum(real & (own <= nearest)) / count
     excess = jnp.sum(jnp.where(real, own - nearest, 0.0)) / count
     return share, excess
+
+
+def compare_models(models: list, sets: list[str], count: int, methods: list[str],
+                   temperature: float = strategies.SAMPLE_TEMPERATURE) -> Iterator[dict]:
+    """Saved models side by side on the first ``count`` maps of each test set,
+    as defined (closed tours) and as open tours: yields a row per set, tours and
+    method (a ``pipeline.solve`` model method, key 0), with ``costs`` (one
+    (count,) float64 array per model) and ``near`` (per model, % of
+    areas on the agent whose home is nearest, :func:`split_statistics`)."""
+    for name in sets:
+        base = generator.make_test_set(name, count)
+        for closed in (True, False):
+            maps = base.replace(return_to_start=jnp.full_like(base.return_to_start, closed))
+            for method in methods:
+                costs, near = [], []
+                for model in models:
+                    solved = pipeline.solve(method, maps, model=model, key=jax.random.PRNGKey(0),
+                                            temperature=temperature)
+                    share, _ = jax.vmap(split_statistics)(maps, solved.solution)
+                    costs.append(np.asarray(solved.cost, np.float64))
+                    near.append(100 * float(np.mean(share)))
+                yield {"set": name, "tours": "closed" if closed else "open", "method": method,
+                       "costs": costs, "near": near}
 
 
 def _source_names(sets: list[str], files: list[str | Path]) -> list[str]:

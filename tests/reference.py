@@ -3,10 +3,7 @@ route by route with plain Python and numpy, used to check the JAX code."""
 
 from __future__ import annotations
 
-import importlib.util
 import math
-import sys
-from pathlib import Path
 
 import numpy as np
 
@@ -83,13 +80,3 @@ def instance_costs(instance, solution):
         np.asarray(solution.pattern), homes=instance.homes,
     )
 
-
-def load_benchmark(name: str):
-    """The module ``benchmarks/<name>.py`` (benchmarks are scripts, not a package)."""
-    path = Path(__file__).resolve().parents[1] / "benchmarks" / f"{name}.py"
-    spec = importlib.util.spec_from_file_location(f"{name}_benchmark", path)
-    module = importlib.util.module_from_spec(spec)
-    # Registered before it runs: its dataclasses look their module up there.
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
-    return module

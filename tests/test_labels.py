@@ -355,25 +355,24 @@ def test_an_interrupted_supervised_run_resumes_to_the_same_parameters(store, tmp
 
 
 def test_a_branched_run_resumes_as_the_uninterrupted_one(store, tmp_path):
-    # benchmarks/branch_run.py: two arms continue one checkpoint; with the config
-    # unchanged the branch must end where the uninterrupted run does.
-    branch_run = reference.load_benchmark("branch_run")
+    # loop.branch (tools/branch_run.py): two arms continue one checkpoint; with the
+    # config unchanged the branch must end where the uninterrupted run does.
     cfg, path, _ = store
     cfg = store_config(path, **{"train.epochs": 2, "train.instances_per_epoch": 16})
     full = train(cfg, tmp_path / "full")
     train(cfg, tmp_path / "cut", stop_after_epochs=1)
-    assert branch_run.branch(tmp_path / "cut", tmp_path / "arm", []) == 1
+    assert loop.branch(tmp_path / "cut", tmp_path / "arm", []) == 1
     arm = loop.config_lib.load(tmp_path / "arm" / "config.yaml")
     resumed = train(arm, tmp_path / "arm", resume=True)
     assert leaves_equal(full.params, resumed.params) and leaves_equal(full.opt_state, resumed.opt_state)
     epochs = [json.loads(line)["epoch"] for line in (tmp_path / "arm" / "metrics.jsonl").read_text().splitlines()]
     assert epochs == [1, 2]
     # An override lands in the branch's config; the source run is left alone.
-    branch_run.branch(tmp_path / "cut", tmp_path / "arm2", ["supervised.loss=differs"])
+    loop.branch(tmp_path / "cut", tmp_path / "arm2", ["supervised.loss=differs"])
     assert loop.config_lib.load(tmp_path / "arm2" / "config.yaml").supervised.loss == "differs"
     assert loop.config_lib.load(tmp_path / "cut" / "config.yaml").supervised.loss == "cross_entropy"
     with pytest.raises(SystemExit, match="exists"):
-        branch_run.branch(tmp_path / "cut", tmp_path / "arm", [])
+        loop.branch(tmp_path / "cut", tmp_path / "arm", [])
 
 
 @pytest.mark.parametrize("norm,step_layers", [("layer", 0), ("rms", 0), ("none", 0), ("batch", 0), ("layer", 1)])
@@ -425,22 +424,42 @@ def test_expert_rounds_keep_the_cheaper_label_of_each_map(store, tmp_path):
             assert "policy before epoch" in record["teacher"]
 
 
+def _distance(model, store, shards: list[int]) -> dict:
+    """``store``'s labels under ``model``: the mean NLL and greedy agreement per
+    real decision (``decoding.score``), the labels' mean cost and the model's
+    greedy and greedy+raw mean costs on the same maps."""
+    variables, config = model
+    nll = agree = decisions = 0.0
+    costs, greedy, raw = [], [], []
+    for index in shards:
+        maps, plans, cost, _ = labels.read_shard(labels.shard_path(store, index))
+        scored = decoding.score(variables, config, maps, plans, agreement=True)
+        decisions += float(np.sum(maps.num_areas))
+        nll -= float(np.sum(scored.step_logp))
+        agree += float(np.sum(scored.step_agree))
+        costs.append(cost)
+        for method, into in (("greedy", greedy), ("greedy+raw", raw)):
+            into.append(np.asarray(pipeline.solve(method, maps, model=model, key=jax.random.PRNGKey(0),
+                                                  threads=1).cost))
+    mean = lambda xs: float(np.mean(np.concatenate(xs)))  # noqa: E731
+    return {"nll": nll / decisions, "agree": agree / decisions, "label_cost": mean(costs),
+            "greedy": mean(greedy), "greedy_raw": mean(raw), "decisions": int(decisions)}
+
+
 def test_a_store_of_the_models_own_greedy_plans_is_at_distance_zero(store, tmp_path):
-    # benchmarks/label_distance.py: the shipped model agrees with its own greedy
-    # plans at every decision; the search's labels (the fixture's) it does not.
-    label_distance = reference.load_benchmark("label_distance")
+    # The shipped model agrees with its own greedy plans at every decision;
+    # with the search's labels (the fixture's) it does not.
     cfg, path, _ = store
     own = store_config(tmp_path / "own", **{"labels.teacher": "greedy+raw", "labels.shards": 2})
     labels.make_store(own, log=lambda s: None)
     model = inference.load_model()
-    near = label_distance.distance(model, own.labels.dir, [0, 1])
+    near = _distance(model, own.labels.dir, [0, 1])
     decisions = sum(int(np.sum(labels.read_shard(labels.shard_path(own.labels.dir, i))[0].num_areas)) for i in (0, 1))
     assert near["agree"] == 1.0 and near["decisions"] == decisions
     assert near["label_cost"] == pytest.approx(near["greedy_raw"], rel=1e-5)
-    far = label_distance.distance(model, str(path), [0, 1])
+    far = _distance(model, str(path), [0, 1])
     assert far["agree"] < 1.0 and far["nll"] > near["nll"]
     assert far["label_cost"] < far["greedy"]
-
 
 def test_merged_stores_keep_each_maps_cheapest_label(store, tmp_path, capsys):
     cfg, path, _ = store

@@ -14,9 +14,8 @@ import orbax.checkpoint as ocp
 import pytest
 from jax.sharding import NamedSharding, PartitionSpec
 
-from armata_jax import inference, symmetries
-from armata_jax.train import algorithms, config as config_lib, loop
-from tests import reference
+from armata_jax import inference, pipeline, symmetries
+from armata_jax.train import algorithms, config as config_lib, data, loop
 
 # Compile options for the programs these tests compile (XLA:CPU): without LLVM
 # optimisation and fusion emitters a training program compiles about four times
@@ -470,18 +469,17 @@ def test_mode_lr_scale_scales_only_the_mode_networks_steps():
         tiny(**{"optim.mode_lr_scale": 0})
 
 
-def test_validation_cost_benchmark_reproduces_a_runs_best_validation(tiny_run, capsys):
-    # benchmarks/validation_cost.py: a run's best model, greedy with its own
-    # modes on the run's validation maps, costs the run's best val_greedy_cost.
-    cfg, run, _ = tiny_run
-    module = reference.load_benchmark("validation_cost")
-    assert module.main([str(run / "best_model"), "--config", str(run / "config.yaml"),
-                        "--methods", "greedy+raw,greedy"]) == 0
-    row = capsys.readouterr().out.splitlines()[2].split("|")
-    raw, optimal = float(row[2]), float(row[3])
+def test_a_runs_best_model_reproduces_its_best_validation_cost(tiny_run):
+    # A run's val_greedy_cost is its best model's greedy+raw on the validation
+    # maps of its config (eval.val_*, data.swath, data.return_to_start).
+    _, run, _ = tiny_run
+    cfg = config_lib.load(run / "config.yaml", [])
+    ev = cfg.eval
+    maps = data.validation_set(ev.val_agents, ev.val_areas, ev.val_size, ev.val_seed, cfg.data.swath,
+                               cfg.data.return_to_start)
+    model = inference.load_model(str(run / "best_model"))
+    raw, optimal = (float(np.mean(pipeline.solve(m, maps, model=model, key=jax.random.PRNGKey(0)).cost))
+                    for m in ("greedy+raw", "greedy"))
     best = min(m["val_greedy_cost"] for m in read_metrics(run))
     assert raw == pytest.approx(best, abs=1e-3)
     assert optimal <= raw + 1e-6
-    with pytest.raises(SystemExit):
-        module.main([str(run / "best_model"), "--methods", "greedy+turbo"])
-    assert "--methods: unknown" in capsys.readouterr().err

@@ -441,3 +441,33 @@ def train(
             metrics_log.close()
         manager.close()
     return ts
+
+
+def branch(run_dir: str | os.PathLike, new_dir: str | os.PathLike, overrides: list[str]) -> int:
+    """Make ``new_dir`` a run that continues ``run_dir``'s latest checkpoint under
+    ``run_dir``'s config with ``overrides`` (``KEY=VALUE``); returns that checkpoint's epoch.
+
+    ``new_dir`` gets the checkpoint, the metrics up to it (so that time and
+    validation curves continue), the best model and the changed config;
+    ``train(..., resume=True)`` in it goes on. Raises ``SystemExit`` when
+    ``run_dir`` holds no checkpoint or ``new_dir`` exists.
+    """
+    import shutil
+
+    run_dir, new_dir = Path(run_dir), Path(new_dir)
+    steps = [int(p.name) for p in (run_dir / "checkpoints").iterdir() if p.name.isdigit()]
+    if not steps:
+        raise SystemExit(f"{run_dir / 'checkpoints'} holds no checkpoint")
+    if new_dir.exists():
+        raise SystemExit(f"{new_dir} exists; pick a new directory")
+    latest = max(steps)
+    config = config_lib.load(run_dir / "config.yaml", overrides)
+    new_dir.mkdir(parents=True)
+    shutil.copytree(run_dir / "checkpoints" / str(latest), new_dir / "checkpoints" / str(latest))
+    rows = (run_dir / "metrics.jsonl").read_text().splitlines()
+    kept = [r for r in rows if r.strip() and json.loads(r)["epoch"] <= latest]
+    (new_dir / "metrics.jsonl").write_text("".join(r + "\n" for r in kept))
+    if (run_dir / "best_model").is_dir():
+        shutil.copytree(run_dir / "best_model", new_dir / "best_model")
+    config_lib.save(config, new_dir / "config.yaml")
+    return latest

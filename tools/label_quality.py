@@ -7,7 +7,7 @@ PyVRP, then compare::
 
     python train.py --config configs/supervised.yaml --labels-only \\
         --set labels.teacher=pyvrp:2 --set labels.dir=data/labels_pyvrp --set labels.shards=4
-    python benchmarks/label_quality.py data/labels data/labels_pyvrp
+    python tools/label_quality.py data/labels data/labels_pyvrp
 
 Prints, per shard and over all, the mean cost of each and the first's mean
 gap to the second (with a 95% interval over the maps), and each store's size

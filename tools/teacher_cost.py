@@ -10,7 +10,7 @@ take. Teachers of a fixed amount of work (``+refine:R/K``) give the same
 labels however busy the machine is; their times do not, so run it pinned
 on a quiet core::
 
-    taskset -c 1 python benchmarks/teacher_cost.py --config configs/supervised.yaml \\
+    taskset -c 1 python tools/teacher_cost.py --config configs/supervised.yaml \\
         --teachers augment:8+refine@0.05,augment:8+refine:10,augment:8+refine:10/4,augment:8+refine:10/16,pyvrp:2 \
         --reference pyvrp:2
 
