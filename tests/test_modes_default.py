@@ -1,14 +1,11 @@
 """Optimal modes by default: the model's area orders get DP-optimal corners and
 patterns unless ``+raw`` / ``--raw-modes`` keeps the network's own."""
 
-import sys
-
 import jax
 import numpy as np
 import pytest
 
 from armata_jax import cli, evaluation, generator, inference, io, pipeline, problem, refine, strategies
-from tests import reference
 
 
 @pytest.fixture(scope="module")
@@ -64,20 +61,19 @@ def test_cli_raw_modes_is_checked(tmp_path, capsys):
     assert "give one" in capsys.readouterr().err
 
 
-def test_compare_models_greedy_gets_optimal_modes(capsys, monkeypatch):
-    # benchmarks/compare_models.py: a strategy means what it means in armata solve.
-    compare = reference.load_benchmark("compare_models")
-    shipped = str(inference.SHIPPED_MODEL)
-    monkeypatch.setattr(sys, "argv", ["compare_models.py", shipped, shipped, "--count", "8", "--sets", "m4_n24",
-                                      "--strategies", "greedy,greedy+raw"])
-    compare.main()
-    rows = [line.split("|") for line in capsys.readouterr().out.splitlines()[2:]]
-    cost = {(r[2].strip(), r[3].strip()): float(r[4]) for r in rows}
+def test_compare_models_greedy_gets_optimal_modes():
+    # evaluation.compare_models (tools/compare_models.py): a strategy means what it means in armata solve.
+    model = inference.load_model(str(inference.SHIPPED_MODEL))
+    rows = list(evaluation.compare_models([model, model], ["m4_n24"], 8, ["greedy", "greedy+raw"]))
+    assert [(r["tours"], r["method"]) for r in rows] == \
+        [("closed", "greedy"), ("closed", "greedy+raw"), ("open", "greedy"), ("open", "greedy+raw")]
+    cost = {(r["tours"], r["method"]): r["costs"] for r in rows}
     maps = generator.make_test_set("m4_n24", 8)
-    variables, cfg = inference.load_model(shipped)
-    _, greedy = solve(maps, (variables, cfg), "greedy")
-    _, raw = solve(maps, (variables, cfg), "greedy+raw")
-    assert cost["closed", "greedy"] == pytest.approx(float(np.mean(greedy)), abs=1e-3)
-    assert cost["closed", "greedy+raw"] == pytest.approx(float(np.mean(raw)), abs=1e-3)
-    assert cost["closed", "greedy"] < cost["closed", "greedy+raw"]
-    assert all(float(r[6].strip().rstrip("%")) == 0 for r in rows)  # a model against itself
+    _, greedy = solve(maps, model, "greedy")
+    _, raw = solve(maps, model, "greedy+raw")
+    np.testing.assert_allclose(cost["closed", "greedy"][0], greedy, rtol=1e-6)
+    np.testing.assert_allclose(cost["closed", "greedy+raw"][0], raw, rtol=1e-6)
+    assert np.mean(cost["closed", "greedy"][0]) < np.mean(cost["closed", "greedy+raw"][0])
+    for r in rows:  # a model against itself
+        np.testing.assert_array_equal(r["costs"][0], r["costs"][1])
+        assert r["near"][0] == r["near"][1] and 0 <= r["near"][0] <= 100
