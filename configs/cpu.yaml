@@ -1,5 +1,5 @@
-# Stage 1 of the shipped model: what trains a useful model on a 2-core CPU in about an
-# hour (stage 2, configs/cpu_wide.yaml, fine-tunes it on wider sizes).
+# A model from scratch on a CPU: trains a useful model on a 2-core CPU in about
+# an hour; configs/cpu_wide.yaml then widens its sizes.
 # Smaller than the paper: d = 64, 2 layers, and the agents encoder off (the
 # paper's ablation), which makes a training step about 3x cheaper on a CPU
 # (benchmarks/bench_train.py); sizes m in 4..8, n a multiple of m in [20, 64].

@@ -1,13 +1,11 @@
-# Stage 3 of the shipped model (issue 13): start from the stage-2 model
-# (tests/data/models/armata_cpu, trained by cpu.yaml then cpu_wide.yaml) and add
-# model.dynamic_features: at every decision Network I sees where each area lies
-# against the moving agent and the nearest other agent (positions and homes).
-# Their weights start at zero, so the run starts from exactly the stage-2
-# policy. The recipe is the winner of the equal-time comparison in
-# docs/recipes.md: REINFORCE, shared baseline over 8 samples, a constant
-# learning rate. Sizes as stage 2 (m in 4..12, n a multiple of m in [20, 150],
-# 4 buckets). Continue a stopped run with --resume (the finished run's config
-# and metrics: docs/cpu_dynamic_run).
+# Adds model.dynamic_features to a configs/cpu_wide.yaml model (by default
+# tests/data/models/armata_cpu): at every decision Network I sees where each
+# area lies against the moving agent and the nearest other agent (positions
+# and homes). Their weights start at zero, so the run starts from exactly the
+# parent's policy. REINFORCE, shared baseline over 8 samples, a constant
+# learning rate: the recipe that won the equal-time comparison in
+# docs/experiments.md. Sizes as cpu_wide.yaml (m in 4..12, n a multiple of m
+# in [20, 150], 4 buckets). Continue a stopped run with --resume.
 seed: 1
 model: {d: 64, layers: 2, heads: 4, d_corner: 64, d_pattern: 64, k: 10, agents_encoder: false,
         mode_context: true, dynamic_features: true}

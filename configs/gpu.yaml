@@ -1,10 +1,10 @@
-# For a GPU (not yet run on one): the paper's model size (d = 128, 3 layers,
-# 8 heads, k = 20) and sizes (m in 5..10, n a multiple of m in [35, 100]), with
-# this project's additions that paid on the CPU: no agents encoder but
+# For a GPU: the paper's model size (d = 128, 3 layers, 8 heads, k = 20) and
+# sizes (m in 5..10, n a multiple of m in [35, 100]), with this project's
+# additions that paid on the CPU: no agents encoder but
 # model.dynamic_features (what it sees of the other agents, at a fraction of the
 # agents encoder's cost), model.mode_context, REINFORCE with a shared baseline
 # over 16 samples drawn from 8 symmetric views (Sym-NCO), 4 size buckets, and
-# the paper's 100 epochs of 128,000 maps at batch 128.
+# the paper's 100 epochs of 128,000 maps at batch 128. Not yet run on a GPU.
 seed: 0
 model: {d: 128, layers: 3, heads: 8, d_corner: 128, d_pattern: 128, k: 20, agents_encoder: false,
         mode_context: true, dynamic_features: true}

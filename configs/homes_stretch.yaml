@@ -1,6 +1,8 @@
-# A REINFORCE stretch from the shipped model on maps with homes apart from the
-# starts mixed in (data.homes: mixed), so that the policy has seen mid-mission
-# maps' homes; validation stays on the paper's maps (homes at the starts).
+# REINFORCE from the shipped model with the shipped model's settings (mode
+# regret, mode networks at 10x the learning rate, mixed tours, a cosine
+# decay), on maps with homes apart from the starts mixed in (data.homes:
+# mixed); validation stays on the paper's maps (homes at the starts). Change
+# the data section to fine-tune the shipped model on other maps.
 #   python train.py --config configs/homes_stretch.yaml
 seed: 3
 model:

@@ -1,6 +1,7 @@
-# Supervised training from scratch on a label store of plans our own search
-# makes (armata_jax/train/labels.py, train/supervised.py). First the labels,
-# then the run:
+# Makes a label store of plans the project's own search makes, and trains a
+# model from scratch on it (armata_jax/train/labels.py, train/supervised.py).
+# First the labels (or unpack the store this repository carries,
+# --labels-unpack results/labels/store), then the run:
 #   python train.py --config configs/supervised.yaml --labels-only [--set labels.workers=2]
 #   python train.py --config configs/supervised.yaml
 # The data section is the shipped model's training distribution; the teacher
@@ -8,8 +9,7 @@
 # fixed amount of work, so the labels are the same however busy the machine
 # (a time budget, augment:8+refine@0.05, is not). It is 0.78% above PyVRP at
 # 2 s for 0.058 core-s per map; kicks of iterated local search (+refine:10/K)
-# buy 0.44% more at 4x the cost, 0.91% at 13x (benchmarks/teacher_cost.py,
-# docs/recipes.md).
+# buy 0.44% more at 4x the cost, 0.91% at 13x (docs/experiments.md).
 # The model is the shipped size with layer norm: no batch statistics.
 seed: 0
 model: {d: 64, layers: 2, heads: 4, d_corner: 64, d_pattern: 64, graph: knn, k: 10, agents_encoder: false,

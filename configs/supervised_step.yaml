@@ -1,13 +1,13 @@
-# For an accelerator (not yet run on one): supervised training from scratch of
-# a model that re-encodes what is left before every decision, the heavy
-# decoder of LEHD and BQ-NCO (model.step_layers: 2 transformer layers over the
-# free areas and the agents; docs/model.md), on configs/supervised.yaml's
-# label store (the descent's plans, 0.78% above PyVRP at 2 s). Such labels
-# are out of the shipped decoder's reach (its students plateau 2.5% behind the
-# shipped model, docs/recipes.md); whether a decoder that sees the remaining
+# For an accelerator: supervised training from scratch of a model that
+# re-encodes what is left before every decision, the heavy decoder of LEHD and
+# BQ-NCO (model.step_layers: 2 transformer layers over the free areas and the
+# agents; docs/model.md), on configs/supervised.yaml's label store (the
+# descent's plans, 0.78% above PyVRP at 2 s). Such labels are out of the
+# shipped decoder's reach (its students plateau 2.5% behind the shipped
+# model, docs/experiments.md); whether a decoder that sees the remaining
 # problem reaches them is what this run measures. On a CPU core the step
-# encoder trains 20-50 times slower than the shipped decoder with one layer, 35-55 with two
-# (benchmarks/bench_per_decision.py), too slow to tell there.
+# encoder trains 20-50 times slower than the shipped decoder with one layer,
+# 35-55 with two (benchmarks/bench_per_decision.py), too slow to tell there.
 #   python train.py --config configs/supervised.yaml --labels-unpack results/labels/store
 #   python train.py --config configs/supervised_step.yaml
 seed: 0
