@@ -2,9 +2,9 @@
 
     PYTHONPATH=<checkout> python tests/make_decode_reference.py tests/data/decode_reference.npz
 
-Written once from the decoder before the fast step (commit faadf50), so the
-test checks the current code against the one it replaced. Models: the stage-2
-model, tests/data/models/armata_cpu (eval mode), and a fresh paper-size model with the agents encoder (eval
+Written once by the decoder that the current decision step replaced, so the
+test checks the current code against the old one. Models:
+tests/data/models/armata_cpu (the configs/cpu_wide.yaml model, eval mode), and a fresh paper-size model with the agents encoder (eval
 and train mode). Maps: three of ``m8_n72`` and three (4, 20) maps padded to
 (6, 30), one of them an open tour. For each: greedy, sampled (fixed key:
 fixed Gumbel noise) and teacher-forced on a fixed random solution; train mode
@@ -24,8 +24,8 @@ from flax.traverse_util import flatten_dict
 from armata_jax import decoding, generator, inference, problem
 from armata_jax.nn import ModelConfig, init_params
 
-# The model the reference was recorded with: the stage-2 model, kept as a test
-# fixture (a path, so that a new shipped model does not change the reference).
+# The model the reference was recorded with: the configs/cpu_wide.yaml model,
+# a test fixture (a path, so that a new shipped model does not change the reference).
 STAGE2_MODEL = os.path.join(os.path.dirname(os.path.abspath(__file__)), "data", "models", "armata_cpu")
 
 PAPER_SMALL = ModelConfig(d=32, layers=3, heads=4, d_corner=16, d_pattern=16, k=6)
