@@ -2,9 +2,10 @@
 
     PYTHONPATH=<checkout> python tests/make_behaviour_reference.py tests/data/behaviour_reference.npz
 
-Written once before the rules moved into ``problem.py`` (issue 11, from commit
-605aaf7), so the test checks that the rebuilt code computes what the old code
-did: the then shipped model's (``STAGE3_MODEL``) decisions and costs (greedy, sampled, augmented),
+Written once by the code from before the rules moved into ``problem.py``, so
+the test checks that the rebuilt code computes what the old code did: the
+decisions and costs (greedy, sampled, augmented) of the model in
+``STAGE3_MODEL`` (tests/data/models/armata_cpu_dynamic),
 the nearest-entry heuristic, ``refine_modes`` and ``refine``, the per-decision
 costs, the mode graphs the baselines build and the exact solver's optimum.
 Maps: the first two of ``m4_n24``, ``m8_n72`` and ``m12_n120``, the ``m8_n72``
@@ -35,8 +36,8 @@ import numpy as np
 from armata_jax import generator, inference, pipeline, policies, problem, refine
 from armata_jax.baselines import exact, modes
 
-# The model shipped when the reference was recorded (stage 3), kept as a test
-# fixture after a later one became the default.
+# The model the reference was recorded with (the configs/cpu_dynamic.yaml
+# model), a test fixture, so that a new shipped model does not change it.
 STAGE3_MODEL = os.path.join(os.path.dirname(os.path.abspath(__file__)), "data", "models", "armata_cpu_dynamic")
 SETS = ("m4_n24", "m8_n72", "m12_n120")
 STRATEGIES = ("greedy", "sample:4", "augment:8")
@@ -147,7 +148,7 @@ def record() -> dict[str, np.ndarray]:
     solutions["heuristic"] = heur, evaluate(batch, heur)[0]
     rm = refine.refine_modes(batch, greedy_sol)
     solutions["refine_modes"] = rm, evaluate(batch, rm)[0]
-    # The moves of 605aaf7: segment exchanges came later (tests/test_refine.py checks them).
+    # The old code's moves, without segment exchanges (tests/test_refine.py checks those).
     rf = refine.refine(batch, greedy_sol, 10, segments=0)
     solutions["refine"] = rf, evaluate(batch, rf)[0]
     for j, name in enumerate(tours):
