@@ -7,8 +7,6 @@ Subcommands (each also takes ``--help``)::
     armata score MAPS PLANS [--json]
     armata solve MAPS --out PLANS [--method METHOD] [--checkpoint DIR] [--raw-modes] [--seed S]
                  [--workers W] [--plot FILE.png] [--plot-index I]
-                 (deprecated: [--policy P] [--strategy S] [--seconds S] [--refine] [--rounds R]
-                 [--time-limit S])
     armata replan MAP PLAN --at T [--add NEW.json] --out NEWPLAN [--map-out NEWMAP]
                  [--method METHOD] [--checkpoint DIR] [--raw-modes] [--seed S] [--workers W]
     armata serve [--host H] [--port P] [--warm MxN[,MxN...]] [--method METHOD] [--checkpoint DIR]
@@ -30,12 +28,9 @@ model's methods, ``--workers`` (processes, default 1) to the classical
 solvers. Times (the printed ones, the plans' ``seconds``) are core-seconds
 per map, compilation apart (:mod:`armata_jax.pipeline`).
 
-The flags before ``--method`` still work for a release, each with a note on
-stderr naming its ``--method``: ``--policy model|nearest|greedy|random|ortools|pyvrp|exact``
-(``greedy``: ``heuristic:nearest``), ``--strategy S`` (the model's method),
-``--seconds S`` (``ortools:S``/``pyvrp:S``, default 2), ``--refine``
-(``+refine@0.05``), ``--rounds R`` (``+refine:R``, no budget) and
-``--time-limit S`` (``+refine@S``).
+``solve`` refuses the flags that ``--method`` replaced (``--policy``,
+``--strategy``, ``--seconds``, ``--refine``, ``--rounds``, ``--time-limit``)
+with one line naming the ``--method`` to give instead (:data:`REMOVED`).
 
 ``replan`` re-makes one map's plan at the moment ``T`` (PROBLEM.md's
 Replanning, :mod:`armata_jax.replan`): the areas not begun and those of
@@ -95,16 +90,26 @@ class CLIError(Exception):
 # ------------------------------------------------------------------------ methods
 
 DEFAULT_METHOD = "greedy"
-MODEL = "model"
-# The deprecated --policy's choices and their methods (model: --strategy's; the
-# classical solvers: with --seconds).
-POLICIES = {MODEL: None, "nearest": "heuristic:nearest", "greedy": "heuristic:nearest",
-            "random": "heuristic:random", "ortools": "ortools", "pyvrp": "pyvrp", "exact": "exact"}
-CLASSICAL = ("ortools", "pyvrp", "exact")
-DEFAULT_SECONDS = 2.0
-# What the deprecated --refine asks for: the descent, then kicks to this many core-seconds per map.
-DEFAULT_REFINE_SECONDS = 0.05
-DEPRECATED = ("policy", "strategy", "seconds", "refine", "rounds", "time_limit")
+# The solve flags that --method replaced, each with what to give instead; the
+# parser refuses them by name so that a script using one learns its --method.
+REMOVED = {
+    "--policy": "--method heuristic:nearest, heuristic:random, ortools:S, pyvrp:S (S seconds per map) or exact",
+    "--strategy": "--method with the same string, e.g. --method augment:8",
+    "--seconds": "--method ortools:S or pyvrp:S (S seconds per map)",
+    "--refine": "--method METHOD+refine@0.05, e.g. greedy+refine@0.05",
+    "--rounds": "--method METHOD+refine:R (R refinement rounds), e.g. greedy+refine:10",
+    "--time-limit": "--method METHOD+refine@S (S core-seconds per map), e.g. greedy+refine@0.1",
+}
+# --policy's values and their methods, for a sharper message than REMOVED's.
+REMOVED_POLICIES = {
+    "model": "--method greedy (or another of the model's methods)",
+    "nearest": "--method heuristic:nearest",
+    "greedy": "--method heuristic:nearest",
+    "random": "--method heuristic:random",
+    "ortools": "--method ortools:S (S seconds per map)",
+    "pyvrp": "--method pyvrp:S (S seconds per map)",
+    "exact": "--method exact",
+}
 
 
 # --------------------------------------------------------------------- arguments
@@ -137,6 +142,15 @@ def _positive_float(text: str) -> float:
     if not (value > 0 and np.isfinite(value)):
         raise argparse.ArgumentTypeError(f"expected a positive finite number, got {text}")
     return value
+
+
+class _Removed(argparse.Action):
+    """A removed flag: refused at once with ``CLIError`` naming what to use."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        flag = self.option_strings[0]
+        use = REMOVED_POLICIES.get(values, REMOVED[flag]) if flag == "--policy" else REMOVED[flag]
+        raise CLIError(f"{flag} was removed; use {use}; see --method in '{parser.prog} --help'", EXIT_INVALID)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -202,17 +216,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="processes for the classical solvers (ortools, pyvrp, exact; default 1)")
     p.add_argument("--plot", default=None, metavar="FILE.png", help="also draw one solved map")
     p.add_argument("--plot-index", type=_nonnegative_int, default=0, help="which instance --plot draws (default 0)")
-    old = p.add_argument_group("deprecated (each prints the --method it means)")
-    old.add_argument("--policy", default=None, choices=list(POLICIES),
-                     help="model (--strategy's method), nearest or greedy (heuristic:nearest), random "
-                     "(heuristic:random), ortools, pyvrp (ortools:S, pyvrp:S with --seconds), exact")
-    old.add_argument("--strategy", default=None, help="the model's method, e.g. augment:8")
-    old.add_argument("--seconds", type=_positive_float, default=None,
-                     help=f"S of ortools:S / pyvrp:S (default {DEFAULT_SECONDS:g})")
-    old.add_argument("--refine", action="store_true", help=f"+refine@{DEFAULT_REFINE_SECONDS:g}")
-    old.add_argument("--rounds", type=_positive_int, default=None,
-                     help="+refine:R (alone with --refine: that descent, no budget)")
-    old.add_argument("--time-limit", type=_positive_float, default=None, metavar="SECONDS", help="+refine@S")
+    for flag in REMOVED:  # left out of --help, refused by name
+        p.add_argument(flag, action=_Removed, nargs="?", default=argparse.SUPPRESS, help=argparse.SUPPRESS)
     p.set_defaults(func=cmd_solve)
 
     p = sub.add_parser("replan", help="re-make one map's plan mid-mission, with areas that arrived",
@@ -235,7 +240,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--raw-modes", action="store_true", help="as for solve")
     p.add_argument("--seed", type=_nonnegative_int, default=0, help="as for solve")
     p.add_argument("--workers", type=_positive_int, default=None, help="as for solve")
-    p.set_defaults(func=cmd_replan, **{name: None for name in DEPRECATED})  # solve's old flags: none
+    p.set_defaults(func=cmd_replan)
 
     p = sub.add_parser("serve", help="answer plans over HTTP from a warm process (POST /solve, /replan)",
                        description="Serve PROBLEM.md's JSON over HTTP: POST /solve (one map, optional "
@@ -411,64 +416,12 @@ def cmd_score(args) -> int:
     return 0
 
 
-def _number(value: float) -> str:
-    """A positive number as the method grammar writes it (digits and a point)."""
-    return np.format_float_positional(value, trim="-")
-
-
-def _legacy_method(args) -> str | None:
-    """The method the deprecated flags ask for (None: none given), each
-    noted on stderr; ``CLIError`` for a combination they never allowed."""
-    from armata_jax import pipeline
-
-    used = [name for name in DEPRECATED if getattr(args, name) not in (None, False)]
-    if not used:
-        return None
-    flags = ", ".join("--" + name.replace("_", "-") for name in used)
-    if args.method is not None:
-        raise CLIError(f"--method and the deprecated {flags} both choose the method: give --method", EXIT_INVALID)
-    policy = args.policy or MODEL
-    if policy != MODEL and (args.checkpoint or args.strategy or args.raw_modes):
-        raise CLIError(f"--checkpoint, --strategy and --raw-modes apply to --policy model, not {policy}",
-                       EXIT_INVALID)
-    if args.seconds is not None and policy not in ("ortools", "pyvrp"):
-        raise CLIError(f"--seconds applies to --policy ortools or pyvrp, not {policy}", EXIT_INVALID)
-    if args.rounds is not None and not (args.refine or args.time_limit is not None):
-        raise CLIError("--rounds applies to --refine or --time-limit", EXIT_INVALID)
-    if policy == MODEL:
-        try:
-            spec = pipeline.parse_method(args.strategy or DEFAULT_METHOD, model_only=True)
-        except ValueError as e:
-            raise CLIError(str(e), EXIT_INVALID) from None
-        if spec.refine is not None and (args.refine or args.time_limit is not None):
-            raise CLIError(f"--refine/--time-limit and the strategy {args.strategy!r} both ask for refinement; "
-                           "give one", EXIT_INVALID)
-        if (spec.raw or args.raw_modes) and (args.refine or args.time_limit is not None):
-            raise CLIError("--raw-modes keeps the network's corners and patterns, --refine/--time-limit replace "
-                           "them: give one", EXIT_INVALID)
-        method = str(args.strategy or DEFAULT_METHOD)
-    elif policy in ("ortools", "pyvrp"):
-        method = f"{policy}:{_number(DEFAULT_SECONDS if args.seconds is None else args.seconds)}"
-    else:
-        method = POLICIES[policy]
-    if args.refine or args.time_limit is not None:
-        # --rounds alone asks for a fixed amount of work, so no budget.
-        seconds = args.time_limit if args.time_limit is not None or args.rounds is not None else \
-            DEFAULT_REFINE_SECONDS
-        method += "+refine" + ("" if args.rounds is None else f":{args.rounds}") + \
-            ("" if seconds is None else f"@{_number(seconds)}")
-    for name in used:
-        print(f"{PROG}: note: --{name.replace('_', '-')} is deprecated; this call is --method {method}",
-              file=sys.stderr)
-    return method
-
-
 def _solve_method(args):
     """The parsed method of ``armata solve`` (``pipeline.Method``), checked
     against the other options before any work."""
     from armata_jax import pipeline
 
-    text = _legacy_method(args) or args.method or DEFAULT_METHOD
+    text = args.method or DEFAULT_METHOD
     try:
         method = pipeline.parse_method(text)
     except ValueError as e:

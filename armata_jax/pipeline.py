@@ -9,8 +9,8 @@ names it in words):
   ``sample:K``, ``augment:8``, ``augment:8+sample:K``, ``starts:K``), whose
   area orders then get DP-optimal corners and patterns; ``+raw`` after it
   keeps the network's own;
-- ``heuristic:nearest`` (nearest entry; ``heuristic:greedy`` is its old,
-  deprecated name), ``heuristic:random``: the simple policies;
+- ``heuristic:nearest`` (nearest entry), ``heuristic:random``: the simple
+  policies;
 - ``ortools:S``, ``pyvrp:S``: a classical solver with ``S`` seconds per map;
   ``exact``: the exact solver (small maps only);
 - any of them followed by ``+refine``, ``+refine:R``, ``+refine:R/K``,
@@ -36,7 +36,6 @@ from __future__ import annotations
 import dataclasses
 import functools
 import re
-import sys
 import time
 from typing import Any, Callable
 
@@ -49,7 +48,6 @@ from armata_jax.problem import Instance, Solution
 KINDS = ("model", "heuristic", "solver", "exact")
 SOLVER = re.compile(r"^(ortools|pyvrp):([0-9]*\.?[0-9]+)$")
 HEURISTICS = ("nearest", "random")
-DEPRECATED = {"heuristic:greedy": "heuristic:nearest"}
 RAW = "raw"  # the suffix that keeps the network's own corners and patterns
 
 
@@ -100,19 +98,14 @@ def _either(items: list[str]) -> str:
     return items[0] if len(items) == 1 else ", ".join(items[:-1]) + f" or {items[-1]}"
 
 
-def usage(model_only: bool = False) -> str:
-    """The method forms in words, for error messages. ``model_only``: the
-    model's methods alone, each form quoted (the deprecated ``armata solve
-    --strategy``'s message)."""
-    quote = (lambda form: f"'{form}'") if model_only else str
-    models = _either([quote(f) for cls in strategies.DECODERS for f in cls.USAGE])
-    refines = _either([quote(f) for f in strategies.Refine.USAGE])
-    model = (f"{models} (the model; K a positive integer), each optionally followed by {quote('+' + RAW)} "
+def usage() -> str:
+    """The method forms in words, for error messages."""
+    models = _either([f for cls in strategies.DECODERS for f in cls.USAGE])
+    refines = _either(list(strategies.Refine.USAGE))
+    model = (f"{models} (the model; K a positive integer), each optionally followed by +{RAW} "
              "(the network's own corners and patterns)")
     rounds = (f"(R refinement rounds, default {strategies.DEFAULT_REFINE_ROUNDS}; then K kicks of iterated local "
               "search, or iterated local search until S core-seconds per map are spent)")
-    if model_only:
-        return f"{model} or by {refines} {rounds}"
     heuristics = ", ".join(f"heuristic:{h}" for h in HEURISTICS)
     return (f"{model} rather than +refine; {heuristics}; ortools:S, pyvrp:S (S seconds per map) or exact; any of "
             f"them optionally followed by {refines} {rounds}")
@@ -150,10 +143,9 @@ def _decoder(text: str) -> strategies.Decoder | None:
     return None
 
 
-def parse_method(name: str, model_only: bool = False) -> Method:
+def parse_method(name: str) -> Method:
     """Parse a method string (module docstring); ``ValueError`` naming the
-    forms otherwise. ``model_only``: a model's method alone, anything else
-    refused as an unknown strategy (the deprecated ``armata solve --strategy``'s words)."""
+    forms otherwise."""
     if not isinstance(name, str):
         raise ValueError(f"unknown method {name!r}; use {usage()}")
     base, refinement = _split_refine(name)
@@ -164,11 +156,6 @@ def parse_method(name: str, model_only: bool = False) -> Method:
             return Method(name, "model", str(decoder), refine=refinement, raw=raw, decoder=decoder)
         except ValueError as e:
             raise ValueError(f"method {name!r}: {e}") from None
-    if model_only:
-        raise ValueError(f"unknown strategy {name!r}; use {usage(model_only=True)}")
-    if base in DEPRECATED:
-        print(f"note: method {base!r} is deprecated; use {DEPRECATED[base]!r}", file=sys.stderr)
-        base = DEPRECATED[base]
     kind, _, arg = base.partition(":")
     if kind == "heuristic" and arg in HEURISTICS:
         return Method(name, "heuristic", arg, refine=refinement)

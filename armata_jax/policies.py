@@ -6,7 +6,6 @@
   position; then the pattern whose exit is closest to a target: the agent's home
   if this is its last area and ``return_to_start`` holds, otherwise the centroid
   of the areas still free after this one. Ties go to the lowest index.
-  (``greedy``, its old name, is still accepted.)
 """
 
 from __future__ import annotations
@@ -50,15 +49,11 @@ def nearest_policy(state: env.State, key: jax.Array) -> env.Action:
     return env.Action(area.astype(jnp.int32), corner.astype(jnp.int32), pattern.astype(jnp.int32))
 
 
-greedy_policy = nearest_policy  # the old name
-
 POLICIES: dict[str, Policy] = {"random": random_policy, "nearest": nearest_policy}
-ALIASES = {"greedy": "nearest"}
 
 
 def get_policy(name: str) -> Policy:
-    """The policy called ``name`` (or its old name, :data:`ALIASES`); ``ValueError`` listing the choices otherwise."""
-    name = ALIASES.get(name, name)
+    """The policy called ``name``; ``ValueError`` listing the choices otherwise."""
     if name not in POLICIES:
         raise ValueError(f"unknown policy {name!r}; choose one of {sorted(POLICIES)}")
     return POLICIES[name]

@@ -144,7 +144,7 @@ def record() -> dict[str, np.ndarray]:
             solutions[strategy] = solved.solution, solved.cost
     greedy_sol = solutions["greedy"][0]
     decision_costs = per_decision(batch, greedy_sol)
-    heur = policies.solve_batch(batch, "greedy", jax.random.PRNGKey(0))
+    heur = policies.solve_batch(batch, "nearest", jax.random.PRNGKey(0))
     solutions["heuristic"] = heur, evaluate(batch, heur)[0]
     rm = refine.refine_modes(batch, greedy_sol)
     solutions["refine_modes"] = rm, evaluate(batch, rm)[0]

@@ -1,5 +1,5 @@
 """Iterated local search and time budgets: ``refine.perturb``, ``refine(kicks=)``,
-``refine.refine_within`` and the ``+refine@S`` / ``--time-limit`` forms."""
+``refine.refine_within`` and the ``+refine@S`` forms."""
 
 import jax
 import jax.numpy as jnp
@@ -15,7 +15,7 @@ M, N = 3, 10  # n % m != 0: routes of different lengths
 @pytest.fixture(scope="module")
 def batch():
     instances = generator.generate_batch(jax.random.PRNGKey(7), M, N, 4)
-    start = policies.solve_batch(instances, "greedy", jax.random.PRNGKey(0))
+    start = policies.solve_batch(instances, "nearest", jax.random.PRNGKey(0))
     return instances, start
 
 
@@ -100,7 +100,7 @@ def test_refine_within_a_large_budget_is_refine_with_kicks(batch, chunk):
 def test_threads_split_the_batch_without_changing_results(threads):
     # 5 maps: the last part is padded with copies of the last map.
     instances = generator.generate_batch(jax.random.PRNGKey(8), M, N, 5)
-    start = policies.solve_batch(instances, "greedy", jax.random.PRNGKey(0))
+    start = policies.solve_batch(instances, "nearest", jax.random.PRNGKey(0))
     key = jax.random.PRNGKey(4)
     one = refine.refine(instances, start, 4, kicks=2, key=key, threads=1)
     split = refine.refine(instances, start, 4, kicks=2, key=key, threads=threads)
@@ -128,7 +128,7 @@ def test_the_clock_is_read_at_the_pace_of_the_rounds(monkeypatch):
     monkeypatch.setattr(search, "_seconds_left", fake)
     jax.clear_caches()  # trace anew, with the fake
     instances = generator.generate_batch(jax.random.PRNGKey(9), 2, 7, 1)
-    start = policies.solve_batch(instances, "greedy", jax.random.PRNGKey(0))
+    start = policies.solve_batch(instances, "nearest", jax.random.PRNGKey(0))
     refine.refine_within(instances, start, 1.0, threads=1)
     jax.clear_caches()  # no later test may run the fake
     assert reads == [1, 2, 10, 14, 16]
@@ -226,19 +226,14 @@ def test_cli_time_limit(tmp_path, capsys, batch):
     maps = tmp_path / "maps.npz"
     io.save_instances(maps, instances)
     out = tmp_path / "s.npz"
-    assert cli.main(["solve", str(maps), "--policy", "greedy", "--time-limit", "0.05", "--out", str(out)]) == 0
+    assert cli.main(["solve", str(maps), "--method", "heuristic:nearest+refine@0.05", "--out", str(out)]) == 0
     stdout = capsys.readouterr().out
     assert "iterated to 0.05 core-s per map" in stdout
     solution, cost, seconds = io.load_solutions(out, instances=instances)
     np.testing.assert_allclose(cost, _costs(instances, solution), rtol=1e-6)
-    # --refine alone: the same budget, 0.05 s per map; with --rounds alone, that descent and no budget.
-    assert cli.main(["solve", str(maps), "--policy", "greedy", "--refine", "--out", str(out)]) == 0
-    assert "+ refine (10 rounds, then iterated to 0.05 core-s per map)" in capsys.readouterr().out
-    assert cli.main(["solve", str(maps), "--policy", "greedy", "--refine", "--rounds", "3", "--out", str(out)]) == 0
+    # +refine:R alone: that descent and no budget.
+    assert cli.main(["solve", str(maps), "--method", "heuristic:nearest+refine:3", "--out", str(out)]) == 0
     assert "+ refine (3 rounds)" in capsys.readouterr().out
     solution, _, _ = io.load_solutions(out, instances=instances)
     np.testing.assert_array_equal(
-        solution.area, refine.refine(instances, policies.solve_batch(instances, "greedy", jax.random.PRNGKey(0)), 3).area)
-    assert cli.main(["solve", str(maps), "--strategy", "greedy+refine", "--time-limit", "1",
-                     "--out", str(out)]) == 2
-    assert "both ask for refinement" in capsys.readouterr().err
+        solution.area, refine.refine(instances, policies.solve_batch(instances, "nearest", jax.random.PRNGKey(0)), 3).area)

@@ -113,7 +113,9 @@ def test_generate_open_and_swath(tmp_path, capsys):
         (["generate", "--m", "2", "--n", "3", "--count", "1", "--out", "x.npz"], r"required: --seed"),
         (["frobnicate"], r"invalid choice: 'frobnicate'"),
         ([], r"required: COMMAND"),
-        (["solve", "x.npz", "--policy", "best", "--out", "y.npz"], r"argument --policy: invalid choice: 'best'"),
+        (["solve", "x.npz", "--out", "y.npz", "--frobnicate"], r"unrecognized arguments: --frobnicate"),
+        (["replan", "x.json", "p.json", "--at", "0", "--out", "q.json", "--policy", "pyvrp"],
+         r"unrecognized arguments: --policy"),
         (["testsets", "--out", "DIR", "--only", "m3_n3"], r"unknown test set\(s\) m3_n3"),
     ],
 )
@@ -291,10 +293,7 @@ def test_solve_refuses_bad_methods_before_work(tmp_path, capsys, instances_file)
         (["--method", "pyvrp:1", "--checkpoint", "x"], "--checkpoint and --raw-modes apply to the model's methods"),
         (["--method", "heuristic:nearest", "--raw-modes"], "apply to the model's methods, not heuristic:nearest"),
         (["--method", "greedy", "--workers", "2"], "--workers applies to the classical solvers"),
-        (["--method", "greedy", "--refine"], "--method and the deprecated --refine both choose the method"),
-        (["--strategy", "sample:0"], "unknown strategy 'sample:0'; use 'greedy', 'sample:K', 'augment:8', "),
-        (["--strategy", "greedy+refine", "--refine"], "both ask for refinement"),
-        (["--rounds", "3"], "--rounds applies to --refine or --time-limit"),
+        (["--method", "heuristic:greedy"], "unknown method 'heuristic:greedy'; use "),
     ):
         code, stdout, err = run(capsys, "solve", instances_file, "--out", out, *args)
         assert code == 2 and stdout == "" and err.startswith("armata: error:") and match in err, err
@@ -302,49 +301,34 @@ def test_solve_refuses_bad_methods_before_work(tmp_path, capsys, instances_file)
     assert not out.exists()
 
 
-@pytest.mark.parametrize("flags,method", [
-    (["--policy", "greedy"], "heuristic:nearest"),
-    (["--policy", "random", "--refine", "--rounds", "2"], "heuristic:random+refine:2"),
-    (["--policy", "nearest", "--time-limit", "0.01"], "heuristic:nearest+refine@0.01"),
-    (["--policy", "exact", "--refine"], "exact+refine@0.05"),
-    (["--policy", "pyvrp"], "pyvrp:2"),
-    (["--policy", "ortools", "--seconds", "0.25"], "ortools:0.25"),
-    (["--strategy", "augment:8", "--refine", "--rounds", "3", "--time-limit", "0.5"], "augment:8+refine:3@0.5"),
-    (["--policy", "model", "--raw-modes"], "greedy"),
+@pytest.mark.parametrize("flags,use", [
+    (["--policy", "pyvrp"], "--method pyvrp:S (S seconds per map)"),
+    (["--policy", "greedy"], "--method heuristic:nearest"),
+    (["--policy"], "pyvrp:S"),
+    (["--strategy", "augment:8"], "--method augment:8"),
+    (["--seconds", "1"], "--method ortools:S or pyvrp:S"),
+    (["--refine"], "+refine@0.05"),
+    (["--method", "greedy", "--refine"], "+refine@0.05"),
+    (["--rounds", "3"], "+refine:R"),
+    (["--time-limit", "0.1"], "+refine@S"),
+    (["--time-limit=0.1"], "+refine@S"),
 ])
-def test_deprecated_flags_name_their_method(capsys, monkeypatch, flags, method):
-    args = cli.build_parser().parse_args(["solve", "maps.npz", "--out", "s.npz", *flags])
-    assert cli._legacy_method(args) == method
-    notes = capsys.readouterr().err.strip().splitlines()
-    used = [f for f in flags if f.startswith("--") and f != "--raw-modes"]
-    assert len(notes) == len(used)
-    for flag, note in zip(used, notes):
-        assert note == f"armata: note: {flag} is deprecated; this call is --method {method}"
+def test_removed_flags_are_refused_with_their_method(tmp_path, capsys, instances_file, flags, use):
+    out = tmp_path / "s.npz"
+    code, stdout, err = run(capsys, "solve", instances_file, "--out", out, *flags)
+    flag = next(f for f in flags if f.startswith("--") and f != "--method").split("=")[0]
+    assert code == 2 and stdout == "" and len(err.strip().splitlines()) == 1, err
+    assert err.startswith(f"armata: error: {flag} was removed; use "), err
+    assert use in err and "see --method in 'armata solve --help'" in err, err
+    assert not out.exists()
 
 
-def test_deprecated_flags_solve_as_their_method(tmp_path, capsys, instances_file):
-    old, new = tmp_path / "old.npz", tmp_path / "new.npz"
-    code, _, err = run(capsys, "solve", instances_file, "--policy", "greedy", "--refine", "--rounds", "2",
-                       "--out", old)
-    assert code == 0 and err.count("is deprecated; this call is --method heuristic:nearest+refine:2") == 3
-    code, _, err = run(capsys, "solve", instances_file, "--method", "heuristic:nearest+refine:2", "--out", new)
-    assert code == 0 and err == ""
-    (sol_old, cost_old, _), (sol_new, cost_new, _) = io.load_solutions(old), io.load_solutions(new)
-    np.testing.assert_array_equal(cost_old, cost_new)
-    for field in ("agent", "area", "corner", "pattern"):
-        np.testing.assert_array_equal(getattr(sol_old, field), getattr(sol_new, field))
-    # heuristic:greedy, the nearest-entry heuristic's old name, still works, with a note.
-    code, _, err = run(capsys, "solve", instances_file, "--method", "heuristic:greedy+refine:2", "--out", old)
-    assert code == 0 and err.strip() == "note: method 'heuristic:greedy' is deprecated; use 'heuristic:nearest'"
-    np.testing.assert_array_equal(io.load_solutions(old)[1], io.load_solutions(new)[1])
-
-
-def test_solve_help_names_the_grammar(capsys):
+def test_solve_help_leaves_out_the_removed_flags(capsys):
     assert cli.main(["solve", "--help"]) == 0
-    text = " ".join(capsys.readouterr().out.split())
-    for form in ("heuristic:nearest", "augment:8+sample:K", "pyvrp:S", "+refine:R@S", "core-seconds per map",
-                 "S * B / T", "evaluate.py --methods", "deprecated"):
-        assert form in text, form
+    text = capsys.readouterr().out
+    assert "--method" in text
+    for flag in cli.REMOVED:
+        assert flag not in text, flag
 
 
 def test_timed_compiles_then_times():

@@ -355,13 +355,6 @@ def test_bad_strategy_is_refused(strategy):
                                        "positive integer), each optionally followed by +raw")
     with pytest.raises(ValueError, match=f"unknown method {re.escape(repr(strategy))}; use {valid}"):
         solve(unpadded_batch(), strategy)
-    # The deprecated --strategy's words: the model's forms alone, quoted.
-    model_forms = (r"use 'greedy', 'sample:K', 'augment:8', 'augment:8\+sample:K' or 'starts:K' \(the model; K a "
-                   r"positive integer\), each optionally followed by '\+raw' \(the network's own corners and "
-                   r"patterns\) or by '\+refine', '\+refine:R', '\+refine:R/K', '\+refine@S' or '\+refine:R@S'")
-    if strategy is not None:
-        with pytest.raises(ValueError, match=f"unknown strategy {re.escape(repr(strategy))}; {model_forms}"):
-            pipeline.parse_method(strategy, model_only=True)
 
 
 def test_one_parser_and_inference_imports_no_solving():

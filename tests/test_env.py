@@ -118,8 +118,8 @@ def test_padded_and_unpadded_give_equal_costs(rts):
         _evaluate(padded, pad_sol), _evaluate(inst, sol), rtol=1e-6
     )
     # A deterministic policy scanned over the padded length picks the same actions.
-    g = _rollout(inst, policies.greedy_policy, jax.random.PRNGKey(0))
-    gp = _rollout(padded, policies.greedy_policy, jax.random.PRNGKey(0))
+    g = _rollout(inst, policies.nearest_policy, jax.random.PRNGKey(0))
+    gp = _rollout(padded, policies.nearest_policy, jax.random.PRNGKey(0))
     np.testing.assert_array_equal(gp.area[:n], g.area)
     np.testing.assert_array_equal(gp.area[n:], -1)
     np.testing.assert_allclose(env.total_cost(gp), env.total_cost(g), rtol=1e-6)

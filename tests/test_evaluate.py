@@ -7,6 +7,7 @@ import pytest
 
 from armata_jax import evaluation, inference, io, generator, pipeline, problem
 from armata_jax.cli import main as armata_main
+from tests import pictures
 
 # Every test takes its m4_n24 maps from the first COUNT of the set (what
 # evaluate(count=COUNT) solves), so that the programs compiled for one batch
@@ -89,7 +90,7 @@ def test_cli_solves_with_the_shipped_model_by_default(tmp_path, capsys):
     assert armata_main(["solve", str(inst), "--out", str(out), "--plot", str(tmp_path / "r.png")]) == 0
     assert "shipped model" in capsys.readouterr().out
     assert armata_main(["score", str(inst), str(out)]) == 0
-    assert (tmp_path / "r.png").stat().st_size > 1000
+    pictures.check_plan_picture(tmp_path / "r.png", jax.tree_util.tree_map(lambda x: x[0], m4_n24()))
     # return_to_start false and another size work too.
     open_inst = generator.generate_batch(jax.random.PRNGKey(2), 3, 11, 2, return_to_start=False)
     path = tmp_path / "open.npz"
@@ -97,17 +98,12 @@ def test_cli_solves_with_the_shipped_model_by_default(tmp_path, capsys):
     assert armata_main(["solve", str(path), "--out", str(tmp_path / "o.npz"), "--method", "augment:8"]) == 0
     assert armata_main(["score", str(path), str(tmp_path / "o.npz")]) == 0
     _, plain, _ = io.load_solutions(tmp_path / "o.npz")
-    assert armata_main(["solve", str(path), "--out", str(tmp_path / "r.npz"), "--strategy", "augment:8",
-                        "--refine", "--rounds", "2"]) == 0
-    assert armata_main(["score", str(path), str(tmp_path / "r.npz")]) == 0
-    _, refined, _ = io.load_solutions(tmp_path / "r.npz")
-    assert np.all(refined <= plain + 1e-5)
-    # The same refinement as a method, from the CLI (the deprecated flags above), from pipeline.solve
-    # and from armata_jax.solve.
-    assert armata_main(["solve", str(path), "--out", str(tmp_path / "s.npz"),
+    assert armata_main(["solve", str(path), "--out", str(tmp_path / "r.npz"),
                         "--method", "augment:8+refine:2"]) == 0
-    sol, again, _ = io.load_solutions(tmp_path / "s.npz")
-    np.testing.assert_array_equal(again, refined)
+    assert armata_main(["score", str(path), str(tmp_path / "r.npz")]) == 0
+    sol, refined, _ = io.load_solutions(tmp_path / "r.npz")
+    assert np.all(refined <= plain + 1e-5)
+    # The same refinement from pipeline.solve and from armata_jax.solve.
     variables, config = inference.load_model(inference.SHIPPED_MODEL)
     solved = pipeline.solve("augment:8+refine:2", open_inst, model=(variables, config))
     np.testing.assert_allclose(solved.cost, refined, rtol=1e-6)
@@ -122,9 +118,9 @@ def test_cli_solves_with_the_shipped_model_by_default(tmp_path, capsys):
 
 def test_cli_refuses_model_options_for_heuristics(tmp_path, capsys):
     inst = _save(tmp_path, m4_n24(2))
-    code = armata_main(["solve", str(inst), "--out", str(tmp_path / "s.npz"), "--policy", "greedy",
-                        "--strategy", "augment:8"])
-    assert code == 2 and "apply to --policy model" in capsys.readouterr().err
+    code = armata_main(["solve", str(inst), "--out", str(tmp_path / "s.npz"), "--method", "heuristic:nearest",
+                        "--raw-modes"])
+    assert code == 2 and "apply to the model's methods, not heuristic:nearest" in capsys.readouterr().err
     code = armata_main(["solve", str(inst), "--out", str(tmp_path / "s.npz"), "--method", "heuristic:nearest",
                         "--checkpoint", str(tmp_path / "none")])
     assert code == 2 and "apply to the model's methods, not heuristic:nearest" in capsys.readouterr().err

@@ -88,14 +88,14 @@ def test_idle_agents_fly_home():
 @pytest.mark.parametrize("m,n", SIZES)
 def test_heuristics_score_with_homes(m, n):
     maps = mid_mission(m, n)
-    for name in ("greedy", "random"):
+    for name in ("nearest", "random"):
         assert_scored(maps, policies.solve_batch(maps, name, jax.random.PRNGKey(0)))
 
 
-def test_greedy_heuristic_aims_its_last_exit_at_home():
+def test_nearest_heuristic_aims_its_last_exit_at_home():
     # One agent, one area: the pattern whose exit is nearer home.
     inst = problem.make_instance([[0.1, 0.1]], [[0.5, 0.5]], [0.02], homes=[[0.45, 0.95]])
-    sol = policies.solve_batch(jax.tree.map(lambda x: x[None], inst), "greedy", jax.random.PRNGKey(0))
+    sol = policies.solve_batch(jax.tree.map(lambda x: x[None], inst), "nearest", jax.random.PRNGKey(0))
     exit_xy = np.asarray(problem.mode_table(inst).exit)[0, int(sol.corner[0, 0]), int(sol.pattern[0, 0])]
     assert exit_xy[1] > 0.5  # corner 0 (bottom left) and pattern 0 exit at the top, nearer the home
 

@@ -53,11 +53,11 @@ def test_cli_raw_modes_is_checked(tmp_path, capsys):
     maps = tmp_path / "maps.npz"
     io.save_instances(maps, generator.make_test_set("m4_n24", 2))
     out = str(tmp_path / "s.npz")
-    assert cli.main(["solve", str(maps), "--raw-modes", "--refine", "--out", out]) == 2
+    assert cli.main(["solve", str(maps), "--raw-modes", "--method", "greedy+refine", "--out", out]) == 2
     assert "give one" in capsys.readouterr().err
-    assert cli.main(["solve", str(maps), "--policy", "greedy", "--raw-modes", "--out", out]) == 2
-    assert "apply to --policy model" in capsys.readouterr().err
-    assert cli.main(["solve", str(maps), "--strategy", "greedy+raw", "--refine", "--out", out]) == 2
+    assert cli.main(["solve", str(maps), "--method", "heuristic:nearest", "--raw-modes", "--out", out]) == 2
+    assert "apply to the model's methods" in capsys.readouterr().err
+    assert cli.main(["solve", str(maps), "--method", "greedy+raw+refine", "--out", out]) == 2
     assert "give one" in capsys.readouterr().err
 
 

@@ -19,7 +19,7 @@ def test_policies_give_valid_solutions(make_batch, name, m, n):
 def test_nearest_is_deterministic_and_beats_random(make_batch):
     insts = make_batch(5, 40, count=32, seed=12)
     g1 = policies.solve_batch(insts, "nearest", jax.random.PRNGKey(0))
-    g2 = policies.solve_batch(insts, "greedy", jax.random.PRNGKey(1))  # its old name
+    g2 = policies.solve_batch(insts, "nearest", jax.random.PRNGKey(1))
     np.testing.assert_array_equal(g1.area, g2.area)
     r = policies.solve_batch(insts, "random", jax.random.PRNGKey(0))
     greedy_cost = jax.vmap(problem.evaluate)(insts, g1)[0]
@@ -28,5 +28,6 @@ def test_nearest_is_deterministic_and_beats_random(make_batch):
 
 
 def test_unknown_policy_is_refused(make_batch):
-    with pytest.raises(ValueError, match="unknown policy 'best'"):
-        policies.solve_batch(make_batch(2, 3, count=1), "best", jax.random.PRNGKey(0))
+    for name in ("best", "greedy"):
+        with pytest.raises(ValueError, match=f"unknown policy '{name}'"):
+            policies.solve_batch(make_batch(2, 3, count=1), name, jax.random.PRNGKey(0))

@@ -355,7 +355,7 @@ def test_single_slot_routes_have_no_moves():
 @pytest.fixture(scope="module")
 def mixed():
     insts = _padded_batch(tuple(MIXED), 200)
-    sols = [policies.solve_batch(insts, name, jax.random.PRNGKey(5)) for name in ("random", "greedy")]
+    sols = [policies.solve_batch(insts, name, jax.random.PRNGKey(5)) for name in ("random", "nearest")]
     modes = _concat([refine.refine_modes(insts, s) for s in sols])
     # Both policies in one refine call: one compiled program for the fixture's shapes.
     insts2, both = _concat([insts, insts]), _concat(sols)

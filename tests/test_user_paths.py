@@ -10,10 +10,12 @@ import os
 from pathlib import Path
 
 import jax
+import matplotlib
 import numpy as np
 import pytest
 
 from armata_jax import cli, generator, io, problem
+from tests import pictures
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -98,7 +100,7 @@ def test_solve_a_json_map_to_a_json_plan_and_score_it(tmp_path, capsys, maps):
     first = jax.tree_util.tree_map(lambda x: x[0], from_npz)
     assert io.solution_to_routes(first, 3) == data["routes"]
     np.testing.assert_allclose(float(problem.evaluate(instance, first)[0]), cost[0], rtol=1e-6)
-    assert (tmp_path / "p.png").stat().st_size > 1000
+    pictures.check_plan_picture(tmp_path / "p.png", instance)
 
 
 def test_json_and_npz_mix_and_are_told_apart_by_content(tmp_path, capsys, maps):
@@ -159,11 +161,10 @@ def test_solve_with_a_classical_solver(tmp_path, capsys, maps, method):
 def test_classical_options_are_checked_before_work(tmp_path, capsys, maps):
     out = tmp_path / "s.npz"
     for argv, match in [
-        (["--policy", "exact", "--seconds", "1"], "--seconds applies to --policy ortools or pyvrp"),
-        (["--seconds", "1"], "--seconds applies to --policy ortools or pyvrp, not model"),
+        (["--method", "exact:1"], "unknown method 'exact:1'"),
+        (["--method", "pyvrp:0"], "unknown method 'pyvrp:0'"),
         (["--method", "heuristic:nearest", "--workers", "2"], "--workers applies to"),
-        (["--policy", "pyvrp", "--seconds", "0"], "expected a positive finite number"),
-        (["--policy", "pyvrp", "--strategy", "greedy"], "apply to --policy model"),
+        (["--method", "pyvrp:1", "--checkpoint", "x"], "apply to the model's methods, not pyvrp:1"),
     ]:
         code, _, err = run(capsys, "solve", maps / "maps.npz", *argv, "--out", out)
         assert code == 2 and match in err, (argv, err)
@@ -190,7 +191,10 @@ def test_evaluate_any_map_file(tmp_path, capsys, maps):
     assert main(["--instances", str(maps / "maps.npz"), "--instances", str(maps / "one.json"),
                  "--methods", "greedy,pyvrp:1", "--out", str(out)]) == 0
     table = (out / "results.md").read_text()
-    assert (out / "front.png").stat().st_size > 1000 and (out / "gaps_maps.png").is_file()
+    # One panel per source, one point per method in the method's tab10 colour, legend below.
+    tab10 = matplotlib.colormaps["tab10"]
+    pictures.check_series_picture(out / "front.png", [tab10(0), tab10(1)], (400, 800))
+    assert (out / "gaps_maps.png").is_file()
     assert "maps cost" in table and "one cost" in table and "| pyvrp:1 |" in table
     results = json.loads((out / "results.json").read_text())
     assert results["sizes"] == {"maps": 2, "one": 1}
