@@ -11,6 +11,7 @@ import pytest
 
 from armata_jax import cli, generator, io, timing
 from armata_jax.problem import Solution
+from tests import pictures
 
 
 def run(capsys, *argv):
@@ -368,7 +369,8 @@ def test_compare_runs_draws_runs_against_time(tmp_path, capsys):
     out = tmp_path / "cmp.png"
     code, text, _ = run(capsys, "compare-runs", f"first={tmp_path / 'a'}", f"second={tmp_path / 'b'}",
                         "--start", "3.1", "--until", "1.2", "--out", out)
-    assert code == 0 and out.stat().st_size > 1000 and str(out) in text
+    assert code == 0 and str(out) in text
+    pictures.check_series_picture(out, [pictures.tab10(0), pictures.tab10(1)], (400, 600))  # one line per run
     code, _, err = run(capsys, "compare-runs", str(tmp_path / "a"), "--out", out)
     assert code != 0 and "LABEL=RUN_DIR" in err
     (tmp_path / "empty").mkdir()
@@ -390,7 +392,8 @@ def test_compare_runs_offsets_a_run_by_its_label_time(tmp_path, capsys, monkeypa
     out = tmp_path / "cmp.png"
     code, _, _ = run(capsys, "compare-runs", f"a={tmp_path / 'a'}", "--offset", "a=190", "--until", "2",
                      "--out", out)
-    assert code == 0 and drawn["offsets"] == {"a": 190.0} and out.stat().st_size > 1000
+    assert code == 0 and drawn["offsets"] == {"a": 190.0}
+    pictures.check_series_picture(out, [pictures.tab10(0)], (400, 600))
     for bad in ("a=-1", "a=x", "=3", "a"):
         code, _, err = run(capsys, "compare-runs", f"a={tmp_path / 'a'}", "--offset", bad, "--out", out)
         assert code != 0 and "LABEL=MINUTES" in err, bad

@@ -10,7 +10,6 @@ import os
 from pathlib import Path
 
 import jax
-import matplotlib
 import numpy as np
 import pytest
 
@@ -192,8 +191,7 @@ def test_evaluate_any_map_file(tmp_path, capsys, maps):
                  "--methods", "greedy,pyvrp:1", "--out", str(out)]) == 0
     table = (out / "results.md").read_text()
     # One panel per source, one point per method in the method's tab10 colour, legend below.
-    tab10 = matplotlib.colormaps["tab10"]
-    pictures.check_series_picture(out / "front.png", [tab10(0), tab10(1)], (400, 800))
+    pictures.check_series_picture(out / "front.png", [pictures.tab10(0), pictures.tab10(1)], (400, 800))
     assert (out / "gaps_maps.png").is_file()
     assert "maps cost" in table and "one cost" in table and "| pyvrp:1 |" in table
     results = json.loads((out / "results.json").read_text())
