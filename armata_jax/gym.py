@@ -13,8 +13,9 @@
   last one raises ``gymnasium.error.ResetNeeded`` (call ``reset``).
 - :class:`ArmataVectorEnv`: ``num_envs`` of them in one ``jax.vmap``, with
   gymnasium's next-step autoreset.
-- :class:`ModelPolicy`: a method's plan (by default the trained model's greedy
-  decisions), decision by decision, from an observation.
+- :class:`ModelPolicy` (from :mod:`armata_jax.model_policy`): a method's plan
+  (by default the trained model's greedy decisions), decision by decision,
+  from an observation.
 
 Maps come from ``generator.generate`` with a key drawn from ``env.np_random``
 (so ``reset(seed=s)`` is reproducible), or are the ``instance=`` given to the
@@ -76,10 +77,6 @@ Importing this module registers :data:`ENV_ID` (``gymnasium.make(ENV_ID, ...)``,
 
 from __future__ import annotations
 
-import collections
-import dataclasses
-import functools
-import os
 from typing import Any
 
 try:
@@ -95,7 +92,8 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
-from armata_jax import checks, decoding, env, generator, inference, io, pipeline, plot, problem
+from armata_jax import checks, env, generator, io, plot, problem
+from armata_jax.model_policy import ModelPolicy  # its home needs no gymnasium; re-exported for gym's users
 from armata_jax.problem import Instance, Solution
 
 ENV_ID = "armata_jax/Armata-v0"
@@ -109,6 +107,7 @@ _RENDER_SIZE = 512
 
 
 # ----------------------------------------------------------------- jitted steps
+# One set of programs, vmapped over an env axis: ArmataEnv runs them with one env.
 
 
 def _start(instance: Instance):
@@ -131,22 +130,19 @@ def _advance_or_restart(state: env.State, action: env.Action, restart: jax.Array
 
 def _restart(state: env.State, restart: jax.Array, fresh: Instance):
     new = jax.tree_util.tree_map(lambda a, b: jnp.where(restart, a, b), env.reset(fresh), state)
-    return new, env.total_cost(new), env.observation(new)
+    return new, env.observation(new)
 
 
 def _generate(key, swath, return_to_start, num_agents, num_areas):
     return generator.generate_with_status(key, num_agents, num_areas, swath, return_to_start)
 
 
-_start_jit = jax.jit(_start)
-_advance_jit = jax.jit(_advance)
-_generate_jit = jax.jit(_generate, static_argnums=(3, 4))
 _vstart = jax.jit(jax.vmap(_start))
-_vadvance = jax.jit(jax.vmap(_advance_or_restart))
+_vadvance = jax.jit(jax.vmap(_advance))
+_vadvance_or_restart = jax.jit(jax.vmap(_advance_or_restart))
 _vrestart = jax.jit(jax.vmap(_restart))
 _vgenerate = jax.jit(jax.vmap(_generate, in_axes=(0, None, None, None, None)), static_argnums=(3, 4))
-_solution_jit = jax.jit(env.solution)
-_vsolution_jit = jax.jit(jax.vmap(env.solution))
+_vsolution = jax.jit(jax.vmap(env.solution))
 
 
 # ------------------------------------------------------------- shared helpers
@@ -278,10 +274,9 @@ def _observation(space: spaces.Dict, instance: Instance, obs: env.Observation) -
 
 
 def _reading(space: spaces.Dict, host_map: Instance, obs: env.Observation, total: Any):
-    """``(free areas, observation dict, info)`` after a reset or a step."""
-    free = np.asarray(obs.mask)
-    info = {"action_mask": free.astype(np.int8), "cost": total}
-    return free, _observation(space, host_map, obs), info
+    """``(observation dict, info)`` after a reset or a step."""
+    info = {"action_mask": np.asarray(obs.mask).astype(np.int8), "cost": total}
+    return _observation(space, host_map, obs), info
 
 
 def _parse_action(action: Any) -> tuple[int, int, int]:
@@ -345,6 +340,101 @@ def _can_render(render_mode: str | None, state: Any) -> bool:
     return True
 
 
+# ------------------------------------------------------------------- the core
+
+
+def _take(tree: Any, i: int) -> Any:
+    return jax.tree_util.tree_map(lambda x: x[i], tree)
+
+
+class _Episodes:
+    """``num_envs`` episodes in one ``jax.vmap``: their states, the maps they
+    start on, and the check of actions against each env's free areas, written
+    once for :class:`ArmataEnv` and :class:`ArmataVectorEnv`.
+
+    ``single``: :class:`ArmataEnv`'s one env, whose action is one
+    ``(area, corner, pattern)`` and whose messages name no env."""
+
+    def __init__(self, num_envs: int, num_agents: int, num_areas: int, swath: float, return_to_start: bool,
+                 fixed: Instance | None, single: bool) -> None:
+        self.num_envs, self.num_agents, self.num_areas = num_envs, num_agents, num_areas
+        self.swath, self.return_to_start, self.fixed = swath, return_to_start, fixed
+        self.single = single
+        self.states: env.State | None = None
+        self.host_maps: Instance | None = None  # the maps on the host, for observations and render
+        self.free = np.zeros((num_envs, num_areas), bool)
+        self.step = np.zeros(num_envs, np.int64)
+
+    def maps(self, rngs: list[np.random.Generator | None], which: np.ndarray, given: Instance | None) -> Instance:
+        """(num_envs,) maps: ``given`` (one map, or one per env), the fixed one,
+        or generated from ``rngs`` for the envs in ``which`` (those generators
+        advance; the other rows are placeholders)."""
+        given = self.fixed if given is None else given
+        if given is not None:
+            if given.half_sizes.ndim == 1:
+                given = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (self.num_envs,) + x.shape), given)
+            return given
+        dummy = np.zeros(2, np.uint32)
+        keys = jnp.stack([_map_key(rngs[i]) if which[i] else jax.random.wrap_key_data(dummy, impl="threefry2x32")
+                          for i in range(self.num_envs)])
+        maps, ok = _vgenerate(keys, np.float32(self.swath), np.bool_(self.return_to_start),
+                              self.num_agents, self.num_areas)
+        _no_generation_failure(np.asarray(ok)[which], self.num_agents, self.num_areas)
+        return maps
+
+    def start(self, fresh: Instance, which: np.ndarray) -> tuple[env.Observation, np.ndarray]:
+        """Start the envs of ``which`` on their rows of ``fresh``; the host
+        observation and (num_envs,) costs so far (a reset's: the flights of
+        agents with no area, ``env.reset``)."""
+        if self.states is None or which.all():
+            self.states, obs = _vstart(fresh)
+        else:
+            self.states, obs = _vrestart(self.states, jnp.asarray(which), fresh)
+        agent_cost, obs = jax.device_get((self.states.agent_cost, obs))
+        return self._read(obs, new_maps=True), np.sum(np.asarray(agent_cost, np.float64), axis=-1)
+
+    def check(self, actions: Any, skip: np.ndarray) -> np.ndarray:
+        """``actions`` as (num_envs, 3) integers, each legal in its env but those
+        of ``skip``; ``ResetNeeded`` before a reset, ``ValueError`` otherwise."""
+        if self.states is None:
+            raise gymnasium.error.ResetNeeded("call reset() before step()")
+        acts = np.array([_parse_action(actions)]) if self.single else np.asarray(actions)
+        if acts.shape != (self.num_envs, 3) or not np.issubdtype(acts.dtype, np.integer):
+            raise ValueError(f"actions must be integers of shape ({self.num_envs}, 3), got {actions!r}")
+        for i in np.flatnonzero(~skip):
+            why = _illegal(tuple(int(x) for x in acts[i]), self.free[i])
+            if why is not None:
+                where = "" if self.single else f"env {i}: "
+                raise ValueError(f"{where}illegal action {acts[i].tolist()} at decision {self.step[i]}: {why}")
+        return acts
+
+    def advance(self, acts: np.ndarray, restart: np.ndarray, rngs: list[np.random.Generator | None]):
+        """One decision in every env (checked by :meth:`check`); the envs of
+        ``restart`` start a new map instead (cost 0). Host ``(cost, total, obs)``."""
+        if restart.any():
+            acts = np.where(restart[:, None], 0, acts)  # ignored; zeros keep the traced step in range
+            fresh = self.maps(rngs, restart, None)
+            self.states, cost, total, obs = _vadvance_or_restart(
+                self.states, _as_action(acts), jnp.asarray(restart), fresh)
+        else:
+            self.states, cost, total, obs = _vadvance(self.states, _as_action(acts))
+        cost, total, obs = jax.device_get((cost, total, obs))
+        return np.asarray(cost, np.float64), np.asarray(total, np.float64), self._read(obs, restart.any())
+
+    def _read(self, obs: env.Observation, new_maps: bool) -> env.Observation:
+        if new_maps:
+            self.host_maps = jax.device_get(self.states.instance)
+        self.free = np.asarray(obs.mask, bool)
+        self.step = np.asarray(obs.step, np.int64)
+        return obs
+
+    def instances(self) -> Instance:
+        return _after_reset(self.states, "no map").instance
+
+    def solutions(self) -> Solution:
+        return _vsolution(_after_reset(self.states, "no decisions"))
+
+
 # -------------------------------------------------------------------- ArmataEnv
 
 
@@ -367,15 +457,13 @@ class ArmataEnv(gymnasium.Env):
     def __init__(self, num_agents: int | None = None, num_areas: int | None = None, *,
                  instance: Instance | None = None, swath: float | None = None,
                  return_to_start: bool | None = None, render_mode: str | None = None) -> None:
-        self.num_agents, self.num_areas, self.swath, self.return_to_start, self._fixed = _resolve(
+        self.num_agents, self.num_areas, self.swath, self.return_to_start, fixed = _resolve(
             num_agents, num_areas, instance, swath, return_to_start)
         self.render_mode = _check_render_mode(render_mode)
         self.observation_space = observation_space(self.num_agents, self.num_areas)
         self.action_space = action_space(self.num_areas)
-        self._state: env.State | None = None
-        self._host_map: Instance | None = None
-        self._free: np.ndarray | None = None
-        self._step = 0
+        self._core = _Episodes(1, self.num_agents, self.num_areas, self.swath, self.return_to_start, fixed,
+                               single=True)
         self._done = False
 
     def reset(
@@ -395,56 +483,42 @@ class ArmataEnv(gymnasium.Env):
             what = 'options["mid_mission"].instance' if executed is not None else 'options["instance"]'
             instance = _check_instance(instance, self.num_agents, self.num_areas, what)
         super().reset(seed=seed)
-        if instance is None:
-            instance = self._fixed
-        if instance is None:
-            instance, ok = _generate_jit(_map_key(self.np_random), np.float32(self.swath),
-                                         np.bool_(self.return_to_start), self.num_agents, self.num_areas)
-            _no_generation_failure(ok, self.num_agents, self.num_areas)
-        self._state, obs = _start_jit(instance)
-        self._host_map = jax.device_get(instance)
-        # The reset state's cost: the flights of agents with no area (env.reset).
-        idle = float(np.sum(np.asarray(jax.device_get(self._state.agent_cost), np.float64)))
-        observation, info = self._transition(jax.device_get(obs), idle)
+        everyone = np.ones(1, bool)
+        obs, total = self._core.start(self._core.maps([self.np_random], everyone, instance), everyone)
+        observation, info = self._transition(obs, float(total[0]))
         if executed is not None:
             info["executed_cost"] = executed
         return observation, info
 
     def step(self, action: Any) -> tuple[dict[str, Any], float, bool, bool, dict[str, Any]]:
         """Apply ``(area, corner, pattern)``; reward = minus its cost."""
-        if self._state is None:
-            raise gymnasium.error.ResetNeeded("call reset() before step()")
-        if self._done:
+        if self._core.states is not None and self._done:
             raise gymnasium.error.ResetNeeded("the episode has terminated: call reset() before step()")
-        parsed = _parse_action(action)
-        why = _illegal(parsed, self._free)
-        if why is not None:
-            raise ValueError(f"illegal action {list(parsed)} at decision {self._step}: {why}")
-        self._state, cost, total, obs = _advance_jit(self._state, _as_action(np.array(parsed)))
-        cost, total, obs = jax.device_get((cost, total, obs))
-        observation, info = self._transition(obs, float(total))
-        return observation, -float(cost), self._done, False, info
+        acts = self._core.check(action, np.zeros(1, bool))
+        cost, total, obs = self._core.advance(acts, np.zeros(1, bool), [self.np_random])
+        observation, info = self._transition(obs, float(total[0]))
+        return observation, -float(cost[0]), self._done, False, info
 
     def _transition(self, obs: env.Observation, total: float):
-        self._free, observation, info = _reading(self.observation_space, self._host_map, obs, total)
-        self._step, self._done = int(obs.step), bool(obs.done)
-        return observation, info
+        obs = _take(obs, 0)
+        self._done = bool(obs.done)
+        return _reading(self.observation_space, _take(self._core.host_maps, 0), obs, total)
 
     @property
     def instance(self) -> Instance:
         """The current episode's map."""
-        return _after_reset(self._state, "no map").instance
+        return _take(self._core.instances(), 0)
 
     @property
     def solution(self) -> Solution:
         """The decisions so far (rows of decisions not yet made hold -1)."""
-        return _solution_jit(_after_reset(self._state, "no decisions"))
+        return _take(self._core.solutions(), 0)
 
     def render(self) -> np.ndarray | None:
         """``rgb_array``: the map and the decisions so far, (512, 512, 3) uint8."""
-        if not _can_render(self.render_mode, self._state):
+        if not _can_render(self.render_mode, self._core.states):
             return None
-        return plot.plan_image(self._host_map, jax.device_get(self.solution), size=_RENDER_SIZE)
+        return plot.plan_image(_take(self._core.host_maps, 0), jax.device_get(self.solution), size=_RENDER_SIZE)
 
 
 # -------------------------------------------------------------- ArmataVectorEnv
@@ -469,18 +543,16 @@ class ArmataVectorEnv(gymnasium.vector.VectorEnv):
                  instance: Instance | None = None, swath: float | None = None,
                  return_to_start: bool | None = None, render_mode: str | None = None) -> None:
         self.num_envs = checks.positive_int("num_envs", num_envs)
-        self.num_agents, self.num_areas, self.swath, self.return_to_start, self._fixed = _resolve(
+        self.num_agents, self.num_areas, self.swath, self.return_to_start, fixed = _resolve(
             num_agents, num_areas, instance, swath, return_to_start)
         self.render_mode = _check_render_mode(render_mode)
         self.single_observation_space = observation_space(self.num_agents, self.num_areas)
         self.single_action_space = action_space(self.num_areas)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
+        self._core = _Episodes(self.num_envs, self.num_agents, self.num_areas, self.swath, self.return_to_start,
+                               fixed, single=False)
         self._rngs: list[np.random.Generator | None] = [None] * self.num_envs
-        self._states: env.State | None = None
-        self._host_maps: Instance | None = None
-        self._free = np.zeros((self.num_envs, self.num_areas), bool)
-        self._step = np.zeros(self.num_envs, np.int64)
         self._autoreset = np.zeros(self.num_envs, bool)
 
     def _seed(self, seed: int | list[int | None] | None, which: np.ndarray) -> None:
@@ -496,30 +568,13 @@ class ArmataVectorEnv(gymnasium.vector.VectorEnv):
             if seeds[i] is not None or self._rngs[i] is None:
                 self._rngs[i], _ = gymnasium.utils.seeding.np_random(seeds[i])
 
-    def _fresh(self, which: np.ndarray, given: Instance | None) -> Instance:
-        """(num_envs,) maps: ``given``, the constructor's, or generated for the envs
-        in ``which`` (their generators advance; the other rows are placeholders)."""
-        given = self._fixed if given is None else given
-        if given is not None:
-            if given.half_sizes.ndim == 1:
-                given = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (self.num_envs,) + x.shape), given)
-            return given
-        dummy = np.zeros(2, np.uint32)
-        keys = jnp.stack([_map_key(self._rngs[i]) if which[i]
-                          else jax.random.wrap_key_data(dummy, impl="threefry2x32")
-                          for i in range(self.num_envs)])
-        maps, ok = _vgenerate(keys, np.float32(self.swath), np.bool_(self.return_to_start),
-                              self.num_agents, self.num_areas)
-        _no_generation_failure(np.asarray(ok)[which], self.num_agents, self.num_areas)
-        return maps
-
     def _given(self, instance: Any) -> Instance:
         if isinstance(instance, Instance) and np.ndim(instance.half_sizes) == 2:
             if instance.half_sizes.shape[0] != self.num_envs:
                 raise ValueError(f'options["instance"] holds {instance.half_sizes.shape[0]} maps; '
                                  f"expected one or num_envs={self.num_envs}")
-            rows = [_check_instance(jax.tree_util.tree_map(lambda x: x[i], instance), self.num_agents,
-                                    self.num_areas, f'options["instance"][{i}]') for i in range(self.num_envs)]
+            rows = [_check_instance(_take(instance, i), self.num_agents, self.num_areas,
+                                    f'options["instance"][{i}]') for i in range(self.num_envs)]
             return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *rows)
         return _check_instance(instance, self.num_agents, self.num_areas, 'options["instance"]')
 
@@ -535,203 +590,44 @@ class ArmataVectorEnv(gymnasium.vector.VectorEnv):
                 raise ValueError(f'options["reset_mask"] must be a ({self.num_envs},) bool numpy array')
             if not which.any():
                 raise ValueError('options["reset_mask"] selects no env')
-            if self._states is None and not which.all():
+            if self._core.states is None and not which.all():
                 raise ValueError('the first reset must reset every env (no "reset_mask")')
         given = None if options.get("instance") is None else self._given(options["instance"])
         if isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
             super().reset(seed=int(seed))
         self._seed(seed, which)
-        fresh = self._fresh(which, given)
-        if self._states is None or which.all():
-            self._states, obs = _vstart(fresh)
-            total = env.total_cost(self._states)
-        else:
-            self._states, total, obs = _vrestart(self._states, jnp.asarray(which), fresh)
+        obs, total = self._core.start(self._core.maps(self._rngs, which, given), which)
         self._autoreset[which] = False
-        total, obs = jax.device_get((total, obs))
         return self._transition(obs, total)
 
     def step(self, actions: Any) -> tuple[dict[str, Any], np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         """One decision in every env; envs that terminated last step restart instead."""
-        if self._states is None:
-            raise gymnasium.error.ResetNeeded("call reset() before step()")
-        acts = np.asarray(actions)
-        if acts.shape != (self.num_envs, 3) or not np.issubdtype(acts.dtype, np.integer):
-            raise ValueError(f"actions must be integers of shape ({self.num_envs}, 3), got {actions!r}")
         restart = self._autoreset.copy()
-        for i in np.flatnonzero(~restart):
-            why = _illegal(tuple(int(x) for x in acts[i]), self._free[i])
-            if why is not None:
-                raise ValueError(f"env {i}: illegal action {acts[i].tolist()} at decision {self._step[i]}: {why}")
-        # Restarting envs ignore their action; zeros keep the traced step in range.
-        acts = np.where(restart[:, None], 0, acts)
-        fresh = self._fresh(restart, None) if restart.any() else self._states.instance
-        self._states, cost, total, obs = _vadvance(self._states, _as_action(acts), jnp.asarray(restart), fresh)
-        cost, total, obs = jax.device_get((cost, total, obs))
+        acts = self._core.check(actions, restart)
+        cost, total, obs = self._core.advance(acts, restart, self._rngs)
         observation, info = self._transition(obs, total)
         terminated = np.asarray(obs.done, bool) & ~restart
         self._autoreset = terminated.copy()
-        return observation, -np.asarray(cost, np.float64), terminated, np.zeros(self.num_envs, bool), info
+        return observation, -cost, terminated, np.zeros(self.num_envs, bool), info
 
     def _transition(self, obs: env.Observation, total: np.ndarray):
-        self._host_maps = jax.device_get(self._states.instance)
-        self._free, observation, info = _reading(
-            self.single_observation_space, self._host_maps, obs, np.asarray(total, np.float64))
-        self._step = np.asarray(obs.step, np.int64)
+        observation, info = _reading(self.single_observation_space, self._core.host_maps, obs, total)
         # Gymnasium's vector infos mark with "_key" which envs hold "key": all of them.
         info.update({f"_{key}": np.ones(self.num_envs, bool) for key in list(info)})
         return observation, info
 
-    instances = property(lambda self: _after_reset(self._states, "no maps").instance,
-                         doc="The current maps (leading axis num_envs).")
-    solutions = property(lambda self: _vsolution_jit(_after_reset(self._states, "no decisions")),
+    instances = property(lambda self: self._core.instances(), doc="The current maps (leading axis num_envs).")
+    solutions = property(lambda self: self._core.solutions(),
                          doc="The decisions so far in each env (leading axis num_envs; -1 rows not yet made).")
 
     def render(self) -> tuple[np.ndarray, ...] | None:
         """``rgb_array``: one image per env, as :meth:`ArmataEnv.render`."""
-        if not _can_render(self.render_mode, self._states):
+        if not _can_render(self.render_mode, self._core.states):
             return None
-        maps, sols = self._host_maps, jax.device_get(self.solutions)
-        take = lambda tree, i: jax.tree_util.tree_map(lambda x: x[i], tree)
-        return tuple(plot.plan_image(take(maps, i), take(sols, i), size=_RENDER_SIZE)
+        maps, sols = self._core.host_maps, jax.device_get(self.solutions)
+        return tuple(plot.plan_image(_take(maps, i), _take(sols, i), size=_RENDER_SIZE)
                      for i in range(self.num_envs))
 
-
-# ------------------------------------------------------------------ ModelPolicy
-
-
-@functools.partial(jax.jit, static_argnames="config")
-def _fold(variables, *, config):
-    return decoding.fold(variables, config)
-
-
-@functools.partial(jax.jit, static_argnames="config")
-def _encode(variables, folded, instance, *, config):
-    return decoding.encode(variables, config, instance, folded)[0]
-
-
-@functools.partial(jax.jit, static_argnames="config")
-def _decide(variables, folded, cache, obs, *, config):
-    action, _, _ = decoding.decide(variables, config, cache, obs, folded=folded)
-    return jnp.stack([action.area, action.corner, action.pattern])
-
-
-_trajectory = jax.jit(env.trajectory)
-
-
-def _as_observation(obs: dict[str, Any]) -> env.Observation:
-    """The ``env.Observation`` of one env's observation (not finished)."""
-    return env.Observation(
-        mask=np.asarray(obs["free"]).astype(bool),
-        step=np.int32(obs["step"]),
-        agent=np.int32(obs["agent"]),
-        first=np.int32(obs["first"]),
-        last=np.int32(obs["last"]),
-        own=np.int32(obs["own"]),
-        position=np.asarray(obs["position"], np.float32),
-        done=np.bool_(False),
-    )
-
-
-@dataclasses.dataclass
-class _Plan:
-    """One map's plan: its (n, 3) ``actions`` (area, corner, pattern) in
-    decision order, the observation before each (``seen``, host arrays with
-    a leading axis n), and the map's encoding once a decision off the plan
-    asks for it."""
-
-    instance: Instance
-    actions: np.ndarray
-    seen: env.Observation
-    encoded: Any = None
-
-    def follows(self, obs: env.Observation) -> bool:
-        """Whether ``obs`` is the one the plan's decisions before its step
-        lead to: the same free areas, agent, first, latest and own areas, and
-        positions."""
-        seen = jax.tree_util.tree_map(lambda x: x[int(obs.step)], self.seen)
-        return (np.array_equal(seen.mask, obs.mask)
-                and all(int(getattr(seen, f)) == int(getattr(obs, f)) for f in ("agent", "first", "last", "own"))
-                and np.allclose(seen.position, obs.position, rtol=0.0, atol=COORDINATE_SLACK))
-
-
-class ModelPolicy:
-    """A method's plan of the map, decision by decision, from an observation alone.
-
-    ``policy(obs)`` rebuilds the map (with the observation's ``swath`` and
-    ``return_to_start``), plans all of it once with ``pipeline.solve(method)``
-    (the latest ``cache_size`` maps are kept, keyed on their bytes) and
-    returns the plan's decision at the observation's step as an int64 array
-    (3,) when the observation is on the plan: the one the plan's decisions so
-    far lead to (the same free areas, agent, first, latest and own areas, and
-    positions). So an episode of these is the plan, and its cost the plan's.
-    An observation off the plan (other actions led to it) gets the model's
-    greedy decision there (``decoding.decide``, eval mode): the rule the
-    default method, ``greedy+raw``, plans by. A batch of observations (from
-    :class:`ArmataVectorEnv`) gives (num_envs, 3), zeros for finished envs
-    (their next action is ignored).
-
-    Args:
-      checkpoint: a model directory (``inference.save_model``); None: the
-        shipped model, ``inference.SHIPPED_MODEL``.
-      method: a method string of :mod:`armata_jax.pipeline` (default
-        ``greedy+raw``: the network's greedy decisions, corners and patterns
-        its own; e.g. ``augment:8``, ``sample:16`` drawn with ``PRNGKey(0)``,
-        ``greedy+refine``).
-      cache_size: the maps whose plans are kept.
-    """
-
-    def __init__(self, checkpoint: str | os.PathLike | None = None, *, method: str = "greedy+raw",
-                 cache_size: int = 16) -> None:
-        self.method = pipeline.parse_method(method)
-        self.variables, self.config = inference.load_model(
-            inference.SHIPPED_MODEL if checkpoint is None else checkpoint)
-        self._cache_size = checks.positive_int("cache_size", cache_size)
-        self._folded = None
-        self._caches: collections.OrderedDict[tuple, _Plan] = collections.OrderedDict()
-
-    def __call__(self, obs: dict[str, Any]) -> np.ndarray:
-        if np.ndim(obs["half_sizes"]) == 2:
-            rows = [{k: np.asarray(v)[i] for k, v in obs.items()} for i in range(len(obs["half_sizes"]))]
-            return np.stack([self(row) if int(row["step"]) < row["free"].shape[0] else np.zeros(3, np.int64)
-                             for row in rows])
-        n = np.shape(obs["free"])[0]
-        step = int(obs["step"])
-        if step >= n:
-            raise ValueError(f"no decision left: the episode has terminated (step {step} of {n})")
-        plan, observation = self._plan(obs), _as_observation(obs)
-        if plan.follows(observation):
-            return plan.actions[step].copy()
-        return self._decide(plan, observation)
-
-    def _decide(self, plan: _Plan, observation: env.Observation) -> np.ndarray:
-        """The model's greedy decision at ``observation`` of ``plan``'s map."""
-        if self._folded is None:
-            self._folded = _fold(self.variables, config=self.config)
-        if plan.encoded is None:
-            plan.encoded = _encode(self.variables, self._folded, plan.instance, config=self.config)
-        action = _decide(self.variables, self._folded, plan.encoded, observation, config=self.config)
-        return np.asarray(action, np.int64)
-
-    def _plan(self, obs: dict[str, Any]) -> _Plan:
-        arrays = [np.asarray(obs[k], np.float32) for k in ("agents", "centers", "half_sizes", "swath", "homes")]
-        rts = bool(obs["return_to_start"])
-        key = (rts,) + tuple((a.shape, a.tobytes()) for a in arrays)
-        if key in self._caches:
-            self._caches.move_to_end(key)
-            return self._caches[key]
-        instance = problem.make_instance(*arrays[:3], swath=float(arrays[3]), return_to_start=rts, homes=arrays[4])
-        model = (self.variables, self.config) if self.method.kind == "model" else None
-        solved = pipeline.solve(self.method, jax.tree_util.tree_map(lambda x: x[None], instance), model=model,
-                                bucket=True)
-        sol = jax.device_get(solved.solution)
-        actions = np.stack([sol.area[0], sol.corner[0], sol.pattern[0]], axis=1).astype(np.int64)
-        seen = _trajectory(instance, env.Action(*jnp.asarray(actions.T, jnp.int32)))
-        plan = _Plan(instance, actions, jax.device_get(seen))
-        self._caches[key] = plan
-        if len(self._caches) > self._cache_size:
-            self._caches.popitem(last=False)
-        return plan
 
 
 if ENV_ID not in gymnasium.registry:

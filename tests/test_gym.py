@@ -1,6 +1,8 @@
 """armata_jax.gym: the Gymnasium environments and the model policy."""
 
 import re
+import subprocess
+import sys
 import warnings
 from pathlib import Path
 
@@ -12,7 +14,8 @@ import jax
 import numpy as np
 from gymnasium.utils.env_checker import check_env
 
-from armata_jax import generator, inference, io, pipeline, plot, problem
+import armata_jax as aj
+from armata_jax import generator, inference, io, model_policy, pipeline, plot, problem
 from armata_jax import gym as agym
 from tests.conftest import assert_valid_solution, take
 
@@ -314,7 +317,7 @@ def test_model_policy_equals_greedy_solve():
     policy = agym.ModelPolicy()
     variables, config = inference.load_model(inference.SHIPPED_MODEL)
     # Off the plan, decision by decision: the model's greedy decisions.
-    per_decision = lambda p, obs: p._decide(p._plan(obs), agym._as_observation(obs))  # noqa: E731
+    per_decision = lambda p, obs: p._decide(p._plan(obs), model_policy._as_observation(obs))  # noqa: E731
     for b in (0, 1):
         inst = take(maps, b)
         actions, ret, info, obs = policy_episode(policy, inst)
@@ -360,7 +363,7 @@ def test_model_policy_plays_a_method_plan_and_decides_off_it():
     terminated, own = False, []
     while not terminated:
         action = policy(obs)
-        on_plan = policy._plan(obs).follows(agym._as_observation(obs))
+        on_plan = policy._plan(obs).follows(model_policy._as_observation(obs))
         want = actions[int(obs["step"])] if on_plan else greedy(obs)
         np.testing.assert_array_equal(action, want)
         own.append(on_plan)
@@ -375,8 +378,19 @@ def test_model_policy_plays_a_method_plan_and_decides_off_it():
 def test_module_docstring_examples_run(capsys):
     blocks = re.findall(r"::\n\n((?:    .*\n|\n)+)", agym.__doc__)
     assert len(blocks) == 2
-    for block in blocks:
-        exec(compile("\n".join(line[4:] for line in block.splitlines()), "<docstring>", "exec"), {})
+    spaces = [{} for _ in blocks]
+    for block, space in zip(blocks, spaces):
+        exec(compile("\n".join(line[4:] for line in block.splitlines()), "<docstring>", "exec"), space)
     random_costs, model_cost = capsys.readouterr().out.split("\n")[:2]
     first, second = map(float, random_costs.split())
-    assert first == pytest.approx(second, rel=1e-5) and float(model_cost) > 0
+    assert first == pytest.approx(second, rel=1e-5)
+    # The model's episode is the plan of greedy+raw on the episode's map, so its cost too.
+    instance = jax.device_get(spaces[1]["env"].unwrapped.instance)
+    assert float(model_cost) == pytest.approx(float(aj.solve(instance, "greedy+raw").cost), rel=1e-5)
+
+
+def test_model_policy_is_the_gym_one_and_needs_no_gymnasium():
+    assert agym.ModelPolicy is model_policy.ModelPolicy
+    code = ("import sys; sys.modules['gymnasium'] = None; import armata_jax.model_policy; "
+            "assert 'armata_jax.gym' not in sys.modules")
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=120)
