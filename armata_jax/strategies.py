@@ -72,7 +72,7 @@ DEFAULT_REFINE_ROUNDS = 10
 DEFAULT_MAX_PARALLEL = 4096
 # The temperature ``pipeline.solve``, ``armata solve`` and ``evaluate.py``
 # sample at. Chosen for the shipped model on validation maps of every test
-# size (``python benchmarks/tune_temperature.py``): at 0.5 ``sample:16`` beats
+# size: at 0.5 ``sample:16`` beats
 # greedy on all five, and beats 1.0 on the four largest; at 1.0 it is worse
 # than greedy on (12, 180). Training samples at 1 (its own settings).
 SAMPLE_TEMPERATURE = 0.5

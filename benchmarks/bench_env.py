@@ -48,7 +48,7 @@ def main() -> None:
     c, t = run.compile_seconds, run.seconds
     print(f"env.step replay     ({batch} x ({m},{n})): {steps / t:12,.0f} steps/s  ({t*1e3:.1f} ms per batch, compile {c:.1f} s)")
 
-    for name in ("random", "greedy"):
+    for name in ("random", "nearest"):
         policy = policies.get_policy(name)
         fn = jax.jit(jax.vmap(lambda i, k: rollout(i, policy, k).agent_cost))
         keys = jax.random.split(jax.random.PRNGKey(2), batch)

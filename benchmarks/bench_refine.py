@@ -46,7 +46,7 @@ def main() -> None:
     for size in args.sizes.split(","):
         m, n = (int(v) for v in size.split("x"))
         insts = generator.generate_batch(jax.random.PRNGKey(0), m, n, args.count)
-        greedy = policies.solve_batch(insts, "greedy", jax.random.PRNGKey(0))
+        greedy = policies.solve_batch(insts, "nearest", jax.random.PRNGKey(0))
         print(f"({m},{n}) greedy              cost {mean_cost(insts, greedy):9.4f}")
 
         run = timed(refine.refine_modes, insts, greedy)
