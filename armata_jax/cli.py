@@ -258,7 +258,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="seconds a request may wait for its plan (default 30)")
     p.add_argument("--max-areas", type=_positive_int, default=None, help="largest map taken (default 1000 areas)")
     p.add_argument("--max-agents", type=_positive_int, default=None, help="most agents taken (default 100)")
-    p.set_defaults(func=cmd_serve)
+    p.set_defaults(func=cmd_serve, raw_modes=False, workers=None)  # solve's method checks, without its flags
 
     p = sub.add_parser("warm", help="compile the programs of some map sizes into the compilation cache",
                        description="Solve one random map of each size with METHOD, so that later calls "
@@ -267,7 +267,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sizes", required=True, metavar="MxN[,MxN...]", help="map sizes, e.g. 5x40,8x72")
     p.add_argument("--method", default=None, metavar="METHOD", help=f"as for solve (default {DEFAULT_METHOD})")
     p.add_argument("--checkpoint", default=None, metavar="DIR", help="as for solve")
-    p.set_defaults(func=cmd_warm)
+    p.set_defaults(func=cmd_warm, raw_modes=False, workers=None)
 
     p = sub.add_parser("plot-run", help="plot a training run's learning curves",
                        description="Draw the per-epoch metrics of a training run (RUN_DIR/metrics.jsonl).")
@@ -417,8 +417,9 @@ def cmd_score(args) -> int:
 
 
 def _solve_method(args):
-    """The parsed method of ``armata solve`` (``pipeline.Method``), checked
-    against the other options before any work."""
+    """The parsed method of ``armata solve`` (``pipeline.Method``; also of
+    ``replan``, ``serve`` and ``warm``), checked against the other options
+    before any work."""
     from armata_jax import pipeline
 
     text = args.method or DEFAULT_METHOD
@@ -574,24 +575,11 @@ def _sizes(text: str, flag: str) -> list[tuple[int, int]]:
         raise CLIError(f"{flag}: {e}", EXIT_INVALID) from None
 
 
-def _service_method(args) -> str:
-    from armata_jax import pipeline
-
-    text = args.method or DEFAULT_METHOD
-    try:
-        method = pipeline.parse_method(text)
-    except ValueError as e:
-        raise CLIError(str(e), EXIT_INVALID) from None
-    if method.kind != "model" and args.checkpoint:
-        raise CLIError(f"--checkpoint applies to the model's methods, not {method.name}", EXIT_INVALID)
-    return text
-
-
 def cmd_serve(args) -> int:
     from armata_jax import compile_cache, service
 
     warm = _sizes(args.warm, "--warm")
-    method = _service_method(args)
+    method = _solve_method(args).name
     limits = service.Limits()
     changes = {k: v for k, v in (("timeout", args.timeout), ("max_areas", args.max_areas),
                                  ("max_agents", args.max_agents)) if v is not None}
@@ -621,7 +609,7 @@ def cmd_warm(args) -> int:
     sizes = _sizes(args.sizes, "--sizes")
     if not sizes:
         raise CLIError("--sizes: give at least one MxN size", EXIT_INVALID)
-    method = _service_method(args)
+    method = _solve_method(args).name
     model = _load_model(args)[0]
     for m, n in sizes:
         began = time.perf_counter()

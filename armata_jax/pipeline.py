@@ -83,6 +83,19 @@ class Method:
         return self.kind == "model" and not self.raw and self.refine is None
 
     @property
+    def budgeted(self) -> bool:
+        """Whether it spends a time budget per map (``+refine@S``)."""
+        return self.refine is not None and self.refine.seconds is not None
+
+    @property
+    def draws(self) -> bool:
+        """Whether its plans depend on the key and on a map's place in its batch
+        (a sampling decoder, ``heuristic:random``)."""
+        if self.kind == "heuristic":
+            return self.arg == "random"
+        return self.kind == "model" and self.decoder.draws
+
+    @property
     def file_stem(self) -> str:
         return re.sub(r"[^A-Za-z0-9_.-]+", "_", self.name)
 
@@ -329,7 +342,7 @@ def solve(
         spent = float(np.sum(seconds))
         route = _route_length(instances) if route_len is None else route_len
         fn = lambda inst, sol: method.refine.apply(inst, sol, spent, route, threads)  # noqa: E731
-        if compile_apart and method.refine.seconds is not None:
+        if compile_apart and method.budgeted:
             # A budget runs once, after its program is compiled: its time is what it spends.
             began = time.perf_counter()
             method.refine.compile(instances, solution, route, threads)

@@ -123,23 +123,11 @@ class _Job:
 
     def batch_key(self) -> tuple | None:
         """Jobs with one key are solved as one batch (None: alone)."""
-        if self.kind != "solve" or _draws(self.method) or self.method.kind in ("solver", "exact"):
+        if self.kind != "solve" or self.method.draws or self.method.kind in ("solver", "exact"):
             return None
         from armata_jax import buckets
 
         return self.method.name, buckets.bucket(*buckets.shape(self.instance))
-
-
-def _budgeted(method) -> bool:
-    """Whether a method spends a time budget per map (``+refine@S``)."""
-    return method.refine is not None and method.refine.seconds is not None
-
-
-def _draws(method) -> bool:
-    """Whether a method's plans depend on the key and the map's place in its batch."""
-    if method.kind == "heuristic":
-        return method.arg == "random"
-    return method.kind == "model" and method.decoder.draws
 
 
 class Engine:
@@ -223,7 +211,7 @@ class Engine:
                 while pending and len(batch) < self.limits.max_batch:
                     job = pending.popleft()
                     (batch if job.batch_key() == key else others).append(job)
-                if _budgeted(batch[0].method):
+                if batch[0].method.budgeted:
                     # A power of two maps without padding: a budget is spent per map, so a budgeted
                     # batch is not padded, and a few programs still serve every burst.
                     keep = 1 << (len(batch).bit_length() - 1)
@@ -263,11 +251,11 @@ class Engine:
 
         maps = [job.instance for job in jobs]
         method = jobs[0].method
-        if not _budgeted(method):  # a power of two maps, the last repeated: a few programs serve every burst
+        if not method.budgeted:  # a power of two maps, the last repeated: a few programs serve every burst
             maps += maps[-1:] * (batch_size(len(maps)) - len(maps))
         # A search's budget is core-seconds per map, so a budgeted batch takes every core; a decode leaves
         # the other cores to the requests' parsing.
-        threads = None if _budgeted(method) and self.threads is None else self.threads or 1
+        threads = None if method.budgeted and self.threads is None else self.threads or 1
         solved = api.solve(_stack(maps), method, model=self.model, key=jobs[0].seed, threads=threads)
         m = int(jobs[0].instance.agents.shape[0])
         out = []
@@ -298,10 +286,10 @@ class Engine:
             "map": None, "plan": None,
         }
         if result.solution is not None:
-            from armata_jax import problem
+            from armata_jax import api
 
-            cost, span = (float(x) for x in jax.jit(problem.evaluate)(cut.instance, result.solution))
-            out["map"] = _instance_json(cut.instance)
+            cost, span = (float(x) for x in api.score(cut.instance, result.solution))
+            out["map"] = io.instance_json(cut.instance)
             out["plan"] = io.solution_json(result.solution, cost, span, int(cut.instance.agents.shape[0]))
         return [out]
 
@@ -321,18 +309,6 @@ def _stack(instances: list) -> Any:
     import jax
 
     return jax.tree_util.tree_map(lambda *xs: np.stack([np.asarray(x) for x in xs]), *instances)
-
-
-def _instance_json(instance: Any) -> dict[str, Any]:
-    """One unpadded instance as PROBLEM.md's JSON object."""
-    out = {"agents": np.asarray(instance.agents, np.float64).tolist(),
-           "centers": np.asarray(instance.centers, np.float64).tolist(),
-           "half_sizes": np.asarray(instance.half_sizes, np.float64).tolist(),
-           "swath": float(instance.swath), "return_to_start": bool(instance.return_to_start)}
-    homes = np.asarray(instance.homes, np.float64)
-    if not np.array_equal(homes, np.asarray(instance.agents, np.float64)):
-        out["homes"] = homes.tolist()
-    return out
 
 
 # ------------------------------------------------------------------ the requests

@@ -48,10 +48,10 @@ def _maps(m: int, n: int) -> list[dict]:
     import jax
 
     import armata_jax as aj
-    from armata_jax import service
+    from armata_jax import io
 
     batch = aj.generate(num_agents=m, num_areas=n, count=MAPS_PER_SIZE, seed=SEED)
-    return [service._instance_json(jax.tree_util.tree_map(lambda x: x[b], batch)) for b in range(MAPS_PER_SIZE)]
+    return [io.instance_json(jax.tree_util.tree_map(lambda x: x[b], batch)) for b in range(MAPS_PER_SIZE)]
 
 
 def _percentiles(seconds: list[float]) -> dict[str, float]:

@@ -83,7 +83,7 @@ def server():
 
 
 def _map_json(instance) -> dict:
-    return service._instance_json(instance)
+    return io.instance_json(instance)
 
 
 def _one(m: int, n: int, seed: int):

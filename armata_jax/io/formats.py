@@ -46,9 +46,9 @@ Solutions
         The conversion between decision order and routes on its own.
 
 Decoded JSON
-    ``instance_from_json(data)``, ``areas_from_json(data)``,
-    ``solution_from_json(data, num_agents)`` and ``solution_json(solution,
-    cost, makespan, num_agents)``: the JSON formats as Python objects (what
+    ``instance_from_json(data)``, ``instance_json(instance)``,
+    ``areas_from_json(data)``, ``solution_from_json(data, num_agents)`` and
+    ``solution_json(solution, cost, makespan, num_agents)``: the JSON formats as Python objects (what
     ``json.loads`` gives), with the same validation: the service's bodies.
 
 Either format
@@ -311,8 +311,9 @@ def load_areas(path: PathLike) -> tuple[np.ndarray, np.ndarray]:
         raise _prefixed(path, e) from None
 
 
-def save_instance(path: PathLike, instance: Instance) -> None:
-    """Write one (unpadded) instance as JSON, atomically, after validating it."""
+def instance_json(instance: Instance) -> dict[str, Any]:
+    """One (unpadded) instance as PROBLEM.md's JSON object, validated first
+    (``homes`` only where some home differs from its start)."""
     arrays = _instance_to_numpy(instance, batched=False)
     data = {
         "agents": arrays["agents"].tolist(),
@@ -323,7 +324,12 @@ def save_instance(path: PathLike, instance: Instance) -> None:
     }
     if "homes" in arrays:
         data["homes"] = arrays["homes"].tolist()
-    text = json.dumps(data, allow_nan=False) + "\n"
+    return data
+
+
+def save_instance(path: PathLike, instance: Instance) -> None:
+    """Write one (unpadded) instance as JSON, atomically, after validating it."""
+    text = json.dumps(instance_json(instance), allow_nan=False) + "\n"
     _atomic_write(path, lambda f: f.write(text), binary=False)
 
 
