@@ -332,13 +332,17 @@ def decode_body(body: bytes) -> Any:
         raise RequestError("invalid JSON (arrays nested too deeply)") from None
 
 
-@functools.lru_cache(maxsize=256)
 def parse_method(text: Any, timeout: float) -> Any:
     """The ``pipeline.Method`` of a request's ``"method"``; ``RequestError`` otherwise."""
+    if not isinstance(text, str):  # before the cache: a list or an object cannot be a key
+        raise RequestError(f"method must be a string, got {_json_type(text)}")
+    return _parse_method(text, timeout)
+
+
+@functools.lru_cache(maxsize=256)
+def _parse_method(text: str, timeout: float) -> Any:
     from armata_jax import pipeline
 
-    if not isinstance(text, str):
-        raise RequestError(f"method must be a string, got {type(text).__name__}")
     try:
         method = pipeline.parse_method(text)
     except ValueError as e:

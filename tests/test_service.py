@@ -224,6 +224,7 @@ def test_hostile_requests_get_a_4xx_and_the_server_goes_on(server):
         "overlapping areas": json.dumps(overlapping).encode(),
         "strings for numbers": json.dumps({**good, "half_sizes": [str(r) for r in good["half_sizes"]]}).encode(),
         "unknown method": json.dumps({**good, "method": "fastest:9"}).encode(),
+        "a list for the method": json.dumps({**good, "method": ["greedy"]}).encode(),
         "deep nesting": b"[" * 100_000 + b"]" * 100_000,
         "too many areas": json.dumps({**good, "centers": [[0.5, 0.5]] * 1001, "half_sizes": [0.01] * 1001}).encode(),
     }
