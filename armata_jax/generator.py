@@ -213,6 +213,7 @@ def generate_with_status(
         swath=jnp.asarray(swath, _DTYPE),
         return_to_start=jnp.asarray(return_to_start, bool),
         area_mask=jnp.ones((num_areas,), bool),
+        ready=jnp.zeros((num_agents,), _DTYPE),
         agent_mask=jnp.ones((num_agents,), bool),
     )
     return instance, areas_ok & agents_ok
@@ -279,6 +280,7 @@ def generate_padded(
         return_to_start=jnp.asarray(return_to_start, bool),
         area_mask=area_mask,
         agent_mask=agent_mask,
+        ready=jnp.zeros((max_agents,), _DTYPE),
     )
     if homes_apart is None:
         return instance, areas_ok & agents_ok

@@ -24,6 +24,9 @@ LANE_TOLERANCE = 1e-6
 # Padded areas: tiny squares far outside the map (never chosen: masked).
 PAD_CENTER = -10.0
 PAD_HALF_SIZE = 0.01
+# PROBLEM.md's objectives: the total tour length, or the time the last agent
+# finishes (ties broken by the total).
+OBJECTIVES = ("sum", "makespan")
 
 # Corner k -> (sign_x, sign_y) of its offset from the centre, counter-clockwise
 # from bottom-left. numpy, so that tables built at import time (the symmetries
@@ -49,6 +52,10 @@ class Instance:
       return_to_start: () bool, agents fly home after their last area.
       area_mask: (N,) bool, real areas (a prefix).
       agent_mask: (M,) bool, real agents (a prefix).
+      ready: (M,) when each agent is free to start (0 unless a plan is
+        re-made mid-mission); it counts in the makespan only.
+      objective: ``"sum"`` or ``"makespan"`` (static: each has its own
+        compiled programs, and a batch shares one).
     """
 
     agents: jax.Array
@@ -59,6 +66,8 @@ class Instance:
     return_to_start: jax.Array
     area_mask: jax.Array
     agent_mask: jax.Array
+    ready: jax.Array
+    objective: str = struct.field(pytree_node=False, default="sum")
 
     @property
     def num_areas(self) -> jax.Array:
@@ -80,11 +89,15 @@ def make_instance(
     dtype=jnp.float32,
     *,
     homes=None,
+    ready=None,
+    objective: str = "sum",
     host: bool = False,
 ) -> Instance:
     """An unpadded :class:`Instance` from array-likes (no validation; see ``io``);
-    ``homes`` None: the starts. ``host``: numpy arrays, built without a
-    dispatch to the device (for maps that are stacked into a batch first)."""
+    ``homes`` None: the starts; ``ready`` None: every agent free at 0. ``host``:
+    numpy arrays, built without a dispatch to the device (for maps that are
+    stacked into a batch first)."""
+    check_objective(objective)
     xp = np if host else jnp
     agents = xp.asarray(agents, dtype)
     centers = xp.asarray(centers, dtype)
@@ -99,7 +112,21 @@ def make_instance(
         return_to_start=xp.broadcast_to(xp.asarray(return_to_start, bool), batch),
         area_mask=xp.ones(half_sizes.shape, bool),
         agent_mask=xp.ones(agents.shape[:-1], bool),
+        ready=xp.zeros(agents.shape[:-1], dtype) if ready is None else xp.asarray(ready, dtype),
+        objective=objective,
     )
+
+
+def check_objective(objective) -> str:
+    """``objective`` if it is one of :data:`OBJECTIVES`, else ``ValueError``."""
+    if not isinstance(objective, str) or objective not in OBJECTIVES:
+        raise ValueError(f"objective must be one of {', '.join(map(repr, OBJECTIVES))}, got {objective!r}")
+    return objective
+
+
+def with_objective(instance: Instance, objective: str | None) -> Instance:
+    """``instance`` under ``objective`` (None: its own)."""
+    return instance if objective is None else instance.replace(objective=check_objective(objective))
 
 
 def pad_instance(instance: Instance, num_areas: int, num_agents: int, host: bool = False) -> Instance:
@@ -133,6 +160,18 @@ def pad_instance(instance: Instance, num_areas: int, num_agents: int, host: bool
         half_sizes=pad(instance.half_sizes, num_areas, 1, PAD_HALF_SIZE),
         area_mask=pad(instance.area_mask, num_areas, 1, False),
         agent_mask=pad(instance.agent_mask, num_agents, 1, False),
+        ready=pad(instance.ready, num_agents, 1, 0.0),
+    )
+
+
+def cut_instance(instance: Instance, num_areas: int, num_agents: int) -> Instance:
+    """The first ``num_areas`` areas and ``num_agents`` agents of one (or a
+    batch of) instance(s): the inverse of :func:`pad_instance`."""
+    a, m = slice(0, num_areas), slice(0, num_agents)
+    return instance.replace(
+        agents=instance.agents[..., m, :], homes=instance.homes[..., m, :], ready=instance.ready[..., m],
+        agent_mask=instance.agent_mask[..., m], centers=instance.centers[..., a, :],
+        half_sizes=instance.half_sizes[..., a], area_mask=instance.area_mask[..., a],
     )
 
 
@@ -417,9 +456,47 @@ def total_cost(instance: Instance, area, corner, pattern) -> jax.Array:
     return jnp.sum(agent_costs(instance, area, corner, pattern), axis=-1)
 
 
+def finish_times(instance: Instance, tours: jax.Array) -> jax.Array:
+    """(M,) when each agent is done, ``ready + tour`` (0 for padded agents)."""
+    return jnp.where(instance.agent_mask, instance.ready.astype(tours.dtype) + tours, 0.0)
+
+
 def makespan(instance: Instance, area, corner, pattern) -> jax.Array:
-    """The largest agent's tour length."""
-    return jnp.max(agent_costs(instance, area, corner, pattern), axis=-1)
+    """The time the last agent finishes, ``max_a (ready[a] + tour[a])``."""
+    return jnp.max(finish_times(instance, agent_costs(instance, area, corner, pattern)), axis=-1)
+
+
+def ranking(instance: Instance, total: jax.Array, span: jax.Array) -> jax.Array:
+    """What plans of ``instance`` are ranked by, smaller first: ``total``
+    under ``"sum"``; under ``"makespan"`` the pair ``[makespan, total]``
+    (a trailing axis of 2), compared lexicographically (:func:`rank_argmin`)."""
+    if instance.objective == "sum":
+        return total
+    return jnp.stack([span, jnp.broadcast_to(total, jnp.shape(span))], axis=-1)
+
+
+def rank_argmin(objective: str, keys: jax.Array, axis: int = 0) -> jax.Array:
+    """Index of the best of the :func:`ranking` ``keys`` along ``axis`` (a
+    leading axis), the first of equals: the smallest total under ``"sum"``;
+    under ``"makespan"`` the smallest makespan, exact ties to the smaller total."""
+    if objective == "sum":
+        return jnp.argmin(keys, axis=axis)
+    primary, secondary = keys[..., 0], keys[..., 1]
+    tied = primary == jnp.min(primary, axis=axis, keepdims=True)
+    return jnp.argmin(jnp.where(tied, secondary, jnp.inf), axis=axis)
+
+
+def rank_less(objective: str, a: jax.Array, b: jax.Array) -> jax.Array:
+    """Whether the :func:`ranking` ``a`` is strictly better than ``b``."""
+    if objective == "sum":
+        return a < b
+    return (a[..., 0] < b[..., 0]) | ((a[..., 0] == b[..., 0]) & (a[..., 1] < b[..., 1]))
+
+
+def objective_value(instance: Instance, total: jax.Array, span: jax.Array) -> jax.Array:
+    """The figure the objective minimises first: ``total`` under ``"sum"``,
+    ``span`` (the makespan) under ``"makespan"``."""
+    return total if instance.objective == "sum" else span
 
 
 def agent_renumbering(key: jax.Array, instance: Instance) -> jax.Array:
@@ -451,7 +528,7 @@ def renumber_agents(
     old = jnp.where(t < instance.num_areas, perm[t % m] + (t // m) * m, t)
     take = lambda x: x[old]
     return (
-        instance.replace(agents=instance.agents[perm], homes=instance.homes[perm]),
+        instance.replace(agents=instance.agents[perm], homes=instance.homes[perm], ready=instance.ready[perm]),
         solution.replace(area=take(solution.area), corner=take(solution.corner),
                          pattern=take(solution.pattern)),
     )
@@ -469,6 +546,7 @@ class Solution:
 
 
 def evaluate(instance: Instance, solution: Solution) -> tuple[jax.Array, jax.Array]:
-    """``(total cost, makespan)`` of a complete solution of one instance."""
+    """``(total cost, makespan)`` of a complete solution of one instance (the
+    makespan counts each agent's ``ready``)."""
     costs = agent_costs(instance, solution.area, solution.corner, solution.pattern)
-    return jnp.sum(costs, axis=-1), jnp.max(costs, axis=-1)
+    return jnp.sum(costs, axis=-1), jnp.max(finish_times(instance, costs), axis=-1)

@@ -57,10 +57,7 @@ FIELDS = ("agent", "area", "corner", "pattern")
 
 def _cut(padded: problem.Instance, m: int, n: int) -> problem.Instance:
     """The unpadded (m, n) instances of a padded batch whose real sizes are (m, n)."""
-    return padded.replace(
-        agents=padded.agents[:, :m], homes=padded.homes[:, :m], centers=padded.centers[:, :n], half_sizes=padded.half_sizes[:, :n],
-        area_mask=padded.area_mask[:, :n], agent_mask=padded.agent_mask[:, :m],
-    )
+    return problem.cut_instance(padded, n, m)
 
 
 @functools.lru_cache(maxsize=None)

@@ -152,7 +152,7 @@ def test_testsets_only(tmp_path, capsys, monkeypatch):
 def test_score_hand_made_solution(tmp_path, capsys, instances_file):
     cost, span = expected_costs(instances_file)
     sol_path = tmp_path / "sol.npz"
-    io.save_solutions(sol_path, hand_solution(4, 3, 7), cost)
+    io.save_solutions(sol_path, hand_solution(4, 3, 7), cost, makespan=span)
     code, out, err = run(capsys, "score", instances_file, sol_path)
     assert code == 0 and err == ""
     lines = out.strip().splitlines()
@@ -169,7 +169,7 @@ def test_score_hand_made_solution(tmp_path, capsys, instances_file):
 def test_score_json(tmp_path, capsys, instances_file):
     cost, span = expected_costs(instances_file)
     sol_path = tmp_path / "sol.npz"
-    io.save_solutions(sol_path, hand_solution(4, 3, 7), cost, seconds=np.full(4, 0.5))
+    io.save_solutions(sol_path, hand_solution(4, 3, 7), cost, seconds=np.full(4, 0.5), makespan=span)
     code, out, err = run(capsys, "score", instances_file, sol_path, "--json")
     assert code == 0 and err == ""
     data = json.loads(out)
@@ -182,12 +182,12 @@ def test_score_json(tmp_path, capsys, instances_file):
 
 
 def test_score_warns_on_stored_cost_mismatch(tmp_path, capsys, instances_file):
-    cost, _ = expected_costs(instances_file)
+    cost, span = expected_costs(instances_file)
     stored = cost.copy()
     stored[2] *= 1.01
     stored[3] *= 1.01
     sol_path = tmp_path / "sol.npz"
-    io.save_solutions(sol_path, hand_solution(4, 3, 7), stored)
+    io.save_solutions(sol_path, hand_solution(4, 3, 7), stored, makespan=span)
     code, out, err = run(capsys, "score", instances_file, sol_path)
     assert code == 0
     assert err.startswith("armata: warning:") and "instance 2" in err and "2 of 4" in err
@@ -217,7 +217,7 @@ def test_score_refuses_invalid_solution(tmp_path, capsys, instances_file, field,
 
 def test_score_refuses_mismatched_files_and_missing_files(tmp_path, capsys, instances_file):
     path = tmp_path / "short.npz"
-    io.save_solutions(path, hand_solution(3, 3, 7), np.ones(3))
+    io.save_solutions(path, hand_solution(3, 3, 7), np.ones(3), makespan=np.ones(3))
     code, _, err = run(capsys, "score", instances_file, path)
     assert code == 2 and "B=3 instances, but there are B=4" in err
     code, _, err = run(capsys, "score", instances_file, tmp_path / "absent.npz")

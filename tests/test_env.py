@@ -42,9 +42,7 @@ def _generated() -> dict:
     for mm, nn, count, seed in MAPS:
         part = jax.tree_util.tree_map(lambda x: x[start:start + count], host)
         start += count
-        out[mm, nn, count, seed] = part.replace(
-            agents=part.agents[:, :mm], homes=part.homes[:, :mm], centers=part.centers[:, :nn], half_sizes=part.half_sizes[:, :nn],
-            area_mask=part.area_mask[:, :nn], agent_mask=part.agent_mask[:, :mm])
+        out[mm, nn, count, seed] = problem.cut_instance(part, nn, mm)
     return out
 
 

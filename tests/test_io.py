@@ -538,7 +538,7 @@ class Crash(RuntimeError):
 @pytest.mark.parametrize("where", ["savez", "fsync", "replace"])
 def test_crash_mid_write_leaves_destination_untouched(tmp_path, monkeypatch, where):
     path = tmp_path / "sol.npz"
-    io.save_solutions(path, solution(), np.array([1.0, 2.0]))
+    io.save_solutions(path, solution(), np.array([1.0, 2.0]), makespan=np.array([1.0, 2.0]))
     before = path.read_bytes()
 
     if where == "savez":
@@ -559,7 +559,7 @@ def test_crash_mid_write_leaves_destination_untouched(tmp_path, monkeypatch, whe
         monkeypatch.setattr(formats.os, "replace", replace)
 
     with pytest.raises(Crash):
-        io.save_solutions(path, solution(), np.array([3.0, 4.0]))
+        io.save_solutions(path, solution(), np.array([3.0, 4.0]), makespan=np.array([3.0, 4.0]))
     with pytest.raises(Crash):
         io.save_instances(tmp_path / "new.npz", batch_instance())
     if where != "savez":

@@ -54,10 +54,7 @@ def _padded_batch(sizes, seed):
 def _unpadded(insts, b, m, n):
     """Instance b of a padded batch cut to its real (m, n), as a batch of one."""
     inst = take(insts, b)
-    inst = inst.replace(
-        agents=inst.agents[:m], homes=inst.homes[:m], centers=inst.centers[:n], half_sizes=inst.half_sizes[:n],
-        area_mask=inst.area_mask[:n], agent_mask=inst.agent_mask[:m],
-    )
+    inst = problem.cut_instance(inst, n, m)
     return jax.tree.map(lambda x: x[None], inst)
 
 

@@ -27,10 +27,12 @@ from armata_jax.io.formats import (
     solution_from_json,
     solution_json,
     solution_to_routes,
+    stored_makespan,
 )
 from armata_jax.io.validation import (
     GEOMETRY_TOLERANCE,
     InvalidInputError,
+    check_objective,
     validate_instances,
     validate_solutions,
 )
@@ -58,6 +60,8 @@ __all__ = [
     "save_solution_json",
     "solution_to_routes",
     "routes_to_solution",
+    "stored_makespan",
+    "check_objective",
     "validate_instances",
     "validate_solutions",
 ]

@@ -4,10 +4,11 @@ Instances
     ``load_instance(path) -> Instance`` / ``save_instance(path, instance)``
         One instance as JSON: ``{"agents": [[x, y], ...], "centers": [[x, y], ...],
         "half_sizes": [r, ...], "swath": 0.01, "return_to_start": true}`` and
-        optionally ``"homes": [[x, y], ...]`` (one per agent). ``swath``,
-        ``return_to_start`` and ``homes`` are optional on load (defaults 0.01,
-        true and the starts); other keys are refused (a typo must not be
-        silently ignored).
+        optionally ``"homes": [[x, y], ...]`` (one per agent), ``"objective":
+        "sum" | "makespan"`` and ``"ready": [t, ...]`` (one per agent, >= 0).
+        All but ``agents``, ``centers`` and ``half_sizes`` are optional on load
+        (defaults 0.01, true, the starts, ``"sum"`` and zeros); other keys are
+        refused (a typo must not be silently ignored).
     ``load_areas(path) -> (centers, half_sizes)``
         Areas alone as JSON, ``{"centers": [[x, y], ...], "half_sizes": [r, ...]}``
         (areas that arrive mid-mission: ``armata replan --add``), float64,
@@ -16,23 +17,28 @@ Instances
         A batch of one size as ``.npz``: ``agents (B, m, 2)``, ``centers (B, n, 2)``,
         ``half_sizes (B, n)`` (float32 or float64), scalars ``swath`` (float) and
         ``return_to_start`` (bool, or integer 0/1), and optionally ``homes
-        (B, m, 2)`` (absent: the starts). Extra keys are ignored.
+        (B, m, 2)`` (absent: the starts), a 0-d string ``objective`` and
+        ``ready (B, m)``. Extra keys are ignored.
 
     Loaded instances are unpadded float32 :class:`~armata_jax.problem.Instance`
     objects (batched: leading dimension ``B``) built by
     :func:`~armata_jax.problem.make_instance`; validation runs in float64 on the
     values as stored. A saved instance must be unpadded and, for a batch, share
     one ``swath`` and one ``return_to_start``. ``homes`` is written only where
-    some home differs from its start, so maps whose agents fly back to their
-    starts keep the files they always had.
+    some home differs from its start, ``objective`` only when it is not
+    ``"sum"`` and ``ready`` only where some agent is not free at 0, so maps
+    of the paper's problem keep the files they always had.
 
 Solutions
     ``load_solutions(path, instances=None) -> (Solution, cost | None, seconds | None)``
     ``save_solutions(path, solution, cost, seconds=None, instances=None)``
         A batch as ``.npz``: ``agent``, ``area``, ``corner``, ``pattern`` (B, n)
-        integers (row ``t`` is decision ``t``), ``cost (B,)`` float and optionally
-        ``seconds (B,)`` float. ``cost`` is always written; a file without it
-        still loads (``cost`` is then ``None``). Loaded decisions are int32.
+        integers (row ``t`` is decision ``t``), ``cost (B,)``, ``makespan (B,)``
+        and optionally ``seconds (B,)`` floats. ``cost`` and ``makespan`` are
+        always written (``makespan`` computed from ``instances`` when not
+        given); a file without them still loads, except that checked against
+        instances under ``"makespan"`` it must hold ``makespan``. Loaded
+        decisions are int32; :func:`stored_makespan` reads the makespans.
     ``load_solution_json(path, num_agents) -> Solution``
     ``save_solution_json(path, solution, cost, makespan, num_agents=None)``
         One solution as JSON ``{"routes": [[[area, corner, pattern], ...] per
@@ -90,12 +96,13 @@ from armata_jax.io.validation import (
     _solution_arrays,
     _validate_decisions,
     _validate_float_column,
+    check_objective,
     validate_instances,
     validate_solutions,
 )
 from armata_jax.problem import Instance, Solution
 
-_INSTANCE_JSON_KEYS = ("agents", "centers", "half_sizes", "swath", "return_to_start", "homes")
+_INSTANCE_JSON_KEYS = ("agents", "centers", "half_sizes", "swath", "return_to_start", "homes", "objective", "ready")
 _SOLUTION_JSON_KEYS = ("routes", "cost", "makespan")
 _AREAS_JSON_KEYS = ("centers", "half_sizes")
 
@@ -228,10 +235,14 @@ def _instance_to_numpy(instance: Instance, batched: bool) -> dict[str, Any]:
     homes = np.asarray(instance.homes)
     if not np.array_equal(homes, out["agents"]):
         out["homes"] = homes
+    ready = np.asarray(instance.ready)
+    if np.any(ready != 0):
+        out["ready"] = ready
+    out["objective"] = instance.objective
     out["centers"] = np.asarray(instance.centers)
     out["half_sizes"] = hs
     validate_instances(out["agents"], out["centers"], out["half_sizes"], out["swath"], out["return_to_start"],
-                       out.get("homes"))
+                       out.get("homes"), out.get("ready"), out["objective"])
     return out
 
 
@@ -274,11 +285,15 @@ def instance_from_json(data: Any, *, host: bool = False) -> Instance:
         np.asarray(centers, np.float64).reshape(-1, 2),
         np.asarray(half_sizes, np.float64).reshape(-1),
     )
-    homes = None
+    homes = ready = None
     if "homes" in data:
         homes = np.asarray(_json_numbers(data["homes"], "homes", "of [x, y] pairs"), np.float64).reshape(-1, 2)
-    validate_instances(*arrays, np.float64(swath), rts, homes)
-    return problem.make_instance(*arrays, swath=float(swath), return_to_start=rts, homes=homes, host=host)
+    if "ready" in data:
+        ready = np.asarray(_json_numbers(data["ready"], "ready", "of numbers"), np.float64).reshape(-1)
+    objective = check_objective(data.get("objective", "sum"))
+    validate_instances(*arrays, np.float64(swath), rts, homes, ready, objective)
+    return problem.make_instance(*arrays, swath=float(swath), return_to_start=rts, homes=homes, ready=ready,
+                                 objective=objective, host=host)
 
 
 def load_instance(path: PathLike) -> Instance:
@@ -324,6 +339,10 @@ def instance_json(instance: Instance) -> dict[str, Any]:
     }
     if "homes" in arrays:
         data["homes"] = arrays["homes"].tolist()
+    if arrays["objective"] != "sum":
+        data["objective"] = arrays["objective"]
+    if "ready" in arrays:
+        data["ready"] = arrays["ready"].tolist()
     return data
 
 
@@ -342,8 +361,9 @@ def load_instances(path: PathLike) -> Instance:
             raise InvalidInputError(
                 f"half_sizes must have shape (B, n) in a batch file, got {data['half_sizes'].shape}"
             )
+        objective = _npz_objective(data)
         validate_instances(data["agents"], data["centers"], data["half_sizes"], data["swath"], data["return_to_start"],
-                           data.get("homes"))
+                           data.get("homes"), data.get("ready"), objective)
     except InvalidInputError as e:
         raise _prefixed(path, e) from None
     return problem.make_instance(
@@ -353,7 +373,21 @@ def load_instances(path: PathLike) -> Instance:
         swath=float(data["swath"]),
         return_to_start=_scalar_bool("return_to_start", data["return_to_start"]),
         homes=data.get("homes"),
+        ready=data.get("ready"),
+        objective=objective,
     )
+
+
+def _npz_objective(data: dict[str, np.ndarray]) -> str:
+    """The batch file's objective: its 0-d string ``objective``, ``"sum"`` if absent."""
+    if "objective" not in data:
+        return "sum"
+    value = data["objective"]
+    if value.shape != () or value.dtype.kind not in "US":
+        raise InvalidInputError(f"objective must be a 0-d string, got an array of shape {value.shape} "
+                                f"and dtype {value.dtype}")
+    text = value.item()
+    return check_objective(text.decode() if isinstance(text, bytes) else str(text))
 
 
 def save_instances(path: PathLike, instances: Instance) -> None:
@@ -361,6 +395,10 @@ def save_instances(path: PathLike, instances: Instance) -> None:
     arrays = _instance_to_numpy(instances, batched=True)
     arrays["swath"] = np.asarray(arrays["swath"], arrays["agents"].dtype)
     arrays["return_to_start"] = np.asarray(bool(arrays["return_to_start"]))
+    if arrays["objective"] == "sum":
+        del arrays["objective"]
+    else:
+        arrays["objective"] = np.asarray(arrays["objective"])
     _atomic_write(path, lambda f: np.savez(f, **arrays), binary=True)
 
 
@@ -394,9 +432,25 @@ def load_solutions(
         size = arrays["area"].shape[0]
         cost = _validate_float_column("cost", data["cost"], size) if "cost" in data else None
         seconds = _validate_float_column("seconds", data["seconds"], size, True) if "seconds" in data else None
+        if "makespan" in data:
+            _validate_float_column("makespan", data["makespan"], size)
+        elif instances is not None and instances.objective == "makespan":
+            raise InvalidInputError("the solutions file has no makespan, which plans of maps under the "
+                                    "\"makespan\" objective must carry")
     except InvalidInputError as e:
         raise _prefixed(path, e) from None
     return _to_solution(arrays), cost, seconds
+
+
+def stored_makespan(path: PathLike) -> np.ndarray | None:
+    """The (B,) ``makespan`` column of a solutions ``.npz`` (validated), None if absent."""
+    data = _read_npz(path)
+    if "makespan" not in data:
+        return None
+    try:
+        return _validate_float_column("makespan", data["makespan"], int(np.shape(data["makespan"])[0]))
+    except InvalidInputError as e:
+        raise _prefixed(path, e) from None
 
 
 def save_solutions(
@@ -405,9 +459,12 @@ def save_solutions(
     cost: ArrayLike,
     seconds: ArrayLike | None = None,
     instances: Instance | None = None,
+    makespan: ArrayLike | None = None,
 ) -> None:
     """Write a batch of solutions as ``.npz``, atomically, after validating it
-    (against ``instances`` when given). ``cost`` (and ``seconds``) are (B,) floats."""
+    (against ``instances`` when given). ``cost``, ``makespan`` (and
+    ``seconds``) are (B,) floats; ``makespan`` None: computed from
+    ``instances``, which must then be given."""
     arrays = _solution_arrays(solution)
     if arrays["area"].ndim != 2:
         raise InvalidInputError(f"area must have shape (B, n), got {arrays['area'].shape}")
@@ -417,6 +474,14 @@ def save_solutions(
     out["cost"] = _validate_float_column("cost", cost, size)
     if seconds is not None:
         out["seconds"] = _validate_float_column("seconds", seconds, size, True)
+    if makespan is None:
+        if instances is None:
+            raise InvalidInputError("save_solutions needs the makespans, or the instances to compute them")
+        import jax
+
+        makespan = np.asarray(jax.vmap(problem.evaluate)(instances, Solution(
+            **{k: np.asarray(arrays[k], np.int32) for k in _DECISION_KEYS}))[1])
+    out["makespan"] = _validate_float_column("makespan", makespan, size)
     _atomic_write(path, lambda f: np.savez(f, **out), binary=True)
 
 
@@ -572,7 +637,8 @@ def read_solutions(
 ) -> tuple[Solution, np.ndarray | None, np.ndarray | None, str]:
     """``(solution, cost, seconds, format)`` of the batch ``instances`` from either
     plan format: ``.npz`` solutions (:func:`load_solutions`), or JSON routes
-    (:func:`load_solution_json`) of a batch of one instance (``seconds`` None)."""
+    (:func:`load_solution_json`) of a batch of one instance (``seconds`` None).
+    The stored makespans: :func:`stored_makespan` or the JSON's ``makespan``."""
     kind = file_format(path)
     if kind == "npz":
         return (*load_solutions(path, instances=instances), kind)

@@ -116,6 +116,19 @@ def _finite_float(name: str, array: np.ndarray) -> float:
     return v
 
 
+def check_objective(objective: Any) -> str:
+    """``objective`` if it is one of ``problem.OBJECTIVES``, else :class:`InvalidInputError`."""
+    if not isinstance(objective, str) or objective not in problem.OBJECTIVES:
+        raise InvalidInputError(
+            f"objective must be one of {', '.join(map(repr, problem.OBJECTIVES))}, got {_brief(objective)}")
+    return objective
+
+
+def _brief(value: Any, limit: int = 60) -> str:
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
 def _scalar_bool(name: str, value: Any) -> bool:
     array = np.asarray(value)
     if array.ndim != 0:
@@ -137,14 +150,18 @@ def validate_instances(
     swath: ArrayLike = problem.DEFAULT_SWATH,
     return_to_start: ArrayLike = True,
     homes: ArrayLike | None = None,
+    ready: ArrayLike | None = None,
+    objective: Any = "sum",
 ) -> None:
     """Raise :class:`InvalidInputError` unless the arrays describe valid instances.
 
     One instance: ``agents (m, 2)``, ``centers (n, 2)``, ``half_sizes (n,)``
-    and optionally ``homes (m, 2)``; a batch: the same with a leading ``B``.
-    ``swath`` is a float scalar and ``return_to_start`` a bool (or 0/1)
-    scalar. See the module docstring.
+    and optionally ``homes (m, 2)`` and ``ready (m,)`` (finite, >= 0); a
+    batch: the same with a leading ``B``. ``swath`` is a float scalar,
+    ``return_to_start`` a bool (or 0/1) scalar and ``objective`` one of
+    ``problem.OBJECTIVES``. See the module docstring.
     """
+    check_objective(objective)
     agents, centers, half_sizes = np.asarray(agents), np.asarray(centers), np.asarray(half_sizes)
     for name, array in (("agents", agents), ("centers", centers), ("half_sizes", half_sizes)):
         _check_dtype(name, array, "float")
@@ -174,6 +191,13 @@ def validate_instances(
         )
     if homes is not None and homes.shape != agents.shape:
         raise InvalidInputError(f"homes must have the shape of agents {agents.shape}, got {homes.shape}")
+    if ready is not None:
+        ready = np.asarray(ready)
+        if ready.dtype.kind not in "iuf" or ready.dtype == bool:
+            raise InvalidInputError(f"ready must hold numbers, got dtype {ready.dtype}")
+        if ready.shape != agents.shape[:-1]:
+            raise InvalidInputError(f"ready must have one entry per agent, shape {agents.shape[:-1]}, "
+                                    f"got {ready.shape}")
     if agents.shape[-2] < 1:
         raise InvalidInputError("there must be at least one agent (m >= 1), got m=0")
     if half_sizes.shape[-1] < 1:
@@ -191,6 +215,14 @@ def validate_instances(
     H = None if homes is None else homes.astype(np.float64).reshape(A.shape)
     if H is not None:
         _check_finite("homes", H, batched, "agent")
+    if ready is not None:
+        T = ready.astype(np.float64).reshape(A.shape[:-1])
+        idx = _first(~(T >= 0))  # NaN fails too
+        if idx is not None:
+            b, a = idx
+            raise InvalidInputError(f"{_where(batched, b)}ready of agent {a} must be a finite time >= 0, "
+                                    f"got {T[b, a]}")
+        _check_finite("ready", T[..., None], batched, "agent")
     _check_finite("centers", C, batched, "area")
     _check_finite("half_sizes", R, batched, "area")
     idx = _first(~(R > 0))

@@ -105,9 +105,7 @@ def _maps(key: jax.Array, m: int, n: int, count: int, data: DataSection) -> Inst
     if not bool(jnp.all(ok)):
         raise RuntimeError(f"instance generation failed for {int(jnp.sum(~ok))} of {count} maps with m={m}, "
                            f"n={n}: the map is too crowded")
-    return padded.replace(agents=padded.agents[:, :m], homes=padded.homes[:, :m], centers=padded.centers[:, :n],
-                          half_sizes=padded.half_sizes[:, :n], area_mask=padded.area_mask[:, :n],
-                          agent_mask=padded.agent_mask[:, :m])
+    return problem.cut_instance(padded, n, m)
 
 
 def shard_maps(data: DataSection, labels: LabelsSection, index: int) -> Instance:
@@ -254,7 +252,8 @@ def read_shard(path: str | os.PathLike) -> tuple[Instance, Solution, np.ndarray,
     count, m = arrays["agents"].shape[:2]
     n = arrays["centers"].shape[1]
     fields = {k: jnp.asarray(arrays[k]) for k in _INSTANCE_KEYS}
-    fields.update(area_mask=jnp.ones((count, n), bool), agent_mask=jnp.ones((count, m), bool))
+    fields.update(area_mask=jnp.ones((count, n), bool), agent_mask=jnp.ones((count, m), bool),
+                  ready=jnp.zeros((count, m), fields["agents"].dtype))
     instances = Instance(**fields)
     solution = Solution(**{k: jnp.asarray(arrays[k]) for k in _SOLUTION_KEYS})
     return instances, solution, arrays["cost"], json.loads(str(arrays["meta"]))
