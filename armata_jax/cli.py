@@ -543,11 +543,14 @@ def cmd_replan(args) -> int:
     except RuntimeError as e:
         raise CLIError(str(e)) from None
     cut = result.split
+    # Under "makespan" the mission's figure is its makespan (the new map carries the clock in ready).
+    span_note = (f"; mission makespan {result.mission_makespan:.6f}" if cut.instance.objective == "makespan"
+                 else "")
     print(f"at T={cut.at:g}: executed cost {cut.executed_cost:.6f}; {len(cut.left)} areas not begun, "
           f"{cut.num_arrived} arrived")
     if result.solution is None:
-        print(f"no area is left: the flights home cost {result.cost:.6f}; mission cost {result.mission_cost:.6f}; "
-              "wrote nothing")
+        print(f"no area is left: the flights home cost {result.cost:.6f}; mission cost {result.mission_cost:.6f}"
+              f"{span_note}; wrote nothing")
         return 0
     new = jax.tree_util.tree_map(lambda x: x[None], cut.instance)
     solution = jax.tree_util.tree_map(lambda x: x[None], result.solution)
@@ -562,7 +565,7 @@ def cmd_replan(args) -> int:
         io.save_solutions(args.out, solution, cost, np.array([result.seconds]), instances=new)
     wrote = args.out if args.map_out is None else f"{args.out} and {args.map_out}"
     print(f"new plan ({method.name}): cost {result.cost:.6f} ({result.seconds:.3g} core-s); "
-          f"mission cost {result.mission_cost:.6f}; wrote {wrote}")
+          f"mission cost {result.mission_cost:.6f}{span_note}; wrote {wrote}")
     return 0
 
 

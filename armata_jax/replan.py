@@ -1,13 +1,14 @@
 """Re-making a plan mid-mission (PROBLEM.md, "Replanning").
 
-:func:`split` cuts a plan being carried out at a moment ``T`` (the distance
-every agent has covered, at unit speed): what each agent has finished or is
+:func:`split` cuts a plan being carried out at a moment ``T`` of the
+mission's clock (at unit speed, an agent that set off at its ``ready`` has
+covered ``T - ready`` by then): what each agent has finished or is
 finishing, where it is free, what has been flown so far, and the new instance
 (agents where they are free, the original homes, the areas not begun and then
 the arrived ones). :func:`replan` then solves the new instance with any method
 of :mod:`armata_jax.pipeline` (``armata solve --method``: the model, a
 heuristic, a classical solver, each optionally ``+refine``) and gives the
-mission's cost.
+mission's cost and makespan.
 
 Where PROBLEM.md is silent:
 
@@ -20,10 +21,16 @@ Where PROBLEM.md is silent:
 - an area that is not begun is kept whatever its agent's plan was; the areas
   the agents finish are gone from the new instance, and arrived areas may
   overlap them (not the areas left, nor each other);
-- the moment may also be one per agent (``T_a``: the distance agent ``a`` has
-  covered on this plan), for a plan whose agents did not all start it at once
-  (an agent finishing a scan when the plan was made starts it only then, as in
-  a mission re-planned several times: ``benchmarks/dynamic.py``).
+- the moment may also be one per agent (``T_a``), for a plan whose agents did
+  not all start it at once (an agent finishing a scan when the plan was made
+  starts it only then, as in a mission re-planned several times under
+  ``"sum"``: ``benchmarks/dynamic.py``);
+- an agent sets off at its ``ready`` under either objective (by ``T_a`` it has
+  covered ``max(0, T_a - ready[a])``), but only a ``"makespan"`` instance
+  passes a ``ready`` on to the new instance: a ``"sum"`` one leaves it 0;
+- an agent "had finished its route by ``T``" when it has covered all of it
+  (the flight home included when ``return_to_start``) by ``T_a``; its moment
+  is ``ready[a]`` plus its route's length.
 
 Positions and lengths are computed in float64 from the map's float32 values;
 the new instance is float32 like every loaded map.
@@ -36,6 +43,7 @@ import math
 from typing import Any
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from armata_jax import io, pipeline, problem
@@ -54,6 +62,9 @@ class Split:
       at: the moment ``T`` (a float), or (m,) float64 moments, one per agent.
       executed: (m,) float64, what each agent has flown and scanned up to the
         point where it is free.
+      reached: (m,) float64, the moment each agent is at that point: its
+        ``ready`` in the old instance plus ``executed``.
+      done: (m,) bool, the agents that had finished their routes by ``at``.
       finished: per agent, the map's areas it has finished or is finishing, in
         the order it scans them.
       left: (k,) int64, the map's areas not begun (ascending): area ``i`` of the
@@ -64,6 +75,8 @@ class Split:
     instance: Instance
     at: float | np.ndarray
     executed: np.ndarray
+    reached: np.ndarray
+    done: np.ndarray
     finished: tuple[tuple[int, ...], ...]
     left: np.ndarray
     num_arrived: int
@@ -77,6 +90,28 @@ class Split:
     def num_left(self) -> int:
         """Areas in the new instance: those not begun plus the arrived ones."""
         return int(self.left.shape[0]) + self.num_arrived
+
+    @property
+    def ready(self) -> np.ndarray:
+        """(m,) float64, when each agent is free to start the new plan: ``at``
+        or :attr:`reached`, whichever is later (the new instance's ``ready``
+        under ``"makespan"``)."""
+        return np.maximum(np.asarray(self.at, np.float64), self.reached)
+
+    def mission_makespan(self, plan: Solution | None) -> float:
+        """The mission's makespan when the new instance is flown with ``plan``
+        (None: no area is left): each agent's :attr:`ready` plus its new tour,
+        but :attr:`reached` for an agent that had finished its route and
+        gets no area (PROBLEM.md, Replanning)."""
+        new = self.instance
+        if plan is None:
+            tours = problem.idle_costs(new)
+        else:
+            tours = problem.agent_costs(new, jnp.asarray(plan.area), jnp.asarray(plan.corner),
+                                        jnp.asarray(plan.pattern))
+        finish = self.ready + np.asarray(tours, np.float64)
+        idle = np.arange(finish.shape[0]) >= self.num_left
+        return float(np.max(np.where(self.done & idle, self.reached, finish)))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -103,6 +138,11 @@ class Replan:
         """What was flown before the moment, plus the new plan."""
         return self.split.executed_cost + self.cost
 
+    @property
+    def mission_makespan(self) -> float:
+        """The mission's makespan (:meth:`Split.mission_makespan` of the new plan)."""
+        return self.split.mission_makespan(self.solution)
+
 
 def _one_map(instance: Instance) -> dict[str, np.ndarray]:
     """The arrays of one unpadded map, or ``InvalidInputError``."""
@@ -115,9 +155,9 @@ def _one_map(instance: Instance) -> dict[str, np.ndarray]:
     if not (np.all(np.asarray(instance.area_mask)) and np.all(np.asarray(instance.agent_mask))):
         raise io.InvalidInputError("replanning takes an unpadded map (a mask is False)")
     arrays = {k: np.asarray(getattr(instance, k)) for k in ("agents", "homes", "centers", "half_sizes",
-                                                             "swath", "return_to_start")}
+                                                             "swath", "return_to_start", "ready")}
     io.validate_instances(arrays["agents"], arrays["centers"], arrays["half_sizes"], arrays["swath"],
-                          arrays["return_to_start"], arrays["homes"])
+                          arrays["return_to_start"], arrays["homes"], arrays["ready"], instance.objective)
     return arrays
 
 
@@ -189,7 +229,12 @@ def split(instance: Instance, plan: Solution, at: float | np.ndarray, arrived: A
     ``io.InvalidInputError`` for a moment below 0, a plan that does not fit
     the map, or arrived areas that are invalid, overlap each other or overlap
     an area not begun.
+
+    The moments are on the clock of the map's ``ready``: agent ``a`` sets off
+    at ``ready[a]``. The new instance has the map's objective; under
+    ``"makespan"`` its ``ready`` is :attr:`Split.ready`, on the same clock.
     """
+    objective = instance.objective
     arrays = _one_map(instance)
     at, moments = _moments(at, arrays["agents"].shape[0])
     one = problem.make_instance(arrays["agents"], arrays["centers"], arrays["half_sizes"],
@@ -202,14 +247,17 @@ def split(instance: Instance, plan: Solution, at: float | np.ndarray, arrived: A
     starts, homes = (np.asarray(arrays[k], np.float64) for k in ("agents", "homes"))
     n, m = arrays["half_sizes"].shape[0], starts.shape[0]
     area, corner, pattern = (np.asarray(getattr(plan, k)) for k in ("area", "corner", "pattern"))
-    free, executed, finished = np.zeros((m, 2)), np.zeros(m), []
+    ready = np.asarray(arrays["ready"], np.float64)
+    covered = np.maximum(0.0, moments - ready)
+    free, executed, done, finished = np.zeros((m, 2)), np.zeros(m), np.zeros(m, bool), []
     for a, steps in enumerate(problem.agent_decisions(n, m)):
-        j, k, z = area[steps], corner[steps], pattern[steps]
-        free[a], executed[a], done = problem.route_at(starts[a], homes[a], entry[j, k, z], exit_[j, k, z],
-                                                      scan[j], rts, float(moments[a]))
-        finished.append(tuple(int(x) for x in j[:done]))
+        route = (starts[a], homes[a], entry[area[steps], corner[steps], pattern[steps]],
+                 exit_[area[steps], corner[steps], pattern[steps]], scan[area[steps]], rts)
+        free[a], executed[a], count = problem.route_at(*route, float(covered[a]))
+        done[a] = covered[a] >= problem.route_at(*route, math.inf)[1]
+        finished.append(tuple(int(x) for x in area[steps][:count]))
     begun = np.zeros(n, bool)
-    begun[[j for done in finished for j in done]] = True
+    begun[[j for areas in finished for j in areas]] = True
     left = np.flatnonzero(~begun)
 
     dtype = arrays["centers"].dtype
@@ -218,10 +266,12 @@ def split(instance: Instance, plan: Solution, at: float | np.ndarray, arrived: A
     half = np.concatenate([arrays["half_sizes"][left], new_half.astype(dtype)])
     _check_arrived(arrays, left, new_centers, new_half, centers, half)
     positions = free.astype(np.float32)
+    reached = ready + executed
+    new_ready = np.maximum(moments, reached) if objective == "makespan" else None
     new = problem.make_instance(positions, centers, half, float(arrays["swath"]), rts,
-                                homes=arrays["homes"])
-    return Split(instance=new, at=at, executed=executed, finished=tuple(finished), left=left,
-                 num_arrived=int(new_half.shape[0]))
+                                homes=arrays["homes"], ready=new_ready, objective=objective)
+    return Split(instance=new, at=at, executed=executed, reached=reached, done=done, finished=tuple(finished),
+                 left=left, num_arrived=int(new_half.shape[0]))
 
 
 def _check_arrived(arrays, left, new_centers, new_half, centers, half) -> None:
