@@ -16,8 +16,10 @@ Endpoints:
   ``"method"`` (``armata solve --method``'s grammar) and ``"seed"``; answers
   ``{"routes", "cost", "makespan", "seconds", "method"}``;
 - ``POST /replan``: ``{"map", "plan", "at", "add", "method", "seed"}``;
-  answers ``{"plan", "executed", "mission_cost", "map", "seconds", "method"}``
-  as ``armata replan`` computes them;
+  answers ``{"plan", "executed", "mission_cost", "mission_makespan", "map",
+  "seconds", "method"}`` as ``armata replan`` computes them (the new map keeps
+  the objective, and under ``"makespan"`` the agents' ready times;
+  ``mission_makespan`` is null under ``"sum"``, whose maps keep no clock);
 - ``GET /methods``: the grammar, the default method and the limits;
 - ``GET /openapi.json``: the OpenAPI 3.1 document.
 
@@ -281,6 +283,7 @@ class Engine:
             "arrived": cut.num_arrived,
             "cost": float(result.cost),
             "mission_cost": float(result.mission_cost),
+            "mission_makespan": float(result.mission_makespan) if cut.instance.objective == "makespan" else None,
             "seconds": float(result.seconds),
             "method": job.method.name,
             "map": None, "plan": None,
@@ -469,7 +472,8 @@ def openapi(limits: Limits) -> dict[str, Any]:
     solved = {"type": "object", "properties": {**plan["properties"], "seconds": num, "method": {"type": "string"}}}
     replanned = {"type": "object", "properties": {
         "plan": {"oneOf": [plan, {"type": "null"}]}, "map": {"oneOf": [instance, {"type": "null"}]},
-        "executed": {"type": "object"}, "mission_cost": num, "cost": num, "seconds": num,
+        "executed": {"type": "object"}, "mission_cost": num, "mission_makespan": {"oneOf": [num, {"type": "null"}]},
+        "cost": num, "seconds": num,
         "method": {"type": "string"}}}
     replan_body = {"type": "object", "required": ["map", "plan", "at"], "properties": {
         "map": instance, "plan": plan, "at": {"type": "number", "minimum": 0},

@@ -207,3 +207,24 @@ def test_replan_command_under_sum_writes_no_ready(files, capsys):
     data = json.loads((files / "new_map.json").read_text())
     assert "objective" not in data and "ready" not in data
     assert "mission makespan" not in stdout
+
+
+def test_service_replan_keeps_the_objective_and_the_clock():
+    """The /replan handler in-process (the HTTP server of tests/test_service.py
+    warms the model for minutes; the handler is what this file is about)."""
+    from armata_jax import service
+
+    body = {"map": io.instance_json(MAP), "plan": io.solution_json(PLAN, sum(TOURS), 2.0, 3), "at": T1,
+            "add": {"centers": B[0], "half_sizes": B[1]}, "method": "heuristic:nearest"}
+    limits = service.Limits()
+    engine = service.Engine(None, limits)
+    answer = engine._replan(service.replan_job(body, limits, "greedy"))[0]
+    assert answer["map"]["objective"] == "makespan" and answer["map"]["ready"] == [1.25, 1.125, 1.125]
+    assert answer["mission_makespan"] == pytest.approx(answer["plan"]["makespan"])
+    new_map = io.instance_from_json(answer["map"])
+    new_plan = io.routes_to_solution(answer["plan"]["routes"])
+    assert answer["plan"]["makespan"] == pytest.approx(float(problem.evaluate(new_map, new_plan)[1]))
+    summed = engine._replan(service.replan_job({**body, "map": io.instance_json(problem.with_objective(MAP, "sum"))},
+                                               limits, "greedy"))[0]
+    assert "objective" not in summed["map"] and "ready" not in summed["map"]
+    assert summed["mission_makespan"] is None
