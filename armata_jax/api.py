@@ -31,7 +31,7 @@ class Solutions:
     Attributes:
       agent, area, corner, pattern: (B, n) int32 (one map: (n,)).
       cost: (B,) total tour length, ``problem.evaluate``'s (one map: a 0-d array).
-      makespan: (B,) the longest agent's tour.
+      makespan: (B,) when the last agent is done, ``max_a (ready[a] + tour[a])``.
       seconds: (B,) core-seconds per map (``armata_jax.pipeline``), compilation apart.
       method: the method string that solved them.
     """
@@ -81,14 +81,14 @@ def load_model(path: PathLike | None = None) -> Model:
     return inference.load_model(path)
 
 
-_SHIPPED: list[Model] = []  # the shipped model, once loaded
+_SHIPPED: dict[str, Model] = {}  # the shipped models, by objective, once loaded
 
 
-def _model(model: Model | tuple[Any, Any] | PathLike | None) -> tuple[Any, Any]:
+def _model(model: Model | tuple[Any, Any] | PathLike | None, objective: str = "sum") -> tuple[Any, Any]:
     if model is None:
-        if not _SHIPPED:
-            _SHIPPED.append(inference.load_model())
-        return _SHIPPED[0]
+        if objective not in _SHIPPED:
+            _SHIPPED[objective] = inference.load_model(objective=objective)
+        return _SHIPPED[objective]
     if isinstance(model, (str, os.PathLike)):
         return inference.load_model(model)
     variables, config = model
@@ -103,22 +103,27 @@ def solve(
     key: jax.Array | int | None = None,
     workers: int = 1,
     threads: int | None = None,
+    objective: str | None = None,
 ) -> Solutions:
     """Solve maps with ``method``, any string of ``armata solve --method``
     (:mod:`armata_jax.pipeline`): ``"greedy"``, ``"augment:8+refine@0.05"``,
     ``"heuristic:nearest"``, ``"pyvrp:1"``, ...
 
-    ``model``: the model's methods' model, a :func:`load_model` result or a
-    path (None: the shipped model). ``key``: a PRNG key or an int seed for
+    ``objective``: ``"sum"`` or ``"makespan"`` (None: the maps' own,
+    ``"sum"`` unless their file says otherwise). ``model``: the model's
+    methods' model, a :func:`load_model` result or a path (None: the shipped
+    model for the objective). ``key``: a PRNG key or an int seed for
     the methods that draw (None: seed 0, as ``armata solve``). ``workers``:
     processes of the classical solvers; ``threads``: host threads of the
     JAX stages (None: the CPU's cores). The solutions are validated.
     """
     batch, single = _as_batch(instances)
+    batch = problem.with_objective(batch, objective)
     parsed = pipeline.parse_method(method) if isinstance(method, str) else method
     if key is None or isinstance(key, int):
         key = _seed_key(key or 0)
-    solved = pipeline.solve(parsed, batch, model=_model(model) if parsed.kind == "model" else None, key=key,
+    solved = pipeline.solve(parsed, batch, model=_model(model, batch.objective) if parsed.kind == "model" else None,
+                            key=key,
                             workers=workers, threads=threads, compile_apart=True, bucket=True)
     io.validate_solutions(batch, solved.solution)
     cost, span = _costs(batch, solved.solution)
@@ -170,7 +175,7 @@ def write_solutions(path: PathLike, solutions: Solutions, instances: Instance | 
     if single:
         solution = jax.tree_util.tree_map(lambda x: np.asarray(x)[None], solution)
     io.save_solutions(path, solution, np.atleast_1d(solutions.cost), np.atleast_1d(solutions.seconds),
-                      instances=batch)
+                      instances=batch, makespan=np.atleast_1d(solutions.makespan))
 
 
 def split_plan(instance: Instance, plan: Solutions | Solution, at: float, arrived: Any = None):
@@ -196,7 +201,8 @@ def remake_plan(
     if key is None or isinstance(key, int):
         key = jax.random.PRNGKey(key or 0)
     return replan.replan(instance, plan.solution if isinstance(plan, Solutions) else plan, at, arrived, parsed,
-                         model=_model(model) if parsed.kind == "model" else None, key=key, workers=workers)
+                         model=_model(model, instance.objective) if parsed.kind == "model" else None, key=key,
+                         workers=workers)
 
 
 __all__ = ["Solutions", "Model", "solve", "score", "read_instances", "load_model", "generate", "write_solutions",

@@ -6,7 +6,7 @@ Subcommands (each also takes ``--help``)::
     armata testsets --out DIR [--only NAME ...]
     armata score MAPS PLANS [--json]
     armata solve MAPS --out PLANS [--method METHOD] [--checkpoint DIR] [--raw-modes] [--seed S]
-                 [--workers W] [--plot FILE.png] [--plot-index I]
+                 [--workers W] [--objective sum|makespan] [--plot FILE.png] [--plot-index I]
     armata replan MAP PLAN --at T [--add NEW.json] --out NEWPLAN [--map-out NEWMAP]
                  [--method METHOD] [--checkpoint DIR] [--raw-modes] [--seed S] [--workers W]
     armata serve [--host H] [--port P] [--warm MxN[,MxN...]] [--method METHOD] [--checkpoint DIR]
@@ -42,6 +42,9 @@ cost, the new plan's cost and the mission's cost, and writes the new plan
 ``MAPS`` is a batch of maps as ``.npz`` or one map as JSON, ``PLANS`` the
 solutions as ``.npz`` or one map's JSON routes (PROBLEM.md's formats, told
 apart by content, else by suffix: :func:`armata_jax.io.file_format`).
+``solve --objective`` sets what is minimised (PROBLEM.md's Objective),
+overriding the maps' file; under ``makespan`` the model's methods default to
+the shipped makespan model.
 ``solve --out`` writes JSON routes when it ends in ``.json`` (one map only),
 else ``.npz``. No command writes over a file it reads: an output that is an
 input (by any path) is refused before any work.
@@ -212,6 +215,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="keep the network's own corners and patterns (the paper's numbers; the same as a "
                    "model method ending in +raw); by default the model's area orders get optimal ones by DP")
     p.add_argument("--seed", type=_nonnegative_int, default=0, help="PRNG seed for stochastic methods (default 0)")
+    p.add_argument("--objective", choices=("sum", "makespan"), default=None,
+                   help="what to minimise: the total length or when the last agent is done "
+                        "(default: the maps' file's, else sum)")
     p.add_argument("--workers", type=_positive_int, default=None,
                    help="processes for the classical solvers (ortools, pyvrp, exact; default 1)")
     p.add_argument("--plot", default=None, metavar="FILE.png", help="also draw one solved map")
@@ -382,16 +388,19 @@ def cmd_score(args) -> int:
     from armata_jax import io
 
     instances, _ = io.read_instances(args.instances)
-    solution, stored_cost, seconds, _ = io.read_solutions(args.solutions, instances)
+    solution, stored_cost, seconds, kind = io.read_solutions(args.solutions, instances)
     cost, span = _evaluate(instances, solution)
-    if stored_cost is not None:
-        stored = np.asarray(stored_cost, np.float64)
-        off = np.abs(stored - cost) > COST_RTOL * np.maximum(np.abs(cost), 1e-12)
+    stored_span = io.stored_makespan(args.solutions) if kind == "npz" else None
+    for what, stored, computed in (("cost", stored_cost, cost), ("makespan", stored_span, span)):
+        if stored is None:
+            continue
+        stored = np.asarray(stored, np.float64)
+        off = np.abs(stored - computed) > COST_RTOL * np.maximum(np.abs(computed), 1e-12)
         if off.any():
             b = int(np.flatnonzero(off)[0])
             print(
-                f"{PROG}: warning: {args.solutions}: stored cost of instance {b} ({stored[b]:.6f}) differs "
-                f"from the recomputed {cost[b]:.6f} ({int(off.sum())} of {off.size} instances differ "
+                f"{PROG}: warning: {args.solutions}: stored {what} of instance {b} ({stored[b]:.6f}) differs "
+                f"from the recomputed {computed[b]:.6f} ({int(off.sum())} of {off.size} instances differ "
                 f"by more than {COST_RTOL:g} relative)",
                 file=sys.stderr,
             )
@@ -402,6 +411,7 @@ def cmd_score(args) -> int:
             "makespan": span.tolist(),
             "mean_cost": float(cost.mean()),
             "mean_makespan": float(span.mean()),
+            "objective": instances.objective,
         }
         if seconds is not None:
             out["seconds"] = np.asarray(seconds, np.float64).tolist()
@@ -410,6 +420,8 @@ def cmd_score(args) -> int:
     else:
         lines = [f"instance {b}: cost {c:.6f} makespan {s:.6f}" for b, (c, s) in enumerate(zip(cost, span))]
         summary = f"mean over {cost.size} instances: cost {cost.mean():.6f} makespan {span.mean():.6f}"
+        if instances.objective != "sum":
+            summary += f" (objective {instances.objective})"
         if seconds is not None:
             summary += f" seconds {float(np.mean(seconds)):.6g}"
         print("\n".join(lines + [summary]))
@@ -441,36 +453,40 @@ def _solve_method(args):
     return method
 
 
-def _load_model(args):
-    """``(model, label)`` for a model method; ``CLIError`` for a missing or corrupt model."""
+def _load_model(args, objective: str = "sum"):
+    """``(model, label)`` for a model method (no ``--checkpoint``: the shipped
+    model for ``objective``); ``CLIError`` for a missing or corrupt model."""
     from armata_jax import inference
 
     try:
-        model = inference.load_model(args.checkpoint)
+        model = inference.load_model(args.checkpoint, objective)
     except (FileNotFoundError, ValueError) as e:
         raise CLIError(f"--checkpoint: {e}", EXIT_INVALID) from None
-    return model, "the shipped model" if args.checkpoint is None else args.checkpoint
+    if args.checkpoint is not None:
+        return model, args.checkpoint
+    return model, "the shipped model" if objective == "sum" else "the shipped makespan model"
 
 
 def cmd_solve(args) -> int:
     import jax
 
-    from armata_jax import io, pipeline
+    from armata_jax import io, pipeline, problem
 
     method = _solve_method(args)
     outputs = {"--out": args.out}
     if args.plot is not None:
         outputs["--plot"] = args.plot
     refuse_overwrite({"MAPS": args.instances}, outputs)
+    instances, _ = io.read_instances(args.instances)
+    instances = problem.with_objective(instances, args.objective)
     model = None
     if method.kind == "model":
-        model, name = _load_model(args)
+        model, name = _load_model(args, instances.objective)
         label = f"{name} ({method.decoder}{'+raw' if method.raw else ''})"
     elif method.kind == "solver":
         label = f"{method.arg} ({method.seconds:g} s per map)"
     else:
         label = method.arg if method.kind == "exact" else f"heuristic:{method.arg}"
-    instances, _ = io.read_instances(args.instances)
     count = int(instances.half_sizes.shape[0])
     as_json = args.out.lower().endswith(".json")
     if as_json and count != 1:
@@ -494,13 +510,14 @@ def cmd_solve(args) -> int:
             io.save_solution_json(args.out, first, float(cost[0]), float(span[0]),
                                   num_agents=int(instances.agents.shape[-2]))
         else:
-            io.save_solutions(args.out, solution, cost, seconds, instances=instances)
+            io.save_solutions(args.out, solution, cost, seconds, instances=instances, makespan=span)
     except io.InvalidInputError as e:
         raise CLIError(f"{label} produced an invalid solution: {e}") from None
     compiled = f" after {solved.compile_seconds:.2f} s compilation" if solved.compile_seconds > 0 else ""
     where = "" if method.kind in ("solver", "exact") and method.refine is None else f" on {solved.threads} threads"
     print(
-        f"solved {count} instances with {label}: mean cost {cost.mean():.6f}; "
+        f"solved {count} instances with {label}{_under(instances)}: mean cost {cost.mean():.6f}; "
+        f"mean makespan {span.mean():.6f}; "
         f"{solved.wall:.3f} s ({seconds.mean():.3g} core-s per map{where}){compiled}; wrote {args.out}"
     )
     if args.plot is not None:
@@ -508,9 +525,15 @@ def cmd_solve(args) -> int:
 
         pick = lambda tree: jax.tree_util.tree_map(lambda x: x[args.plot_index], tree)
         plot.plot_solution(pick(instances), pick(solution), args.plot,
-                           title=f"instance {args.plot_index}, {label}: cost {float(cost[args.plot_index]):.3f}")
+                           title=f"instance {args.plot_index}, {label}\ncost {float(cost[args.plot_index]):.3f}, "
+                                 f"makespan {float(span[args.plot_index]):.3f}")
         print(f"drew instance {args.plot_index} to {args.plot}")
     return 0
+
+
+def _under(instances) -> str:
+    """`` under makespan`` when that is the maps' objective (the default says nothing)."""
+    return "" if instances.objective == "sum" else f" under {instances.objective}"
 
 
 def cmd_replan(args) -> int:

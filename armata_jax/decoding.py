@@ -50,7 +50,8 @@ class RolloutResult:
 
     Attributes:
       solution: the decisions (rows ``t >= n`` of padded instances hold -1).
-      cost: (B,) total tour length (accumulated by ``env``; equals ``problem.evaluate``).
+      cost: (B,) ``env.objective_cost``: the total tour length under ``"sum"``
+        (accumulated by ``env``; equals ``problem.evaluate``'s).
       logp: (B,) log-probability of the whole solution under the model (T = 1).
       entropy: (B,) sum over decisions of the entropy of area + corner + pattern
         (for corner/pattern, of the distributions given the chosen area/corner).
@@ -409,7 +410,7 @@ def decode_batch(
                 variables, config, c, inst, k, aa, folded=folded, greedy=greedy, temperature=temperature,
                 train=train, axis_name=axis, remat=remat, noise=zz,
             )
-            return env.solution(final), env.total_cost(final), logp, entropy
+            return env.solution(final), env.objective_cost(final), logp, entropy
 
         return jax.vmap(each, axis_name=SAMPLE_AXIS)(ks, a, z)
 
@@ -553,3 +554,9 @@ def score(
 def evaluate_batch(instances: Instance, solutions: Solution) -> jax.Array:
     """(B,) total cost of each solution by ``problem.evaluate``."""
     return jax.vmap(lambda i, s: problem.evaluate(i, s)[0])(instances, solutions)
+
+
+def ranking_batch(instances: Instance, solutions: Solution) -> jax.Array:
+    """(B, ...) ``problem.ranking`` of each solution: its cost under ``"sum"``,
+    ``[makespan, cost]`` under ``"makespan"``."""
+    return jax.vmap(lambda i, s: problem.ranking(i, *problem.evaluate(i, s)))(instances, solutions)

@@ -253,9 +253,28 @@ def total_cost(state: State) -> jax.Array:
     return jnp.sum(state.agent_cost, axis=-1)
 
 
+# Under "makespan", the weight of the total length in the one figure a policy
+# learns from: small, so that it only breaks near-ties of the makespan (PROBLEM.md
+# ranks equal makespans by the total).
+MAKESPAN_TIE_WEIGHT = 0.01
+
+
+def makespan(state: State) -> jax.Array:
+    """When the last agent is done so far, ``max_a (ready[a] + agent_cost[a])``."""
+    return jnp.max(problem.finish_times(state.instance, state.agent_cost), axis=-1)
+
+
+def objective_cost(state: State) -> jax.Array:
+    """The figure a policy minimises: the total cost under ``"sum"``; under
+    ``"makespan"`` the makespan plus :data:`MAKESPAN_TIE_WEIGHT` times the total."""
+    if state.instance.objective == "sum":
+        return total_cost(state)
+    return makespan(state) + MAKESPAN_TIE_WEIGHT * total_cost(state)
+
+
 def reward(state: State) -> jax.Array:
-    """``-total cost`` on a finished state, 0 before."""
-    return jnp.where(state.done, -total_cost(state), 0.0)
+    """``-objective_cost`` on a finished state, 0 before."""
+    return jnp.where(state.done, -objective_cost(state), 0.0)
 
 
 def num_steps(instance: Instance) -> int:

@@ -33,6 +33,14 @@ VARIABLES_NPZ = "variables.npz"
 # The model shipped with the package, the default of ``armata solve``,
 # ``evaluate.py`` and ``armata_jax.solve`` (how it was trained: docs/training.md).
 SHIPPED_MODEL = os.path.join(os.path.dirname(os.path.abspath(__file__)), "models", "armata_cpu_mixed")
+# A second shipped model, trained for the "makespan" objective (docs/training.md):
+# the default for maps under it. A model of its own, so the sum model is untouched.
+SHIPPED_MAKESPAN_MODEL = os.path.join(os.path.dirname(SHIPPED_MODEL), "armata_cpu_makespan")
+
+
+def shipped_model(objective: str = "sum") -> str:
+    """The directory of the shipped model for ``objective``."""
+    return SHIPPED_MODEL if problem.check_objective(objective) == "sum" else SHIPPED_MAKESPAN_MODEL
 
 
 class Model(NamedTuple):
@@ -115,14 +123,14 @@ def load_model_config(path: str | os.PathLike) -> ModelConfig:
         raise ValueError(f"corrupt model at {path}: bad {CONFIG_FILE}: {err}") from err
 
 
-def load_model(path: str | os.PathLike | None = None) -> Model:
+def load_model(path: str | os.PathLike | None = None, objective: str = "sum") -> Model:
     """Read a model directory written by :func:`save_model` (None: the shipped
-    model, :data:`SHIPPED_MODEL`): a :class:`Model`, ``(variables, config)``.
+    model for ``objective``, :func:`shipped_model`): a :class:`Model`, ``(variables, config)``.
 
     ``FileNotFoundError`` if there is no model at ``path``; ``ValueError`` if it
     is corrupt (bad config JSON, or variables that do not match the config).
     """
-    path = SHIPPED_MODEL if path is None else path
+    path = shipped_model(objective) if path is None else path
     model_config = load_model_config(path)
     path = os.path.abspath(os.fspath(path))
     target = _abstract_variables(model_config)

@@ -354,6 +354,6 @@ def solve(
         solution, cost = finish.result, None
         seconds = seconds + finish.seconds * held / count
         wall, compile_seconds = wall + finish.seconds, compile_seconds + finish.compile_seconds
-    if cost is None:
+    if cost is None or instances.objective != "sum":  # a decoder's own figure is its objective's
         cost = _evaluate_batch(instances, solution)
     return Solved(solution, cost, seconds, wall, compile_seconds, held, steps)

@@ -368,14 +368,15 @@ def optimal_modes(instances: Instance, solution: Solution, route_len: int | None
 
 
 def _best_over(
-    fn: Callable, xs: Any, chunk: int, template: tuple[Solution, jax.Array]
+    fn: Callable, xs: Any, chunk: int, template: tuple[Solution, jax.Array], objective: str = "sum"
 ) -> tuple[Solution, jax.Array]:
-    """Cheapest per instance over all candidates ``fn`` produces.
+    """Best per instance over all candidates ``fn`` produces.
 
-    ``fn(xs_chunk) -> (Solution (C, B, N), cost (C, B))`` takes ``chunk`` rows of
-    ``xs`` (leading axis) at once; chunks are scanned with a running minimum, so
-    memory stays that of one chunk. Ties keep the first candidate. ``template``:
-    arrays shaped like one (B, N) solution and (B,) cost.
+    ``fn(xs_chunk) -> (Solution (C, B, N), ranking (C, B, ...))`` takes ``chunk``
+    rows of ``xs`` (leading axis) at once (``problem.ranking`` of ``objective``:
+    the cost, or the pair ``[makespan, cost]``); chunks are scanned with a
+    running best, so memory stays that of one chunk. Ties keep the first
+    candidate. ``template``: arrays shaped like one (B, N) solution and (B, ...) ranking.
     """
     size = jax.tree_util.tree_leaves(xs)[0].shape[0]
     # Padding repeats row 0, whose candidates cannot beat themselves.
@@ -383,8 +384,8 @@ def _best_over(
     chunks = jax.tree_util.tree_leaves(xs)[0].shape[0]
 
     def chunk_best(x):
-        sols, costs = fn(x)  # (C, B, ...), (C, B)
-        i = jnp.argmin(costs, axis=0)
+        sols, costs = fn(x)  # (C, B, ...), (C, B, ...)
+        i = problem.rank_argmin(objective, costs, axis=0)
         pick = lambda a: jnp.take_along_axis(a, i.reshape((1, -1) + (1,) * (a.ndim - 2)), 0)[0]
         return jax.tree_util.tree_map(pick, sols), pick(costs)
 
@@ -393,9 +394,10 @@ def _best_over(
 
     def body(best, x):
         sol, cost = chunk_best(x)
-        better = cost < best[1]
+        better = problem.rank_less(objective, cost, best[1])
         keep = lambda new, old: jnp.where(better.reshape((-1,) + (1,) * (new.ndim - 1)), new, old)
-        return (jax.tree_util.tree_map(keep, sol, best[0]), jnp.minimum(cost, best[1])), None
+        kept = jnp.minimum(cost, best[1]) if objective == "sum" else keep(cost, best[1])
+        return (jax.tree_util.tree_map(keep, sol, best[0]), kept), None
 
     init = (
         jax.tree_util.tree_map(jnp.zeros_like, template[0]),
@@ -416,10 +418,18 @@ def _unflat(tree: Any, lead: int) -> Any:
 
 
 def _template(instances: Instance) -> tuple[Solution, jax.Array]:
-    """Zero arrays shaped like one (B, N) solution and (B,) cost of ``instances``."""
+    """Zero arrays shaped like one (B, N) solution and (B, ...) ``problem.ranking``
+    of ``instances``."""
     batch, n = instances.half_sizes.shape
+    pair = () if instances.objective == "sum" else (2,)
     return (Solution(*(jnp.zeros((batch, n), jnp.int32) for _ in range(4))),
-            jnp.zeros((batch,), instances.half_sizes.dtype))
+            jnp.zeros((batch,) + pair, instances.half_sizes.dtype))
+
+
+def _cost_of(instances: Instance, ranked: tuple[Solution, jax.Array]) -> tuple[Solution, jax.Array]:
+    """``(solution, cost (B,))`` of the best candidates and their ranking."""
+    solution, ranking = ranked
+    return solution, ranking if instances.objective == "sum" else ranking[..., 1]
 
 
 def _originals(instances: Instance, copies: int) -> Instance:
@@ -438,8 +448,9 @@ def best_of(
     temperature: float | jax.Array = 1.0,
     max_parallel: int = DEFAULT_MAX_PARALLEL,
 ) -> tuple[Solution, jax.Array]:
-    """Cheapest of ``augment`` symmetries x ``samples`` samples (``samples=0``:
-    one greedy decode per symmetry), per instance of the batch (eval mode).
+    """Best of ``augment`` symmetries x ``samples`` samples (``samples=0``:
+    one greedy decode per symmetry), per instance of the batch (eval mode), by
+    the instances' objective (``problem.rank_argmin``).
 
     Symmetry ``t`` of instance ``b`` is encoded once; its sample ``s`` uses
     ``split(split(key, augment * max(samples, 1))[t * S + s], B)[b]`` (so the
@@ -481,17 +492,17 @@ def best_of(
             sol = _unflat(_flat(sol), cs * ca)  # (cs * ca, B, N)
             t_rows = jnp.tile(ts, cs)
             sol = jax.vmap(symmetries.restore_solution)(sol, t_rows)
-            cost = decoding.evaluate_batch(_originals(instances, cs * ca), _flat(sol)).reshape(cs * ca, batch)
-            return sol, cost
+            ranked = decoding.ranking_batch(_originals(instances, cs * ca), _flat(sol))
+            return sol, ranked.reshape((cs * ca, batch) + ranked.shape[1:])
 
-        best = _best_over(draws_, jnp.swapaxes(sym_keys, 0, 1), per_sample, template)
+        best = _best_over(draws_, jnp.swapaxes(sym_keys, 0, 1), per_sample, template, instances.objective)
         return jax.tree_util.tree_map(lambda a: a[None], best)
 
     folded = decoding.fold(variables, config)
     keys = jax.random.split(key, augment * draws).reshape((augment, draws) + key.shape)
-    return _best_over(
-        symmetries_, (jnp.arange(augment, dtype=jnp.int32), keys), per_symmetry, template
-    )
+    return _cost_of(instances, _best_over(
+        symmetries_, (jnp.arange(augment, dtype=jnp.int32), keys), per_symmetry, template, instances.objective
+    ))
 
 
 # Added to the first area's logit to force it: far above the logits' range
@@ -503,7 +514,7 @@ def multi_start(
     variables: Variables, config: ModelConfig, instances: Instance, starts: int,
     max_parallel: int = DEFAULT_MAX_PARALLEL,
 ) -> tuple[Solution, jax.Array]:
-    """Cheapest of ``starts`` greedy decodes per instance, the first decision
+    """Best of ``starts`` greedy decodes per instance (by the objective), the first decision
     of decode ``s`` forced to the policy's ``s``-th choice there (``s = 0``:
     plain greedy). Sampling noise that is 0 everywhere but the forced area
     does the forcing, so it is the sampling program. ``(solution, cost)``."""
@@ -528,7 +539,8 @@ def multi_start(
                                     folded=folded, samples=cs, row_noise=noise)
         sol = jax.tree_util.tree_map(lambda x: jnp.swapaxes(x.reshape((batch, cs) + x.shape[1:]), 0, 1),
                                      res.solution)
-        cost = decoding.evaluate_batch(_originals(instances, cs), _flat(sol)).reshape(cs, batch)
-        return sol, cost
+        ranked = decoding.ranking_batch(_originals(instances, cs), _flat(sol))
+        return sol, ranked.reshape((cs, batch) + ranked.shape[1:])
 
-    return _best_over(chunk, jnp.swapaxes(order, 0, 1), per_chunk, _template(instances))
+    return _cost_of(instances, _best_over(chunk, jnp.swapaxes(order, 0, 1), per_chunk, _template(instances),
+                                          instances.objective))

@@ -80,3 +80,17 @@ def instance_costs(instance, solution):
         np.asarray(solution.pattern), homes=instance.homes,
     )
 
+
+
+def instance_makespan(instance, solution):
+    """PROBLEM.md's makespan of one unpadded instance's solution, float64:
+    ``max_a (ready[a] + tour[a])`` from :func:`instance_costs`' tours."""
+    ready = np.asarray(instance.ready, np.float64)
+    return float(np.max(ready + instance_costs(instance, solution)))
+
+
+def instance_rank(instance, solution):
+    """What the instance's objective ranks plans by, float64: ``(total,)``
+    under ``"sum"``, ``(makespan, total)`` under ``"makespan"`` (compare tuples)."""
+    total = float(np.sum(instance_costs(instance, solution)))
+    return (total,) if instance.objective == "sum" else (instance_makespan(instance, solution), total)

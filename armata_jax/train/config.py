@@ -42,6 +42,7 @@ class ConfigError(ValueError):
 _CHOICES = {
     "data.return_to_start": ("true", "false", "mixed"),
     "data.homes": ("starts", "apart", "mixed"),
+    "data.objective": ("sum", "makespan"),
     "reinforce.baseline": ("rollout", "shared", "ema"),
     "ppo.baseline": ("rollout", "shared", "ema"),
     "train.algorithm": ("reinforce", "ppo", "self_improve", "supervised"),

@@ -16,7 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, PartitionSpec
 
-from armata_jax import generator
+from armata_jax import generator, problem
 from armata_jax.problem import Instance
 from armata_jax.train.schema import DataSection
 
@@ -127,14 +127,16 @@ def sample_batch(
 
     if mesh is None:
         instances, ok = local(keys, rts, apart, m, n, fixed)
-        return instances, ok[0]
+        return problem.with_objective(instances, data.objective), ok[0]
 
     # Per device, so that the rejection loops hold no collective: under the batch's
     # sharding alone their vmapped conditions became an all-reduce per try, and a
     # collective inside a loop lets XLA:CPU's devices meet different collectives.
     spec, whole = PartitionSpec("data"), PartitionSpec()
-    return jax.shard_map(local, mesh=mesh, in_specs=(spec, spec, None if apart is None else spec, whole, whole, whole),
-                         out_specs=(spec, spec), check_vma=False)(keys, rts, apart, m, n, fixed)
+    instances, ok = jax.shard_map(local, mesh=mesh, in_specs=(spec, spec, None if apart is None else spec, whole, whole,
+                                                              whole),
+                                  out_specs=(spec, spec), check_vma=False)(keys, rts, apart, m, n, fixed)
+    return problem.with_objective(instances, data.objective), ok
 
 
 def return_to_start_draw(key: jax.Array, setting: str, count: int) -> jax.Array:
@@ -174,8 +176,10 @@ def return_to_start_flags(setting: str | bool, count: int) -> jax.Array:
 
 
 def validation_set(num_agents: int, num_areas: int, count: int, seed: int, swath: float,
-                   return_to_start: str | bool = True) -> Instance:
+                   return_to_start: str | bool = True, objective: str = "sum") -> Instance:
     """The fixed validation set (unpadded), with ``return_to_start`` as
-    :func:`return_to_start_flags` gives it (the maps do not depend on it)."""
+    :func:`return_to_start_flags` gives it (the maps do not depend on it),
+    under ``objective``."""
     instances = generator.generate_batch(jax.random.PRNGKey(seed), num_agents, num_areas, count, swath)
-    return instances.replace(return_to_start=return_to_start_flags(return_to_start, count))
+    return problem.with_objective(
+        instances.replace(return_to_start=return_to_start_flags(return_to_start, count)), objective)

@@ -199,7 +199,7 @@ def maybe_update_rollout_baseline(config: Config, ts: TrainState) -> tuple[Train
     count = config.reinforce.baseline_eval_size
     held_out = data.generator.generate_batch(key, ev.val_agents, ev.val_areas, count, config.data.swath)
     held_out = held_out.replace(
-        return_to_start=data.return_to_start_flags(config.data.return_to_start, count))
+        return_to_start=data.return_to_start_flags(config.data.return_to_start, count), objective=config.data.objective)
     # Every process decides alike, from its own copy of the state.
     policy = np.asarray(_greedy_costs(_local(ts.variables), config.model, held_out), np.float64)
     frozen = np.asarray(_greedy_costs(_local(ts.baseline.variables), config.model, held_out), np.float64)
@@ -381,7 +381,7 @@ def train(
     feed = supervised.LabelFeed(config) if config.train.algorithm == "supervised" else None
     ev = config.eval
     val = data.validation_set(ev.val_agents, ev.val_areas, ev.val_size, ev.val_seed, config.data.swath,
-                              config.data.return_to_start)
+                              config.data.return_to_start, config.data.objective)
     metrics_log = MetricsLog(run_dir) if primary else None
     last = config.train.epochs if stop_after_epochs is None else min(
         config.train.epochs, int(_scalar(ts.epoch)) + stop_after_epochs)

@@ -41,6 +41,9 @@ class DataSection:
     # Split the sizes by n into this many groups of about equal probability, each
     # padded only to its own largest size (1: pad every batch to the largest).
     size_buckets: int = 1
+    # What the maps ask to minimise (PROBLEM.md's Objective): "sum" or "makespan";
+    # under "makespan" the policy learns from env.objective_cost.
+    objective: str = "sum"
 
 
 @dataclass(frozen=True)
