@@ -6,6 +6,13 @@ A :class:`Scenario` is one map whose areas partly arrive while it is flown;
 (``replan.split``) and planning the rest; the mission's cost is what was flown
 before each cut plus the last plan's cost (PROBLEM.md, Replanning).
 ``benchmarks/dynamic.py`` runs them over policies and settings.
+
+A map's objective is the mission's: under ``"makespan"`` every plan's instance
+carries each agent's ``ready`` on the mission's clock (``replan.split`` sets
+it), each cut is made at the arrival's moment itself, and the mission reports
+its makespan (:attr:`Mission.makespan`, under either objective). The moments
+of arrival come from a plan made under ``"sum"`` whatever the objective, so
+that both objectives meet the same events.
 """
 
 from __future__ import annotations
@@ -59,18 +66,20 @@ def _areas(instance: Instance, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]
 
 
 def known_instance(scenario: Scenario) -> Instance:
-    """The map of the known areas, agents at their starts."""
+    """The map of the known areas, agents at their starts, under the map's objective."""
     centers, half = _areas(scenario.instance, scenario.known)
     i = scenario.instance
     return problem.make_instance(np.asarray(i.agents), centers, half, float(i.swath), bool(i.return_to_start),
-                                 homes=np.asarray(i.homes))
+                                 homes=np.asarray(i.homes), objective=i.objective)
 
 
-def generate_maps(m: int, n: int, count: int, seed: int = SEED) -> list[Instance]:
-    """``count`` unpadded maps of the setting ``(m, n)`` (module docstring)."""
+def generate_maps(m: int, n: int, count: int, seed: int = SEED, objective: str = "sum") -> list[Instance]:
+    """``count`` unpadded maps of the setting ``(m, n)`` under ``objective``
+    (module docstring; the maps do not depend on it)."""
     base = jax.random.PRNGKey(seed + 1000 * m + n)
-    return [jax.tree_util.tree_map(lambda x: x[0], generator.generate_batch(jax.random.fold_in(base, b), m, n, 1))
-            for b in range(count)]
+    return [problem.with_objective(
+        jax.tree_util.tree_map(lambda x: x[0], generator.generate_batch(jax.random.fold_in(base, b), m, n, 1)),
+        objective) for b in range(count)]
 
 
 FALLBACK = "heuristic:nearest"  # a classical solver's plan when it finds none within its limit
@@ -152,8 +161,9 @@ def make_scenarios(maps: Sequence[Instance], dynamism: float, seed: int = SEED,
         known = np.setdiff1d(np.arange(n), arriving)
         fractions = np.sort(rng.uniform(0.0, 0.5, size=k))
         draft = Scenario(instance, known, arriving, np.zeros(k), 0.0, b)
-        plan, _ = reference(known_instance(draft))
-        span = _cost(known_instance(draft), plan)[1]
+        static = problem.with_objective(known_instance(draft), "sum")
+        plan, _ = reference(static)
+        span = _cost(static, plan)[1]
         scenarios.append(dataclasses.replace(draft, times=fractions * span, reference_makespan=span))
     return scenarios
 
@@ -169,7 +179,8 @@ class Mission:
       cuts: per event, ``replan.split`` of the plan being flown.
       moments: per event, (m,) each agent's moment on the plan being flown.
       delays: per plan, (m,) how long after the plan is made each agent is
-        free to start it (0 for the first).
+        free to start it (0 for the first; under ``"makespan"`` its instance's
+        ``ready`` less the moment it is made).
       seconds: per plan, the policy's core-seconds (the first is not an event).
       made_at: per plan, the moment it is made (0, then the arrival times).
       fallbacks: the plans that are the fallback's (see :class:`Planner`).
@@ -201,6 +212,24 @@ class Mission:
         return self.executed + self.final_cost
 
     @property
+    def objective(self) -> str:
+        return self.instances[0].objective
+
+    @property
+    def makespan(self) -> float:
+        """The mission's makespan on its clock: when the last agent is done
+        (under ``"makespan"``, :meth:`replan.Split.mission_makespan` of the last
+        plan; under ``"sum"``, each agent's start of the last plan plus its tour,
+        which is the same figure, as the last plan has an area)."""
+        if not self.cuts:
+            return _cost(self.instances[0], self.plans[0])[1]
+        if self.objective == "makespan":
+            return self.cuts[-1].mission_makespan(self.plans[-1])
+        last, plan = self.instances[-1], self.plans[-1]
+        tours = np.asarray(problem.agent_costs(last, plan.area, plan.corner, plan.pattern), np.float64)
+        return float(np.max(self.made_at[-1] + self.delays[-1] + tours))
+
+    @property
     def event_seconds(self) -> np.ndarray:
         return np.asarray(self.seconds[1:], np.float64)
 
@@ -213,13 +242,21 @@ def run_mission(scenario: Scenario, planner: Planner) -> Mission:
     mission = Mission(planner.method.name, [first], [plan], [scenario.known.copy()], seconds=[seconds],
                       delays=[np.zeros(scenario.num_agents)], made_at=[0.0])
     centers, half = _areas(scenario.instance, scenario.arrivals)
+    clock = first.objective == "makespan"
     for e, moment in enumerate(scenario.times):
-        since = float(moment) - mission.made_at[-1]
-        delays = mission.delays[-1]
-        moments = np.maximum(0.0, since - delays)
-        cut = replan.split(mission.instances[-1], mission.plans[-1], moments, (centers[e:e + 1], half[e:e + 1]))
-        # Free at (made_at + delay + executed) on the clock; whoever is free before the moment waits.
-        delay = np.maximum(0.0, delays + cut.executed - since)
+        arrived = (centers[e:e + 1], half[e:e + 1])
+        if clock:  # the instance's ready is each agent's start on the mission's clock: cut at the moment
+            ready = np.asarray(mission.instances[-1].ready, np.float64)
+            moments = np.maximum(0.0, float(moment) - ready)
+            cut = replan.split(mission.instances[-1], mission.plans[-1], float(moment), arrived)
+            delay = np.maximum(0.0, np.asarray(cut.instance.ready, np.float64) - float(moment))
+        else:
+            since = float(moment) - mission.made_at[-1]
+            delays = mission.delays[-1]
+            moments = np.maximum(0.0, since - delays)
+            cut = replan.split(mission.instances[-1], mission.plans[-1], moments, arrived)
+            # Free at (made_at + delay + executed) on the clock; whoever is free before the moment waits.
+            delay = np.maximum(0.0, delays + cut.executed - since)
         plan, seconds = planner(cut.instance)
         mission.cuts.append(cut)
         mission.moments.append(moments)

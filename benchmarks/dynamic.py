@@ -30,6 +30,13 @@ on the whole map (one per map, shared by the degrees of dynamism).
 
     taskset -c 0,1 python benchmarks/dynamic.py --workers 2   # the full run: results/dynamic, docs/dynamic.png
 
+``--objective makespan`` flies the same maps and events with every plan made
+and scored under ``"makespan"`` (PROBLEM.md, Objective): the plans carry the
+agents' ready times on the mission's clock, the table compares the missions'
+makespans, the bound is the bound method's makespan on the whole map, and
+OR-Tools joins the default policies (results/dynamic_makespan,
+docs/dynamic_makespan.png).
+
 ``--reuse OLD/tasks.jsonl`` takes the records of an earlier run of the same
 maps as they are and runs only the tasks it lacks (to re-measure one policy,
 drop its records from a copy of the file).
@@ -53,7 +60,7 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from armata_jax import pipeline  # noqa: E402
+from armata_jax import pipeline, problem  # noqa: E402
 from armata_jax.missions import (  # noqa: E402
     FALLBACK, REFERENCE, SEED, Planner, generate_maps, make_scenarios, run_mission,
 )
@@ -61,6 +68,9 @@ from armata_jax.missions import (  # noqa: E402
 SETTINGS = ((8, 72), (12, 120))
 DYNAMISM = (0.25, 0.5)
 POLICIES = ("greedy", "augment:8+refine@0.05", "pyvrp:0.1", "pyvrp:1", "heuristic:nearest")
+MAKESPAN_POLICIES = POLICIES + ("ortools:0.1", "ortools:1")
+# What each objective's table compares: the mission's figure and the bound's.
+FIGURE = {"sum": "mission_cost", "makespan": "mission_makespan"}
 
 
 # ---- the benchmark: tasks in a process pool ----------------------------------------------------------------
@@ -89,28 +99,36 @@ def _run_task(task: tuple) -> dict:
     if task[0] == "mission":
         _, setting, policy, scenario = task
         mission = run_mission(scenario, _planner(policy, scenario.num_areas, scenario.num_agents))
-        return {"kind": "mission", "setting": setting, "policy": policy, "map": scenario.index,
-                "wall": time.perf_counter() - began,
-                "cost": mission.cost, "executed": mission.executed, "final": mission.final_cost,
-                "first_seconds": mission.seconds[0], "event_seconds": mission.event_seconds.tolist(),
-                "fallbacks": mission.fallbacks}
+        record = {"kind": "mission", "setting": setting, "policy": policy, "map": scenario.index,
+                  "wall": time.perf_counter() - began,
+                  "cost": mission.cost, "executed": mission.executed, "final": mission.final_cost,
+                  "first_seconds": mission.seconds[0], "event_seconds": mission.event_seconds.tolist(),
+                  "fallbacks": mission.fallbacks}
+        if mission.objective != "sum":  # the records of a sum run stay as they were
+            record.update(objective=mission.objective, makespan=mission.makespan)
+        return record
     _, (m, n), method, index, instance = task
     plan, seconds = _planner(method, n, m)(instance)
-    return {"kind": "bound", "m": m, "n": n, "map": index, "method": method, "cost": _cost(instance, plan)[0],
-            "seconds": seconds,
-            "wall": time.perf_counter() - began}
+    cost, span = (float(x) for x in problem.evaluate(instance, plan))
+    record = {"kind": "bound", "m": m, "n": n, "map": index, "method": method, "cost": cost,
+              "seconds": seconds,
+              "wall": time.perf_counter() - began}
+    if instance.objective != "sum":
+        record.update(objective=instance.objective, makespan=span)
+    return record
 
 
 def _task_key(task: tuple) -> tuple:
     if task[0] == "mission":
-        return "mission", task[1], task[2], task[3].index
-    return "bound", f"m{task[1][0]}_n{task[1][1]}", task[2], task[3]
+        return "mission", task[1], task[2], task[3].index, task[3].instance.objective
+    return "bound", f"m{task[1][0]}_n{task[1][1]}", task[2], task[3], task[4].objective
 
 
 def _record_key(record: dict) -> tuple:
+    objective = record.get("objective", "sum")
     if record["kind"] == "mission":
-        return "mission", record["setting"], record["policy"], record["map"]
-    return "bound", f"m{record['m']}_n{record['n']}", record.get("method"), record["map"]
+        return "mission", record["setting"], record["policy"], record["map"], objective
+    return "bound", f"m{record['m']}_n{record['n']}", record.get("method"), record["map"], objective
 
 
 def _reused(path: Path, tasks: list) -> list[dict]:
@@ -157,9 +175,12 @@ def setting_name(m: int, n: int, dynamism: float) -> str:
     return f"m{m}_n{n}_d{int(round(100 * dynamism))}"
 
 
-def summarise(records: list[dict], bounds: dict, policies: Sequence[str], settings: Sequence[str]) -> list[dict]:
-    """Per setting and policy (in these orders): the mean mission cost, its mean
-    gap to the bound (per map, %), the mean and worst time per event."""
+def summarise(records: list[dict], bounds: dict, policies: Sequence[str], settings: Sequence[str],
+              objective: str = "sum") -> list[dict]:
+    """Per setting and policy (in these orders): the mean mission cost (and
+    under ``"makespan"`` the mean mission makespan), the mean gap of the
+    objective's figure to the bound's (per map, %), the mean and worst time
+    per event. ``bounds``: the bound's figure under ``objective`` per map."""
     rows = []
     for setting in settings:
         for policy in policies:
@@ -168,46 +189,52 @@ def summarise(records: list[dict], bounds: dict, policies: Sequence[str], settin
             if not mine:
                 continue
             cost = np.array([r["cost"] for r in mine])
+            figure = cost if objective == "sum" else np.array([r["makespan"] for r in mine])
             bound = np.array([bounds[(setting.rsplit("_d", 1)[0], r["map"])] for r in mine])
             times = np.concatenate([r["event_seconds"] for r in mine])
-            rows.append({"setting": setting, "policy": policy, "maps": len(mine), "events": int(times.size),
-                         "mission_cost": float(cost.mean()), "bound": float(bound.mean()),
-                         "gap_pct": float(np.mean(100.0 * (cost / bound - 1.0))),
-                         "mean_event_s": float(times.mean()), "worst_event_s": float(times.max()),
-                         "fallbacks": int(sum(r["fallbacks"] for r in mine))})
+            row = {"setting": setting, "policy": policy, "maps": len(mine), "events": int(times.size)}
+            if objective != "sum":
+                row["mission_makespan"] = float(figure.mean())
+            row.update({"mission_cost": float(cost.mean()), "bound": float(bound.mean()),
+                        "gap_pct": float(np.mean(100.0 * (figure / bound - 1.0))),
+                        "mean_event_s": float(times.mean()), "worst_event_s": float(times.max()),
+                        "fallbacks": int(sum(r["fallbacks"] for r in mine))})
+            rows.append(row)
     return rows
 
 
-def markdown(rows: list[dict], bound_method: str) -> str:
-    lines = [f"| setting | policy | maps | mission cost | gap to {bound_method} on the whole map | "
+def markdown(rows: list[dict], bound_method: str, objective: str = "sum") -> str:
+    what = FIGURE[objective].replace("_", " ")
+    lines = [f"| setting | policy | maps | {what} | gap to {bound_method} on the whole map | "
              f"mean s / event | worst s / event | {FALLBACK} fallbacks |", "|---|---|---|---|---|---|---|---|"]
     for r in rows:
-        lines.append(f"| {r['setting']} | {r['policy']} | {r['maps']} | {r['mission_cost']:.3f} | "
+        lines.append(f"| {r['setting']} | {r['policy']} | {r['maps']} | {r[FIGURE[objective]]:.3f} | "
                      f"{r['gap_pct']:.2f}% | {r['mean_event_s']:.4f} | {r['worst_event_s']:.4f} | "
                      f"{r['fallbacks']} |")
     return "\n".join(lines)
 
 
-def verdicts(rows: list[dict], model: str = "augment:8+refine@0.05") -> list[str]:
-    """The issue's test per setting: the model within 1% of PyVRP 1 s at a twentieth
-    of its time per event, and below PyVRP 0.1 s."""
+def verdicts(rows: list[dict], model: str = "augment:8+refine@0.05", objective: str = "sum") -> list[str]:
+    """The issue's test per setting, on the objective's figure: the model within
+    1% of PyVRP 1 s at a twentieth of its time per event, and below PyVRP 0.1 s."""
+    key = FIGURE[objective]
     out = []
     for setting in dict.fromkeys(r["setting"] for r in rows):
         by = {r["policy"]: r for r in rows if r["setting"] == setting}
         if not {model, "pyvrp:1", "pyvrp:0.1"} <= set(by):
             continue
         me, one, tenth = by[model], by["pyvrp:1"], by["pyvrp:0.1"]
-        over = 100.0 * (me["mission_cost"] / one["mission_cost"] - 1.0)
+        over = 100.0 * (me[key] / one[key] - 1.0)
         speed = one["mean_event_s"] / me["mean_event_s"]
-        below = me["mission_cost"] < tenth["mission_cost"]
+        below = me[key] < tenth[key]
         ok = over <= 1.0 and speed >= 20.0 and below
         out.append(f"{setting}: {model} is {over:+.2f}% against pyvrp:1 at 1/{speed:.1f} of its time per event, "
-                   f"{'below' if below else 'not below'} pyvrp:0.1 ({me['mission_cost']:.3f} vs "
-                   f"{tenth['mission_cost']:.3f}): {'met' if ok else 'NOT met'}")
+                   f"{'below' if below else 'not below'} pyvrp:0.1 ({me[key]:.3f} vs "
+                   f"{tenth[key]:.3f}): {'met' if ok else 'NOT met'}")
     return out
 
 
-def plot(rows: list[dict], path: Path) -> None:
+def plot(rows: list[dict], path: Path, objective: str = "sum") -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -225,8 +252,9 @@ def plot(rows: list[dict], path: Path) -> None:
         ax.plot([], [], marker, color="gray", label=policy)
     ax.set_xscale("log")
     ax.set_xlabel("mean time per event (core-seconds, log)")
-    ax.set_ylabel("mission cost over the bound (%)")
-    ax.set_title("Re-planning at every arrival: mission cost vs time per event")
+    what = FIGURE[objective].replace("_", " ")
+    ax.set_ylabel(f"{what} over the bound (%)")
+    ax.set_title(f"Re-planning at every arrival: {what} vs time per event")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=7, ncol=2)
     fig.tight_layout()
@@ -276,24 +304,36 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--settings", type=_settings, default=list(SETTINGS), help="MxN,... (default 8x72,12x120)")
     parser.add_argument("--dynamism", type=_fractions, default=list(DYNAMISM), help="default 0.25,0.5")
     parser.add_argument("--count", type=_positive_int, default=32, help="maps per setting (default 32)")
-    parser.add_argument("--policies", type=_methods, default=list(POLICIES), help="pipeline methods")
+    parser.add_argument("--policies", type=_methods, default=None,
+                        help="pipeline methods (default: POLICIES, under makespan MAKESPAN_POLICIES)")
     parser.add_argument("--bound", type=_methods, default=["pyvrp:10"], help="the lower bound's method")
     parser.add_argument("--seed", type=int, default=SEED)
     parser.add_argument("--workers", type=_positive_int, default=1,
                         help="processes, one core each, over missions and bounds (default 1)")
     parser.add_argument("--reuse", type=Path, default=None,
                         help="a tasks.jsonl of an earlier run of the same maps: its tasks are not run again")
-    parser.add_argument("--out", type=Path, default=ROOT / "results" / "dynamic")
-    parser.add_argument("--figure", type=Path, default=ROOT / "docs" / "dynamic.png")
+    parser.add_argument("--objective", choices=tuple(FIGURE), default="sum",
+                        help="what every plan minimises and the table compares (default sum)")
+    parser.add_argument("--out", type=Path, default=None,
+                        help="default results/dynamic, under makespan results/dynamic_makespan")
+    parser.add_argument("--figure", type=Path, default=None,
+                        help="default docs/dynamic.png, under makespan docs/dynamic_makespan.png")
     args = parser.parse_args(argv)
     if len(args.bound) != 1:
         parser.error("--bound takes one method")
     bound_method = args.bound[0]
+    suffix = "" if args.objective == "sum" else f"_{args.objective}"
+    if args.policies is None:
+        args.policies = list(POLICIES if args.objective == "sum" else MAKESPAN_POLICIES)
+    if args.out is None:
+        args.out = ROOT / "results" / f"dynamic{suffix}"
+    if args.figure is None:
+        args.figure = ROOT / "docs" / f"dynamic{suffix}.png"
 
     began = time.perf_counter()
     tasks, scenarios = [], {}
     for m, n in args.settings:
-        maps = generate_maps(m, n, args.count, args.seed)
+        maps = generate_maps(m, n, args.count, args.seed, args.objective)
         tasks += [("bound", (m, n), bound_method, b, instance) for b, instance in enumerate(maps)]
         for d in args.dynamism:
             name = setting_name(m, n, d)
@@ -314,30 +354,34 @@ def main(argv: list[str] | None = None) -> None:
             log.write(json.dumps(record) + "\n")
             log.flush()
             if record["kind"] == "bound":
-                bounds[(f"m{record['m']}_n{record['n']}", record["map"])] = record["cost"]
+                bounds[(f"m{record['m']}_n{record['n']}", record["map"])] = \
+                    record["cost"] if args.objective == "sum" else record["makespan"]
             else:
                 records.append(record)
             if done % 10 == 0 or done == len(tasks):
                 print(f"  {done}/{len(tasks)} tasks, {time.perf_counter() - began:.0f} s", flush=True)
 
-    rows = summarise(records, bounds, args.policies, list(scenarios))
+    rows = summarise(records, bounds, args.policies, list(scenarios), args.objective)
     meta = {"count": args.count, "seed": args.seed, "bound": bound_method, "reference": REFERENCE,
             "settings": [list(s) for s in args.settings], "dynamism": args.dynamism, "policies": args.policies,
             "wall_seconds": time.perf_counter() - began,
             "scenarios": {k: [{"map": s.index, "known": s.known.tolist(), "arrivals": s.arrivals.tolist(),
                                "times": s.times.tolist(), "reference_makespan": s.reference_makespan}
                               for s in v] for k, v in scenarios.items()}}
+    if args.objective != "sum":
+        meta["objective"] = args.objective
     (args.out / "missions.json").write_text(json.dumps(
-        {"meta": meta, "bounds": [{"setting": k[0], "map": k[1], "cost": c} for k, c in sorted(bounds.items())],
+        {"meta": meta, "bounds": [{"setting": k[0], "map": k[1], "cost" if args.objective == "sum" else "makespan": c}
+                                  for k, c in sorted(bounds.items())],
          "missions": sorted(records, key=lambda r: (r["setting"], r["policy"], r["map"]))}, indent=1))
     with open(args.out / "summary.csv", "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=list(rows[0]))
         writer.writeheader()
         writer.writerows(rows)
-    table = markdown(rows, bound_method)
-    lines = verdicts(rows)
+    table = markdown(rows, bound_method, args.objective)
+    lines = verdicts(rows, objective=args.objective)
     (args.out / "table.md").write_text(table + "\n\n" + "\n".join(lines) + "\n")
-    plot(rows, args.figure)
+    plot(rows, args.figure, args.objective)
     print(table)
     print("\n".join(lines))
     print(f"wrote {args.out}/missions.json, summary.csv, table.md and {args.figure} "

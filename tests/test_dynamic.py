@@ -6,7 +6,7 @@ replan.split's per-agent moments."""
 import numpy as np
 import pytest
 
-from armata_jax import io, missions, replan
+from armata_jax import io, missions, problem, replan
 from tests import reference
 
 M, N, COUNT, DYNAMISM = 3, 12, 2, 0.5
@@ -161,3 +161,77 @@ def test_a_solver_without_a_plan_in_time_falls_back(simulated, monkeypatch):
     assert mission.cost == pytest.approx(fallback.cost)
     for instance, plan in zip(mission.instances, mission.plans):
         io.validate_solutions(instance, plan)
+
+
+# ------------------------------------------------------------- under "makespan"
+
+
+class _SumPlans(missions.Planner):
+    """heuristic:nearest's plan of the map under "sum", whatever its objective:
+    the same plans on both objectives, so that their missions must agree."""
+
+    def __call__(self, instance):
+        return super().__call__(problem.with_objective(instance, "sum"))
+
+
+@pytest.fixture(scope="module")
+def on_the_clock(simulated):
+    scenarios, _ = simulated
+    maps = missions.generate_maps(M, N, COUNT, seed=7, objective="makespan")
+    timed = missions.make_scenarios(maps, DYNAMISM, seed=7, reference=missions.Planner("heuristic:nearest", N, M))
+    summed = [missions.run_mission(s, _SumPlans("heuristic:nearest", N, M)) for s in scenarios]
+    return timed, summed, [missions.run_mission(s, _SumPlans("heuristic:nearest", N, M)) for s in timed]
+
+
+def test_makespan_missions_meet_the_same_events(simulated, on_the_clock):
+    timed, _, _ = on_the_clock
+    for s, t in zip(simulated[0], timed):
+        assert t.instance.objective == "makespan" and missions.known_instance(t).objective == "makespan"
+        np.testing.assert_array_equal(t.arrivals, s.arrivals)
+        np.testing.assert_array_equal(t.times, s.times)
+
+
+def test_makespan_missions_keep_one_clock(on_the_clock):
+    """Each agent's start on the mission's clock, walked independently: the
+    plan made at t starts for it at max(t, its last start + what it flew);
+    every instance carries that start as its ready, and the mission's makespan
+    is the last start plus the last tour, the largest over the agents."""
+    timed, summed, clocked = on_the_clock
+    for s, by_sum, mission in zip(timed, summed, clocked):
+        assert all(i.objective == "makespan" for i in mission.instances)
+        start = np.zeros(M)
+        for p, cut in enumerate(mission.cuts):
+            arrival = mission.made_at[p + 1]
+            for a in range(M):
+                flown = _walk(mission.instances[p], mission.plans[p], a, max(0.0, arrival - start[a]))[0]
+                assert flown == pytest.approx(cut.executed[a], abs=1e-5)
+                start[a] = max(arrival, start[a] + flown)
+            np.testing.assert_allclose(np.asarray(mission.instances[p + 1].ready), start, rtol=1e-6)
+        tours = reference.instance_costs(mission.instances[-1], mission.plans[-1])
+        assert mission.makespan == pytest.approx(float(np.max(start + tours)), rel=1e-5)
+        # The same plans, cut on the plan's clock (sum) or the mission's (makespan): one mission.
+        assert mission.cost == pytest.approx(by_sum.cost, rel=1e-5)
+        assert mission.makespan == pytest.approx(by_sum.makespan, rel=1e-5)
+        assert mission.makespan >= s.times[-1]
+
+
+def test_the_benchmark_compares_makespans_under_makespan():
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "dynamic.py"
+    spec = importlib.util.spec_from_file_location("dynamic_benchmark", path)
+    dynamic = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(dynamic)
+    # Two maps; bound makespans 2 and 4. A policy of mission makespans 2.2 and 4.2
+    # (gaps 10% and 5%: mean 7.5%) and mission costs 9 and 11 (mean 10).
+    records = [{"setting": "m3_n12_d50", "policy": "p", "map": b, "cost": c, "makespan": s,
+                "event_seconds": [0.1, 0.3], "fallbacks": 0} for b, c, s in ((0, 9.0, 2.2), (1, 11.0, 4.2))]
+    bounds = {("m3_n12", 0): 2.0, ("m3_n12", 1): 4.0}
+    row, = dynamic.summarise(records, bounds, ["p"], ["m3_n12_d50"], "makespan")
+    assert row["mission_makespan"] == pytest.approx(3.2) and row["mission_cost"] == pytest.approx(10.0)
+    assert row["gap_pct"] == pytest.approx(7.5) and row["bound"] == pytest.approx(3.0)
+    assert "| mission makespan |" in dynamic.markdown([row], "pyvrp:10", "makespan")
+    assert "| 3.200 | 7.50% |" in dynamic.markdown([row], "pyvrp:10", "makespan")
+    summed, = dynamic.summarise(records, {k: 9.0 for k in bounds}, ["p"], ["m3_n12_d50"])
+    assert "mission_makespan" not in summed and summed["gap_pct"] == pytest.approx(100 * (10 / 9 - 1))
