@@ -549,11 +549,11 @@ def cmd_replan(args) -> int:
     if args.add is not None:
         inputs["--add"] = args.add
     refuse_overwrite(inputs, outputs)
-    model = _load_model(args)[0] if method.kind == "model" else None
     instances, _ = io.read_instances(args.instances)
     if int(instances.half_sizes.shape[0]) != 1:
         raise CLIError(f"{args.instances} holds {int(instances.half_sizes.shape[0])} maps; replan takes one",
                        EXIT_INVALID)
+    model = _load_model(args, instances.objective)[0] if method.kind == "model" else None
     plan = io.read_solutions(args.solutions, instances)[0]
     arrived = None if args.add is None else io.load_areas(args.add)
     try:

@@ -94,16 +94,18 @@ class Planner:
     that finds no feasible plan within its limit (PyVRP at 0.1 s on a loaded
     core can) is not retried: the agents fly the :data:`FALLBACK` plan, its
     time added to the solver's, and :attr:`fallbacks` counts it.
+    ``model`` None: the shipped model for ``objective``.
     """
 
-    def __init__(self, method: str, num_areas: int, num_agents: int, model: Any = None) -> None:
+    def __init__(self, method: str, num_areas: int, num_agents: int, model: Any = None,
+                 objective: str = "sum") -> None:
         self.method = pipeline.parse_method(method)
         self.num_areas, self.num_agents = int(num_areas), int(num_agents)
         self.padded = self.method.kind in ("model", "heuristic")
         if self.method.kind == "model" and model is None:
             from armata_jax import inference
 
-            model = inference.load_model()
+            model = inference.load_model(objective=objective)
         self.model = model if self.method.kind == "model" else None
         self.fallbacks = 0
         self._fallback: Planner | None = None

@@ -313,7 +313,8 @@ def replan(
     ``method`` (a string of :func:`armata_jax.pipeline.parse_method`, e.g.
     ``greedy``, ``augment:8+refine@0.05``, ``heuristic:nearest``,
     ``pyvrp:1``). ``model``: ``(variables, config)`` for the model's methods
-    (None: the shipped model); ``key``, ``workers``: as ``pipeline.solve``'s."""
+    (None: the shipped model for the map's objective); ``key``, ``workers``:
+    as ``pipeline.solve``'s."""
     parsed = pipeline.parse_method(method) if isinstance(method, str) else method
     cut = split(instance, plan, at, arrived)
     if cut.num_left == 0:
@@ -322,7 +323,7 @@ def replan(
     if parsed.kind == "model" and model is None:
         from armata_jax import inference
 
-        model = inference.load_model()
+        model = inference.load_model(objective=cut.instance.objective)
     batch = jax.tree_util.tree_map(lambda x: x[None], cut.instance)
     solved = pipeline.solve(parsed, batch, model=model if parsed.kind == "model" else None, key=key,
                             workers=workers, compile_apart=True, bucket=True)

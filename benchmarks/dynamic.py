@@ -33,9 +33,9 @@ on the whole map (one per map, shared by the degrees of dynamism).
 ``--objective makespan`` flies the same maps and events with every plan made
 and scored under ``"makespan"`` (PROBLEM.md, Objective): the plans carry the
 agents' ready times on the mission's clock, the table compares the missions'
-makespans, the bound is the bound method's makespan on the whole map, and
-OR-Tools joins the default policies (results/dynamic_makespan,
-docs/dynamic_makespan.png).
+makespans, the bound is the bound method's makespan on the whole map, the
+model's methods use the shipped makespan model, and OR-Tools joins the default
+policies (results/dynamic_makespan, docs/dynamic_makespan.png).
 
 ``--reuse OLD/tasks.jsonl`` takes the records of an earlier run of the same
 maps as they are and runs only the tasks it lacks (to re-measure one policy,
@@ -76,18 +76,20 @@ FIGURE = {"sum": "mission_cost", "makespan": "mission_makespan"}
 # ---- the benchmark: tasks in a process pool ----------------------------------------------------------------
 
 _PLANNERS: dict = {}
-_MODEL: list = []
+_MODELS: dict = {}
 
 
-def _planner(method: str, n: int, m: int) -> Planner:
-    key = (method, n, m)
+def _planner(method: str, n: int, m: int, objective: str = "sum") -> Planner:
+    """The planner of ``method`` for ``(m, n)`` maps under ``objective`` (the
+    model's methods: the shipped model for it), one per process."""
+    key = (method, n, m, objective)
     if key not in _PLANNERS:
         kind = pipeline.parse_method(method).kind
-        if kind == "model" and not _MODEL:
+        if kind == "model" and objective not in _MODELS:
             from armata_jax import inference
 
-            _MODEL.append(inference.load_model())
-        _PLANNERS[key] = Planner(method, n, m, _MODEL[0] if kind == "model" else None)
+            _MODELS[objective] = inference.load_model(objective=objective)
+        _PLANNERS[key] = Planner(method, n, m, _MODELS[objective] if kind == "model" else None)
     return _PLANNERS[key]
 
 
@@ -98,7 +100,8 @@ def _run_task(task: tuple) -> dict:
     began = time.perf_counter()
     if task[0] == "mission":
         _, setting, policy, scenario = task
-        mission = run_mission(scenario, _planner(policy, scenario.num_areas, scenario.num_agents))
+        mission = run_mission(scenario, _planner(policy, scenario.num_areas, scenario.num_agents,
+                                                 scenario.instance.objective))
         record = {"kind": "mission", "setting": setting, "policy": policy, "map": scenario.index,
                   "wall": time.perf_counter() - began,
                   "cost": mission.cost, "executed": mission.executed, "final": mission.final_cost,
@@ -108,7 +111,7 @@ def _run_task(task: tuple) -> dict:
             record.update(objective=mission.objective, makespan=mission.makespan)
         return record
     _, (m, n), method, index, instance = task
-    plan, seconds = _planner(method, n, m)(instance)
+    plan, seconds = _planner(method, n, m, instance.objective)(instance)
     cost, span = (float(x) for x in problem.evaluate(instance, plan))
     record = {"kind": "bound", "m": m, "n": n, "map": index, "method": method, "cost": cost,
               "seconds": seconds,
