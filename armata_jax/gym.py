@@ -2,15 +2,25 @@
 
 - :class:`ArmataEnv`: one map per episode, ``n`` steps, one decision each:
   the action ``(area, corner, pattern)`` of ``MultiDiscrete([n, 4, 2])`` for
-  agent ``step mod m`` (PROBLEM.md's round-robin order). The reward is minus
-  the decision's cost (``env.step_cost``: the flight to the entry corner, the
-  scan, and the flight home at an agent's last area when ``return_to_start``),
-  so an episode's return is minus the solution's total cost, less what no
-  action changes: the flights home of agents with no area, reset's
-  ``info["cost"]`` (0 unless ``n < m`` and homes apart). ``terminated``
-  after the ``n``-th decision; never ``truncated``. An illegal action (area
-  taken, or a value out of range) raises ``ValueError``; a step after the
-  last one raises ``gymnasium.error.ResetNeeded`` (call ``reset``).
+  agent ``step mod m`` (PROBLEM.md's round-robin order). The reward follows
+  the map's objective (the constructor's ``objective``):
+
+  - ``"sum"``: minus the decision's cost (``env.step_cost``: the flight to
+    the entry corner, the scan, and the flight home at an agent's last area
+    when ``return_to_start``), so an episode's return is minus the
+    solution's total cost, less what no action changes: the flights home of
+    agents with no area, reset's ``info["cost"]`` (0 unless ``n < m`` and
+    homes apart).
+  - ``"makespan"``: minus the decision's increase of ``env.objective_cost``
+    (the makespan, each agent's ``ready`` counted, plus
+    ``env.MAKESPAN_TIE_WEIGHT`` times the total), taking it as 0 before the
+    first decision, so an episode's return is exactly minus
+    ``env.objective_cost`` of the final state.
+
+  ``terminated`` after the ``n``-th decision; never ``truncated``. An
+  illegal action (area taken, or a value out of range) raises
+  ``ValueError``; a step after the last one raises
+  ``gymnasium.error.ResetNeeded`` (call ``reset``).
 - :class:`ArmataVectorEnv`: ``num_envs`` of them in one ``jax.vmap``, with
   gymnasium's next-step autoreset.
 - :class:`ModelPolicy` (from :mod:`armata_jax.model_policy`): a method's plan
@@ -21,27 +31,35 @@ Maps come from ``generator.generate`` with a key drawn from ``env.np_random``
 (so ``reset(seed=s)`` is reproducible), or are the ``instance=`` given to the
 constructor or to ``reset(options={"instance": ...})`` (validated by
 ``io.validate_instances``; the map carries its own ``swath``,
-``return_to_start`` and homes).
+``return_to_start``, homes, ``ready`` and objective). An environment has one
+objective (``objective=``; None: the constructor's instance's, else
+``"sum"``): generated maps get it, and a given map of another objective is
+refused (``ValueError``).
 
 A mid-mission state (agents where they are free, their homes, the areas
 left: PROBLEM.md's Replanning) is a map too: ``reset(options={"mid_mission":
 cut})`` with ``cut = replan.split(map, plan, T, arrived)`` starts an episode
 on ``cut.instance`` (whose ``m, n`` must be the environment's) and reports
 ``info["executed_cost"]``, what the agents flew before ``T``: the mission's
-cost is that plus the episode's cost.
+cost is that plus the episode's cost. Under ``"makespan"`` the cut's
+``ready`` is on the mission's clock.
 
 Observation, a dict of numpy values: ``agents`` (m, 2) the starts, ``homes``
-(m, 2), ``centers`` (n, 2), ``half_sizes`` (n,), ``swath`` () and
-``return_to_start`` (0/1): the map;
+(m, 2), ``centers`` (n, 2), ``half_sizes`` (n,), ``swath`` (),
+``return_to_start`` (0/1), ``ready`` (m,) and ``objective`` (its index in
+``problem.OBJECTIVES``): the map;
 ``position`` (m, 2): each agent's current position; ``agent``: the agent to
 move (``step mod m``); ``free`` (n,) int8: areas still free; ``step``:
 decisions made; ``first``, ``last``: the tour's first and latest area,
 ``own``: the moving agent's latest area (-1 if none). Coordinate boxes are
 ``[0, 1]`` widened by :data:`COORDINATE_SLACK`, the border slack of valid maps
 (``io.GEOMETRY_TOLERANCE`` plus float32 rounding); ``swath`` is in ``(0, 1]``
-(a wider sensor is refused: it covers any area in two lanes anyway).
+(a wider sensor is refused: it covers any area in two lanes anyway);
+``ready`` is in ``[0, MAX_READY]`` (float32's largest).
 ``info["action_mask"]`` (n,) int8 marks the legal areas; ``info["cost"]`` is
-the total cost so far. ``env.unwrapped.instance`` and ``.solution`` give the
+the total cost so far and ``info["makespan"]`` the makespan so far
+(``env.makespan``: the latest of ``ready`` plus tour so far), under either
+objective. ``env.unwrapped.instance`` and ``.solution`` give the
 map and the decisions so far (``problem`` structures).
 
 A random legal policy passes ``MultiDiscrete.sample`` one int8 mask per
@@ -103,6 +121,8 @@ DEFAULT_NUM_AREAS = 40
 # (float32 rounding of c +- r adds ~1e-7): the coordinate boxes allow that much.
 COORDINATE_SLACK = 1e-5
 MAX_SWATH = 1.0
+# A ready time has no bound but finiteness; gymnasium warns of an infinite Box bound.
+MAX_READY = float(np.finfo(np.float32).max)
 _RENDER_SIZE = 512
 
 
@@ -110,27 +130,32 @@ _RENDER_SIZE = 512
 # One set of programs, vmapped over an env axis: ArmataEnv runs them with one env.
 
 
+def _figures(state: env.State):
+    """``(makespan, objective cost)`` of ``state``: what the info and the makespan reward read."""
+    return env.makespan(state), env.objective_cost(state)
+
+
 def _start(instance: Instance):
     state = env.reset(instance)
-    return state, env.observation(state)
+    return state, env.observation(state), _figures(state)
 
 
 def _advance(state: env.State, action: env.Action):
     cost = env.step_cost(state, action)
     new = env.step(state, action)
-    return new, cost, env.total_cost(new), env.observation(new)
+    return new, cost, env.total_cost(new), env.observation(new), _figures(new)
 
 
 def _advance_or_restart(state: env.State, action: env.Action, restart: jax.Array, fresh: Instance):
     """``_advance``, or where ``restart`` the reset state of ``fresh`` (cost 0)."""
-    new, cost, _, _ = _advance(state, action)
+    new, cost, _, _, _ = _advance(state, action)
     new = jax.tree_util.tree_map(lambda a, b: jnp.where(restart, a, b), env.reset(fresh), new)
-    return new, jnp.where(restart, 0.0, cost), env.total_cost(new), env.observation(new)
+    return new, jnp.where(restart, 0.0, cost), env.total_cost(new), env.observation(new), _figures(new)
 
 
 def _restart(state: env.State, restart: jax.Array, fresh: Instance):
     new = jax.tree_util.tree_map(lambda a, b: jnp.where(restart, a, b), env.reset(fresh), state)
-    return new, env.observation(new)
+    return new, env.observation(new), _figures(new)
 
 
 def _generate(key, swath, return_to_start, num_agents, num_areas):
@@ -160,8 +185,10 @@ def _check_swath(swath: Any) -> float:
     return value
 
 
-def _check_instance(instance: Any, num_agents: int | None, num_areas: int | None, what: str) -> Instance:
-    """``instance`` as a float32 unpadded Instance, or ``ValueError``."""
+def _check_instance(instance: Any, num_agents: int | None, num_areas: int | None, what: str,
+                    objective: str | None = None) -> Instance:
+    """``instance`` as a float32 unpadded Instance, or ``ValueError`` (also when
+    ``objective`` is given and is not the instance's)."""
     if not isinstance(instance, Instance):
         raise ValueError(f"{what} must be a problem.Instance, got {type(instance).__name__}")
     half = np.asarray(instance.half_sizes)
@@ -170,23 +197,27 @@ def _check_instance(instance: Any, num_agents: int | None, num_areas: int | None
     if not (np.all(np.asarray(instance.area_mask)) and np.all(np.asarray(instance.agent_mask))):
         raise ValueError(f"{what} is padded (a mask is False); pass the unpadded instance")
     agents, centers = np.asarray(instance.agents), np.asarray(instance.centers)
-    homes = np.asarray(instance.homes)
+    homes, ready = np.asarray(instance.homes), np.asarray(instance.ready)
     swath, rts = np.asarray(instance.swath), np.asarray(instance.return_to_start)
     try:
-        io.validate_instances(agents, centers, half, swath, rts, homes)
+        io.validate_instances(agents, centers, half, swath, rts, homes, ready, instance.objective)
     except io.InvalidInputError as e:
         raise ValueError(f"{what}: {e}") from None
     _check_swath(float(swath))
     m, n = agents.shape[0], half.shape[0]
     if (num_agents is not None and m != num_agents) or (num_areas is not None and n != num_areas):
         raise ValueError(f"{what} has m={m}, n={n}; this environment has m={num_agents}, n={num_areas}")
+    if objective is not None and instance.objective != objective:
+        raise ValueError(f"{what} has objective {instance.objective!r}; this environment's is {objective!r} "
+                         f"(its constructor's objective= sets it)")
     return problem.make_instance(agents.astype(np.float32), centers.astype(np.float32),
                                  half.astype(np.float32), float(swath), bool(rts),
-                                 homes=homes.astype(np.float32))
+                                 homes=homes.astype(np.float32), ready=ready.astype(np.float32),
+                                 objective=instance.objective)
 
 
-def _resolve(num_agents, num_areas, instance, swath, return_to_start):
-    """``(m, n, swath, return_to_start, fixed instance or None)`` of the constructor arguments."""
+def _resolve(num_agents, num_areas, instance, swath, return_to_start, objective):
+    """``(m, n, swath, return_to_start, objective, fixed instance or None)`` of the constructor arguments."""
     if num_agents is not None:
         num_agents = checks.positive_int("num_agents", num_agents)
     if num_areas is not None:
@@ -195,18 +226,23 @@ def _resolve(num_agents, num_areas, instance, swath, return_to_start):
         swath = _check_swath(swath)
     if return_to_start is not None and not isinstance(return_to_start, (bool, np.bool_)):
         raise ValueError(f"return_to_start must be a bool, got {return_to_start!r}")
+    if objective is not None:
+        problem.check_objective(objective)
     if instance is None:
         return (DEFAULT_NUM_AGENTS if num_agents is None else num_agents,
                 DEFAULT_NUM_AREAS if num_areas is None else num_areas,
                 problem.DEFAULT_SWATH if swath is None else swath,
-                True if return_to_start is None else bool(return_to_start), None)
+                True if return_to_start is None else bool(return_to_start),
+                "sum" if objective is None else objective, None)
     fixed = _check_instance(instance, num_agents, num_areas, "instance")
     map_swath, map_rts = float(fixed.swath), bool(fixed.return_to_start)
     if swath is not None and np.float32(swath) != np.float32(map_swath):
         raise ValueError(f"swath={swath} conflicts with the instance's swath {map_swath}")
     if return_to_start is not None and bool(return_to_start) != map_rts:
         raise ValueError(f"return_to_start={return_to_start} conflicts with the instance's {map_rts}")
-    return fixed.agents.shape[0], fixed.half_sizes.shape[0], map_swath, map_rts, fixed
+    if objective is not None and objective != fixed.objective:
+        raise ValueError(f"objective={objective!r} conflicts with the instance's {fixed.objective!r}")
+    return fixed.agents.shape[0], fixed.half_sizes.shape[0], map_swath, map_rts, fixed.objective, fixed
 
 
 def _check_render_mode(render_mode: str | None) -> str | None:
@@ -239,6 +275,8 @@ def observation_space(num_agents: int, num_areas: int) -> spaces.Dict:
         "half_sizes": box((n,), 0.0, 0.5 + COORDINATE_SLACK),
         "swath": box((), 0.0, MAX_SWATH),
         "return_to_start": spaces.Discrete(2),
+        "ready": box((m,), 0.0, MAX_READY),
+        "objective": spaces.Discrete(len(problem.OBJECTIVES)),
         "position": box((m, 2), lo, hi),
         "agent": spaces.Discrete(m),
         "free": spaces.MultiBinary(n),
@@ -262,6 +300,8 @@ def _observation(space: spaces.Dict, instance: Instance, obs: env.Observation) -
         "agents": instance.agents, "homes": instance.homes, "centers": instance.centers,
         "half_sizes": instance.half_sizes,
         "swath": instance.swath, "return_to_start": as_int(instance.return_to_start),
+        "ready": instance.ready,
+        "objective": as_int(np.full(np.shape(instance.swath), problem.OBJECTIVES.index(instance.objective))),
         "position": obs.position, "agent": as_int(obs.agent), "free": obs.mask,
         "step": as_int(obs.step), "first": as_int(obs.first), "last": as_int(obs.last),
         "own": as_int(obs.own),
@@ -273,9 +313,9 @@ def _observation(space: spaces.Dict, instance: Instance, obs: env.Observation) -
     return out
 
 
-def _reading(space: spaces.Dict, host_map: Instance, obs: env.Observation, total: Any):
+def _reading(space: spaces.Dict, host_map: Instance, obs: env.Observation, total: Any, span: Any):
     """``(observation dict, info)`` after a reset or a step."""
-    info = {"action_mask": np.asarray(obs.mask).astype(np.int8), "cost": total}
+    info = {"action_mask": np.asarray(obs.mask).astype(np.int8), "cost": total, "makespan": span}
     return _observation(space, host_map, obs), info
 
 
@@ -356,14 +396,17 @@ class _Episodes:
     ``(area, corner, pattern)`` and whose messages name no env."""
 
     def __init__(self, num_envs: int, num_agents: int, num_areas: int, swath: float, return_to_start: bool,
-                 fixed: Instance | None, single: bool) -> None:
+                 objective: str, fixed: Instance | None, single: bool) -> None:
         self.num_envs, self.num_agents, self.num_areas = num_envs, num_agents, num_areas
-        self.swath, self.return_to_start, self.fixed = swath, return_to_start, fixed
+        self.swath, self.return_to_start, self.objective, self.fixed = swath, return_to_start, objective, fixed
         self.single = single
         self.states: env.State | None = None
         self.host_maps: Instance | None = None  # the maps on the host, for observations and render
         self.free = np.zeros((num_envs, num_areas), bool)
         self.step = np.zeros(num_envs, np.int64)
+        # Under "makespan", each env's env.objective_cost after its latest decision
+        # (0 before the first): a reward is its increase, so a return telescopes to it.
+        self.so_far = np.zeros(num_envs, np.float64)
 
     def maps(self, rngs: list[np.random.Generator | None], which: np.ndarray, given: Instance | None) -> Instance:
         """(num_envs,) maps: ``given`` (one map, or one per env), the fixed one,
@@ -380,18 +423,20 @@ class _Episodes:
         maps, ok = _vgenerate(keys, np.float32(self.swath), np.bool_(self.return_to_start),
                               self.num_agents, self.num_areas)
         _no_generation_failure(np.asarray(ok)[which], self.num_agents, self.num_areas)
-        return maps
+        return problem.with_objective(maps, self.objective)
 
-    def start(self, fresh: Instance, which: np.ndarray) -> tuple[env.Observation, np.ndarray]:
+    def start(self, fresh: Instance, which: np.ndarray) -> tuple[env.Observation, np.ndarray, np.ndarray]:
         """Start the envs of ``which`` on their rows of ``fresh``; the host
-        observation and (num_envs,) costs so far (a reset's: the flights of
-        agents with no area, ``env.reset``)."""
+        observation, (num_envs,) costs so far (a reset's: the flights of
+        agents with no area, ``env.reset``) and makespans so far."""
         if self.states is None or which.all():
-            self.states, obs = _vstart(fresh)
+            self.states, obs, figures = _vstart(fresh)
         else:
-            self.states, obs = _vrestart(self.states, jnp.asarray(which), fresh)
-        agent_cost, obs = jax.device_get((self.states.agent_cost, obs))
-        return self._read(obs, new_maps=True), np.sum(np.asarray(agent_cost, np.float64), axis=-1)
+            self.states, obs, figures = _vrestart(self.states, jnp.asarray(which), fresh)
+        agent_cost, obs, (span, _) = jax.device_get((self.states.agent_cost, obs, figures))
+        self.so_far[which] = 0.0
+        return (self._read(obs, new_maps=True), np.sum(np.asarray(agent_cost, np.float64), axis=-1),
+                np.asarray(span, np.float64))
 
     def check(self, actions: Any, skip: np.ndarray) -> np.ndarray:
         """``actions`` as (num_envs, 3) integers, each legal in its env but those
@@ -410,16 +455,25 @@ class _Episodes:
 
     def advance(self, acts: np.ndarray, restart: np.ndarray, rngs: list[np.random.Generator | None]):
         """One decision in every env (checked by :meth:`check`); the envs of
-        ``restart`` start a new map instead (cost 0). Host ``(cost, total, obs)``."""
+        ``restart`` start a new map instead (reward 0). Host ``(reward, total,
+        makespan, obs)``: the reward minus the decision's cost under ``"sum"``,
+        minus the increase of ``env.objective_cost`` under ``"makespan"``."""
         if restart.any():
             acts = np.where(restart[:, None], 0, acts)  # ignored; zeros keep the traced step in range
             fresh = self.maps(rngs, restart, None)
-            self.states, cost, total, obs = _vadvance_or_restart(
+            self.states, cost, total, obs, figures = _vadvance_or_restart(
                 self.states, _as_action(acts), jnp.asarray(restart), fresh)
         else:
-            self.states, cost, total, obs = _vadvance(self.states, _as_action(acts))
-        cost, total, obs = jax.device_get((cost, total, obs))
-        return np.asarray(cost, np.float64), np.asarray(total, np.float64), self._read(obs, restart.any())
+            self.states, cost, total, obs, figures = _vadvance(self.states, _as_action(acts))
+        cost, total, obs, (span, objective) = jax.device_get((cost, total, obs, figures))
+        if self.objective == "sum":
+            reward = -np.asarray(cost, np.float64)
+        else:
+            now = np.where(restart, 0.0, np.asarray(objective, np.float64))
+            reward, self.so_far = self.so_far - now, now
+            reward[restart] = 0.0
+        return (reward, np.asarray(total, np.float64), np.asarray(span, np.float64),
+                self._read(obs, restart.any()))
 
     def _read(self, obs: env.Observation, new_maps: bool) -> env.Observation:
         if new_maps:
@@ -448,6 +502,9 @@ class ArmataEnv(gymnasium.Env):
         ``io.load_instance``) used by every episode; it carries its own swath
         and return_to_start (conflicting explicit values: ``ValueError``).
       swath, return_to_start: of the generated maps (default 0.01 and True).
+      objective: ``"sum"`` or ``"makespan"``, of every episode's map (None:
+        the instance's, else ``"sum"``); a map given to ``reset`` must have
+        it (else ``ValueError``).
       render_mode: None or ``"rgb_array"`` (``render()`` draws the map and the
         decisions so far with ``plot.plan_image``).
     """
@@ -456,14 +513,15 @@ class ArmataEnv(gymnasium.Env):
 
     def __init__(self, num_agents: int | None = None, num_areas: int | None = None, *,
                  instance: Instance | None = None, swath: float | None = None,
-                 return_to_start: bool | None = None, render_mode: str | None = None) -> None:
-        self.num_agents, self.num_areas, self.swath, self.return_to_start, fixed = _resolve(
-            num_agents, num_areas, instance, swath, return_to_start)
+                 return_to_start: bool | None = None, objective: str | None = None,
+                 render_mode: str | None = None) -> None:
+        self.num_agents, self.num_areas, self.swath, self.return_to_start, self.objective, fixed = _resolve(
+            num_agents, num_areas, instance, swath, return_to_start, objective)
         self.render_mode = _check_render_mode(render_mode)
         self.observation_space = observation_space(self.num_agents, self.num_areas)
         self.action_space = action_space(self.num_areas)
-        self._core = _Episodes(1, self.num_agents, self.num_areas, self.swath, self.return_to_start, fixed,
-                               single=True)
+        self._core = _Episodes(1, self.num_agents, self.num_areas, self.swath, self.return_to_start,
+                               self.objective, fixed, single=True)
         self._done = False
 
     def reset(
@@ -481,28 +539,28 @@ class ArmataEnv(gymnasium.Env):
             instance, executed = _mid_mission(options["mid_mission"])
         if instance is not None:
             what = 'options["mid_mission"].instance' if executed is not None else 'options["instance"]'
-            instance = _check_instance(instance, self.num_agents, self.num_areas, what)
+            instance = _check_instance(instance, self.num_agents, self.num_areas, what, self.objective)
         super().reset(seed=seed)
         everyone = np.ones(1, bool)
-        obs, total = self._core.start(self._core.maps([self.np_random], everyone, instance), everyone)
-        observation, info = self._transition(obs, float(total[0]))
+        obs, total, span = self._core.start(self._core.maps([self.np_random], everyone, instance), everyone)
+        observation, info = self._transition(obs, float(total[0]), float(span[0]))
         if executed is not None:
             info["executed_cost"] = executed
         return observation, info
 
     def step(self, action: Any) -> tuple[dict[str, Any], float, bool, bool, dict[str, Any]]:
-        """Apply ``(area, corner, pattern)``; reward = minus its cost."""
+        """Apply ``(area, corner, pattern)``; the reward is the module docstring's."""
         if self._core.states is not None and self._done:
             raise gymnasium.error.ResetNeeded("the episode has terminated: call reset() before step()")
         acts = self._core.check(action, np.zeros(1, bool))
-        cost, total, obs = self._core.advance(acts, np.zeros(1, bool), [self.np_random])
-        observation, info = self._transition(obs, float(total[0]))
-        return observation, -float(cost[0]), self._done, False, info
+        reward, total, span, obs = self._core.advance(acts, np.zeros(1, bool), [self.np_random])
+        observation, info = self._transition(obs, float(total[0]), float(span[0]))
+        return observation, float(reward[0]), self._done, False, info
 
-    def _transition(self, obs: env.Observation, total: float):
+    def _transition(self, obs: env.Observation, total: float, span: float):
         obs = _take(obs, 0)
         self._done = bool(obs.done)
-        return _reading(self.observation_space, _take(self._core.host_maps, 0), obs, total)
+        return _reading(self.observation_space, _take(self._core.host_maps, 0), obs, total, span)
 
     @property
     def instance(self) -> Instance:
@@ -541,17 +599,18 @@ class ArmataVectorEnv(gymnasium.vector.VectorEnv):
 
     def __init__(self, num_envs: int, num_agents: int | None = None, num_areas: int | None = None, *,
                  instance: Instance | None = None, swath: float | None = None,
-                 return_to_start: bool | None = None, render_mode: str | None = None) -> None:
+                 return_to_start: bool | None = None, objective: str | None = None,
+                 render_mode: str | None = None) -> None:
         self.num_envs = checks.positive_int("num_envs", num_envs)
-        self.num_agents, self.num_areas, self.swath, self.return_to_start, fixed = _resolve(
-            num_agents, num_areas, instance, swath, return_to_start)
+        self.num_agents, self.num_areas, self.swath, self.return_to_start, self.objective, fixed = _resolve(
+            num_agents, num_areas, instance, swath, return_to_start, objective)
         self.render_mode = _check_render_mode(render_mode)
         self.single_observation_space = observation_space(self.num_agents, self.num_areas)
         self.single_action_space = action_space(self.num_areas)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self._core = _Episodes(self.num_envs, self.num_agents, self.num_areas, self.swath, self.return_to_start,
-                               fixed, single=False)
+                               self.objective, fixed, single=False)
         self._rngs: list[np.random.Generator | None] = [None] * self.num_envs
         self._autoreset = np.zeros(self.num_envs, bool)
 
@@ -574,9 +633,9 @@ class ArmataVectorEnv(gymnasium.vector.VectorEnv):
                 raise ValueError(f'options["instance"] holds {instance.half_sizes.shape[0]} maps; '
                                  f"expected one or num_envs={self.num_envs}")
             rows = [_check_instance(_take(instance, i), self.num_agents, self.num_areas,
-                                    f'options["instance"][{i}]') for i in range(self.num_envs)]
+                                    f'options["instance"][{i}]', self.objective) for i in range(self.num_envs)]
             return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *rows)
-        return _check_instance(instance, self.num_agents, self.num_areas, 'options["instance"]')
+        return _check_instance(instance, self.num_agents, self.num_areas, 'options["instance"]', self.objective)
 
     def reset(
         self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None
@@ -596,22 +655,22 @@ class ArmataVectorEnv(gymnasium.vector.VectorEnv):
         if isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
             super().reset(seed=int(seed))
         self._seed(seed, which)
-        obs, total = self._core.start(self._core.maps(self._rngs, which, given), which)
+        obs, total, span = self._core.start(self._core.maps(self._rngs, which, given), which)
         self._autoreset[which] = False
-        return self._transition(obs, total)
+        return self._transition(obs, total, span)
 
     def step(self, actions: Any) -> tuple[dict[str, Any], np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         """One decision in every env; envs that terminated last step restart instead."""
         restart = self._autoreset.copy()
         acts = self._core.check(actions, restart)
-        cost, total, obs = self._core.advance(acts, restart, self._rngs)
-        observation, info = self._transition(obs, total)
+        reward, total, span, obs = self._core.advance(acts, restart, self._rngs)
+        observation, info = self._transition(obs, total, span)
         terminated = np.asarray(obs.done, bool) & ~restart
         self._autoreset = terminated.copy()
-        return observation, -cost, terminated, np.zeros(self.num_envs, bool), info
+        return observation, reward, terminated, np.zeros(self.num_envs, bool), info
 
-    def _transition(self, obs: env.Observation, total: np.ndarray):
-        observation, info = _reading(self.single_observation_space, self._core.host_maps, obs, total)
+    def _transition(self, obs: env.Observation, total: np.ndarray, span: np.ndarray):
+        observation, info = _reading(self.single_observation_space, self._core.host_maps, obs, total, span)
         # Gymnasium's vector infos mark with "_key" which envs hold "key": all of them.
         info.update({f"_{key}": np.ones(self.num_envs, bool) for key in list(info)})
         return observation, info

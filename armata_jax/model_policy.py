@@ -3,7 +3,8 @@
 The observations are those of :mod:`armata_jax.gym` (a dict of numpy values:
 the map, ``position``, ``agent``, ``free``, ``step``, ``first``, ``last``,
 ``own``); ``armata_jax.gym.ModelPolicy`` is this class. It needs no
-gymnasium: any loop that builds those dicts can call it.
+gymnasium: any loop that builds those dicts can call it (one without
+``ready`` or ``objective`` means every agent free at 0, under ``"sum"``).
 """
 
 from __future__ import annotations
@@ -64,7 +65,7 @@ class _Plan:
     """One map's plan: its (n, 3) ``actions`` (area, corner, pattern) in
     decision order, the observation before each (``seen``, host arrays with
     a leading axis n), and the map's encoding once a decision off the plan
-    asks for it."""
+    asks for it (by the model of the map's objective)."""
 
     instance: Instance
     actions: np.ndarray
@@ -84,8 +85,9 @@ class _Plan:
 class ModelPolicy:
     """A method's plan of the map, decision by decision, from an observation alone.
 
-    ``policy(obs)`` rebuilds the map (with the observation's ``swath`` and
-    ``return_to_start``), plans all of it once with ``pipeline.solve(method)``
+    ``policy(obs)`` rebuilds the map (with the observation's ``swath``,
+    ``return_to_start``, ``ready`` and ``objective``), plans all of it once
+    with ``pipeline.solve(method)`` under the map's objective
     (the latest ``cache_size`` maps are kept, keyed on their bytes) and
     returns the plan's decision at the observation's step as an int64 array
     (3,) when the observation is on the plan: the one the plan's decisions so
@@ -98,8 +100,12 @@ class ModelPolicy:
     (their next action is ignored).
 
     Args:
-      checkpoint: a model directory (``inference.save_model``); None: the
-        shipped model, ``inference.SHIPPED_MODEL``.
+      checkpoint: a model directory (``inference.save_model``), for maps of
+        either objective; None: the shipped model of each map's objective
+        (``inference.load_model(objective=...)``, loaded when a map of it
+        first needs a model; ``FileNotFoundError`` if none is shipped).
+        ``variables`` and ``config`` are the checkpoint's, or the shipped
+        ``"sum"`` model's.
       method: a method string of :mod:`armata_jax.pipeline` (default
         ``greedy+raw``: the network's greedy decisions, corners and patterns
         its own; e.g. ``augment:8``, ``sample:16`` drawn with ``PRNGKey(0)``,
@@ -113,8 +119,18 @@ class ModelPolicy:
         self.variables, self.config = inference.load_model(
             inference.SHIPPED_MODEL if checkpoint is None else checkpoint)
         self._cache_size = checks.positive_int("cache_size", cache_size)
-        self._folded = None
+        self._shipped = checkpoint is None
+        # By objective: the model, and its folded variables once a decision off a plan needs them.
+        self._models: dict[str, tuple[Any, Any]] = {"sum": (self.variables, self.config)}
+        self._folded: dict[str, Any] = {}
         self._caches: collections.OrderedDict[tuple, _Plan] = collections.OrderedDict()
+
+    def _model(self, objective: str) -> tuple[Any, Any]:
+        """``(variables, config)`` for maps of ``objective``."""
+        if objective not in self._models:
+            self._models[objective] = (inference.load_model(objective=objective) if self._shipped
+                                       else self._models["sum"])
+        return self._models[objective]
 
     def __call__(self, obs: dict[str, Any]) -> np.ndarray:
         if np.ndim(obs["half_sizes"]) == 2:
@@ -132,22 +148,29 @@ class ModelPolicy:
 
     def _decide(self, plan: _Plan, observation: env.Observation) -> np.ndarray:
         """The model's greedy decision at ``observation`` of ``plan``'s map."""
-        if self._folded is None:
-            self._folded = _fold(self.variables, config=self.config)
+        objective = plan.instance.objective
+        variables, config = self._model(objective)
+        if objective not in self._folded:
+            self._folded[objective] = _fold(variables, config=config)
+        folded = self._folded[objective]
         if plan.encoded is None:
-            plan.encoded = _encode(self.variables, self._folded, plan.instance, config=self.config)
-        action = _decide(self.variables, self._folded, plan.encoded, observation, config=self.config)
+            plan.encoded = _encode(variables, folded, plan.instance, config=config)
+        action = _decide(variables, folded, plan.encoded, observation, config=config)
         return np.asarray(action, np.int64)
 
     def _plan(self, obs: dict[str, Any]) -> _Plan:
         arrays = [np.asarray(obs[k], np.float32) for k in ("agents", "centers", "half_sizes", "swath", "homes")]
+        arrays.append(np.asarray(obs["ready"], np.float32) if "ready" in obs
+                      else np.zeros(arrays[0].shape[:1], np.float32))
         rts = bool(obs["return_to_start"])
-        key = (rts,) + tuple((a.shape, a.tobytes()) for a in arrays)
+        objective = problem.OBJECTIVES[int(obs["objective"])] if "objective" in obs else "sum"
+        key = (rts, objective) + tuple((a.shape, a.tobytes()) for a in arrays)
         if key in self._caches:
             self._caches.move_to_end(key)
             return self._caches[key]
-        instance = problem.make_instance(*arrays[:3], swath=float(arrays[3]), return_to_start=rts, homes=arrays[4])
-        model = (self.variables, self.config) if self.method.kind == "model" else None
+        instance = problem.make_instance(*arrays[:3], swath=float(arrays[3]), return_to_start=rts, homes=arrays[4],
+                                         ready=arrays[5], objective=objective)
+        model = self._model(objective) if self.method.kind == "model" else None
         solved = pipeline.solve(self.method, jax.tree_util.tree_map(lambda x: x[None], instance), model=model,
                                 bucket=True)
         sol = jax.device_get(solved.solution)
