@@ -34,6 +34,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--workers", type=int, default=1, help="processes for the classical solvers")
     parser.add_argument("--checkpoint", default=None, help="model directory (default: the shipped model)")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--objective", choices=("sum", "makespan"), default=None,
+                        help="what every method minimises (default: each source's own); gaps compare its figure")
     parser.add_argument("--out", default="results", help="output directory")
     args = parser.parse_args(argv)
     try:
@@ -41,7 +43,7 @@ def main(argv: list[str] | None = None) -> int:
         evaluation.evaluate(
             [s for s in sets.split(",") if s], [m for m in args.methods.split(",") if m], args.out,
             instances=args.instances, count=args.count, solver_count=args.solver_count, workers=args.workers,
-            checkpoint=args.checkpoint, seed=args.seed,
+            checkpoint=args.checkpoint, seed=args.seed, objective=args.objective,
         )
     except (ValueError, OSError) as err:
         print(f"evaluate.py: error: {err}", file=sys.stderr)

@@ -620,7 +620,7 @@ def cmd_serve(args) -> int:
 
     try:
         service.serve(model, host=args.host, port=args.port, method=method, warm=warm, limits=limits,
-                      on_listen=listening)
+                      on_listen=listening, makespan_model=model if args.checkpoint else None)
     except ValueError as e:
         raise CLIError(str(e), EXIT_INVALID) from None
     print("armata serve: stopped", flush=True)

@@ -114,6 +114,7 @@ def evaluate(
     workers: int = 1,
     checkpoint: str | None = None,
     seed: int = 0,
+    objective: str | None = None,
     log=print,
 ) -> dict:
     """Run every method on every set and on the maps of every file in
@@ -126,10 +127,14 @@ def evaluate(
     per test set); ``solver_count`` the classical solvers further (they are
     slow). Gaps are computed on the instances every method solved. A file is
     named in the table by its stem; an output that would overwrite an input
-    file is refused before any work.
+    file is refused before any work. ``objective`` (None: each source's own)
+    sets what every method minimises; gaps compare the objective's figure
+    (the cost, or under ``"makespan"`` the makespan).
     """
     parsed = [parse_method(m) for m in methods]
     parse_sets(sets)
+    if objective is not None:
+        problem.check_objective(objective)
     files = [Path(f) for f in instances]
     if not sets and not files:
         raise ValueError("nothing to evaluate: give test sets or instance files")
@@ -156,10 +161,11 @@ def evaluate(
     if any(p.kind == "model" for p in parsed):
         from armata_jax import inference
 
-        model = inference.load_model(checkpoint or inference.SHIPPED_MODEL)
+        model = inference.load_model(checkpoint, objective or "sum")
     out_dir.mkdir(parents=True, exist_ok=True)
 
-    results: dict = {"count": count, "solver_count": solver_count, "checkpoint": checkpoint, "sets": {},
+    results: dict = {"count": count, "solver_count": solver_count, "checkpoint": checkpoint,
+                     "objective": objective or "sum", "sets": {},
                      "sizes": {}, "files": {name: str(path) for name, path in zip(names[len(sets):], files)}}
     from tqdm.auto import tqdm
 
@@ -167,7 +173,7 @@ def evaluate(
     progress = tqdm(total=len(sources) * len(parsed), desc="evaluate", unit="run", disable=None, leave=False,
                     dynamic_ncols=True)
     for set_name, load in sources:
-        instances = load()
+        instances = problem.with_objective(load(), objective)
         size = int(instances.half_sizes.shape[0])
         results["sizes"][set_name] = size
         costs: dict[str, np.ndarray] = {}
@@ -185,14 +191,14 @@ def evaluate(
             cost, span = np.asarray(cost, np.float64), np.asarray(span, np.float64)
             share, excess = (np.asarray(x, np.float64) for x in _split_batch(part, solution))
             io.save_solutions(out_dir / f"{set_name}__{method.file_stem}.npz", solution, cost, seconds,
-                              instances=part)
-            costs[method.name] = cost
+                              instances=part, makespan=span)
+            costs[method.name] = cost if instances.objective == "sum" else span
             rows[method.name] = {"instances": b, "mean_cost": float(cost.mean()),
                                  "mean_makespan": float(span.mean()), "mean_seconds": float(seconds.mean()),
                                  "nearest_home_pct": 100.0 * float(share.mean()),
                                  "home_excess": float(excess.mean())}
             log(f"{set_name} {method.name}: {b} instances, mean cost {cost.mean():.4f}, "
-                f"{seconds.mean():.4g} core-s per map")
+                f"mean makespan {span.mean():.4f}, {seconds.mean():.4g} core-s per map")
             progress.update(1)
         # Gaps on the instances every method solved, so that they are comparable.
         common = min(c.size for c in costs.values())
@@ -235,7 +241,8 @@ def markdown_table(results: dict) -> str:
     methods: list[str] = []
     for rows in results["sets"].values():
         methods += [m for m in rows if m not in methods]
-    head = "| method | " + " | ".join(f"{s} cost | {s} gap % | {s} makespan | {s} core-s/map | {s} near %"
+    gap = "makespan gap %" if results.get("objective") == "makespan" else "gap %"
+    head = "| method | " + " | ".join(f"{s} cost | {s} {gap} | {s} makespan | {s} core-s/map | {s} near %"
                                   for s in sets) + " |"
     sep = "|---|" + "---:|" * (5 * len(sets))
     lines = [head, sep]

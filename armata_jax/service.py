@@ -129,18 +129,21 @@ class _Job:
             return None
         from armata_jax import buckets
 
-        return self.method.name, buckets.bucket(*buckets.shape(self.instance))
+        return self.method.name, self.instance.objective, buckets.bucket(*buckets.shape(self.instance))
 
 
 class Engine:
     """The thread that runs every solve, batching compatible requests.
 
-    ``model``: ``(variables, config)``; ``threads``: the host threads a
-    batch is split over (None: see :func:`create_app`).
+    ``model``: ``(variables, config)`` of maps under ``"sum"``;
+    ``makespan_model``: of maps under ``"makespan"`` (None: the shipped
+    makespan model, loaded when first needed); ``threads``: the host threads
+    a batch is split over (None: see :func:`create_app`).
     """
 
-    def __init__(self, model: Any, limits: Limits, threads: int | None = None):
+    def __init__(self, model: Any, limits: Limits, threads: int | None = None, makespan_model: Any = None):
         self.model, self.limits, self.threads = model, limits, threads
+        self.makespan_model = makespan_model
         self._queue: queue.Queue[_Job | None] = queue.Queue(maxsize=limits.max_queue)
         self._thread = threading.Thread(target=self._loop, name="armata-engine", daemon=True)
         self.ready = threading.Event()
@@ -240,6 +243,16 @@ class Engine:
             self.solved += len(jobs)
             self.batches += 1
 
+    def model_for(self, objective: str) -> Any:
+        """The model that plans maps under ``objective``."""
+        if objective == "sum":
+            return self.model
+        if self.makespan_model is None:
+            from armata_jax import inference
+
+            self.makespan_model = inference.load_model(objective=objective)
+        return self.makespan_model
+
     def _warm_up(self, job: _Job) -> list[None]:
         """Solve batches of 1, 2, 4, ... of ``job.instance``'s maps: one program per batch a burst meets."""
         count, total = 1, int(job.instance.half_sizes.shape[0])
@@ -258,7 +271,8 @@ class Engine:
         # A search's budget is core-seconds per map, so a budgeted batch takes every core; a decode leaves
         # the other cores to the requests' parsing.
         threads = None if method.budgeted and self.threads is None else self.threads or 1
-        solved = api.solve(_stack(maps), method, model=self.model, key=jobs[0].seed, threads=threads)
+        model = self.model_for(maps[0].objective) if method.kind == "model" else None
+        solved = api.solve(_stack(maps), method, model=model, key=jobs[0].seed, threads=threads)
         m = int(jobs[0].instance.agents.shape[0])
         out = []
         for b in range(len(jobs)):
@@ -273,7 +287,8 @@ class Engine:
         from armata_jax import replan
 
         a = job.args
-        result = replan.replan(job.instance, a["plan"], a["at"], a["arrived"], job.method, model=self.model,
+        result = replan.replan(job.instance, a["plan"], a["at"], a["arrived"], job.method,
+                               model=self.model_for(job.instance.objective) if job.method.kind == "model" else None,
                                key=jax.random.PRNGKey(job.seed))
         cut = result.split
         out: dict[str, Any] = {
@@ -502,8 +517,10 @@ def _version() -> str:
 
 
 def create_app(model: Any, *, method: str = DEFAULT_METHOD, warm: list[tuple[int, int]] | None = None,
-               limits: Limits | None = None, threads: int | None = None) -> Any:
-    """The ASGI app (Starlette) serving ``model`` (``(variables, config)``).
+               limits: Limits | None = None, threads: int | None = None, makespan_model: Any = None) -> Any:
+    """The ASGI app (Starlette) serving ``model`` (``(variables, config)``)
+    for maps under ``"sum"`` and ``makespan_model`` (None: the shipped one)
+    for maps under ``"makespan"``.
 
     ``method``: the default of requests without one (``ValueError`` when it
     does not parse); ``warm``: ``(m, n)`` sizes compiled before ``/health``
@@ -522,7 +539,7 @@ def create_app(model: Any, *, method: str = DEFAULT_METHOD, warm: list[tuple[int
         default = parse_method(method, limits.timeout)
     except RequestError as e:
         raise ValueError(str(e)) from None
-    engine = Engine(model, limits, threads)
+    engine = Engine(model, limits, threads, makespan_model)
 
     def refuse(message: str, status: int) -> JSONResponse:
         return JSONResponse({"error": _one_line(message)}, status_code=status)
@@ -623,7 +640,7 @@ def _server_class():
 
 def serve(model: Any, *, host: str = "127.0.0.1", port: int = 8000, method: str = DEFAULT_METHOD,
           warm: list[tuple[int, int]] | None = None, limits: Limits | None = None,
-          on_listen: Callable[[str], None] | None = None) -> None:
+          on_listen: Callable[[str], None] | None = None, makespan_model: Any = None) -> None:
     """Serve until SIGINT or SIGTERM, which finish the requests in flight, refuse new ones and return.
 
     ``port`` 0 takes a free port; ``on_listen(url)`` is called with the address once it listens.
@@ -634,7 +651,7 @@ def serve(model: Any, *, host: str = "127.0.0.1", port: int = 8000, method: str 
 
     _Server = _server_class()
     limits = limits or Limits()
-    app = create_app(model, method=method, warm=warm, limits=limits)
+    app = create_app(model, method=method, warm=warm, limits=limits, makespan_model=makespan_model)
     sock = socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET, socket.SOCK_STREAM)
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
     sock.bind((host, port))
