@@ -4,7 +4,8 @@
   arc costs between them) every solver works on, computed by ``problem``.
 - :mod:`~armata_jax.baselines.ortools_solver`, :mod:`~armata_jax.baselines.pyvrp_solver`,
   :mod:`~armata_jax.baselines.exact`: ``solve_graph(graph, ...) -> routes``
-  (numpy only) and ``solve(instance, ...) -> (Solution, cost)``.
+  (numpy only) and ``solve(instance, ...) -> (Solution, cost)``, each under
+  the instance's objective (``"sum"`` or ``"makespan"``, PROBLEM.md "Objective").
 - :mod:`~armata_jax.baselines.run`: ``solve_instances(instances, method, seconds,
   workers) -> (Solution, cost, seconds)`` for a batch, over a process pool;
   also ``python -m armata_jax.baselines.run``.

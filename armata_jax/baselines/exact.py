@@ -4,10 +4,18 @@ For every agent ``a`` a Held-Karp recursion gives ``h_a(S)``, the cheapest tour
 of ``a`` that covers exactly the area set ``S`` (any order, any modes), for every
 ``S`` of the size ``counts[a]`` that the round-robin order gives ``a``. A second
 recursion over agents then splits the ``n`` areas into such sets:
-``G_a(U) = min_{S ⊆ U, |S| = counts[a]} G_{a-1}(U \\ S) + h_a(S)``. The work is
-about ``m * 2^n * n`` small numpy steps of ``n * Q^2`` (``Q <= 8`` modes per
-area) plus up to ``3^n`` Python steps for the split, so maps are limited to
-:data:`MAX_AREAS` areas (well under a second there on one core).
+``G_a(U) = min_{S ⊆ U, |S| = counts[a]} G_{a-1}(U \\ S) + h_a(S)``.
+
+Under the ``"makespan"`` objective a set is still best flown by its cheapest
+tour, so the split runs twice: first with ``max`` for ``+`` over
+``ready[a] + h_a(S)``, which gives the least makespan ``D``, then as above over
+the sets with ``ready[a] + h_a(S) <= D``: the least total among the plans of
+makespan ``D`` (PROBLEM.md "Objective").
+
+The work is about ``m * 2^n * n`` small numpy steps of ``n * Q^2`` (``Q <= 8``
+modes per area) plus up to ``3^n`` (set, subset) pairs, as arrays, per split,
+so maps are limited to :data:`MAX_AREAS` areas (well under a second there on
+one core).
 """
 
 from __future__ import annotations
@@ -51,7 +59,8 @@ def _agent_tables(graph: ModeGraph, a: int, padded, arc4, size: int):
 
 
 def solve_graph(graph: ModeGraph) -> tuple[Routes, float]:
-    """Optimal routes (per agent, mode indices) of ``graph`` and their arc-sum cost.
+    """Optimal routes (per agent, mode indices) of ``graph`` under its
+    objective and their arc-sum total cost.
 
     Raises ``ValueError`` when the map has more than :data:`MAX_AREAS` areas.
     """
@@ -84,31 +93,25 @@ def solve_graph(graph: ModeGraph) -> tuple[Routes, float]:
         last = np.argmin(closed, axis=1)
         tours.append((closed[np.arange(1 << n), last], last, best, parent))
 
-    # Split the areas among agents in agent order: value[U] over sets U covered so far.
-    value = np.full(1 << n, np.inf)
-    value[0] = 0.0
-    choice = []  # per agent: the set S it took for each reachable U
+    # cost[a][S]: agent a's cheapest tour over exactly S (inf where |S| is not
+    # its count); an agent with no area has only S = 0, its idle flight.
+    cost = []
     for a in range(m):
-        took = np.zeros(1 << n, np.int64)
-        if tours[a] is None:  # no areas: the flight from start to home, if any
-            new = value + graph.idle[a]
+        if tours[a] is None:
+            only = np.full(1 << n, np.inf)
+            only[0] = graph.idle[a]
+            cost.append(only)
         else:
-            new = np.full(1 << n, np.inf)
-            cost_a = tours[a][0]
-            for u in np.nonzero(np.isfinite(value))[0]:
-                u = int(u)
-                rest = full ^ u
-                sub = rest
-                while sub:  # enumerate the non-empty subsets of the free areas
-                    if popcount[sub] == graph.counts[a]:
-                        total = value[u] + cost_a[sub]
-                        if total < new[u | sub]:
-                            new[u | sub] = total
-                            took[u | sub] = sub
-                    sub = (sub - 1) & rest
-        choice.append(took)
-        value = new
-    if not np.isfinite(value[full]):
+            cost.append(tours[a][0])
+    if graph.objective == "makespan":
+        # Each agent's set is best flown by its cheapest tour, so the optimum is
+        # the least makespan first, then the least total among the splits that
+        # keep every agent within it.
+        finish = [graph.ready[a] + cost[a] for a in range(m)]
+        span, _ = _split(graph, finish, np.maximum, popcount, -np.inf)
+        cost = [np.where(finish[a] <= span, cost[a], np.inf) for a in range(m)]
+    total, choice = _split(graph, cost, np.add, popcount, 0.0)
+    if not np.isfinite(total):
         raise RuntimeError("the exact solver found no solution (this is a bug)")
 
     routes: Routes = [[] for _ in range(m)]
@@ -127,11 +130,49 @@ def solve_graph(graph: ModeGraph) -> tuple[Routes, float]:
             flat, subset = int(parent[subset, j, q]), subset ^ (1 << j)
         routes[a] = path[::-1]
         u ^= s
-    return routes, float(value[full])
+    return routes, float(total)
+
+
+def _split(graph: ModeGraph, cost, combine, popcount, empty: float) -> tuple[float, list[np.ndarray]]:
+    """Split the areas among agents, in agent order, into sets of their counts.
+
+    ``cost[a]`` (2^n,) is agent ``a``'s value for each set, ``combine`` folds
+    the agents' values (``np.add``: the total, ``np.maximum``: the makespan),
+    ``empty`` is the fold of no agent. Returns the best fold over all areas
+    and, per agent, the set it took for each set ``U`` covered up to it.
+    """
+    n, m = graph.num_areas, graph.num_agents
+    full = (1 << n) - 1
+    value = np.full(1 << n, np.inf)  # over the sets U covered so far
+    value[0] = empty
+    choice = []
+    for a in range(m):
+        took = np.zeros(1 << n, np.int64)
+        if graph.counts[a] == 0:  # no areas: U stays, the agent's value is its idle flight
+            value = combine(value, cost[a][0])
+            choice.append(took)
+            continue
+        # Every (U, S) pair of disjoint sets, U ascending and S descending, so
+        # that the first of equal folds wins as in a plain double loop.
+        u = np.nonzero(value < np.inf)[0]
+        s = np.nonzero((popcount == graph.counts[a]) & (cost[a] < np.inf))[0][::-1]
+        pair_u, pair_s = (x.ravel() for x in np.meshgrid(u, s, indexing="ij"))
+        disjoint = (pair_u & pair_s) == 0
+        pair_u, pair_s = pair_u[disjoint], pair_s[disjoint]
+        folded = combine(value[pair_u], cost[a][pair_s])
+        union = pair_u | pair_s
+        order = np.lexsort((folded, union))  # stable: by union, then fold, then pair order
+        first = order[np.r_[True, union[order][1:] != union[order][:-1]]]
+        value = np.full(1 << n, np.inf)
+        value[union[first]] = folded[first]
+        took[union[first]] = pair_s[first]
+        choice.append(took)
+    return float(value[full]), choice
 
 
 def solve(instance):
-    """Optimal ``problem.Solution`` of one unpadded instance and its ``problem.evaluate`` cost.
+    """Optimal ``problem.Solution`` of one unpadded instance under its
+    objective and its ``problem.evaluate`` total cost.
 
     Raises ``ValueError`` when the map has more than :data:`MAX_AREAS` areas.
     """

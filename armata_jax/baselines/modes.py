@@ -17,6 +17,10 @@ that is, ``problem.decision_cost`` without the flight home (start, arc) and
 ``problem.home_flight`` (end) and ``problem.idle_costs`` (idle), on the modes
 of ``problem.mode_table``; the round-robin order is ``problem.agent_decisions``. Costs are evaluated in
 float32 like ``evaluate``.
+
+A graph also carries its instance's ``objective`` and each agent's ``ready``:
+:func:`route_rank` is what routes are ranked by, the total under ``"sum"``,
+``(makespan, total)`` under ``"makespan"`` (PROBLEM.md "Objective").
 Only the builders need JAX (imported lazily); a :class:`ModeGraph` holds plain
 numpy arrays, so it can be pickled to worker processes that never load JAX.
 """
@@ -39,6 +43,9 @@ __all__ = [
     "routes_to_decisions",
     "decisions_to_solution",
     "evaluate_cost",
+    "evaluate_costs",
+    "route_tours",
+    "route_rank",
     "scale_costs",
 ]
 
@@ -68,6 +75,8 @@ class ModeGraph:
       entry_xy: (K, 2) entry corner of each mode (for solvers that want coordinates).
       agents_xy: (m, 2) agent starts.
       homes_xy: (m, 2) agent homes.
+      ready: (m,) when each agent is free to start (counts in the makespan only).
+      objective: the instance's ``"sum"`` or ``"makespan"``.
     """
 
     num_areas: int
@@ -85,6 +94,8 @@ class ModeGraph:
     entry_xy: np.ndarray
     agents_xy: np.ndarray
     homes_xy: np.ndarray
+    ready: np.ndarray
+    objective: str
 
     @property
     def homes_apart(self) -> bool:
@@ -212,6 +223,8 @@ def _graphs(instances) -> Iterator[ModeGraph]:
             entry_xy=raw["entry"][flat],
             agents_xy=raw["agents"],
             homes_xy=raw["homes"],
+            ready=np.asarray(host.ready[b], np.float64),
+            objective=instances.objective,
         )
 
 
@@ -256,19 +269,36 @@ def _check_routes(graph: ModeGraph, routes: Sequence[Sequence[int]]) -> None:
         raise ValueError(f"area {j} is visited {int(seen[j])} times, expected once")
 
 
-def route_cost(graph: ModeGraph, routes: Sequence[Sequence[int]]) -> float:
-    """Total cost of ``routes`` (per agent, mode indices in visiting order), summed over arcs."""
+def route_tours(graph: ModeGraph, routes: Sequence[Sequence[int]]) -> np.ndarray:
+    """(m,) each agent's tour length along ``routes`` (per agent, mode indices
+    in visiting order), summed over arcs."""
     _check_routes(graph, routes)
-    total = 0.0
+    tours = np.zeros(graph.num_agents, np.float64)
     for a, route in enumerate(routes):
         if not route:
-            total += graph.idle[a]
+            tours[a] = graph.idle[a]
             continue
-        total += graph.start[a, route[0]]
+        tour = graph.start[a, route[0]]
         for u, v in zip(route[:-1], route[1:]):
-            total += graph.arc[u, v]
-        total += graph.end[route[-1], a]
-    return float(total)
+            tour += graph.arc[u, v]
+        tours[a] = tour + graph.end[route[-1], a]
+    return tours
+
+
+def route_cost(graph: ModeGraph, routes: Sequence[Sequence[int]]) -> float:
+    """Total cost of ``routes`` (per agent, mode indices in visiting order), summed over arcs."""
+    return float(np.sum(route_tours(graph, routes)))
+
+
+def route_rank(graph: ModeGraph, routes: Sequence[Sequence[int]]) -> tuple[float, ...]:
+    """What ``routes`` are ranked by under ``graph.objective``, smaller first as
+    a tuple: ``(total,)`` under ``"sum"``, ``(makespan, total)`` under
+    ``"makespan"``, the makespan ``max_a(ready[a] + tour[a])``."""
+    tours = route_tours(graph, routes)
+    total = float(np.sum(tours))
+    if graph.objective == "sum":
+        return (total,)
+    return (float(np.max(graph.ready + tours)), total)
 
 
 def routes_to_decisions(graph: ModeGraph, routes: Sequence[Sequence[int]]) -> dict[str, np.ndarray]:
@@ -309,10 +339,17 @@ def _jitted_evaluate(batched: bool):
     return jax.jit(jax.vmap(problem.evaluate) if batched else problem.evaluate)
 
 
+def evaluate_costs(instances, solution) -> tuple[np.ndarray, np.ndarray]:
+    """``problem.evaluate``'s ``(total cost, makespan)`` (jitted) as float64:
+    () each for one instance, (B,) for a batch."""
+    batched = np.ndim(instances.half_sizes) == 2
+    total, span = _jitted_evaluate(batched)(instances, solution)
+    return np.asarray(total, np.float64), np.asarray(span, np.float64)
+
+
 def evaluate_cost(instances, solution) -> np.ndarray:
     """``problem.evaluate``'s total cost (jitted) as float64: () for one instance, (B,) for a batch."""
-    batched = np.ndim(instances.half_sizes) == 2
-    return np.asarray(_jitted_evaluate(batched)(instances, solution)[0], np.float64)
+    return evaluate_costs(instances, solution)[0]
 
 
 def scale_costs(costs: np.ndarray, scale: float) -> np.ndarray:

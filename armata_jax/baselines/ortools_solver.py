@@ -20,10 +20,20 @@ The model, on a :class:`~armata_jax.baselines.modes.ModeGraph`:
   (available in OR-Tools 9.15; it is node-indexed and evaluated in C++, so no
   Python callback runs during search).
 
+Under the ``"makespan"`` objective a ``distance`` dimension accumulates the
+same arc costs, each vehicle's start cumul fixed to its ``ready[a]``, so the
+cumul at a vehicle's end is when it finishes. Its global span cost (the
+latest end cumul, the makespan, minus the earliest start cumul, a constant)
+is weighted by :func:`span_coefficient`, more than any total can be, so the
+makespan comes first and the arc costs (the total) only break ties. Weaker
+weights trade makespan for total: on six ``(5, 40)`` maps at 1 s, weights
+10, 100 and 1000 gave mean makespans 3.48, 3.49 and 3.52 against 3.39.
+
 Costs are integers: :data:`SCALE` units per unit of length (rounded). OR-Tools
 works in int64 and guided local search has no penalty cap, so a fine scale
 costs nothing: with ``10^6`` the rounding error is at most ``0.5e-6`` per arc
-and the largest tour sums stay far below int64 range.
+and the largest tour sums stay far below int64 range; so does the weighted
+span (below ``10^17`` on ``m12_n180``; the dimension's capacity bounds it).
 
 Search: guided local search until the time limit (or, given a ``target``
 cost, until a solution reaches it: an at-solution callback ends the search),
@@ -44,7 +54,7 @@ import numpy as np
 from armata_jax import checks
 from armata_jax.baselines.modes import ModeGraph, Routes, scale_costs
 
-__all__ = ["SCALE", "initial_routes", "solve_graph", "solve"]
+__all__ = ["SCALE", "initial_routes", "span_coefficient", "solve_graph", "solve"]
 
 SCALE = 1_000_000
 FIRST_SOLUTION = None
@@ -82,6 +92,20 @@ def _node_matrix(graph: ModeGraph, scale: float) -> np.ndarray:
     return matrix
 
 
+def _longest_tour(graph: ModeGraph, scale: float) -> int:
+    """An upper bound of any one tour in integer units: its arcs, each at most
+    the longest arc that a route can take."""
+    longest = max(float(np.max(graph.start)), float(np.max(graph.arc)) if graph.num_modes else 0.0,
+                  float(np.max(graph.end)), float(np.max(graph.idle)))
+    return int(np.ceil(longest * scale)) * (max(graph.counts) + 1)
+
+
+def span_coefficient(graph: ModeGraph, scale: float = SCALE) -> int:
+    """The weight of one integer unit of makespan: more than the total of all
+    tours can be, so a shorter makespan always wins (ties: the smaller total)."""
+    return _longest_tour(graph, scale) * graph.num_agents + 1
+
+
 def initial_routes(graph: ModeGraph) -> Routes:
     """A feasible start: decisions in round-robin order, each the cheapest arc.
 
@@ -114,7 +138,8 @@ def solve_graph(
     first; when it is ``None`` (default) or fails, the search starts from
     :func:`initial_routes` with the time left. ``target``: stop early once a
     solution costs at most ``target`` as OR-Tools measures it (its integer
-    cost ``<= target * scale``); ``None`` (default): search until ``seconds``.
+    cost ``<= target * scale``; under ``"makespan"`` its makespan, the latest
+    end cumul); ``None`` (default): search until ``seconds``.
     Raises ``RuntimeError`` when OR-Tools returns no solution.
     """
     checks.require("ortools", "eval", "the OR-Tools baseline")
@@ -133,6 +158,17 @@ def solve_graph(
     transit = routing.RegisterTransitMatrix(matrix.tolist())
     routing.SetArcCostEvaluatorOfAllVehicles(transit)
 
+    span_dim = None
+    if graph.objective == "makespan":
+        # Slack 0: a vehicle's end cumul is its ready time plus its tour. The
+        # capacity bounds the latest finish, so the weighted span stays in int64.
+        ready = scale_costs(graph.ready, scale)
+        routing.AddDimension(transit, 0, int(np.max(ready)) + _longest_tour(graph, scale), False, "distance")
+        span_dim = routing.GetDimensionOrDie("distance")
+        for a in range(m):
+            span_dim.CumulVar(routing.Start(a)).SetValue(int(ready[a]))
+        span_dim.SetGlobalSpanCostCoefficient(span_coefficient(graph, scale))
+
     demand = [1] * k + [0] * (matrix.shape[0] - k)
     count = routing.RegisterUnaryTransitVector(demand)
     routing.AddDimensionWithVehicleCapacity(count, 0, list(graph.counts), True, "count")
@@ -147,8 +183,13 @@ def solve_graph(
     if target is not None:
         bound = target * scale
 
+        def reached() -> bool:  # the solution just accepted is within the target
+            if span_dim is None:
+                return routing.CostVar().Value() <= bound
+            return max(span_dim.CumulVar(routing.End(a)).Value() for a in range(m)) <= bound
+
         def stop_at_target():  # called at every solution the search accepts
-            if routing.CostVar().Value() <= bound:
+            if reached():
                 routing.solver().FinishCurrentSearch()
 
         routing.AddAtSolutionCallback(stop_at_target)

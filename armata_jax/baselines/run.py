@@ -36,7 +36,8 @@ def solve_graph(method: str, graph: ModeGraph, seconds: float, target: float | N
     """``(routes, wall seconds)`` of one graph with ``method`` (numpy only; runs in workers).
 
     ``seconds`` is the search time limit and ``target`` an optional cost to
-    stop at (the solvers' ``target``); the exact solver ignores both. The wall
+    stop at (the solvers' ``target``: a makespan under ``"makespan"``); the
+    exact solver ignores both. Every method follows ``graph.objective``. The wall
     time starts after the solver library is imported (a once-per-process cost).
     """
     # Import first, so that the first instance of each worker is not charged for it.
@@ -93,7 +94,8 @@ def _solve_all(count: int, workers: int, next_graph, finish, task) -> None:
 
 
 def solve_instances(instances, method: str, seconds: float, workers: int, targets=None):
-    """Solve every instance of an unpadded batch (leading dim ``B``) with ``method``.
+    """Solve every instance of an unpadded batch (leading dim ``B``) with
+    ``method``, under the batch's objective (PROBLEM.md "Objective").
 
     Args:
       instances: a batched ``problem.Instance``.
@@ -104,9 +106,10 @@ def solve_instances(instances, method: str, seconds: float, workers: int, target
       workers: processes; 1 solves in this process, more use a ``spawn``
         ``ProcessPoolExecutor`` with ``min(workers, B)`` workers.
       targets: optional ``(B,)`` costs; the search on instance ``b`` stops
-        early once the solver's own (rounded) cost is at most ``targets[b]``
-        (e.g. a known optimum plus the rounding allowance). ``None``
-        (default): every search runs until ``seconds``.
+        early once the solver's own (rounded) cost, under ``"makespan"`` its
+        makespan, is at most ``targets[b]`` (e.g. a known optimum plus the
+        rounding allowance). ``None`` (default): every search runs until
+        ``seconds``.
 
     Returns:
       ``(solution, cost, seconds)``: a batched ``problem.Solution`` (int32,
@@ -189,21 +192,27 @@ def main(argv=None) -> int:
     parser.add_argument("--seconds", type=float, default=2.0, help="time limit per instance")
     parser.add_argument("--workers", type=int, default=1)
     parser.add_argument("--out", help="write the solutions .npz here (io.save_solutions)")
+    parser.add_argument("--objective", choices=("sum", "makespan"), default=None,
+                        help="what is minimised (default: the instances' own)")
     args = parser.parse_args(argv)
 
-    from armata_jax import generator, io
+    from armata_jax import generator, io, problem
+    from armata_jax.baselines.modes import evaluate_costs
 
     try:
         if args.instances:
             instances = io.load_instances(args.instances)
         else:
             instances = generator.make_test_set(args.test_set, count=args.count)
+        instances = problem.with_objective(instances, args.objective)
         solution, cost, seconds = solve_instances(instances, args.method, args.seconds, args.workers)
+        span = evaluate_costs(instances, solution)[1]
         if args.out:
-            io.save_solutions(args.out, solution, cost, seconds, instances=instances)
+            io.save_solutions(args.out, solution, cost, seconds, instances=instances, makespan=span)
     except (ValueError, RuntimeError, OSError) as e:
         parser.exit(2, f"{parser.prog}: error: {e}\n")
-    print(f"{args.method}: B={cost.shape[0]} mean cost {cost.mean():.4f}, mean seconds {seconds.mean():.3f}")
+    print(f"{args.method} ({instances.objective}): B={cost.shape[0]} mean cost {cost.mean():.4f}, "
+          f"mean makespan {span.mean():.4f}, mean seconds {seconds.mean():.3f}")
     return 0
 
 
