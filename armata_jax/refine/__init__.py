@@ -6,16 +6,18 @@
   exchanges of areas and of segments; :mod:`~armata_jax.refine.moves` generates
   and prices them), every candidate priced at its mode-optimal cost, optionally
   iterated (``kicks``:
-  :func:`perturb`, descend again, keep the cheaper), then :func:`refine_modes`
+  :func:`perturb`, descend again, keep the better), then :func:`refine_modes`
   (:mod:`~armata_jax.refine.search`: the rounds).
 - :func:`refine_within` iterates until a time budget is spent.
 
-Neither ever returns a costlier solution (as :func:`armata_jax.problem.evaluate`
-computes it): an agent keeps its input modes unless the new ones make its tour
-strictly shorter, and :func:`refine` returns its input where the result would
-cost more. Outputs keep the decision-order :class:`~armata_jax.problem.Solution`
-layout, the round-robin agents and every agent's number of areas; rows of
-padded decisions (``t >= n``) are returned unchanged.
+Neither ever returns a worse solution under the instance's ``objective``
+(:func:`armata_jax.problem.ranking` of :func:`armata_jax.problem.evaluate`;
+under ``"makespan"``: the makespan, then the total length): an agent keeps its
+input modes unless the new ones make its tour strictly shorter, and
+:func:`refine` returns its input where the result would rank worse. Outputs
+keep the decision-order :class:`~armata_jax.problem.Solution` layout, the
+round-robin agents and every agent's number of areas; rows of padded decisions
+(``t >= n``) are returned unchanged.
 """
 
 from armata_jax.refine.mode_dp import max_route_length, refine_modes

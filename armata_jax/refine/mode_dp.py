@@ -208,7 +208,8 @@ def refine_modes(instances: Instance, solution: Solution, *, route_len: int | No
     """Optimal (corner, pattern) of every area for the agents' current orders (batched).
 
     An agent's modes change only where its tour gets strictly shorter, so the
-    result is never costlier and is identical when nothing improves.
+    result is never costlier, ends no later, and is identical when nothing
+    improves.
     ``route_len`` (static) overrides :func:`max_route_length`.
     """
     k = max_route_length(instances) if route_len is None else route_len

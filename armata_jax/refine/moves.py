@@ -14,8 +14,9 @@ costs a short chain ``F[p0] X W X W X B[q3]``, with ``F[p] = W[0, p]``
 (prefix) and ``B[q]`` the min over ``W[q, L+1]`` (suffix): every candidate is
 priced exactly in O(1) products after O(K^2) per route. A piece walked
 backwards costs ``W`` transposed: the same points in the opposite order, as
-``A`` is symmetric (a sweep's exit corner map is an involution). Scans are
-constant per area and drop out of every comparison.
+``A`` is symmetric (a sweep's exit corner map is an involution). Prices are
+flights only: scans are constant per area, and the search adds them where a
+route's length counts (the ``"makespan"`` objective).
 
 Candidates (``window``, ``neighbours`` and ``pool`` keep their number linear in ``n``):
 
@@ -384,6 +385,8 @@ class Exchanges(NamedTuple):
 
     Attributes:
       gain: (C,) flight cost saved over both routes (-inf: no such exchange).
+      new_x: (C,) flight cost of ``route_x`` after the exchange.
+      new_y: (C,) flight cost of ``route_y`` after the exchange.
       x: (C,) the area leaving ``route_x``.
       route_x: (C,) its route.
       node_x: (C,) its node in that route.
@@ -395,6 +398,8 @@ class Exchanges(NamedTuple):
     """
 
     gain: jax.Array
+    new_x: jax.Array
+    new_y: jax.Array
     x: jax.Array
     route_x: jax.Array
     node_x: jax.Array
@@ -440,7 +445,7 @@ def exchanges(
     new_y, gy = exchange_costs(tabs, geom, ins, ry, uy, x, pool_slot[ry, x], lengths[ry])
     # Scans move with their areas: their sum over the two routes is unchanged.
     gain = jnp.where(ok, tabs.cost[rx] + tabs.cost[ry] - new_x - new_y, -jnp.inf)
-    return Exchanges(gain, x, rx, ux, gx, y, ry, uy, gy)
+    return Exchanges(gain, new_x, new_y, x, rx, ux, gx, y, ry, uy, gy)
 
 
 # --------------------------------------------------------------------------
@@ -499,6 +504,7 @@ class SegmentExchanges(NamedTuple):
 
     Attributes:
       gain: (C,) flight cost saved over both routes (-inf: no such exchange).
+      new_x, new_y: (C,) flight costs of ``route_x`` and ``route_y`` after it.
       route_x, node_x: (C,) the first route and the first node of its segment.
       route_y, node_y: (C,) the same for the second route.
       size: (C,) areas per segment (2..MAX_SEGMENT).
@@ -507,6 +513,8 @@ class SegmentExchanges(NamedTuple):
     """
 
     gain: jax.Array
+    new_x: jax.Array
+    new_y: jax.Array
     route_x: jax.Array
     node_x: jax.Array
     route_y: jax.Array
@@ -542,4 +550,4 @@ def segment_exchanges(tabs: RouteTables, routes: jax.Array, lengths: jax.Array, 
     new_x, rev_x = best_half(rx, ax, bx, ry, ay, by)
     new_y, rev_y = best_half(ry, ay, by, rx, ax, bx)
     gain = jnp.where(ok, tabs.cost[rx] + tabs.cost[ry] - new_x - new_y, -jnp.inf)
-    return SegmentExchanges(gain, rx, ax, ry, ay, size, rev_x, rev_y)
+    return SegmentExchanges(gain, new_x, new_y, rx, ax, ry, ay, size, rev_x, rev_y)

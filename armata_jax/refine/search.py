@@ -8,6 +8,19 @@ tolerance and touch routes no move taken before touches: the routes' costs are
 independent, so the gains add up exactly. Rounds stop at ``rounds`` or once
 nothing improves. The final orders get their modes from
 :func:`~armata_jax.refine.mode_dp.refine_modes`.
+
+The instance's ``objective`` (static) says what improves. Under ``"sum"``
+it is the total flight cost (scans move with their areas). Under
+``"makespan"`` it is ``(makespan, total length)``, lexicographically: each
+route's finish is ``ready + flights + scans``, and a round takes first the
+move that lowers the makespan most, if any (it touches every longest
+route, so the only one), then, by decreasing gain, moves that save length
+and end both their routes before the makespan that move leaves
+(:func:`_pick_makespan`); so every round that applies a move is strictly
+better. A route's best intra-route move and each exchange's choice of gaps
+minimise that route's flights, so they serve both objectives. The
+iterated search (kicks) and the final "never worse" check rank plans the
+same way (:func:`armata_jax.problem.ranking`).
 """
 
 from __future__ import annotations
@@ -34,12 +47,11 @@ _TOLERANCE_ULPS = 64.0
 PERTURB_EXCHANGES = 2
 
 
-def _pick(gain: jax.Array, r1: jax.Array, r2: jax.Array, cost: jax.Array) -> jax.Array:
-    """(C,) bool: greedily by decreasing gain, the worthwhile moves (touching routes
-    ``r1``, ``r2``) whose routes no move picked before touches."""
-    num_agents = cost.shape[0]
-    scale = 1.0 + cost[r1] + jnp.where(r1 != r2, cost[r2], 0.0)
-    worth = gain > _TOLERANCE_ULPS * jnp.finfo(scale.dtype).eps * scale
+def _greedy(gain: jax.Array, worth: jax.Array, r1: jax.Array, r2: jax.Array, chosen: jax.Array,
+            used: jax.Array) -> jax.Array:
+    """(C,) bool: ``chosen`` and, greedily by decreasing gain, the ``worth``
+    moves (touching routes ``r1``, ``r2``) whose routes no move picked before
+    touches (``used``: (M,) the routes ``chosen`` touches)."""
 
     def pick(_, carry):
         chosen, used = carry
@@ -49,9 +61,73 @@ def _pick(gain: jax.Array, r1: jax.Array, r2: jax.Array, cost: jax.Array) -> jax
         used = used.at[r1[i]].set(used[r1[i]] | take).at[r2[i]].set(used[r2[i]] | take)
         return chosen.at[i].set(chosen[i] | take), used
 
-    # Each pick takes a route, so num_agents picks exhaust them.
-    init = (jnp.zeros(gain.shape, bool), jnp.zeros((num_agents,), bool))
-    return lax.fori_loop(0, num_agents, pick, init)[0]
+    # Each pick takes a route, so as many picks as routes exhaust them.
+    return lax.fori_loop(0, used.shape[0], pick, (chosen, used))[0]
+
+
+def _tolerance(scale: jax.Array) -> jax.Array:
+    """The smallest gain worth taking on figures of size ``scale``."""
+    return _TOLERANCE_ULPS * jnp.finfo(scale.dtype).eps * scale
+
+
+def _pick(gain: jax.Array, r1: jax.Array, r2: jax.Array, cost: jax.Array) -> jax.Array:
+    """(C,) bool: greedily by decreasing gain, the worthwhile moves (touching routes
+    ``r1``, ``r2``) whose routes no move picked before touches."""
+    num_agents = cost.shape[0]
+    scale = 1.0 + cost[r1] + jnp.where(r1 != r2, cost[r2], 0.0)
+    worth = gain > _tolerance(scale)
+    return _greedy(gain, worth, r1, r2, jnp.zeros(gain.shape, bool), jnp.zeros((num_agents,), bool))
+
+
+def _max_without(finish: jax.Array, r1: jax.Array, r2: jax.Array) -> jax.Array:
+    """(C,) the latest ``finish`` (M,) of the routes other than ``r1`` and ``r2``
+    (-inf if none): two are left out at most, so the top three decide."""
+    top, index = lax.top_k(finish, min(3, finish.shape[0]))
+    rest = jnp.full(r1.shape, -jnp.inf, finish.dtype)
+    for j in reversed(range(top.shape[0])):  # the first not left out wins
+        rest = jnp.where((index[j] != r1) & (index[j] != r2), top[j], rest)
+    return rest
+
+
+def _pick_makespan(gain: jax.Array, r1: jax.Array, r2: jax.Array, cost: jax.Array, new1: jax.Array,
+                   new2: jax.Array, finish: jax.Array) -> jax.Array:
+    """(C,) bool: the moves of one round under ``"makespan"``, non-overlapping,
+    together lexicographically better (makespan, then total length).
+
+    ``finish`` (M,) is when each route ends now (-inf: padded agents),
+    ``new1``/``new2`` (C,) when routes ``r1``/``r2`` would end after each move,
+    ``gain`` the total length it saves. A move *reduces* if the makespan
+    with it alone, ``after = max(finish of the others, new1, new2)``, is
+    below the makespan: it touches every longest route, so one at most is
+    taken, first, the lowest ``after`` (exact ties: the larger gain); its
+    ``after`` bounds the rest. Then, by decreasing gain as under ``"sum"``,
+    moves that save length and end both their routes below that bound."""
+    num_agents = finish.shape[0]
+    span = jnp.max(finish)
+    span_tol = _tolerance(1.0 + jnp.abs(span))
+    scale = 1.0 + cost[r1] + jnp.where(r1 != r2, cost[r2], 0.0)
+    later = jnp.maximum(new1, new2)
+    after = jnp.maximum(_max_without(finish, r1, r2), later)
+    reducing = after < span - span_tol
+    lowest = jnp.min(jnp.where(reducing, after, jnp.inf))
+    first = jnp.argmax(jnp.where(reducing & (after == lowest), gain, -jnp.inf))
+    take = reducing[first]
+    bound = jnp.where(take, after[first], span)
+    chosen = jnp.zeros(gain.shape, bool).at[first].set(take)
+    used = jnp.zeros((num_agents,), bool).at[r1[first]].set(take).at[r2[first]].set(take)
+    worth = (gain > _tolerance(scale)) & (later < bound - span_tol)
+    return _greedy(gain, worth, r1, r2, chosen, used)
+
+
+def _route_scans(geom: Geometry, routes: jax.Array, lengths: jax.Array) -> jax.Array:
+    """(M,) the scan lengths of each route's areas, summed."""
+    real = jnp.arange(routes.shape[1])[None, :] < lengths[:, None]
+    return jnp.sum(jnp.where(real, geom.scan[routes], 0.0), axis=-1)
+
+
+def _finishes(inst: Instance, flights: jax.Array, scans: jax.Array) -> jax.Array:
+    """(M,) when each route ends, ``ready + flights + scans`` (-inf for padded agents)."""
+    return jnp.where(inst.agent_mask, inst.ready.astype(flights.dtype) + flights + scans, -jnp.inf)
 
 
 def _search_round(
@@ -65,8 +141,9 @@ def _search_round(
     pool_size: int,
     partners: jax.Array | None = None,
 ) -> tuple[jax.Array, jax.Array]:
-    """One round: (new routes, the flight cost its moves save, > 0 iff any was
-    applied). ``partners`` (N, P) anchor the segment exchanges (None: none)."""
+    """One round: (new routes, > 0 iff any move was applied: under ``"sum"``
+    the flight cost the moves save, under ``"makespan"`` how many there are).
+    ``partners`` (N, P) anchor the segment exchanges (None: none)."""
     num_agents, route_len = routes.shape
     tabs = jax.vmap(moves.route_tables, (None, 0, None, 0, 0, 0))(
         geom, inst.agents, inst.return_to_start, routes, lengths, inst.homes
@@ -82,7 +159,32 @@ def _search_round(
 
     # All exchanges compete (no top-k), so the picked set does not depend on padded agents.
     gains = jnp.concatenate(gains)
-    chosen = _pick(gains, jnp.concatenate(r1), jnp.concatenate(r2), tabs.cost)
+    if inst.objective == "makespan":
+        scans = _route_scans(geom, routes, lengths)
+
+        def ends(route, gain, flights, scans_in, scans_out):  # when route ends after each move (inf: none)
+            return jnp.where(jnp.isfinite(gain), inst.ready[route] + flights + scans[route] + scans_in - scans_out,
+                             jnp.inf)
+
+        intra_flights = jnp.take_along_axis(costs, best[:, None], -1)[:, 0]
+        intra_end = ends(jnp.arange(num_agents), intra_gain, intra_flights, 0.0, 0.0)
+        scan_x, scan_y = geom.scan[ex.x], geom.scan[ex.y]
+        new1 = [intra_end, ends(ex.route_x, ex.gain, ex.new_x, scan_y, scan_x)]
+        new2 = [intra_end, ends(ex.route_y, ex.gain, ex.new_y, scan_x, scan_y)]
+        if partners is not None:
+            offset = jnp.arange(moves.MAX_SEGMENT)
+
+            def segment_scans(route, node):  # the scans of the segment at route's nodes node..
+                areas = routes[route[:, None], jnp.clip(node[:, None] - 1 + offset, 0, route_len - 1)]
+                return jnp.sum(jnp.where(offset < seg.size[:, None], geom.scan[areas], 0.0), axis=-1)
+
+            seg_x, seg_y = segment_scans(seg.route_x, seg.node_x), segment_scans(seg.route_y, seg.node_y)
+            new1.append(ends(seg.route_x, seg.gain, seg.new_x, seg_y, seg_x))
+            new2.append(ends(seg.route_y, seg.gain, seg.new_y, seg_x, seg_y))
+        chosen = _pick_makespan(gains, jnp.concatenate(r1), jnp.concatenate(r2), tabs.cost, jnp.concatenate(new1),
+                                jnp.concatenate(new2), _finishes(inst, tabs.cost, scans))
+    else:
+        chosen = _pick(gains, jnp.concatenate(r1), jnp.concatenate(r2), tabs.cost)
     take_intra, take_swap = chosen[:num_agents], chosen[num_agents : num_agents + ex.gain.size]
 
     # Per route: optionally put new areas in slots slot..slot+MAX_SEGMENT-1 (a
@@ -118,8 +220,11 @@ def _search_round(
     def apply(row, slots, put, first, last, gap, reverse):
         return moves.moved_order(row.at[slots].set(put, mode="drop"), first, last, gap, reverse)
 
-    saved = jnp.sum(jnp.where(chosen, gains, 0.0))
-    return jax.vmap(apply)(routes, slots, put, first, last, gap, reverse), saved
+    if inst.objective == "makespan":  # a move may lengthen the total to end sooner
+        progress = jnp.sum(chosen.astype(gains.dtype))
+    else:
+        progress = jnp.sum(jnp.where(chosen, gains, 0.0))
+    return jax.vmap(apply)(routes, slots, put, first, last, gap, reverse), progress
 
 
 def _descend(geom, inst, routes, lengths, centre_d, near, table, pool, rounds, partners=None) -> jax.Array:
@@ -142,6 +247,25 @@ def flight_cost(geom: Geometry, inst: Instance, routes: jax.Array, lengths: jax.
     tabs = jax.vmap(moves.route_tables, (None, 0, None, 0, 0, 0))(
         geom, inst.agents, inst.return_to_start, routes, lengths, inst.homes)
     return jnp.sum(jnp.where(jnp.arange(routes.shape[0]) < inst.num_agents, tabs.cost, 0.0))
+
+
+def _rank(geom: Geometry, inst: Instance, routes: jax.Array, lengths: jax.Array) -> jax.Array:
+    """What the search ranks orders at their optimal modes by, smaller first
+    (:func:`armata_jax.problem.rank_less`): the flight cost under ``"sum"``
+    (scans are constant), ``[makespan, total length]`` under ``"makespan"``."""
+    if inst.objective == "sum":
+        return flight_cost(geom, inst, routes, lengths)
+    ends, tours = _route_ends(geom, inst, routes, lengths)
+    return jnp.stack([jnp.max(ends), jnp.sum(tours)])
+
+
+def _route_ends(geom: Geometry, inst: Instance, routes: jax.Array, lengths: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """(M,) when each route ends (-inf: padded agents) and (M,) its length (0:
+    padded), at its optimal modes."""
+    tabs = jax.vmap(moves.route_tables, (None, 0, None, 0, 0, 0))(
+        geom, inst.agents, inst.return_to_start, routes, lengths, inst.homes)
+    scans = _route_scans(geom, routes, lengths)
+    return _finishes(inst, tabs.cost, scans), jnp.where(inst.agent_mask, tabs.cost + scans, 0.0)
 
 
 def perturb(routes: jax.Array, lengths: jax.Array, num_agents: jax.Array, key: jax.Array,
@@ -228,7 +352,7 @@ def _iterated(geom, inst, routes, lengths, centre_d, near, table, pool, rounds, 
               partners=None, deadline=None):
     """Descend (at most ``rounds`` rounds), then ``kicks`` times: :func:`perturb`
     the best orders so far and descend again (at most ``kick_rounds``), keeping
-    the result when its cost is lower; with a ``deadline`` (see :func:`_left`),
+    the result when it ranks better (:func:`_rank`); with a ``deadline`` (see :func:`_left`),
     also stop once it has passed (every round is counted against it, the clock
     read as :func:`_tick` schedules; at least one round runs). Returns ``(routes, kicks whose descent finished)``. One loop over
     single search rounds, so the program holds one copy of the round (compiles
@@ -245,8 +369,8 @@ def _iterated(geom, inst, routes, lengths, centre_d, near, table, pool, rounds, 
 
         def next_descent(args):
             routes, best, best_cost = args
-            cost = flight_cost(geom, inst, routes, lengths)
-            better = cost < best_cost
+            cost = _rank(geom, inst, routes, lengths)
+            better = problem.rank_less(inst.objective, cost, best_cost)
             best, best_cost = jnp.where(better, routes, best), jnp.where(better, cost, best_cost)
             return perturb(best, lengths, inst.num_agents, jax.random.fold_in(key, kick)), best, best_cost
 
@@ -256,10 +380,11 @@ def _iterated(geom, inst, routes, lengths, centre_d, near, table, pool, rounds, 
 
     zero = jnp.zeros((), jnp.int32)
     clock = (zero, jnp.ones((), jnp.int32), zero, jnp.asarray(jnp.inf, jnp.float32))
-    state = (routes, routes, jnp.asarray(jnp.inf, inst.agents.dtype), zero, zero, jnp.zeros((), bool), clock)
+    worst = jnp.full(() if inst.objective == "sum" else (2,), jnp.inf, inst.agents.dtype)
+    state = (routes, routes, worst, zero, zero, jnp.zeros((), bool), clock)
     routes, best, best_cost, _, kick, _, _ = lax.while_loop(cond, body, state)
     # A deadline may stop a descent midway, whose orders may beat the best so far.
-    final = jnp.where(flight_cost(geom, inst, routes, lengths) < best_cost, routes, best)
+    final = jnp.where(problem.rank_less(inst.objective, _rank(geom, inst, routes, lengths), best_cost), routes, best)
     return final, jnp.maximum(kick - 1, 0)
 
 
@@ -301,7 +426,11 @@ def _refine_one(
     out = mode_dp.refine_modes_one(inst, moved, route_len)
     # <=, not <: with no move taken this is exactly refine_modes, whose per-agent
     # gains may vanish in the float sum over agents.
-    keep = problem.evaluate(inst, out)[0] <= problem.evaluate(inst, sol)[0]
+    if inst.objective == "sum":
+        keep = problem.evaluate(inst, out)[0] <= problem.evaluate(inst, sol)[0]
+    else:
+        keep = ~problem.rank_less(inst.objective, problem.ranking(inst, *problem.evaluate(inst, sol)),
+                                  problem.ranking(inst, *problem.evaluate(inst, out)))
     return jax.tree.map(lambda a, b: jnp.where(keep, a, b), out, sol), made
 
 
@@ -344,7 +473,7 @@ def refine(
     of iterated local search (an int; any positive number runs one compiled
     program, 0 the plain one): :func:`perturb` the best orders found,
     descend again in at most ``kick_rounds`` rounds (default: the largest of
-    ``rounds``), keep what is cheaper; ``key`` (default ``PRNGKey(0)``)
+    ``rounds``), keep what ranks better; ``key`` (default ``PRNGKey(0)``)
     draws the kicks, one stream per instance.
     Static knobs: ``window`` bounds the reach of 2-opt and or-opt moves,
     ``neighbours`` the exchange partners of each area, ``pool`` the areas
@@ -358,7 +487,10 @@ def refine(
     the same results, faster: ``benchmarks/bench_refine.py --threads``).
     ``route_len`` (static) overrides :func:`max_route_length`; under an outer
     ``jit`` pass it, computed outside, or routes get ``N`` slots (with a warning).
-    Returns the input where the result would cost more.
+    Each instance's ``objective`` says what is minimised (see the module
+    docstring). Returns the input where the result would rank worse
+    (:func:`armata_jax.problem.ranking`: under ``"makespan"``, the makespan,
+    then the total).
     """
     if isinstance(kicks, bool) or not isinstance(kicks, int) or kicks < 0:
         raise ValueError(f"kicks must be an integer >= 0, got {kicks!r}")
@@ -449,8 +581,8 @@ def refine_within(
     :func:`_tick`); each map gets at least one round, and the rounds of
     the descent and of each kick's are bounded as in :func:`refine`. Compile first (a call
     with ``seconds=0`` on the same shapes: one round per map), or the first
-    call spends the budget compiling. Never costlier than ``solution``; the
-    result depends on the machine's speed.
+    call spends the budget compiling. Never ranks worse than ``solution``
+    (as :func:`refine`); the result depends on the machine's speed.
     """
     began = time.perf_counter()
     seconds = float(seconds)
