@@ -81,6 +81,9 @@ class Observation:
       own: () int32, the moving agent's own latest area, -1 if none.
       position: (M, 2) each agent's current position.
       done: () bool, every real area assigned.
+      finish: (M,) when each agent would be done so far, ``ready`` plus its
+        cost so far (``problem.finish_times``; 0 for padded agents), or None
+        where unknown (a model with ``time_features`` needs it).
     """
 
     mask: jax.Array
@@ -91,6 +94,7 @@ class Observation:
     own: jax.Array
     position: jax.Array
     done: jax.Array
+    finish: jax.Array | None = None
 
 
 def observation(state: State) -> Observation:
@@ -107,6 +111,7 @@ def observation(state: State) -> Observation:
         own=state.last_area[a],
         position=state.position,
         done=state.done,
+        finish=problem.finish_times(state.instance, state.agent_cost),
     )
 
 
@@ -143,6 +148,11 @@ def trajectory(instance: Instance, action: Action) -> Observation:
     latest = steps[:, None] - 1 - problem.agent_of_step(steps[:, None] - 1 - agents[None], m)  # (N, M)
     moved = (latest >= 0) & (agents[None] < m)
     position = jnp.where(moved[..., None], exit_xy[jnp.clip(latest, 0, n_pad - 1)], instance.agents[None])
+    # Each agent's cost before step t: its idle cost and its decisions' costs before t.
+    costs = problem.decision_costs(instance, jnp.clip(area, 0, n_pad - 1), corner, pattern)  # (N,), 0 past n
+    owned = jnp.where((problem.agent_of_step(t, m)[:, None] == agents[None]) & real[:, None], costs[:, None], 0.0)
+    before = jnp.concatenate([jnp.zeros((1, owned.shape[1]), owned.dtype), jnp.cumsum(owned, axis=0)])[steps]
+    tours = before + problem.idle_costs(instance).astype(owned.dtype)[None]
     return Observation(
         mask=mask,
         step=steps.astype(jnp.int32),
@@ -152,6 +162,7 @@ def trajectory(instance: Instance, action: Action) -> Observation:
         own=own.astype(jnp.int32),
         position=position,
         done=done,
+        finish=jax.vmap(lambda tour: problem.finish_times(instance, tour))(tours),
     )
 
 

@@ -1,6 +1,7 @@
 # REINFORCE on the makespan objective (env.objective_cost: the makespan plus
-# 0.01 x the total), fine-tuned from the shipped sum model; validation is the
-# greedy objective cost on 256 (8, 72) maps under "makespan".
+# 0.01 x the total), fine-tuned from the shipped sum model with the time
+# features added (they start at zero, so epoch 0 is the shipped model);
+# validation is the greedy objective cost on 256 (8, 72) maps under "makespan".
 seed: 5
 model:
   d: 64
@@ -19,6 +20,7 @@ model:
   mode_context: true
   dynamic_features: true
   norm: batch
+  time_features: true
 data:
   min_agents: 4
   max_agents: 12

@@ -206,3 +206,5 @@ def test_trajectory_is_the_observations_of_an_env_step_scan(return_to_start):
     for field in ("mask", "step", "agent", "first", "last", "own", "done"):
         np.testing.assert_array_equal(getattr(got, field), getattr(want, field), err_msg=field)
     np.testing.assert_allclose(got.position, want.position, rtol=0, atol=0)
+    # The costs so far add the same decisions in another order (a prefix sum): equal to rounding.
+    np.testing.assert_allclose(got.finish, want.finish, rtol=1e-6, atol=1e-6)

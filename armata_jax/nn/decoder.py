@@ -52,6 +52,8 @@ CONTEXT_EXTRA = 5  # unit(home - centre), unit(free centroid - centre), free fra
 NUM_DYNAMIC = 8
 # Per-area features of what is left (ModelConfig.free_features), see free_dynamics.
 NUM_FREE = 3
+# Features of the moving agent's time against the others' (ModelConfig.time_features), see time_features.
+NUM_TIME = 2
 _NO_OTHER = 2.0  # a distance beyond any on the unit map: "no other agent"
 
 
@@ -221,6 +223,17 @@ class StepEncoder(nn.Module):
             x = x + nn.Dense(d, kernel_init=zeros, name=f"ff_out_{i}")(y)
         query = nn.Dense(d, use_bias=False, kernel_init=zeros, name="query_out")(x[n + agent])
         return x[:n], query
+
+
+def time_features(finish: jax.Array, agent: jax.Array, agent_mask: jax.Array) -> jax.Array:
+    """(2,) the moving agent's finish so far minus the latest and minus the
+    mean of the other real agents' (0 with no other): how far it runs ahead."""
+    others = agent_mask & (jnp.arange(finish.shape[0]) != agent)
+    count = jnp.sum(others.astype(finish.dtype))
+    own = finish[agent]
+    latest = jnp.where(count > 0, jnp.max(jnp.where(others, finish, -jnp.inf)), own)
+    mean = jnp.where(count > 0, jnp.sum(jnp.where(others, finish, 0.0)) / jnp.maximum(count, 1.0), own)
+    return jnp.stack([own - latest, own - mean])
 
 
 def _nearest_other(dist: jax.Array, agent: jax.Array, agent_mask: jax.Array) -> jax.Array:

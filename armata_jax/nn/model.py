@@ -32,8 +32,8 @@ from flax import struct
 from armata_jax import checks, env, problem
 from armata_jax.env import Observation
 from armata_jax.nn.decoder import (
-    CONTEXT_EXTRA, NUM_DYNAMIC, NUM_FREE, AreaDecoder, AreaFold, AreaTables, PointDecoder, PointFold,
-    StepEncoder, area_dynamics, free_dynamics, home_dynamics,
+    CONTEXT_EXTRA, NUM_DYNAMIC, NUM_FREE, NUM_TIME, AreaDecoder, AreaFold, AreaTables, PointDecoder, PointFold,
+    StepEncoder, area_dynamics, free_dynamics, home_dynamics, time_features,
 )
 from armata_jax.nn.encoder import NORMS, GraphEncoder, Normalisation, nearest_neighbours
 from armata_jax.nn.weights import Weights
@@ -87,6 +87,11 @@ class ModelConfig:
         ``dynamic_features``. Costs about ``N (N + M) d + 8 N d^2`` per layer
         and decision where Network I costs ``N d``; starts as the identity, so
         it can be added to a trained model.
+      time_features: Network I's query also sees how far the moving agent's
+        finish so far runs ahead of the others' (``decoder.time_features``),
+        through a learned (2, d) map that starts at zero, so it can be added
+        to a trained model (not in the paper; for the ``"makespan"`` objective,
+        where the routes' balance matters).
     """
 
     d: int = 128
@@ -107,6 +112,7 @@ class ModelConfig:
     norm: str = "batch"
     free_features: bool = False
     step_layers: int = 0
+    time_features: bool = False
 
     def __post_init__(self):
         for name in ("d", "layers", "heads", "d_corner", "d_pattern", "k"):
@@ -179,6 +185,7 @@ class Fold:
     context_raw: jax.Array | None
     context_node: jax.Array | None
     context_extra: jax.Array | None
+    time: jax.Array | None = None
 
 
 @struct.dataclass
@@ -246,6 +253,8 @@ class ARMATA(nn.Module):
         self.network_3 = PointDecoder(c.d_pattern, c.clip, context, name="network_3")
         if c.step_layers:
             self.step_encoder = StepEncoder(c.d, c.heads, c.step_layers, 2 * c.d, name="step_encoder")
+        if c.time_features:
+            self.time_query = self.param("time_query", nn.initializers.zeros, (NUM_TIME, c.d))
 
     def embed_agents(
         self, positions: jax.Array, agent_mask: jax.Array, train: bool = False,
@@ -273,7 +282,8 @@ class ARMATA(nn.Module):
             d = c.d
             both = jnp.concatenate([corner.context, pattern.context], axis=1)  # (E + 2, 4)
             raw, node, extra = area.out @ both[:d], both[d:2 * d], both[2 * d:2 * d + CONTEXT_EXTRA]
-        return Fold(area, corner, pattern, current, raw, node, extra)
+        return Fold(area, corner, pattern, current, raw, node, extra,
+                    self.time_query if c.time_features else None)
 
     def encode(
         self, instance: Instance, fold: Fold, train: bool = False, update_stats: bool = False
@@ -325,8 +335,13 @@ class ARMATA(nn.Module):
             current = obs.position[a] @ fold.current[0] + fold.current[1]
         # h_last exists exactly when h_first does.
         last = jnp.where(obs.first >= 0, obs.last, -1)
-        return (t.q_const + row(t.q_first, obs.first) + row(t.q_last, last) + t.q_start[a]
-                + current + row(t.q_own, obs.own))
+        query = (t.q_const + row(t.q_first, obs.first) + row(t.q_last, last) + t.q_start[a]
+                 + current + row(t.q_own, obs.own))
+        if fold.time is None:
+            return query
+        if obs.finish is None:
+            raise ValueError("a model with time_features needs each agent's finish time in the observation")
+        return query + time_features(obs.finish, a, cache.agent_mask) @ fold.time
 
     def step_tables(
         self, fold: Fold, cache: Cache, obs: Observation, dynamics: jax.Array
