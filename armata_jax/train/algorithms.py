@@ -353,11 +353,12 @@ def _route_length_bound(config: Config, instances: Instance) -> int:
 def improved_labels(
     config: Config, model: ModelConfig, ts: TrainState, instances: Instance, key: jax.Array
 ) -> tuple[Solution, jax.Array, "decoding.RolloutResult"]:
-    """The label of each map: the cheapest of the policy's candidates, refined.
+    """The label of each map: the best of the policy's candidates (by
+    ``env.objective_cost``), refined under the maps' objective.
 
-    Returns ``(labels, label costs (B,), the samples' rollout)``; a label never
-    costs more than the best candidate (``refine`` keeps the input where it
-    would cost more).
+    Returns ``(labels, the labels' figures (B,): cost, or makespan under
+    "makespan", the samples' rollout)``; a label is never worse than the best
+    candidate (``refine`` keeps the input where it would be worse).
     """
     si = config.self_improve
     batch, k = instances.half_sizes.shape[0], si.num_samples
@@ -375,7 +376,9 @@ def improved_labels(
     if si.refine_rounds:
         labels = refine.refine(instances, labels, si.refine_rounds,
                                route_len=_route_length_bound(config, instances))
-    return labels, decoding.evaluate_batch(instances, labels), res
+    ranked = decoding.ranking_batch(instances, labels)
+    # The label's figure of the objective: its cost, or under "makespan" its makespan.
+    return labels, ranked if instances.objective == "sum" else ranked[..., 0], res
 
 
 def self_improve_step(
