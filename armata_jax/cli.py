@@ -43,8 +43,8 @@ cost, the new plan's cost and the mission's cost, and writes the new plan
 solutions as ``.npz`` or one map's JSON routes (PROBLEM.md's formats, told
 apart by content, else by suffix: :func:`armata_jax.io.file_format`).
 ``solve --objective`` sets what is minimised (PROBLEM.md's Objective),
-overriding the maps' file; under ``makespan`` the model's methods default to
-the shipped makespan model.
+overriding the maps' file; the model's methods then use the shipped model of
+that objective (``inference.shipped_model``).
 ``solve --out`` writes JSON routes when it ends in ``.json`` (one map only),
 else ``.npz``. No command writes over a file it reads: an output that is an
 input (by any path) is refused before any work.
@@ -464,7 +464,7 @@ def _load_model(args, objective: str = "sum"):
         raise CLIError(f"--checkpoint: {e}", EXIT_INVALID) from None
     if args.checkpoint is not None:
         return model, args.checkpoint
-    return model, "the shipped model" if objective == "sum" else "the shipped makespan model"
+    return model, "the shipped model"
 
 
 def cmd_solve(args) -> int:

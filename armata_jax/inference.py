@@ -33,14 +33,17 @@ VARIABLES_NPZ = "variables.npz"
 # The model shipped with the package, the default of ``armata solve``,
 # ``evaluate.py`` and ``armata_jax.solve`` (how it was trained: docs/training.md).
 SHIPPED_MODEL = os.path.join(os.path.dirname(os.path.abspath(__file__)), "models", "armata_cpu_mixed")
-# A second shipped model, trained for the "makespan" objective (docs/training.md):
-# the default for maps under it. A model of its own, so the sum model is untouched.
-SHIPPED_MAKESPAN_MODEL = os.path.join(os.path.dirname(SHIPPED_MODEL), "armata_cpu_makespan")
+# The shipped model of each objective. The sum model plans "makespan" maps too
+# (best-of-K, the search and the baselines follow the objective): the policies
+# trained for the makespan on the project's CPU did not beat it
+# (docs/experiments.md#the-makespan-objective). A model trained for it ships as
+# its own entry here, so that the sum model stays as it is.
+SHIPPED_MODELS = {"sum": SHIPPED_MODEL, "makespan": SHIPPED_MODEL}
 
 
 def shipped_model(objective: str = "sum") -> str:
     """The directory of the shipped model for ``objective``."""
-    return SHIPPED_MODEL if problem.check_objective(objective) == "sum" else SHIPPED_MAKESPAN_MODEL
+    return SHIPPED_MODELS[problem.check_objective(objective)]
 
 
 class Model(NamedTuple):

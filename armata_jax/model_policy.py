@@ -103,7 +103,7 @@ class ModelPolicy:
       checkpoint: a model directory (``inference.save_model``), for maps of
         either objective; None: the shipped model of each map's objective
         (``inference.load_model(objective=...)``, loaded when a map of it
-        first needs a model; ``FileNotFoundError`` if none is shipped).
+        first needs a model).
         ``variables`` and ``config`` are the checkpoint's, or the shipped
         ``"sum"`` model's.
       method: a method string of :mod:`armata_jax.pipeline` (default

@@ -137,7 +137,7 @@ class Engine:
 
     ``model``: ``(variables, config)`` of maps under ``"sum"``;
     ``makespan_model``: of maps under ``"makespan"`` (None: the shipped
-    makespan model, loaded when first needed); ``threads``: the host threads
+    model of that objective, ``inference.shipped_model``, loaded when first needed); ``threads``: the host threads
     a batch is split over (None: see :func:`create_app`).
     """
 

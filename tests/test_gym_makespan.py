@@ -1,6 +1,5 @@
 """armata_jax.gym under the "makespan" objective: rewards, infos, refusals, the policy."""
 
-import os
 import re
 import warnings
 
@@ -217,13 +216,9 @@ def test_model_policy_plans_under_the_map_objective():
     assert sorted(plans) == ["makespan", "sum"] and not np.array_equal(plans["sum"], plans["makespan"])
 
 
-def test_model_policy_without_checkpoint_uses_the_shipped_makespan_model():
+def test_model_policy_without_checkpoint_uses_the_shipped_model_of_the_objective():
     obs, _ = agym.ArmataEnv(instance=makespan_map()).reset(seed=0)
     policy = agym.ModelPolicy()
-    if not os.path.isdir(inference.shipped_model("makespan")):
-        with pytest.raises(FileNotFoundError, match="armata_cpu_makespan"):
-            policy(obs)
-        return
     variables, config = inference.load_model(objective="makespan")
     solved = pipeline.solve("greedy+raw", jax.tree_util.tree_map(lambda x: x[None], makespan_map()),
                             model=(variables, config))

@@ -145,3 +145,15 @@ def test_armata_solve_objective_overrides_the_file(tmp_path, capsys, maps):
     assert json.loads(capsys.readouterr().out)["objective"] == "sum"  # the file's: --objective is solve's
     assert cli.main(["solve", str(path), "--out", str(tmp_path / "q.json"), "--objective", "fastest"]) == 2
     assert "invalid choice: 'fastest'" in capsys.readouterr().err
+
+
+def test_makespan_maps_default_to_the_shipped_model_of_the_objective(maps):
+    """Without a model, a makespan map is planned by ``shipped_model("makespan")``;
+    the plans are valid and honestly scored."""
+    shipped = inference.load_model(objective="makespan")
+    default = aj.solve(maps, "greedy")
+    assert default.solution.area.tolist() == aj.solve(maps, "greedy", model=shipped).solution.area.tolist()
+    for b in range(6):
+        sol = jax.tree_util.tree_map(lambda x: x[b], default.solution)
+        io.validate_solutions(one(maps, b), sol)
+        assert default.makespan[b] == pytest.approx(reference.instance_makespan(one(maps, b), sol), rel=1e-5)

@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 import armata_jax as aj
-from armata_jax import io, replan, service
+from armata_jax import io, problem, replan, service
 from tests import reference
 
 pytestmark = pytest.mark.slow
@@ -97,7 +97,7 @@ def _check_plan(instance, answer: dict, method: str = "greedy") -> None:
     io.validate_solutions(instance, solution)
     costs = reference.instance_costs(instance, solution)
     assert answer["cost"] == pytest.approx(costs.sum(), rel=1e-5)
-    assert answer["makespan"] == pytest.approx(costs.max(), rel=1e-5)
+    assert answer["makespan"] == pytest.approx(reference.instance_makespan(instance, solution), rel=1e-5)
     assert answer["method"] == method and answer["seconds"] > 0
     expected = aj.solve(instance, method)
     assert answer["routes"] == io.solution_to_routes(expected.solution, m)
@@ -111,6 +111,18 @@ def test_solve_gives_the_plan_of_aj_solve(server, m, n, method):
     status, answer = server.post("/solve", {**_map_json(instance), "method": method})
     assert status == 200, answer
     _check_plan(instance, answer, method)
+
+
+@pytest.mark.parametrize("method", ["greedy", "augment:8+refine:3"])
+def test_a_makespan_map_is_solved_under_it(server, method):
+    """The map's objective and ready reach the plan: the makespan model's, ranked by makespan."""
+    instance = problem.with_objective(_one(4, 30, seed=7), "makespan").replace(
+        ready=np.array([0.0, 0.4, 0.1, 0.0], np.float32))
+    status, answer = server.post("/solve", {**_map_json(instance), "method": method})
+    assert status == 200, answer
+    _check_plan(instance, answer, method)
+    if "refine" in method:  # the search under makespan ends below the search under sum on this map
+        assert answer["makespan"] < float(aj.solve(problem.with_objective(instance, "sum"), method).makespan)
 
 
 def test_default_method_and_seed(server):
