@@ -2,6 +2,8 @@
 # 0.01 x the total), fine-tuned from the shipped sum model with the time
 # features added (they start at zero, so epoch 0 is the shipped model);
 # validation is the greedy objective cost on 256 (8, 72) maps under "makespan".
+# On the project's CPU it did not beat the shipped model in 35 minutes
+# (docs/experiments.md#the-makespan-objective): a run for an accelerator.
 seed: 5
 model:
   d: 64

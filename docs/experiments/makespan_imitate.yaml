@@ -1,4 +1,4 @@
-# Self-improvement on the makespan objective: each map's label is the best of
+# Self-improvement on the makespan objective (docs/experiments.md): each map's label is the best of
 # the policy's greedy and 8 samples (T = 0.3), refined for 10 rounds under
 # "makespan"; the policy imitates it (and one random view of it). From the
 # shipped sum model with the time features added (they start at zero).
