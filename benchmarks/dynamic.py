@@ -34,8 +34,8 @@ on the whole map (one per map, shared by the degrees of dynamism).
 and scored under ``"makespan"`` (PROBLEM.md, Objective): the plans carry the
 agents' ready times on the mission's clock, the table compares the missions'
 makespans, the bound is the bound method's makespan on the whole map, the
-model's methods use the shipped makespan model, and OR-Tools joins the default
-policies (results/dynamic_makespan, docs/dynamic_makespan.png).
+model's methods use the shipped model of the objective, and OR-Tools joins the
+default policies (results/dynamic_makespan, docs/dynamic_makespan.png).
 
 ``--reuse OLD/tasks.jsonl`` takes the records of an earlier run of the same
 maps as they are and runs only the tasks it lacks (to re-measure one policy,
