@@ -227,10 +227,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_solve)
 
     p = sub.add_parser("replan", help="re-make one map's plan mid-mission, with areas that arrived",
-                       description="Cut PLAN at the moment T (the distance every agent has covered at unit "
-                       "speed; a scan begun before T is finished by its agent), then plan the areas not begun "
-                       "and the arrived ones from where the agents are free, back to their homes. Prints the "
-                       "executed cost, the new plan's cost and the mission's cost (their sum).")
+                       description="Cut PLAN at the moment T of the mission's clock (at unit speed; an agent "
+                       "sets off at its ready time; a scan begun before T is finished by its agent), then plan "
+                       "the areas not begun and the arrived ones from where the agents are free, back to their "
+                       "homes, under MAP's objective. Prints the executed cost, the new plan's cost and the "
+                       "mission's cost (their sum), and under makespan the mission's makespan.")
     p.add_argument("instances", metavar="MAP", help="one map: JSON, or an .npz of one map")
     p.add_argument("solutions", metavar="PLAN", help="the plan being flown: JSON routes or .npz")
     p.add_argument("--at", required=True, type=float, metavar="T", help="the moment T (>= 0)")

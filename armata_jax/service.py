@@ -466,6 +466,8 @@ def openapi(limits: Limits) -> dict[str, Any]:
             "half_sizes": {"type": "array", "items": num, "maxItems": limits.max_areas},
             "swath": num, "return_to_start": {"type": "boolean"},
             "homes": {"type": "array", "items": pair},
+            "objective": {"type": "string", "enum": ["sum", "makespan"]},
+            "ready": {"type": "array", "items": {"type": "number", "minimum": 0}, "maxItems": limits.max_agents},
         },
     }
     routes = {"type": "array", "items": {"type": "array", "items": {
