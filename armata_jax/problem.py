@@ -493,12 +493,6 @@ def rank_less(objective: str, a: jax.Array, b: jax.Array) -> jax.Array:
     return (a[..., 0] < b[..., 0]) | ((a[..., 0] == b[..., 0]) & (a[..., 1] < b[..., 1]))
 
 
-def objective_value(instance: Instance, total: jax.Array, span: jax.Array) -> jax.Array:
-    """The figure the objective minimises first: ``total`` under ``"sum"``,
-    ``span`` (the makespan) under ``"makespan"``."""
-    return total if instance.objective == "sum" else span
-
-
 def agent_renumbering(key: jax.Array, instance: Instance) -> jax.Array:
     """A random renumbering of one instance's agents that the round-robin order
     allows: ``perm`` (M,), new agent ``p`` is old agent ``perm[p]``.
