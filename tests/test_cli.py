@@ -12,12 +12,8 @@ import pytest
 from armata_jax import cli, generator, io, timing
 from armata_jax.problem import Solution
 from tests import pictures
+from tests.commands import run
 
-
-def run(capsys, *argv):
-    code = cli.main([str(a) for a in argv])
-    out, err = capsys.readouterr()
-    return code, out, err
 
 
 # ------------------------------------------- an independent cost (PROBLEM.md)

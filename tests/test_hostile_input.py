@@ -7,16 +7,12 @@ import json
 import numpy as np
 import pytest
 
-from armata_jax import cli, io
+from armata_jax import io
 from armata_jax.io import overlaps, validation
+from tests.commands import run
 
 TOL = validation.GEOMETRY_TOLERANCE
 
-
-def run(capsys, *argv):
-    code = cli.main([str(a) for a in argv])
-    out, err = capsys.readouterr()
-    return code, out, err
 
 
 def test_deeply_nested_json_is_a_one_line_refusal(tmp_path, capsys):

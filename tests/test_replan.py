@@ -10,6 +10,7 @@ import pytest
 
 from armata_jax import io, problem, replan
 from tests import reference
+from tests.commands import run
 
 # Two agents, four areas of side 1/8 scanned in 2 lanes (swath 1/8): each scan
 # is 3/8 long. Every coordinate is a multiple of 1/16, so every length is exact.
@@ -161,13 +162,6 @@ def test_gym_resets_from_a_mid_mission_state():
 # ------------------------------------------------------------- the command
 
 
-def _run(capsys, *argv):
-    from armata_jax import cli
-
-    code = cli.main([str(a) for a in argv])
-    out, err = capsys.readouterr()
-    return code, out, err
-
 
 @pytest.fixture
 def files(tmp_path):
@@ -181,7 +175,7 @@ def files(tmp_path):
 @pytest.mark.parametrize("suffix", ["json", "npz"])
 def test_replan_command(files, capsys, suffix):
     out, new_map = files / f"new_plan.{suffix}", files / f"new_map.{suffix}"
-    code, stdout, err = _run(capsys, "replan", files / "map.json", files / "plan.json", "--at", 0.25,
+    code, stdout, err = run(capsys, "replan", files / "map.json", files / "plan.json", "--at", 0.25,
                              "--add", files / "new.json", "--out", out, "--map-out", new_map,
                              "--method", "heuristic:nearest+refine")
     assert code == 0, err
@@ -194,7 +188,7 @@ def test_replan_command(files, capsys, suffix):
     want = reference.instance_costs(take0(instances), take0(solution)).sum()
     assert float(cost[0]) == pytest.approx(want, rel=1e-6)
     assert f"cost {want:.6f}" in stdout and f"mission cost {1.0 + want:.6f}" in stdout
-    code, stdout, err = _run(capsys, "score", new_map, out)
+    code, stdout, err = run(capsys, "score", new_map, out)
     assert code == 0, err
 
 
@@ -203,7 +197,7 @@ def take0(tree):
 
 
 def test_replan_command_with_nothing_left(files, capsys):
-    code, stdout, _ = _run(capsys, "replan", files / "map.json", files / "plan.json", "--at", 9,
+    code, stdout, _ = run(capsys, "replan", files / "map.json", files / "plan.json", "--at", 9,
                            "--out", files / "new.json.npz", "--method", "heuristic:nearest")
     assert code == 0
     assert f"no area is left: the flights home cost 0.000000; mission cost {TOTAL:.6f}; wrote nothing" in stdout
@@ -230,7 +224,7 @@ def test_replan_command_refuses_bad_input(files, capsys, argv, match):
         i = argv.index("--plan")
         plan, argv = files / argv[i + 1], argv[:i] + argv[i + 2:]
     argv = [files / a if a.endswith(".json") else a for a in argv]
-    code, stdout, err = _run(capsys, "replan", files / "map.json", plan, "--out", files / "out.json", *argv)
+    code, stdout, err = run(capsys, "replan", files / "map.json", plan, "--out", files / "out.json", *argv)
     assert code == 2
     assert err.startswith("armata: error: ") and err.count("\n") == 1, err
     assert re.search(match, err), err
@@ -253,7 +247,7 @@ def test_solve_accepts_mid_mission_maps(tmp_path, capsys):
         io.save_instance(tmp_path / f"mid{b}.json", cut.instance)
         for method in ("greedy", "heuristic:nearest+refine@0.05"):
             out = tmp_path / f"plan{b}_{method.replace(':', '_')}.json"
-            code, _, err = _run(capsys, "solve", tmp_path / f"mid{b}.json", "--out", out, "--method", method)
+            code, _, err = run(capsys, "solve", tmp_path / f"mid{b}.json", "--out", out, "--method", method)
             assert code == 0, err
             solution, cost, _, _ = io.read_solutions(out, jax.tree.map(lambda x: x[None], cut.instance))
             want = reference.instance_costs(cut.instance, take0(solution)).sum()

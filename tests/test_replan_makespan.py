@@ -11,6 +11,7 @@ import pytest
 
 from armata_jax import io, problem, replan
 from tests import reference
+from tests.commands import run
 
 # Three agents, four areas of side 1/8 scanned in 2 lanes (swath 1/8): each
 # scan is (2 + 1) * 1/8 = 3/8 long, and with 2 lanes (even) pattern 0 exits at
@@ -151,13 +152,6 @@ def test_replan_gives_the_mission_makespan():
 # ------------------------------------------------------------- the command and the service
 
 
-def _run(capsys, *argv):
-    from armata_jax import cli
-
-    code = cli.main([str(a) for a in argv])
-    out, err = capsys.readouterr()
-    return code, out, err
-
 
 @pytest.fixture
 def files(tmp_path):
@@ -174,7 +168,7 @@ def test_the_map_file_carries_the_objective(files):
 @pytest.mark.parametrize("suffix", ["json", "npz"])
 def test_replan_command_keeps_the_objective_and_the_clock(files, capsys, suffix):
     out, new_map = files / f"new_plan.{suffix}", files / f"new_map.{suffix}"
-    code, stdout, err = _run(capsys, "replan", files / "map.json", files / "plan.json", "--at", T1,
+    code, stdout, err = run(capsys, "replan", files / "map.json", files / "plan.json", "--at", T1,
                              "--add", files / "b.json", "--out", out, "--map-out", new_map,
                              "--method", "heuristic:nearest")
     assert code == 0, err
@@ -192,7 +186,7 @@ def test_replan_command_keeps_the_objective_and_the_clock(files, capsys, suffix)
 
 
 def test_replan_command_with_nothing_left_gives_the_mission_makespan(files, capsys):
-    code, stdout, err = _run(capsys, "replan", files / "map.json", files / "plan.json", "--at", 5,
+    code, stdout, err = run(capsys, "replan", files / "map.json", files / "plan.json", "--at", 5,
                              "--out", files / "new.json", "--method", "heuristic:nearest")
     assert code == 0, err
     assert "mission makespan 2.000000" in stdout
@@ -200,7 +194,7 @@ def test_replan_command_with_nothing_left_gives_the_mission_makespan(files, caps
 
 def test_replan_command_under_sum_writes_no_ready(files, capsys):
     io.save_instance(files / "sum.json", problem.with_objective(MAP, "sum"))
-    code, stdout, err = _run(capsys, "replan", files / "sum.json", files / "plan.json", "--at", T1,
+    code, stdout, err = run(capsys, "replan", files / "sum.json", files / "plan.json", "--at", T1,
                              "--add", files / "b.json", "--out", files / "new.json",
                              "--map-out", files / "new_map.json", "--method", "heuristic:nearest")
     assert code == 0, err

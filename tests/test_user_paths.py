@@ -13,16 +13,12 @@ import jax
 import numpy as np
 import pytest
 
-from armata_jax import cli, generator, io, problem
+from armata_jax import generator, io, problem
 from tests import pictures
+from tests.commands import run
 
 ROOT = Path(__file__).resolve().parents[1]
 
-
-def run(capsys, *argv):
-    code = cli.main([str(a) for a in argv])
-    out, err = capsys.readouterr()
-    return code, out, err
 
 
 def digest(path) -> str:
