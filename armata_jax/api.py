@@ -81,14 +81,9 @@ def load_model(path: PathLike | None = None) -> Model:
     return inference.load_model(path)
 
 
-_SHIPPED: dict[str, Model] = {}  # the shipped models, by objective, once loaded
-
-
 def _model(model: Model | tuple[Any, Any] | PathLike | None, objective: str = "sum") -> tuple[Any, Any]:
     if model is None:
-        if objective not in _SHIPPED:
-            _SHIPPED[objective] = inference.load_model(objective=objective)
-        return _SHIPPED[objective]
+        return inference.shipped(objective)
     if isinstance(model, (str, os.PathLike)):
         return inference.load_model(model)
     variables, config = model

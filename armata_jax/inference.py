@@ -46,6 +46,17 @@ def shipped_model(objective: str = "sum") -> str:
     return SHIPPED_MODELS[problem.check_objective(objective)]
 
 
+def shipped(objective: str = "sum") -> "Model":
+    """The shipped model for ``objective``, read once per directory (objectives
+    that share a model share one copy)."""
+    return _load_once(shipped_model(objective))
+
+
+@functools.lru_cache(maxsize=None)
+def _load_once(path: str) -> "Model":
+    return load_model(path)
+
+
 class Model(NamedTuple):
     """A loaded model: its ``variables`` (``{"params", "batch_stats"}``) and
     ``config``; unpacks as ``variables, config = model``."""

@@ -105,7 +105,7 @@ class Planner:
         if self.method.kind == "model" and model is None:
             from armata_jax import inference
 
-            model = inference.load_model(objective=objective)
+            model = inference.shipped(objective)
         self.model = model if self.method.kind == "model" else None
         self.fallbacks = 0
         self._fallback: Planner | None = None

@@ -116,8 +116,7 @@ class ModelPolicy:
     def __init__(self, checkpoint: str | os.PathLike | None = None, *, method: str = "greedy+raw",
                  cache_size: int = 16) -> None:
         self.method = pipeline.parse_method(method)
-        self.variables, self.config = inference.load_model(
-            inference.SHIPPED_MODEL if checkpoint is None else checkpoint)
+        self.variables, self.config = inference.shipped() if checkpoint is None else inference.load_model(checkpoint)
         self._cache_size = checks.positive_int("cache_size", cache_size)
         self._shipped = checkpoint is None
         # By objective: the model, and its folded variables once a decision off a plan needs them.
@@ -128,8 +127,7 @@ class ModelPolicy:
     def _model(self, objective: str) -> tuple[Any, Any]:
         """``(variables, config)`` for maps of ``objective``."""
         if objective not in self._models:
-            self._models[objective] = (inference.load_model(objective=objective) if self._shipped
-                                       else self._models["sum"])
+            self._models[objective] = inference.shipped(objective) if self._shipped else self._models["sum"]
         return self._models[objective]
 
     def __call__(self, obs: dict[str, Any]) -> np.ndarray:

@@ -323,7 +323,7 @@ def replan(
     if parsed.kind == "model" and model is None:
         from armata_jax import inference
 
-        model = inference.load_model(objective=cut.instance.objective)
+        model = inference.shipped(cut.instance.objective)
     batch = jax.tree_util.tree_map(lambda x: x[None], cut.instance)
     solved = pipeline.solve(parsed, batch, model=model if parsed.kind == "model" else None, key=key,
                             workers=workers, compile_apart=True, bucket=True)

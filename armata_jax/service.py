@@ -250,7 +250,7 @@ class Engine:
         if self.makespan_model is None:
             from armata_jax import inference
 
-            self.makespan_model = inference.load_model(objective=objective)
+            return inference.shipped(objective)
         return self.makespan_model
 
     def _warm_up(self, job: _Job) -> list[None]:
