@@ -89,6 +89,7 @@ from armata_jax.io.validation import (
     _DECISION_KEYS,
     InvalidInputError,
     _agent_column,
+    _brief,
     _check_dtype,
     _finite_number,
     _first,
@@ -174,16 +175,6 @@ def _read_json(path) -> Any:
     except RecursionError:  # the decoder recurses once per level of nesting
         raise InvalidInputError(f"{os.fspath(path)}: invalid JSON (arrays nested too deeply: more than "
                                 f"about {sys.getrecursionlimit()} levels)") from None
-
-
-def _brief(value: Any, limit: int = 80) -> str:
-    """``repr(value)`` for a message, cut to ``limit`` characters (a value read
-    from a file may be long, or nested deeper than ``repr`` can go)."""
-    try:
-        text = repr(value)
-    except RecursionError:
-        text = "[[[..."
-    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
 def _check_json_object(data: Any, what: str, allowed: tuple[str, ...]) -> None:

@@ -117,15 +117,22 @@ def _finite_float(name: str, array: np.ndarray) -> float:
 
 
 def check_objective(objective: Any) -> str:
-    """``objective`` if it is one of ``problem.OBJECTIVES``, else :class:`InvalidInputError`."""
-    if not isinstance(objective, str) or objective not in problem.OBJECTIVES:
+    """``objective`` if ``problem.check_objective`` accepts it, else
+    :class:`InvalidInputError` (the value cut short: it may come from a file)."""
+    try:
+        return problem.check_objective(objective)
+    except ValueError:
         raise InvalidInputError(
-            f"objective must be one of {', '.join(map(repr, problem.OBJECTIVES))}, got {_brief(objective)}")
-    return objective
+            f"objective must be one of {', '.join(map(repr, problem.OBJECTIVES))}, got {_brief(objective)}") from None
 
 
-def _brief(value: Any, limit: int = 60) -> str:
-    text = repr(value)
+def _brief(value: Any, limit: int = 80) -> str:
+    """``repr(value)`` for a message, cut to ``limit`` characters (a value read
+    from a file may be long, or nested deeper than ``repr`` can go)."""
+    try:
+        text = repr(value)
+    except RecursionError:
+        text = "[[[..."
     return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
