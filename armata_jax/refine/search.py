@@ -183,8 +183,10 @@ def _search_round(
             new2.append(ends(seg.route_y, seg.gain, seg.new_y, seg_x, seg_y))
         chosen = _pick_makespan(gains, jnp.concatenate(r1), jnp.concatenate(r2), tabs.cost, jnp.concatenate(new1),
                                 jnp.concatenate(new2), _finishes(inst, tabs.cost, scans))
+        progress = jnp.sum(chosen.astype(gains.dtype))  # a move may lengthen the total to end sooner
     else:
         chosen = _pick(gains, jnp.concatenate(r1), jnp.concatenate(r2), tabs.cost)
+        progress = jnp.sum(jnp.where(chosen, gains, 0.0))
     take_intra, take_swap = chosen[:num_agents], chosen[num_agents : num_agents + ex.gain.size]
 
     # Per route: optionally put new areas in slots slot..slot+MAX_SEGMENT-1 (a
@@ -220,10 +222,6 @@ def _search_round(
     def apply(row, slots, put, first, last, gap, reverse):
         return moves.moved_order(row.at[slots].set(put, mode="drop"), first, last, gap, reverse)
 
-    if inst.objective == "makespan":  # a move may lengthen the total to end sooner
-        progress = jnp.sum(chosen.astype(gains.dtype))
-    else:
-        progress = jnp.sum(jnp.where(chosen, gains, 0.0))
     return jax.vmap(apply)(routes, slots, put, first, last, gap, reverse), progress
 
 
