@@ -418,9 +418,12 @@ def exchanges(
     centre_d: jax.Array,
     near: jax.Array,
     pool_size: int,
+    areas: jax.Array | None = None,
+    valid: jax.Array | None = None,
 ) -> Exchanges:
     """Every exchange of an area with one of its ``near`` (N, neighbours) areas on
-    another route, priced exactly (``centre_d``: (N, N) centre distances)."""
+    another route, priced exactly (``centre_d``: (N, N) centre distances);
+    with ``areas`` and ``valid`` (X,), only those of the valid ``areas``."""
     num_agents, route_len = routes.shape
     n = geom.scan.shape[0]
     real = jnp.arange(route_len)[None, :] < lengths[:, None]
@@ -439,7 +442,7 @@ def exchanges(
     ].set(jnp.broadcast_to(jnp.arange(pool_size, dtype=jnp.int32), pool.shape), mode="drop")
     ins = insertions(tabs, geom, pool)
 
-    x, y, ok, rx, ux, ry, uy = _partner_pairs(slot_of, route_len, near)
+    x, y, ok, rx, ux, ry, uy = _partner_pairs(slot_of, route_len, near, areas, valid)
     # A half whose area is not in the other route's pool may only swap in place.
     new_x, gx = exchange_costs(tabs, geom, ins, rx, ux, y, pool_slot[rx, y], lengths[rx])
     new_y, gy = exchange_costs(tabs, geom, ins, ry, uy, x, pool_slot[ry, x], lengths[ry])
@@ -461,16 +464,24 @@ def area_slots(routes: jax.Array, lengths: jax.Array, n: int) -> jax.Array:
     return jnp.full((n,), -1, jnp.int32).at[jnp.where(real, routes, n)].set(slot_ids, mode="drop")
 
 
-def _partner_pairs(slot_of: jax.Array, route_len: int, near: jax.Array):
+def _partner_pairs(slot_of: jax.Array, route_len: int, near: jax.Array, areas: jax.Array | None = None,
+                   valid: jax.Array | None = None):
     """Every area ``x`` with each of its ``near`` (N, P) partners ``y``, flattened:
     ``(x, y, ok, route_x, node_x, route_y, node_y)``; ``ok`` where both are on
     routes (padded areas never move, whoever their partners are) and the
-    routes differ, the routes and nodes 0 and 1 elsewhere."""
-    n = near.shape[0]
-    x = jnp.broadcast_to(jnp.arange(n, dtype=jnp.int32)[:, None], near.shape).reshape(-1)
-    y = near.reshape(-1)
+    routes differ, the routes and nodes 0 and 1 elsewhere. ``areas`` (X,)
+    and ``valid`` (X,) bool: only those areas ``x`` that are valid (None: all)."""
+    if areas is None:
+        areas, rows = jnp.arange(near.shape[0], dtype=jnp.int32), near
+    else:
+        areas = areas.astype(jnp.int32)
+        rows = near[areas]
+    x = jnp.broadcast_to(areas[:, None], rows.shape).reshape(-1)
+    y = rows.reshape(-1)
     sx, sy = slot_of[x], slot_of[y]
     ok = (sx >= 0) & (sy >= 0) & (sx // route_len != sy // route_len)
+    if valid is not None:
+        ok = ok & jnp.repeat(valid, rows.shape[1])
     sx, sy = jnp.where(ok, sx, 0), jnp.where(ok, sy, 0)
     return x, y, ok, sx // route_len, sx % route_len + 1, sy // route_len, sy % route_len + 1
 
@@ -524,13 +535,15 @@ class SegmentExchanges(NamedTuple):
     reversed_y: jax.Array
 
 
-def segment_exchanges(tabs: RouteTables, routes: jax.Array, lengths: jax.Array, near: jax.Array) -> SegmentExchanges:
+def segment_exchanges(tabs: RouteTables, routes: jax.Array, lengths: jax.Array, near: jax.Array,
+                      areas: jax.Array | None = None, valid: jax.Array | None = None) -> SegmentExchanges:
     """Every exchange of equal segments of 2..MAX_SEGMENT areas between two
     routes whose first (or last) areas are ``near`` (N, partners) neighbours,
-    each segment in either direction, priced exactly."""
+    each segment in either direction, priced exactly; with ``areas`` and
+    ``valid`` (X,), only segments anchored at those of the valid ``areas``."""
     route_len = routes.shape[1]
     n = near.shape[0]
-    x, _, ok, rx, ux, ry, uy = _partner_pairs(area_slots(routes, lengths, n), route_len, near)
+    x, _, ok, rx, ux, ry, uy = _partner_pairs(area_slots(routes, lengths, n), route_len, near, areas, valid)
     # Each neighbour pair anchors segments that start there and segments that end there.
     sizes = jnp.arange(2, MAX_SEGMENT + 1, dtype=jnp.int32)
     size = jnp.repeat(jnp.tile(sizes, 2), x.size)  # (2 anchors * sizes * pairs,)

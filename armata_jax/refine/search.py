@@ -37,7 +37,7 @@ from jax import lax
 
 from armata_jax import checks, parallel, problem
 from armata_jax.problem import Instance, Solution
-from armata_jax.refine import mode_dp, moves
+from armata_jax.refine import mode_dp, moves, ruin
 from armata_jax.refine.mode_dp import Geometry
 
 # A move is taken only if it gains more than this many ulps of the routes'
@@ -140,10 +140,13 @@ def _search_round(
     table: moves.MoveTable,
     pool_size: int,
     partners: jax.Array | None = None,
+    areas: jax.Array | None = None,
+    valid: jax.Array | None = None,
 ) -> tuple[jax.Array, jax.Array]:
     """One round: (new routes, > 0 iff any move was applied: under ``"sum"``
     the flight cost the moves save, under ``"makespan"`` how many there are).
-    ``partners`` (N, P) anchor the segment exchanges (None: none)."""
+    ``partners`` (N, P) anchor the segment exchanges (None: none); ``areas``
+    and ``valid`` (X,): only exchanges of those of the valid areas (None: all)."""
     num_agents, route_len = routes.shape
     tabs = jax.vmap(moves.route_tables, (None, 0, None, 0, 0, 0))(
         geom, inst.agents, inst.return_to_start, routes, lengths, inst.homes
@@ -151,10 +154,10 @@ def _search_round(
     costs = jax.vmap(lambda tab, length: moves.intra_costs(tab, table, length))(tabs, lengths)  # (M, C)
     best = jnp.argmin(costs, axis=-1)
     intra_gain = tabs.cost - jnp.take_along_axis(costs, best[:, None], -1)[:, 0]
-    ex = moves.exchanges(geom, tabs, routes, lengths, centre_d, near, pool_size)
+    ex = moves.exchanges(geom, tabs, routes, lengths, centre_d, near, pool_size, areas, valid)
     gains, r1, r2 = [intra_gain, ex.gain], [jnp.arange(num_agents), ex.route_x], [jnp.arange(num_agents), ex.route_y]
     if partners is not None:
-        seg = moves.segment_exchanges(tabs, routes, lengths, partners)
+        seg = moves.segment_exchanges(tabs, routes, lengths, partners, areas, valid)
         gains, r1, r2 = gains + [seg.gain], r1 + [seg.route_x], r2 + [seg.route_y]
 
     # All exchanges compete (no top-k), so the picked set does not depend on padded agents.
@@ -386,10 +389,88 @@ def _iterated(geom, inst, routes, lengths, centre_d, near, table, pool, rounds, 
     return final, jnp.maximum(kick - 1, 0)
 
 
+def _ruin_iterated(geom, inst, routes, lengths, centre_d, near, table, pool, rounds, kick_rounds, kicks, key,
+                   partners, deadline, focus_size, max_string):
+    """:func:`_iterated` with ruin-and-recreate kicks (:func:`armata_jax.refine.ruin.ruin_recreate`):
+    the descent (at most ``rounds`` full rounds), then ``kicks`` times: ruin
+    and recreate ``focus_size`` routes of the best orders so far and descend
+    within those routes alone (at most ``kick_rounds`` rounds, each pricing
+    only their candidates), keeping the result when the whole plan ranks
+    better (:func:`_rank`). The clock is read as in :func:`_iterated`."""
+    num_agents, route_len = routes.shape
+    size = min(focus_size, num_agents)
+    late0 = jnp.zeros((), bool)
+
+    def tick(clock):
+        return (late0, clock) if deadline is None else _tick(deadline, clock)
+
+    def descend_cond(state):
+        _, done, improved, late, _ = state
+        return (done < rounds) & improved & ~late
+
+    def descend_body(state):
+        routes, done, _, _, clock = state
+        routes, saved = _search_round(geom, inst, routes, lengths, centre_d, near, table, pool, partners)
+        late, clock = tick(clock)
+        return routes, done + 1, saved > 0, late, clock
+
+    zero = jnp.zeros((), jnp.int32)
+    clock = (zero, jnp.ones((), jnp.int32), zero, jnp.asarray(jnp.inf, jnp.float32))
+    routes, _, _, late, clock = lax.while_loop(descend_cond, descend_body,
+                                              (routes, zero, jnp.ones((), bool), late0, clock))
+
+    def part(focus):  # the focus routes as an instance of their own
+        return inst.replace(agents=inst.agents[focus], homes=inst.homes[focus], ready=inst.ready[focus],
+                            agent_mask=inst.agent_mask[focus])
+
+    def kick(best, k):
+        focus, rows = ruin.ruin_recreate(inst, best, lengths, centre_d, jax.random.fold_in(key, k), size,
+                                         max_string)
+        return focus, rows
+
+    def merged(best, focus, rows):
+        return best.at[focus].set(rows)
+
+    def cond(state):
+        return (state[4] < kicks) & ~state[5]
+
+    def body(state):
+        best, best_rank, focus, rows, kick_no, _, done, clock = state
+        sub = part(focus)
+        sub_len = lengths[focus]
+        real = jnp.arange(route_len)[None, :] < sub_len[:, None]
+        rows, saved = _search_round(geom, sub, rows, sub_len, centre_d, near, table, pool, partners,
+                                    rows.reshape(-1), real.reshape(-1))
+        done = done + 1
+        finished = (saved <= 0) | (done >= kick_rounds)
+
+        def next_kick(args):
+            best, best_rank, focus, rows = args
+            candidate = merged(best, focus, rows)
+            cost = _rank(geom, inst, candidate, lengths)
+            better = problem.rank_less(inst.objective, cost, best_rank)
+            best, best_rank = jnp.where(better, candidate, best), jnp.where(better, cost, best_rank)
+            return (best, best_rank) + kick(best, kick_no + 1)
+
+        best, best_rank, focus, rows = lax.cond(finished, next_kick, lambda args: args,
+                                                (best, best_rank, focus, rows))
+        late, clock = tick(clock)
+        return best, best_rank, focus, rows, kick_no + finished.astype(kick_no.dtype), late, \
+            jnp.where(finished, 0, done), clock
+
+    state = (routes, _rank(geom, inst, routes, lengths)) + kick(routes, zero) + (zero, late, zero, clock)
+    best, best_rank, focus, rows, kick_no, _, _, _ = lax.while_loop(cond, body, state)
+    # A deadline may stop a descent midway, whose orders may beat the best so far.
+    candidate = merged(best, focus, rows)
+    final = jnp.where(problem.rank_less(inst.objective, _rank(geom, inst, candidate, lengths), best_rank),
+                      candidate, best)
+    return final, kick_no
+
+
 def _refine_one(
     inst: Instance, sol: Solution, rounds: jax.Array, kicks: jax.Array, kick_rounds: jax.Array, key: jax.Array,
     route_len: int, window: int, neighbours: int, pool: int, iterate: bool, segments: int,
-    deadline: jax.Array | None = None,
+    deadline: jax.Array | None = None, kick: str = "swap", focus: int = 3, string: int = 4,
 ) -> tuple[Solution, jax.Array]:
     geom = mode_dp.geometry(inst)
     t, real = mode_dp.slots(inst, route_len)
@@ -402,7 +483,10 @@ def _refine_one(
     partners = near[:, : max(1, min(segments, n - 1))] if segments > 0 else None
     pool = max(1, min(pool, n))
     table = moves.move_table(route_len, window)
-    if iterate:  # a program of its own: plain refine compiles as small as before
+    if iterate and kick == "ruin":
+        routes, made = _ruin_iterated(geom, inst, routes, lengths, centre_d, near, table, pool, rounds,
+                                      kick_rounds, kicks, key, partners, deadline, focus, string)
+    elif iterate:  # a program of its own: plain refine compiles as small as before
         routes, made = _iterated(geom, inst, routes, lengths, centre_d, near, table, pool, rounds, kick_rounds,
                                  kicks, key, partners, deadline)
     else:
@@ -433,13 +517,14 @@ def _refine_one(
 
 
 @functools.partial(jax.jit,
-                   static_argnames=("route_len", "window", "neighbours", "pool", "chunk", "iterate", "segments"))
+                   static_argnames=("route_len", "window", "neighbours", "pool", "chunk", "iterate", "segments",
+                                    "kick", "focus", "string"))
 def _refine_batch(instances, solution, rounds, kicks, kick_rounds, keys, deadlines, route_len, window, neighbours,
-                  pool, chunk, iterate, segments):
+                  pool, chunk, iterate, segments, kick, focus, string):
     def one(args):
         inst, sol, key, r, deadline = args
         return _refine_one(inst, sol, r, kicks, kick_rounds, key, route_len, window, neighbours, pool,
-                           iterate, segments, deadline)
+                           iterate, segments, deadline, kick, focus, string)
 
     # Chunks bound the memory of the vmapped candidate tables. Chunks of one
     # are not vmapped, so that the loop's conds stay conds (vmapped, a cond
@@ -460,6 +545,9 @@ def refine(
     neighbours: int = 16,
     pool: int = 32,
     segments: int = 8,
+    kick: str = "swap",
+    focus: int = 3,
+    string: int = 4,
     chunk: int | None = None,
     threads: int | None = None,
 ) -> Solution:
@@ -493,12 +581,13 @@ def refine(
     if isinstance(kicks, bool) or not isinstance(kicks, int) or kicks < 0:
         raise ValueError(f"kicks must be an integer >= 0, got {kicks!r}")
     return _run(instances, solution, rounds, kicks, kick_rounds, key, route_len,
-                dict(window=window, neighbours=neighbours, pool=pool, segments=segments, chunk=chunk), threads)[0]
+                dict(window=window, neighbours=neighbours, pool=pool, segments=segments, kick=kick, focus=focus,
+                     string=string, chunk=chunk), threads)[0]
 
 
 # refine's static knobs and their defaults, which refine_within passes on.
 _KNOBS = {name: p.default for name, p in inspect.signature(refine).parameters.items()
-          if name in ("window", "neighbours", "pool", "segments", "chunk")}
+          if name in ("window", "neighbours", "pool", "segments", "kick", "focus", "string", "chunk")}
 
 
 def _run(instances, solution, rounds, kicks, kick_rounds, key, route_len, knobs, threads=None, budget=None):
