@@ -10,7 +10,7 @@ on one host thread with what is left of each budget after the decoding
 (``S - decoding's core-s per map``, times the maps), its program compiled
 first. A variant is ``default`` or comma-separated ``knob=value`` pairs of
 ``refine_within`` (``window``, ``neighbours``, ``pool``, ``segments``,
-``kick``, ``accept``, ...). Prints each variant's mean cost and, with a
+``kick``, ``accept``, ...). Prints each variant's mean cost (``--objective makespan``: mean makespan) and, with a
 ``--reference`` file per set (an ``.npz`` with ``cost (B,)`` of the same
 maps, ``{set}`` filled in), the gap of the means to it.
 """
@@ -48,6 +48,7 @@ def main() -> None:
     parser.add_argument("--variants", default="default", help="semicolon-separated")
     parser.add_argument("--start", default="greedy", help="the model's decoder (or heuristic:nearest)")
     parser.add_argument("--count", type=int, default=32)
+    parser.add_argument("--objective", default="sum", choices=problem.OBJECTIVES)
     parser.add_argument("--reference", default=None, help="per-set .npz with cost (B,), {set} filled in")
     args = parser.parse_args()
     variants = args.variants.split(";")
@@ -55,6 +56,7 @@ def main() -> None:
     rows = []
     for name in args.sets.split(","):
         insts = jax.tree.map(lambda x: x[: args.count], io.load_instances(f"data/test_{name}.npz"))
+        insts = problem.with_objective(insts, args.objective)
         count = insts.half_sizes.shape[0]
         solved = pipeline.solve(args.start, insts, model=inference.shipped(insts.objective), threads=1,
                                 compile_apart=True)
@@ -72,7 +74,8 @@ def main() -> None:
                 out, kicks = refine.refine_within(insts, solved.solution, max(budget - decode, 0.0) * count,
                                                   route_len=route_len, threads=1, **knobs)
                 spent = (time.perf_counter() - began) / count + decode
-                cost = float(np.mean(jax.vmap(problem.evaluate)(insts, out)[0]))
+                total, span = jax.vmap(problem.evaluate)(insts, out)
+                cost = float(np.mean(total if args.objective == "sum" else span))
                 gap = "" if ref is None else f"{100 * (cost / ref - 1):7.2f}%"
                 rows.append((name, budget, variant, cost, gap, spent, float(np.mean(kicks))))
                 print(f"{name} @{budget:g} {variant:40s} cost {cost:9.4f} {gap} core-s {spent:.4f} "

@@ -45,6 +45,8 @@ from armata_jax.refine.mode_dp import Geometry
 _TOLERANCE_ULPS = 64.0
 # Area exchanges per iterated-local-search kick (before its segment reversal).
 PERTURB_EXCHANGES = 2
+# The kicks of the iterated search: ruin and recreate (refine.ruin), or perturb's swaps.
+KICKS = ("ruin", "swap")
 
 
 def _greedy(gain: jax.Array, worth: jax.Array, r1: jax.Array, r2: jax.Array, chosen: jax.Array,
@@ -470,7 +472,7 @@ def _ruin_iterated(geom, inst, routes, lengths, centre_d, near, table, pool, rou
 def _refine_one(
     inst: Instance, sol: Solution, rounds: jax.Array, kicks: jax.Array, kick_rounds: jax.Array, key: jax.Array,
     route_len: int, window: int, neighbours: int, pool: int, iterate: bool, segments: int,
-    deadline: jax.Array | None = None, kick: str = "swap", focus: int = 3, string: int = 4,
+    deadline: jax.Array | None = None, kick: str = "ruin", focus: int = 5, string: int = 8,
 ) -> tuple[Solution, jax.Array]:
     geom = mode_dp.geometry(inst)
     t, real = mode_dp.slots(inst, route_len)
@@ -545,9 +547,9 @@ def refine(
     neighbours: int = 16,
     pool: int = 32,
     segments: int = 8,
-    kick: str = "swap",
-    focus: int = 3,
-    string: int = 4,
+    kick: str = "ruin",
+    focus: int = 5,
+    string: int = 8,
     chunk: int | None = None,
     threads: int | None = None,
 ) -> Solution:
@@ -608,6 +610,10 @@ def _run(instances, solution, rounds, kicks, kick_rounds, key, route_len, knobs,
     if unknown:
         raise TypeError(f"unknown refine knobs {sorted(unknown)}; valid: {', '.join(_KNOBS)}")
     knobs = {**_KNOBS, **knobs}
+    if knobs["kick"] not in KICKS:
+        raise ValueError(f"kick must be one of {', '.join(map(repr, KICKS))}, got {knobs['kick']!r}")
+    for name in ("window", "neighbours", "pool", "focus", "string"):
+        checks.positive_int(name, knobs[name])
     chunk = knobs["chunk"] = default_chunk() if knobs["chunk"] is None else knobs["chunk"]
     threads = parallel.check_threads(threads)
     batch = instances.half_sizes.shape[0]
