@@ -162,7 +162,7 @@ def main() -> None:
     sizes = [tuple(int(v) for v in s.split("x")) for s in args.sizes.split(",")]
     for m, n in sizes:
         rows[(m, n)] = profile(m, n, args.count)
-        print(f"({m}, {n}) done", flush=True)
+        print(f"({m}, {n}): " + ", ".join(f"{k} {v:.3g}" for k, v in rows[(m, n)].items()), flush=True)
     names = list(next(iter(rows.values())))
     print("| part | " + " | ".join(f"({m}, {n})" for m, n in sizes) + " |")
     print("|---|" + "---:|" * len(sizes))

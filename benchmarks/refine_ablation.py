@@ -4,7 +4,7 @@
         --variants "default;neighbours=8,segments=4" [--start greedy] [--count 32] [--reference runs/abl/pyvrp10_{set}.npz]
 
 For each set (the first ``count`` maps of ``data/test_SET.npz``, see
-``armata testsets``), decodes the start once (``pipeline.solve``, one host
+``armata testsets``; ``gen:MxN``: ``count`` generated maps), decodes the start once (``pipeline.solve``, one host
 thread, compiled apart), then runs each variant's ``refine.refine_within``
 on one host thread with what is left of each budget after the decoding
 (``S - decoding's core-s per map``, times the maps), its program compiled
@@ -23,7 +23,7 @@ import time
 import jax
 import numpy as np
 
-from armata_jax import inference, io, pipeline, problem, refine
+from armata_jax import generator, inference, io, pipeline, problem, refine
 
 
 def _value(text: str):
@@ -41,6 +41,15 @@ def parse_variant(text: str) -> dict:
     return {k.strip(): _value(v.strip()) for k, v in (pair.split("=") for pair in text.split(","))}
 
 
+def load(name: str, count: int):
+    """The first ``count`` maps of test set ``name``, or for ``gen:MxN``, ``count`` maps
+    of ``generator.generate_batch`` with ``PRNGKey(0)``."""
+    if name.startswith("gen:"):
+        m, n = (int(v) for v in name[4:].split("x"))
+        return generator.generate_batch(jax.random.PRNGKey(0), m, n, count)
+    return jax.tree.map(lambda x: x[:count], io.load_instances(f"data/test_{name}.npz"))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sets", default="m5_n40,m8_n72,m12_n120")
@@ -55,7 +64,7 @@ def main() -> None:
     print(f"start {args.start}; {args.count} maps a set; one host thread")
     rows = []
     for name in args.sets.split(","):
-        insts = jax.tree.map(lambda x: x[: args.count], io.load_instances(f"data/test_{name}.npz"))
+        insts = load(name, args.count)
         insts = problem.with_objective(insts, args.objective)
         count = insts.half_sizes.shape[0]
         solved = pipeline.solve(args.start, insts, model=inference.shipped(insts.objective), threads=1,

@@ -5,8 +5,9 @@
 - :func:`refine` runs a local search over the orders (2-opt, or-opt, inter-agent
   exchanges of areas and of segments; :mod:`~armata_jax.refine.moves` generates
   and prices them), every candidate priced at its mode-optimal cost, optionally
-  iterated (``kicks``:
-  :func:`perturb`, descend again, keep the better), then :func:`refine_modes`
+  iterated (``kicks``: ruin and recreate a few nearby routes,
+  :mod:`~armata_jax.refine.ruin`, and descend within them, or :func:`perturb`
+  and descend again; keep the better), then :func:`refine_modes`
   (:mod:`~armata_jax.refine.search`: the rounds).
 - :func:`refine_within` iterates until a time budget is spent.
 

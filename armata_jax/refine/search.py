@@ -559,10 +559,15 @@ def refine(
     At most ``rounds`` rounds (traced: no recompilation; an int, or one per
     instance), stopping early when no move improves. Then ``kicks`` rounds
     of iterated local search (an int; any positive number runs one compiled
-    program, 0 the plain one): :func:`perturb` the best orders found,
-    descend again in at most ``kick_rounds`` rounds (default: the largest of
-    ``rounds``), keep what ranks better; ``key`` (default ``PRNGKey(0)``)
-    draws the kicks, one stream per instance.
+    program, 0 the plain one): kick the best orders found, descend again in
+    at most ``kick_rounds`` rounds (default: the largest of ``rounds``), keep
+    what ranks better; ``key`` (default ``PRNGKey(0)``) draws the kicks, one
+    stream per instance.
+    ``kick`` (static) says how: ``"ruin"`` (default) removes strings of up to
+    ``string`` areas from the ``focus`` routes nearest a random area, puts
+    them back cheapest-first (:func:`armata_jax.refine.ruin.ruin_recreate`)
+    and descends within those routes alone, each round pricing only their
+    candidates; ``"swap"`` is :func:`perturb` and a descent of the whole plan.
     Static knobs: ``window`` bounds the reach of 2-opt and or-opt moves,
     ``neighbours`` the exchange partners of each area, ``pool`` the areas
     each route may take into any gap (others only in place), ``segments``
