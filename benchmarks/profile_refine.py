@@ -31,7 +31,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import timed  # noqa: E402
 
-from armata_jax import generator, io, pipeline, problem  # noqa: E402
+from armata_jax import generator, inference, io, pipeline  # noqa: E402
 from armata_jax.refine import mode_dp, moves, search  # noqa: E402
 
 KNOBS = dict(window=16, neighbours=16, pool=32, segments=8)
@@ -45,16 +45,9 @@ def _maps(m: int, n: int, count: int):
 
 
 def _setup(inst, sol, route_len):
-    """The search's per-map arrays (as ``search._refine_one`` builds them)."""
-    geom = mode_dp.geometry(inst)
-    t, real = mode_dp.slots(inst, route_len)
-    routes = mode_dp.to_routes(sol.area, t, real)
-    lengths = jnp.sum(real.astype(jnp.int32), axis=-1)
-    n = sol.area.shape[-1]
-    centre_d = problem.distance(inst.centers[:, None, :], inst.centers[None, :, :])
-    near, _ = problem.nearest_areas(inst.centers, inst.area_mask, max(1, min(KNOBS["neighbours"], n - 1)))
-    partners = near[:, : max(1, min(KNOBS["segments"], n - 1))]
-    return geom, routes, lengths, centre_d, near, partners
+    """The search's per-map arrays (``search.search_inputs`` at the default knobs)."""
+    x = search.search_inputs(inst, sol, route_len, KNOBS["neighbours"], KNOBS["segments"])
+    return x.geom, x.routes, x.lengths, x.centre_d, x.near, x.partners
 
 
 def _per_map(fn, *batched, repeats: int = 5) -> float:
@@ -74,12 +67,9 @@ def _per_map(fn, *batched, repeats: int = 5) -> float:
 def profile(m: int, n: int, count: int) -> dict[str, float]:
     insts = _maps(m, n, count)
     route_len = pipeline._route_length(insts)
-    model = None
+    model = inference.shipped(insts.objective)
     out: dict[str, float] = {}
     for name in ("greedy", "augment:8"):
-        from armata_jax import inference
-
-        model = model or inference.shipped(insts.objective)
         solved = pipeline.solve(name, insts, model=model, threads=1, compile_apart=True)
         out[f"decode {name}"] = float(np.mean(solved.seconds)) * 1e3
         if name == "greedy":

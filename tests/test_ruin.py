@@ -46,7 +46,7 @@ def test_focus_routes_are_the_nearest_to_the_seed():
     routes, lengths, real = _layout(instance, 20, 4)
     centre_d = np.asarray(problem.distance(instance.centers[:, None], instance.centers[None, :]))
     seed = 7
-    focus = np.asarray(ruin.focus_routes(instance, routes, lengths, jnp.asarray(centre_d), jnp.asarray(seed), 2))
+    focus = np.asarray(ruin.focus_routes(routes, lengths, jnp.asarray(centre_d), jnp.asarray(seed), 2))
     nearest = [min(centre_d[seed, a] for a in np.asarray(routes)[r][real[r]]) for r in range(4)]
     assert focus.tolist() == np.argsort(nearest, kind="stable")[:2].tolist()
 

@@ -26,7 +26,12 @@ from armata_jax.problem import Instance
 BLINK = 0.01
 
 
-def focus_routes(inst: Instance, routes: jax.Array, lengths: jax.Array, centre_d: jax.Array, seed: jax.Array,
+def draw_index(key: jax.Array, size: jax.Array) -> jax.Array:
+    """() int32 drawn uniformly from ``0..size-1`` (0 when ``size`` is 0)."""
+    return jnp.minimum(jnp.floor(jax.random.uniform(key) * size).astype(jnp.int32), jnp.maximum(size - 1, 0))
+
+
+def focus_routes(routes: jax.Array, lengths: jax.Array, centre_d: jax.Array, seed: jax.Array,
                  size: int) -> jax.Array:
     """(size,) the routes whose nearest area is nearest to area ``seed``, nearest first
     (empty routes last)."""
@@ -41,9 +46,8 @@ def ruin_recreate(inst: Instance, routes: jax.Array, lengths: jax.Array, centre_
     orders, ``lengths`` (M,) unchanged; ``size <= M`` static)."""
     route_len = routes.shape[1]
     k_seed, k_len, k_start, k_order, k_blink = jax.random.split(key, 5)
-    seed = jnp.minimum(jnp.floor(jax.random.uniform(k_seed) * inst.num_areas).astype(jnp.int32),
-                       jnp.maximum(inst.num_areas - 1, 0))
-    focus = focus_routes(inst, routes, lengths, centre_d, seed, size)
+    seed = draw_index(k_seed, inst.num_areas)
+    focus = focus_routes(routes, lengths, centre_d, seed, size)
     rows, length = routes[focus], lengths[focus]  # (D, K), (D,)
     slot = jnp.arange(route_len)
     real = slot[None, :] < length[:, None]
@@ -52,7 +56,6 @@ def ruin_recreate(inst: Instance, routes: jax.Array, lengths: jax.Array, centre_
     # A string of 1..min(max_string, length) areas holding the route's area nearest to the seed.
     cut = jnp.minimum(max_string, length)
     string = jnp.where(length > 0, 1 + jnp.floor(jax.random.uniform(k_len, (size,)) * cut).astype(jnp.int32), 0)
-    string = jnp.minimum(string, cut)
     back = jnp.floor(jax.random.uniform(k_start, (size,)) * string).astype(jnp.int32)
     first = jnp.clip(nearest - back, 0, jnp.maximum(length - string, 0))
     removed = real & (slot[None, :] >= first[:, None]) & (slot[None, :] < (first + string)[:, None])

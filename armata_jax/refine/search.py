@@ -29,6 +29,7 @@ import functools
 import inspect
 import time
 import warnings
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -282,8 +283,7 @@ def perturb(routes: jax.Array, lengths: jax.Array, num_agents: jax.Array, key: j
     near one, a short reversal) for about the same repair work
     (docs/measurements.md)."""
     num_slots = routes.shape[1]
-    pick = lambda k, size: jnp.minimum(jnp.floor(jax.random.uniform(k) * size).astype(jnp.int32),
-                                       jnp.maximum(size - 1, 0))
+    pick = ruin.draw_index
 
     def exchange(routes, k):
         ka, kb, kp, kq = jax.random.split(k, 4)
@@ -351,6 +351,25 @@ def _tick(deadline: jax.Array, clock: tuple) -> tuple[jax.Array, tuple]:
     return lax.cond(total >= read_at, read, lambda _: (jnp.zeros((), bool), (total, read_at, last, left_then)), None)
 
 
+def _start_clock() -> tuple:
+    """:func:`_tick`'s clock before the first round: read after it."""
+    zero = jnp.zeros((), jnp.int32)
+    return zero, jnp.ones((), jnp.int32), zero, jnp.asarray(jnp.inf, jnp.float32)
+
+
+def _count_round(deadline: jax.Array | None, clock: tuple) -> tuple[jax.Array, tuple]:
+    """:func:`_tick`, or never late without a ``deadline``."""
+    return (jnp.zeros((), bool), clock) if deadline is None else _tick(deadline, clock)
+
+
+def _keep_better(geom, inst, lengths, routes, best, best_rank) -> tuple[jax.Array, jax.Array]:
+    """``(best, its rank)``: ``routes`` and their :func:`_rank` where they rank
+    better than ``best`` (whose rank is ``best_rank``), else ``best``."""
+    rank = _rank(geom, inst, routes, lengths)
+    better = problem.rank_less(inst.objective, rank, best_rank)
+    return jnp.where(better, routes, best), jnp.where(better, rank, best_rank)
+
+
 def _iterated(geom, inst, routes, lengths, centre_d, near, table, pool, rounds, kick_rounds, kicks, key,
               partners=None, deadline=None):
     """Descend (at most ``rounds`` rounds), then ``kicks`` times: :func:`perturb`
@@ -372,23 +391,20 @@ def _iterated(geom, inst, routes, lengths, centre_d, near, table, pool, rounds, 
 
         def next_descent(args):
             routes, best, best_cost = args
-            cost = _rank(geom, inst, routes, lengths)
-            better = problem.rank_less(inst.objective, cost, best_cost)
-            best, best_cost = jnp.where(better, routes, best), jnp.where(better, cost, best_cost)
+            best, best_cost = _keep_better(geom, inst, lengths, routes, best, best_cost)
             return perturb(best, lengths, inst.num_agents, jax.random.fold_in(key, kick)), best, best_cost
 
         routes, best, best_cost = lax.cond(finished, next_descent, lambda args: args, (routes, best, best_cost))
-        late, clock = (jnp.zeros((), bool), clock) if deadline is None else _tick(deadline, clock)
+        late, clock = _count_round(deadline, clock)
         return routes, best, best_cost, jnp.where(finished, 0, done), kick + finished.astype(kick.dtype), late, clock
 
     zero = jnp.zeros((), jnp.int32)
-    clock = (zero, jnp.ones((), jnp.int32), zero, jnp.asarray(jnp.inf, jnp.float32))
+    clock = _start_clock()
     worst = jnp.full(() if inst.objective == "sum" else (2,), jnp.inf, inst.agents.dtype)
     state = (routes, routes, worst, zero, zero, jnp.zeros((), bool), clock)
     routes, best, best_cost, _, kick, _, _ = lax.while_loop(cond, body, state)
     # A deadline may stop a descent midway, whose orders may beat the best so far.
-    final = jnp.where(problem.rank_less(inst.objective, _rank(geom, inst, routes, lengths), best_cost), routes, best)
-    return final, jnp.maximum(kick - 1, 0)
+    return _keep_better(geom, inst, lengths, routes, best, best_cost)[0], jnp.maximum(kick - 1, 0)
 
 
 def _ruin_iterated(geom, inst, routes, lengths, centre_d, near, table, pool, rounds, kick_rounds, kicks, key,
@@ -401,10 +417,6 @@ def _ruin_iterated(geom, inst, routes, lengths, centre_d, near, table, pool, rou
     better (:func:`_rank`). The clock is read as in :func:`_iterated`."""
     num_agents, route_len = routes.shape
     size = min(focus_size, num_agents)
-    late0 = jnp.zeros((), bool)
-
-    def tick(clock):
-        return (late0, clock) if deadline is None else _tick(deadline, clock)
 
     def descend_cond(state):
         _, done, improved, late, _ = state
@@ -413,22 +425,20 @@ def _ruin_iterated(geom, inst, routes, lengths, centre_d, near, table, pool, rou
     def descend_body(state):
         routes, done, _, _, clock = state
         routes, saved = _search_round(geom, inst, routes, lengths, centre_d, near, table, pool, partners)
-        late, clock = tick(clock)
+        late, clock = _count_round(deadline, clock)
         return routes, done + 1, saved > 0, late, clock
 
     zero = jnp.zeros((), jnp.int32)
-    clock = (zero, jnp.ones((), jnp.int32), zero, jnp.asarray(jnp.inf, jnp.float32))
     routes, _, _, late, clock = lax.while_loop(descend_cond, descend_body,
-                                              (routes, zero, jnp.ones((), bool), late0, clock))
+                                              (routes, zero, jnp.ones((), bool), jnp.zeros((), bool),
+                                               _start_clock()))
 
     def part(focus):  # the focus routes as an instance of their own
         return inst.replace(agents=inst.agents[focus], homes=inst.homes[focus], ready=inst.ready[focus],
                             agent_mask=inst.agent_mask[focus])
 
-    def kick(best, k):
-        focus, rows = ruin.ruin_recreate(inst, best, lengths, centre_d, jax.random.fold_in(key, k), size,
-                                         max_string)
-        return focus, rows
+    def kick(best, k):  # (focus, their new orders)
+        return ruin.ruin_recreate(inst, best, lengths, centre_d, jax.random.fold_in(key, k), size, max_string)
 
     def merged(best, focus, rows):
         return best.at[focus].set(rows)
@@ -448,25 +458,45 @@ def _ruin_iterated(geom, inst, routes, lengths, centre_d, near, table, pool, rou
 
         def next_kick(args):
             best, best_rank, focus, rows = args
-            candidate = merged(best, focus, rows)
-            cost = _rank(geom, inst, candidate, lengths)
-            better = problem.rank_less(inst.objective, cost, best_rank)
-            best, best_rank = jnp.where(better, candidate, best), jnp.where(better, cost, best_rank)
+            best, best_rank = _keep_better(geom, inst, lengths, merged(best, focus, rows), best, best_rank)
             return (best, best_rank) + kick(best, kick_no + 1)
 
         best, best_rank, focus, rows = lax.cond(finished, next_kick, lambda args: args,
                                                 (best, best_rank, focus, rows))
-        late, clock = tick(clock)
+        late, clock = _count_round(deadline, clock)
         return best, best_rank, focus, rows, kick_no + finished.astype(kick_no.dtype), late, \
             jnp.where(finished, 0, done), clock
 
     state = (routes, _rank(geom, inst, routes, lengths)) + kick(routes, zero) + (zero, late, zero, clock)
     best, best_rank, focus, rows, kick_no, _, _, _ = lax.while_loop(cond, body, state)
     # A deadline may stop a descent midway, whose orders may beat the best so far.
-    candidate = merged(best, focus, rows)
-    final = jnp.where(problem.rank_less(inst.objective, _rank(geom, inst, candidate, lengths), best_rank),
-                      candidate, best)
-    return final, kick_no
+    return _keep_better(geom, inst, lengths, merged(best, focus, rows), best, best_rank)[0], kick_no
+
+
+class SearchInputs(NamedTuple):
+    """What the rounds of one map's search read (:func:`search_inputs`)."""
+
+    geom: Geometry
+    t: jax.Array  # (M, K) decision step of each route slot
+    real: jax.Array  # (M, K) bool, slots holding an area
+    routes: jax.Array  # (M, K) the solution's orders, route layout
+    lengths: jax.Array  # (M,) areas per route
+    centre_d: jax.Array  # (N, N) centre distances
+    near: jax.Array  # (N, neighbours) exchange partners
+    partners: jax.Array | None  # (N, segments) segment-exchange partners (None: none)
+
+
+def search_inputs(inst: Instance, sol: Solution, route_len: int, neighbours: int, segments: int) -> SearchInputs:
+    """One map's :class:`SearchInputs` for ``sol`` (``neighbours``, ``segments``: :func:`refine`'s knobs)."""
+    geom = mode_dp.geometry(inst)
+    t, real = mode_dp.slots(inst, route_len)
+    n = sol.area.shape[-1]
+    # Rows of padded areas hold no real neighbours; they never exchange anyway.
+    near, _ = problem.nearest_areas(inst.centers, inst.area_mask, max(1, min(neighbours, n - 1)))
+    return SearchInputs(
+        geom, t, real, mode_dp.to_routes(sol.area, t, real), jnp.sum(real.astype(jnp.int32), axis=-1),
+        problem.distance(inst.centers[:, None, :], inst.centers[None, :, :]), near,
+        near[:, : max(1, min(segments, n - 1))] if segments > 0 else None)
 
 
 def _refine_one(
@@ -474,15 +504,9 @@ def _refine_one(
     route_len: int, window: int, neighbours: int, pool: int, iterate: bool, segments: int,
     deadline: jax.Array | None = None, kick: str = "ruin", focus: int = 5, string: int = 8,
 ) -> tuple[Solution, jax.Array]:
-    geom = mode_dp.geometry(inst)
-    t, real = mode_dp.slots(inst, route_len)
-    routes = mode_dp.to_routes(sol.area, t, real)
-    lengths = jnp.sum(real.astype(jnp.int32), axis=-1)
+    geom, t, real, routes, lengths, centre_d, near, partners = search_inputs(inst, sol, route_len, neighbours,
+                                                                             segments)
     n = sol.area.shape[-1]
-    centre_d = problem.distance(inst.centers[:, None, :], inst.centers[None, :, :])
-    # Rows of padded areas hold no real neighbours; they never exchange anyway.
-    near, _ = problem.nearest_areas(inst.centers, inst.area_mask, max(1, min(neighbours, n - 1)))
-    partners = near[:, : max(1, min(segments, n - 1))] if segments > 0 else None
     pool = max(1, min(pool, n))
     table = moves.move_table(route_len, window)
     if iterate and kick == "ruin":
