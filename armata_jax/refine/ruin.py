@@ -83,10 +83,12 @@ def ruin_recreate(inst: Instance, routes: jax.Array, lengths: jax.Array, centre_
                          centres[kept[:, jnp.clip(gaps - 1, 0, route_len - 1)]])  # (D, K+1, 2)
         at_end = gaps[None, :] >= current[:, None]
         nxt = jnp.where(at_end[..., None], home[:, None, :], centres[kept[:, jnp.clip(gaps, 0, route_len - 1)]])
-        free = at_end & ~inst.return_to_start  # the flight home: problem.home_flight
         p = centres[x]
-        detour = (problem.distance(prev, p) + jnp.where(free, 0.0, problem.distance(p, nxt))
-                  - jnp.where(free, 0.0, problem.distance(prev, nxt)))
+
+        def fly(a, b):  # into the next area, or home after the last
+            return jnp.where(at_end, problem.home_flight(a, b, inst.return_to_start), problem.distance(a, b))
+
+        detour = problem.distance(prev, p) + fly(p, nxt) - fly(prev, nxt)
         open_gap = (gaps[None, :] <= current[:, None]) & (current < length)[:, None]
         price = jnp.where(open_gap, detour + jnp.where(blinks[i], 1e6, 0.0), jnp.inf)
         best = jnp.argmin(price.reshape(-1))
