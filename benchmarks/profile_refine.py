@@ -7,11 +7,12 @@ Each part is its own jitted program, run on one map at a time (as
 size (``generator.generate_batch`` with ``PRNGKey(0)`` for sizes no test
 set has), from the greedy plan's orders after 3 search rounds (routes
 mid-descent). Prints milliseconds per map, the fastest of 5 runs over the
-maps: the decoders (``greedy``, ``augment:8``, with optimal modes), and of
+maps: the decoders (``greedy``, ``augment:8``, with optimal modes), the
+search's per-map inputs (``search.search_inputs``, once per map), and of
 one round: the per-route pricing tables, the intra-route candidates, the
 exchanges (with their insertion tables), the segment exchanges, the pick
 and the applies (the round, less the parts before it), then a kick
-(``perturb``), the closing modes (``refine_modes``), and the host clock's
+(``perturb``, and a ruin and recreate of 5 routes), the closing modes (``refine_modes``), and the host clock's
 cost per round in ``refine_within`` (its rounds against ``refine``'s at
 the same work). The rounds a 50 core-ms and a 0.5 core-s budget afford
 follow from these.
@@ -32,9 +33,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import timed  # noqa: E402
 
 from armata_jax import generator, inference, io, pipeline  # noqa: E402
-from armata_jax.refine import mode_dp, moves, search  # noqa: E402
+from armata_jax.refine import mode_dp, moves, ruin, search  # noqa: E402
 
-KNOBS = dict(window=16, neighbours=16, pool=32, segments=8)
+KNOBS = dict(window=16, neighbours=16, pool=32, segments=8, focus=5, string=8)
 
 
 def _maps(m: int, n: int, count: int):
@@ -94,22 +95,26 @@ def profile(m: int, n: int, count: int) -> dict[str, float]:
         @jax.jit
         def run(inst, sol, routes):
             geom, _, lengths, centre_d, near, partners = _setup(inst, sol, route_len)
+            # Every stage returns the per-map inputs too, so each computes them (the setup) once.
+            inputs = (lengths, centre_d, near, partners)
             if upto == "setup":
-                return lengths
+                return inputs
             tabs = tabs_of(geom, inst, routes, lengths)
             if upto == "tables":
-                return tabs.cost
+                return inputs, tabs.cost
             if upto == "intra":
-                return jax.vmap(lambda t, length: moves.intra_costs(t, table, length))(tabs, lengths)
+                return inputs, jax.vmap(lambda t, length: moves.intra_costs(t, table, length))(tabs, lengths)
             if upto == "exchanges":
-                return moves.exchanges(geom, tabs, routes, lengths, centre_d, near, pool).gain
+                return inputs, moves.exchanges(geom, tabs, routes, lengths, centre_d, near, pool).gain
             if upto == "segments":
-                return moves.segment_exchanges(tabs, routes, lengths, partners).gain
-            return search._search_round(geom, inst, routes, lengths, centre_d, near, table, pool, partners)[0]
+                return inputs, moves.segment_exchanges(tabs, routes, lengths, partners).gain
+            return inputs, search._search_round(geom, inst, routes, lengths, centre_d, near, table, pool,
+                                                partners)[0]
         return run
 
     t = {k: _per_map(stage(k), insts, greedy, mid) for k in ("setup", "tables", "intra", "exchanges", "segments",
                                                            "round")}
+    out["search inputs (once per map)"] = t["setup"]
     out["round: tables"] = t["tables"] - t["setup"]
     out["round: intra-route candidates"] = t["intra"] - t["tables"]
     out["round: exchanges"] = t["exchanges"] - t["tables"]
@@ -121,12 +126,19 @@ def profile(m: int, n: int, count: int) -> dict[str, float]:
 
     key = jax.random.PRNGKey(0)
 
-    @jax.jit
-    def kick(inst, sol, routes):
-        _, _, lengths, *_ = _setup(inst, sol, route_len)
-        return search.perturb(routes, lengths, inst.num_agents, key)
+    def kick(ruined: bool):
+        @jax.jit
+        def run(inst, sol, routes):
+            _, _, lengths, centre_d, near, partners = _setup(inst, sol, route_len)
+            inputs = (lengths, centre_d, near, partners)
+            if ruined:
+                return inputs, ruin.ruin_recreate(inst, routes, lengths, centre_d, key, min(KNOBS["focus"], m),
+                                                  KNOBS["string"])
+            return inputs, search.perturb(routes, lengths, inst.num_agents, key)
+        return run
 
-    out["kick (perturb)"] = _per_map(kick, insts, greedy, mid) - t["setup"]
+    out["kick (perturb)"] = _per_map(kick(False), insts, greedy, mid) - t["setup"]
+    out["kick (ruin and recreate)"] = _per_map(kick(True), insts, greedy, mid) - t["setup"]
     modes = jax.jit(lambda i, s: mode_dp.refine_modes_one(i, s, route_len))
     out["closing modes"] = _per_map(modes, insts, greedy)
 

@@ -95,3 +95,57 @@ def test_swap_kicks_remain_and_bad_knobs_are_refused(batch):
     for knob in ("focus", "string"):
         with pytest.raises(ValueError, match=f"{knob} must be a positive int"):
             refine.refine(instances, start, 10, kicks=1, **{knob: 0})
+
+
+@pytest.mark.parametrize("objective", ["sum", "makespan"])
+def test_late_acceptance_takes_no_worse_or_better_than_long_ago(objective):
+    accept = jax.jit(lambda *a: refine.search.late_acceptance(objective, *a))
+
+    def rank(v):
+        return jnp.asarray(v if objective == "sum" else [v, 10.0 - v], jnp.float32)
+
+    past = jnp.stack([rank(5.0), rank(3.0), rank(9.0)])
+    for step, current, result, taken in ((0, 4.0, 4.5, True),   # worse than now, better than 5 kicks ago
+                                         (1, 2.0, 3.5, False),  # worse than now and than slot 1's 3
+                                         (2, 2.0, 2.0, True),   # no worse than now
+                                         (4, 2.0, 3.0, False),  # slot 1 again: only strictly better counts
+                                         (5, 6.0, 8.0, True)):  # slot 2 holds 9
+        take, after = accept(rank(current), rank(result), past, jnp.asarray(step))
+        assert bool(take) == taken
+        slot = step % 3
+        np.testing.assert_array_equal(after[slot], rank(result if taken else current))
+        np.testing.assert_array_equal(np.delete(np.asarray(after), slot, 0), np.delete(np.asarray(past), slot, 0))
+    if objective == "makespan":  # the total breaks a tie of the makespans
+        assert not bool(accept(jnp.asarray([2.0, 5.0]), jnp.asarray([2.0, 6.0]), past[:1] * 0, jnp.asarray(0))[0])
+        assert bool(accept(jnp.asarray([2.0, 5.0]), jnp.asarray([2.0, 4.0]), past[:1] * 0, jnp.asarray(0))[0])
+
+
+@pytest.mark.parametrize("objective", ["sum", "makespan"])
+def test_late_acceptance_walks_stay_valid_deterministic_and_never_worse(batch, objective):
+    instances, start = batch
+    instances = problem.with_objective(instances, objective)
+    plain = refine.refine(instances, start, 10)
+    walked = refine.refine(instances, start, 10, kicks=16, history=4, key=jax.random.PRNGKey(5))
+    io.validate_solutions(instances, walked)
+    again = refine.refine(instances, start, 10, kicks=16, history=4, key=jax.random.PRNGKey(5))
+    np.testing.assert_array_equal(np.asarray(again.area), np.asarray(walked.area))
+    greedy_walk = refine.refine(instances, start, 10, kicks=16, key=jax.random.PRNGKey(5))
+    assert np.any(np.asarray(walked.area) != np.asarray(greedy_walk.area))  # the walk goes elsewhere
+    for b in range(3):
+        inst = jax.tree.map(lambda x: x[b], instances)
+        one = jax.tree.map(lambda x: x[b], walked)
+        assert float(problem.evaluate(inst, one)[0]) == pytest.approx(
+            float(np.sum(reference.instance_costs(inst, one))), rel=1e-5)
+        rank = reference.instance_rank(inst, one)
+        theirs = reference.instance_rank(inst, jax.tree.map(lambda x: x[b], plain))
+        assert tuple(np.round(rank, 4)) <= tuple(np.round(theirs, 4))
+
+
+def test_late_acceptance_knob_is_checked(batch):
+    instances, start = batch
+    with pytest.raises(ValueError, match="history must be >= 0"):
+        refine.refine(instances, start, 10, kicks=1, history=-1)
+    with pytest.raises(ValueError, match="history must be an int"):
+        refine.refine(instances, start, 10, kicks=1, history=2.5)
+    with pytest.raises(ValueError, match="history .* walks with kick='ruin'"):
+        refine.refine(instances, start, 10, kicks=1, kick="swap", history=3)

@@ -407,14 +407,29 @@ def _iterated(geom, inst, routes, lengths, centre_d, near, table, pool, rounds, 
     return _keep_better(geom, inst, lengths, routes, best, best_cost)[0], jnp.maximum(kick - 1, 0)
 
 
+def late_acceptance(objective: str, current: jax.Array, rank: jax.Array, past: jax.Array,
+                    step: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Late acceptance (Burke and Bykov) of a result ranked ``rank`` (:func:`_rank`) at kick
+    ``step``: ``(take, past)``. ``take`` when it ranks no worse than the ``current`` orders
+    or better than ``past[step % L]`` (``past``: (L, ...) the current ranks of the last L
+    kicks); that slot then holds the current rank after the step."""
+    slot = step % past.shape[0]
+    take = ~problem.rank_less(objective, current, rank) | problem.rank_less(objective, rank, past[slot])
+    return take, past.at[slot].set(jnp.where(take, rank, current))
+
+
 def _ruin_iterated(geom, inst, routes, lengths, centre_d, near, table, pool, rounds, kick_rounds, kicks, key,
-                   partners, deadline, focus_size, max_string):
+                   partners, deadline, focus_size, max_string, history=0):
     """:func:`_iterated` with ruin-and-recreate kicks (:func:`armata_jax.refine.ruin.ruin_recreate`):
     the descent (at most ``rounds`` full rounds), then ``kicks`` times: ruin
-    and recreate ``focus_size`` routes of the best orders so far and descend
+    and recreate ``focus_size`` routes of the current orders and descend
     within those routes alone (at most ``kick_rounds`` rounds, each pricing
-    only their candidates), keeping the result when the whole plan ranks
-    better (:func:`_rank`). The clock is read as in :func:`_iterated`."""
+    only their candidates). ``history`` 0: the current orders are the best
+    so far, and a result is kept when the whole plan ranks better
+    (:func:`_rank`). ``history`` L > 0, late acceptance: the result becomes
+    the current orders when it ranks no worse than them, or better than the
+    current orders did L kicks before; the best found is kept apart. The
+    clock is read as in :func:`_iterated`."""
     num_agents, route_len = routes.shape
     size = min(focus_size, num_agents)
 
@@ -437,17 +452,28 @@ def _ruin_iterated(geom, inst, routes, lengths, centre_d, near, table, pool, rou
         return inst.replace(agents=inst.agents[focus], homes=inst.homes[focus], ready=inst.ready[focus],
                             agent_mask=inst.agent_mask[focus])
 
-    def kick(best, k):  # (focus, their new orders)
-        return ruin.ruin_recreate(inst, best, lengths, centre_d, jax.random.fold_in(key, k), size, max_string)
+    def kick(current, k):  # (focus, their new orders)
+        return ruin.ruin_recreate(inst, current, lengths, centre_d, jax.random.fold_in(key, k), size, max_string)
 
-    def merged(best, focus, rows):
-        return best.at[focus].set(rows)
+    def merged(current, focus, rows):
+        return current.at[focus].set(rows)
+
+    def accepted(walk, result, kick_no):  # walk: (current, its rank, best, its rank, past ranks)
+        if history == 0:
+            current, current_rank = _keep_better(geom, inst, lengths, result, walk[0], walk[1])
+            return current, current_rank, current, current_rank, walk[4]
+        current, current_rank, best, best_rank, past = walk
+        rank = _rank(geom, inst, result, lengths)
+        take, past = late_acceptance(inst.objective, current_rank, rank, past, kick_no)
+        current, current_rank = jnp.where(take, result, current), jnp.where(take, rank, current_rank)
+        best, best_rank = _keep_better(geom, inst, lengths, current, best, best_rank)
+        return current, current_rank, best, best_rank, past
 
     def cond(state):
-        return (state[4] < kicks) & ~state[5]
+        return (state[3] < kicks) & ~state[4]
 
     def body(state):
-        best, best_rank, focus, rows, kick_no, _, done, clock = state
+        walk, focus, rows, kick_no, _, done, clock = state
         sub = part(focus)
         sub_len = lengths[focus]
         real = jnp.arange(route_len)[None, :] < sub_len[:, None]
@@ -457,20 +483,21 @@ def _ruin_iterated(geom, inst, routes, lengths, centre_d, near, table, pool, rou
         finished = (saved <= 0) | (done >= kick_rounds)
 
         def next_kick(args):
-            best, best_rank, focus, rows = args
-            best, best_rank = _keep_better(geom, inst, lengths, merged(best, focus, rows), best, best_rank)
-            return (best, best_rank) + kick(best, kick_no + 1)
+            walk, focus, rows = args
+            walk = accepted(walk, merged(walk[0], focus, rows), kick_no)
+            return (walk,) + kick(walk[0], kick_no + 1)
 
-        best, best_rank, focus, rows = lax.cond(finished, next_kick, lambda args: args,
-                                                (best, best_rank, focus, rows))
+        walk, focus, rows = lax.cond(finished, next_kick, lambda args: args, (walk, focus, rows))
         late, clock = _count_round(deadline, clock)
-        return best, best_rank, focus, rows, kick_no + finished.astype(kick_no.dtype), late, \
-            jnp.where(finished, 0, done), clock
+        return walk, focus, rows, kick_no + finished.astype(kick_no.dtype), late, jnp.where(finished, 0, done), clock
 
-    state = (routes, _rank(geom, inst, routes, lengths)) + kick(routes, zero) + (zero, late, zero, clock)
-    best, best_rank, focus, rows, kick_no, _, _, _ = lax.while_loop(cond, body, state)
+    rank = _rank(geom, inst, routes, lengths)
+    walk = (routes, rank, routes, rank, jnp.broadcast_to(rank, (max(history, 1),) + rank.shape))
+    state = (walk,) + kick(routes, zero) + (zero, late, zero, clock)
+    walk, focus, rows, kick_no, _, _, _ = lax.while_loop(cond, body, state)
     # A deadline may stop a descent midway, whose orders may beat the best so far.
-    return _keep_better(geom, inst, lengths, merged(best, focus, rows), best, best_rank)[0], kick_no
+    current, _, best, best_rank, _ = walk
+    return _keep_better(geom, inst, lengths, merged(current, focus, rows), best, best_rank)[0], kick_no
 
 
 class SearchInputs(NamedTuple):
@@ -493,6 +520,8 @@ def search_inputs(inst: Instance, sol: Solution, route_len: int, neighbours: int
     n = sol.area.shape[-1]
     # Rows of padded areas hold no real neighbours; they never exchange anyway.
     near, _ = problem.nearest_areas(inst.centers, inst.area_mask, max(1, min(neighbours, n - 1)))
+    # Slicing the partners from a barrier: two slices of top_k's result make XLA:CPU sort every row in full.
+    near = lax.optimization_barrier(near)
     return SearchInputs(
         geom, t, real, mode_dp.to_routes(sol.area, t, real), jnp.sum(real.astype(jnp.int32), axis=-1),
         problem.distance(inst.centers[:, None, :], inst.centers[None, :, :]), near,
@@ -502,7 +531,7 @@ def search_inputs(inst: Instance, sol: Solution, route_len: int, neighbours: int
 def _refine_one(
     inst: Instance, sol: Solution, rounds: jax.Array, kicks: jax.Array, kick_rounds: jax.Array, key: jax.Array,
     route_len: int, window: int, neighbours: int, pool: int, iterate: bool, segments: int,
-    deadline: jax.Array | None = None, kick: str = "ruin", focus: int = 5, string: int = 8,
+    deadline: jax.Array | None = None, kick: str = "ruin", focus: int = 5, string: int = 8, history: int = 0,
 ) -> tuple[Solution, jax.Array]:
     geom, t, real, routes, lengths, centre_d, near, partners = search_inputs(inst, sol, route_len, neighbours,
                                                                              segments)
@@ -511,7 +540,7 @@ def _refine_one(
     table = moves.move_table(route_len, window)
     if iterate and kick == "ruin":
         routes, made = _ruin_iterated(geom, inst, routes, lengths, centre_d, near, table, pool, rounds,
-                                      kick_rounds, kicks, key, partners, deadline, focus, string)
+                                      kick_rounds, kicks, key, partners, deadline, focus, string, history)
     elif iterate:  # a program of its own: plain refine compiles as small as before
         routes, made = _iterated(geom, inst, routes, lengths, centre_d, near, table, pool, rounds, kick_rounds,
                                  kicks, key, partners, deadline)
@@ -544,13 +573,13 @@ def _refine_one(
 
 @functools.partial(jax.jit,
                    static_argnames=("route_len", "window", "neighbours", "pool", "chunk", "iterate", "segments",
-                                    "kick", "focus", "string"))
+                                    "kick", "focus", "string", "history"))
 def _refine_batch(instances, solution, rounds, kicks, kick_rounds, keys, deadlines, route_len, window, neighbours,
-                  pool, chunk, iterate, segments, kick, focus, string):
+                  pool, chunk, iterate, segments, kick, focus, string, history):
     def one(args):
         inst, sol, key, r, deadline = args
         return _refine_one(inst, sol, r, kicks, kick_rounds, key, route_len, window, neighbours, pool,
-                           iterate, segments, deadline, kick, focus, string)
+                           iterate, segments, deadline, kick, focus, string, history)
 
     # Chunks bound the memory of the vmapped candidate tables. Chunks of one
     # are not vmapped, so that the loop's conds stay conds (vmapped, a cond
@@ -574,6 +603,7 @@ def refine(
     kick: str = "ruin",
     focus: int = 5,
     string: int = 8,
+    history: int = 0,
     chunk: int | None = None,
     threads: int | None = None,
 ) -> Solution:
@@ -592,6 +622,10 @@ def refine(
     them back cheapest-first (:func:`armata_jax.refine.ruin.ruin_recreate`)
     and descends within those routes alone, each round pricing only their
     candidates; ``"swap"`` is :func:`perturb` and a descent of the whole plan.
+    ``history`` (ruin kicks): 0 kicks the best orders found; L > 0 walks by
+    late acceptance, kicking the current orders, which a kick's result
+    replaces when it ranks no worse than them or better than they did L
+    kicks before (the best found is returned).
     Static knobs: ``window`` bounds the reach of 2-opt and or-opt moves,
     ``neighbours`` the exchange partners of each area, ``pool`` the areas
     each route may take into any gap (others only in place), ``segments``
@@ -613,12 +647,12 @@ def refine(
         raise ValueError(f"kicks must be an integer >= 0, got {kicks!r}")
     return _run(instances, solution, rounds, kicks, kick_rounds, key, route_len,
                 dict(window=window, neighbours=neighbours, pool=pool, segments=segments, kick=kick, focus=focus,
-                     string=string, chunk=chunk), threads)[0]
+                     string=string, history=history, chunk=chunk), threads)[0]
 
 
 # refine's static knobs and their defaults, which refine_within passes on.
 _KNOBS = {name: p.default for name, p in inspect.signature(refine).parameters.items()
-          if name in ("window", "neighbours", "pool", "segments", "kick", "focus", "string", "chunk")}
+          if name in ("window", "neighbours", "pool", "segments", "kick", "focus", "string", "history", "chunk")}
 
 
 def _run(instances, solution, rounds, kicks, kick_rounds, key, route_len, knobs, threads=None, budget=None):
@@ -643,6 +677,8 @@ def _run(instances, solution, rounds, kicks, kick_rounds, key, route_len, knobs,
         raise ValueError(f"kick must be one of {', '.join(map(repr, KICKS))}, got {knobs['kick']!r}")
     for name in ("window", "neighbours", "pool", "focus", "string"):
         checks.positive_int(name, knobs[name])
+    if checks.int_at_least("history", knobs["history"], 0) and knobs["kick"] != "ruin":
+        raise ValueError(f"history (late acceptance) walks with kick='ruin', not kick={knobs['kick']!r}")
     chunk = knobs["chunk"] = default_chunk() if knobs["chunk"] is None else knobs["chunk"]
     threads = parallel.check_threads(threads)
     batch = instances.half_sizes.shape[0]
