@@ -45,10 +45,16 @@ def _maps(m: int, n: int, count: int):
     return generator.generate_batch(jax.random.PRNGKey(0), m, n, count)
 
 
+def _search_jit(fn):
+    """``jax.jit`` as the search's program compiles (``search.SEARCH_COMPILER_OPTIONS``)."""
+    return jax.jit(fn, compiler_options=search.SEARCH_COMPILER_OPTIONS)
+
+
 def _setup(inst, sol, route_len):
-    """The search's per-map arrays (``search.search_inputs`` at the default knobs)."""
+    """The search's per-map arrays (``search.search_inputs`` at the default knobs), with a
+    whole-plan round's pair lists."""
     x = search.search_inputs(inst, sol, route_len, KNOBS["neighbours"], KNOBS["segments"])
-    return x.geom, x.routes, x.lengths, x.centre_d, x.near, x.partners
+    return x.geom, x.routes, x.lengths, x.centre_d, x.near_pairs, x.partner_pairs
 
 
 def _per_map(fn, *batched, repeats: int = 5) -> float:
@@ -78,7 +84,7 @@ def profile(m: int, n: int, count: int) -> dict[str, float]:
     table = moves.move_table(route_len, KNOBS["window"])
     pool = max(1, min(KNOBS["pool"], n))
 
-    @jax.jit
+    @_search_jit
     def start(inst, sol):  # mid-descent routes: 3 rounds in
         geom, routes, lengths, centre_d, near, partners = _setup(inst, sol, route_len)
         for _ in range(3):
@@ -92,7 +98,7 @@ def profile(m: int, n: int, count: int) -> dict[str, float]:
             geom, inst.agents, inst.return_to_start, routes, lengths, inst.homes)
 
     def stage(upto: str):
-        @jax.jit
+        @_search_jit
         def run(inst, sol, routes):
             geom, _, lengths, centre_d, near, partners = _setup(inst, sol, route_len)
             # Every stage returns the per-map inputs too, so each computes them (the setup) once.
@@ -107,7 +113,8 @@ def profile(m: int, n: int, count: int) -> dict[str, float]:
             if upto == "exchanges":
                 return inputs, moves.exchanges(geom, tabs, routes, lengths, centre_d, near, pool).gain
             if upto == "segments":
-                return inputs, moves.segment_exchanges(tabs, routes, lengths, partners).gain
+                return inputs, moves.segment_exchanges(tabs, routes, lengths, partners,
+                                                       num_areas=inst.centers.shape[0]).gain
             return inputs, search._search_round(geom, inst, routes, lengths, centre_d, near, table, pool,
                                                 partners)[0]
         return run
@@ -127,7 +134,7 @@ def profile(m: int, n: int, count: int) -> dict[str, float]:
     key = jax.random.PRNGKey(0)
 
     def kick(ruined: bool):
-        @jax.jit
+        @_search_jit
         def run(inst, sol, routes):
             _, _, lengths, centre_d, near, partners = _setup(inst, sol, route_len)
             inputs = (lengths, centre_d, near, partners)

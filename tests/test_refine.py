@@ -427,3 +427,33 @@ def test_batching_and_jit_consistency(mixed):
     half = slice(0, len(MIXED))
     first = jax.tree.map(lambda x: x[half], insts), jax.tree.map(lambda x: x[half], sol)
     _assert_same(jax.jit(refine.refine_modes)(*first), jax.tree.map(lambda x: x[half], mixed["modes"]))
+
+
+@pytest.mark.parametrize("n,real,k", [(40, 40, 16), (30, 22, 8), (6, 6, 5), (12, 3, 4)])
+def test_unique_pairs_hold_each_neighbour_pair_once(n, real, k):
+    key = jax.random.PRNGKey(n + real)
+    centers = jax.random.uniform(key, (n, 2))
+    mask = jnp.arange(n) < real
+    near = np.asarray(problem.nearest_areas(centers, mask, k)[0])
+    pairs = moves.unique_pairs(jnp.asarray(near), mask)
+    x, y = np.asarray(pairs.x), np.asarray(pairs.y)
+    assert x.shape == y.shape == (int(np.ceil(moves.PAIR_SHARE * n * k)),)
+    held = [tuple(sorted(p)) for p in zip(x[y >= 0].tolist(), y[y >= 0].tolist())]
+    wanted = {tuple(sorted((a, int(b)))) for a in range(real) for b in near[a] if b < real and b != a}
+    assert len(held) == len(set(held))  # each once
+    assert set(held) == wanted  # these maps need no pair dropped
+    # Nearest ranks first: a pair's rank in x's list never falls below an earlier one's.
+    ranks = [int(np.flatnonzero(near[a] == b)[0]) for a, b in zip(x[y >= 0], y[y >= 0])]
+    assert ranks == sorted(ranks)
+
+
+def test_unique_pairs_drop_the_farthest_ranks_when_full(monkeypatch):
+    monkeypatch.setattr(moves, "PAIR_SHARE", 0.2)
+    centers = jax.random.uniform(jax.random.PRNGKey(3), (30, 2))
+    mask = jnp.ones(30, bool)
+    near = problem.nearest_areas(centers, mask, 8)[0]
+    pairs = moves.unique_pairs(near, mask)
+    y = np.asarray(pairs.y)
+    assert y.shape == (48,) and np.all(y >= 0)  # full
+    ranks = [int(np.flatnonzero(np.asarray(near)[a] == b)[0]) for a, b in zip(np.asarray(pairs.x), y)]
+    assert ranks == sorted(ranks) and ranks[0] == 0

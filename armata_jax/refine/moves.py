@@ -43,6 +43,7 @@ segment exchanges (each priced 4 ways), after tables of
 from __future__ import annotations
 
 import functools
+import math
 from typing import NamedTuple
 
 import jax
@@ -416,13 +417,14 @@ def exchanges(
     routes: jax.Array,
     lengths: jax.Array,
     centre_d: jax.Array,
-    near: jax.Array,
+    near: jax.Array | Pairs,
     pool_size: int,
     areas: jax.Array | None = None,
     valid: jax.Array | None = None,
 ) -> Exchanges:
-    """Every exchange of an area with one of its ``near`` (N, neighbours) areas on
-    another route, priced exactly (``centre_d``: (N, N) centre distances);
+    """Every exchange of an area with one of its ``near`` (N, neighbours) areas (or of
+    the pairs of a :class:`Pairs` list) on another route, priced exactly
+    (``centre_d``: (N, N) centre distances);
     with ``areas`` and ``valid`` (X,), only those of the valid ``areas``."""
     num_agents, route_len = routes.shape
     n = geom.scan.shape[0]
@@ -464,24 +466,62 @@ def area_slots(routes: jax.Array, lengths: jax.Array, n: int) -> jax.Array:
     return jnp.full((n,), -1, jnp.int32).at[jnp.where(real, routes, n)].set(slot_ids, mode="drop")
 
 
-def _partner_pairs(slot_of: jax.Array, route_len: int, near: jax.Array, areas: jax.Array | None = None,
+# A pair list holds this share of the (N, P) neighbour pairs: on uniform maps
+# 57-63% of them are distinct (mutual neighbours come twice), so it rarely
+# drops any; when it must, the farthest ranks go first.
+PAIR_SHARE = 0.7
+
+
+class Pairs(NamedTuple):
+    """A list of neighbour pairs ``(x, y)``, each unordered pair once (:func:`unique_pairs`);
+    ``y = -1`` in slots that hold none."""
+
+    x: jax.Array
+    y: jax.Array
+
+
+def unique_pairs(near: jax.Array, area_mask: jax.Array) -> Pairs:
+    """The pairs ``(x, near[x, j])`` of the real areas with each unordered pair once
+    (of two mutual neighbours, the pair from the smaller ``x``), nearest ranks
+    ``j`` first, in ``ceil(PAIR_SHARE * N * P)`` slots. The exchange of ``x`` and
+    ``y`` is the move of ``y`` and ``x``, so a round prices each once."""
+    n, p = near.shape
+    x = jnp.broadcast_to(jnp.arange(n, dtype=jnp.int32)[:, None], near.shape)
+    mutual = jnp.any(near[near] == x[:, :, None], axis=-1)  # x among y's neighbours
+    keep = area_mask[:, None] & area_mask[near] & (near != x) & ~(mutual & (near < x))
+    rank = jnp.broadcast_to(jnp.arange(p, dtype=jnp.int32)[None, :], near.shape)
+    size = min(n * p, math.ceil(PAIR_SHARE * n * p))
+    order = jnp.argsort(jnp.where(keep, rank * n + x, n * p).reshape(-1), stable=True)[:size]
+    held = keep.reshape(-1)[order]
+    return Pairs(jnp.where(held, x.reshape(-1)[order], 0), jnp.where(held, near.reshape(-1)[order], -1))
+
+
+def _partner_pairs(slot_of: jax.Array, route_len: int, near: jax.Array | Pairs, areas: jax.Array | None = None,
                    valid: jax.Array | None = None):
-    """Every area ``x`` with each of its ``near`` (N, P) partners ``y``, flattened:
-    ``(x, y, ok, route_x, node_x, route_y, node_y)``; ``ok`` where both are on
-    routes (padded areas never move, whoever their partners are) and the
-    routes differ, the routes and nodes 0 and 1 elsewhere. ``areas`` (X,)
-    and ``valid`` (X,) bool: only those areas ``x`` that are valid (None: all)."""
-    if areas is None:
-        areas, rows = jnp.arange(near.shape[0], dtype=jnp.int32), near
+    """Every area ``x`` with each of its ``near`` (N, P) partners ``y``, flattened,
+    or the pairs of a :class:`Pairs` list: ``(x, y, ok, route_x, node_x, route_y,
+    node_y)``; ``ok`` where both are on routes (padded areas never move, whoever
+    their partners are) and the routes differ, the routes and nodes 0 and 1
+    elsewhere. ``areas`` (X,) and ``valid`` (X,) bool: only those areas ``x``
+    that are valid (None: all; not with a pair list)."""
+    if isinstance(near, Pairs):
+        if areas is not None or valid is not None:
+            raise ValueError("a pair list takes no areas")
+        x, y = near
+        sx, sy = slot_of[x], jnp.where(y >= 0, slot_of[jnp.maximum(y, 0)], -1)
+        y = jnp.maximum(y, 0)
     else:
-        areas = areas.astype(jnp.int32)
-        rows = near[areas]
-    x = jnp.broadcast_to(areas[:, None], rows.shape).reshape(-1)
-    y = rows.reshape(-1)
-    sx, sy = slot_of[x], slot_of[y]
+        if areas is None:
+            areas, rows = jnp.arange(near.shape[0], dtype=jnp.int32), near
+        else:
+            areas = areas.astype(jnp.int32)
+            rows = near[areas]
+        x = jnp.broadcast_to(areas[:, None], rows.shape).reshape(-1)
+        y = rows.reshape(-1)
+        sx, sy = slot_of[x], slot_of[y]
     ok = (sx >= 0) & (sy >= 0) & (sx // route_len != sy // route_len)
     if valid is not None:
-        ok = ok & jnp.repeat(valid, rows.shape[1])
+        ok = ok & jnp.repeat(valid, near.shape[1])
     sx, sy = jnp.where(ok, sx, 0), jnp.where(ok, sy, 0)
     return x, y, ok, sx // route_len, sx % route_len + 1, sy // route_len, sy % route_len + 1
 
@@ -535,14 +575,16 @@ class SegmentExchanges(NamedTuple):
     reversed_y: jax.Array
 
 
-def segment_exchanges(tabs: RouteTables, routes: jax.Array, lengths: jax.Array, near: jax.Array,
-                      areas: jax.Array | None = None, valid: jax.Array | None = None) -> SegmentExchanges:
+def segment_exchanges(tabs: RouteTables, routes: jax.Array, lengths: jax.Array, near: jax.Array | Pairs,
+                      areas: jax.Array | None = None, valid: jax.Array | None = None,
+                      num_areas: int | None = None) -> SegmentExchanges:
     """Every exchange of equal segments of 2..MAX_SEGMENT areas between two
-    routes whose first (or last) areas are ``near`` (N, partners) neighbours,
-    each segment in either direction, priced exactly; with ``areas`` and
-    ``valid`` (X,), only segments anchored at those of the valid ``areas``."""
+    routes whose first (or last) areas are ``near`` (N, partners) neighbours (or
+    the pairs of a :class:`Pairs` list, with ``num_areas`` N), each segment in
+    either direction, priced exactly; with ``areas`` and ``valid`` (X,), only
+    segments anchored at those of the valid ``areas``."""
     route_len = routes.shape[1]
-    n = near.shape[0]
+    n = near.shape[0] if num_areas is None else num_areas
     x, _, ok, rx, ux, ry, uy = _partner_pairs(area_slots(routes, lengths, n), route_len, near, areas, valid)
     # Each neighbour pair anchors segments that start there and segments that end there.
     sizes = jnp.arange(2, MAX_SEGMENT + 1, dtype=jnp.int32)

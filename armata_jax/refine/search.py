@@ -139,17 +139,20 @@ def _search_round(
     routes: jax.Array,
     lengths: jax.Array,
     centre_d: jax.Array,
-    near: jax.Array,
+    near: jax.Array | moves.Pairs,
     table: moves.MoveTable,
     pool_size: int,
-    partners: jax.Array | None = None,
+    partners: jax.Array | moves.Pairs | None = None,
     areas: jax.Array | None = None,
     valid: jax.Array | None = None,
 ) -> tuple[jax.Array, jax.Array]:
     """One round: (new routes, > 0 iff any move was applied: under ``"sum"``
     the flight cost the moves save, under ``"makespan"`` how many there are).
-    ``partners`` (N, P) anchor the segment exchanges (None: none); ``areas``
-    and ``valid`` (X,): only exchanges of those of the valid areas (None: all)."""
+    ``near`` (N, P) are each area's exchange partners and ``partners`` (N, P)
+    anchor the segment exchanges (None: none), or either is a
+    :class:`~armata_jax.refine.moves.Pairs` list (each pair once); ``areas``
+    and ``valid`` (X,): only exchanges of those of the valid areas (None: all;
+    with arrays, not pair lists)."""
     num_agents, route_len = routes.shape
     tabs = jax.vmap(moves.route_tables, (None, 0, None, 0, 0, 0))(
         geom, inst.agents, inst.return_to_start, routes, lengths, inst.homes
@@ -160,7 +163,7 @@ def _search_round(
     ex = moves.exchanges(geom, tabs, routes, lengths, centre_d, near, pool_size, areas, valid)
     gains, r1, r2 = [intra_gain, ex.gain], [jnp.arange(num_agents), ex.route_x], [jnp.arange(num_agents), ex.route_y]
     if partners is not None:
-        seg = moves.segment_exchanges(tabs, routes, lengths, partners, areas, valid)
+        seg = moves.segment_exchanges(tabs, routes, lengths, partners, areas, valid, geom.scan.shape[0])
         gains, r1, r2 = gains + [seg.gain], r1 + [seg.route_x], r2 + [seg.route_y]
 
     # All exchanges compete (no top-k), so the picked set does not depend on padded agents.
@@ -419,7 +422,7 @@ def late_acceptance(objective: str, current: jax.Array, rank: jax.Array, past: j
 
 
 def _ruin_iterated(geom, inst, routes, lengths, centre_d, near, table, pool, rounds, kick_rounds, kicks, key,
-                   partners, deadline, focus_size, max_string, history=0):
+                   partners, deadline, focus_size, max_string, history=0, near_pairs=None, partner_pairs=None):
     """:func:`_iterated` with ruin-and-recreate kicks (:func:`armata_jax.refine.ruin.ruin_recreate`):
     the descent (at most ``rounds`` full rounds), then ``kicks`` times: ruin
     and recreate ``focus_size`` routes of the current orders and descend
@@ -429,9 +432,13 @@ def _ruin_iterated(geom, inst, routes, lengths, centre_d, near, table, pool, rou
     (:func:`_rank`). ``history`` L > 0, late acceptance: the result becomes
     the current orders when it ranks no worse than them, or better than the
     current orders did L kicks before; the best found is kept apart. The
-    clock is read as in :func:`_iterated`."""
+    clock is read as in :func:`_iterated`. ``near_pairs`` and ``partner_pairs``
+    (:class:`~armata_jax.refine.moves.Pairs`, or None: ``near`` and ``partners``)
+    are the first descent's."""
     num_agents, route_len = routes.shape
     size = min(focus_size, num_agents)
+    whole_near = near if near_pairs is None else near_pairs
+    whole_partners = partners if partner_pairs is None else partner_pairs
 
     def descend_cond(state):
         _, done, improved, late, _ = state
@@ -439,7 +446,8 @@ def _ruin_iterated(geom, inst, routes, lengths, centre_d, near, table, pool, rou
 
     def descend_body(state):
         routes, done, _, _, clock = state
-        routes, saved = _search_round(geom, inst, routes, lengths, centre_d, near, table, pool, partners)
+        routes, saved = _search_round(geom, inst, routes, lengths, centre_d, whole_near, table, pool,
+                                      whole_partners)
         late, clock = _count_round(deadline, clock)
         return routes, done + 1, saved > 0, late, clock
 
@@ -511,6 +519,8 @@ class SearchInputs(NamedTuple):
     centre_d: jax.Array  # (N, N) centre distances
     near: jax.Array  # (N, neighbours) exchange partners
     partners: jax.Array | None  # (N, segments) segment-exchange partners (None: none)
+    near_pairs: moves.Pairs  # near's pairs, each once (a whole-plan round's)
+    partner_pairs: moves.Pairs | None  # partners' pairs, each once
 
 
 def search_inputs(inst: Instance, sol: Solution, route_len: int, neighbours: int, segments: int) -> SearchInputs:
@@ -522,10 +532,12 @@ def search_inputs(inst: Instance, sol: Solution, route_len: int, neighbours: int
     near, _ = problem.nearest_areas(inst.centers, inst.area_mask, max(1, min(neighbours, n - 1)))
     # Slicing the partners from a barrier: two slices of top_k's result make XLA:CPU sort every row in full.
     near = lax.optimization_barrier(near)
+    partners = near[:, : max(1, min(segments, n - 1))] if segments > 0 else None
     return SearchInputs(
         geom, t, real, mode_dp.to_routes(sol.area, t, real), jnp.sum(real.astype(jnp.int32), axis=-1),
-        problem.distance(inst.centers[:, None, :], inst.centers[None, :, :]), near,
-        near[:, : max(1, min(segments, n - 1))] if segments > 0 else None)
+        problem.distance(inst.centers[:, None, :], inst.centers[None, :, :]), near, partners,
+        moves.unique_pairs(near, inst.area_mask),
+        None if partners is None else moves.unique_pairs(partners, inst.area_mask))
 
 
 def _refine_one(
@@ -533,19 +545,22 @@ def _refine_one(
     route_len: int, window: int, neighbours: int, pool: int, iterate: bool, segments: int,
     deadline: jax.Array | None = None, kick: str = "ruin", focus: int = 5, string: int = 8, history: int = 0,
 ) -> tuple[Solution, jax.Array]:
-    geom, t, real, routes, lengths, centre_d, near, partners = search_inputs(inst, sol, route_len, neighbours,
-                                                                             segments)
+    x = search_inputs(inst, sol, route_len, neighbours, segments)
+    geom, t, real, routes, lengths, centre_d = x.geom, x.t, x.real, x.routes, x.lengths, x.centre_d
     n = sol.area.shape[-1]
     pool = max(1, min(pool, n))
     table = moves.move_table(route_len, window)
+    # Whole-plan rounds price each neighbour pair once; a kick's rounds take the rows of its routes' areas.
     if iterate and kick == "ruin":
-        routes, made = _ruin_iterated(geom, inst, routes, lengths, centre_d, near, table, pool, rounds,
-                                      kick_rounds, kicks, key, partners, deadline, focus, string, history)
+        routes, made = _ruin_iterated(geom, inst, routes, lengths, centre_d, x.near, table, pool, rounds,
+                                      kick_rounds, kicks, key, x.partners, deadline, focus, string, history,
+                                      x.near_pairs, x.partner_pairs)
     elif iterate:  # a program of its own: plain refine compiles as small as before
-        routes, made = _iterated(geom, inst, routes, lengths, centre_d, near, table, pool, rounds, kick_rounds,
-                                 kicks, key, partners, deadline)
+        routes, made = _iterated(geom, inst, routes, lengths, centre_d, x.near_pairs, table, pool, rounds,
+                                 kick_rounds, kicks, key, x.partner_pairs, deadline)
     else:
-        routes = _descend(geom, inst, routes, lengths, centre_d, near, table, pool, rounds, partners)
+        routes = _descend(geom, inst, routes, lengths, centre_d, x.near_pairs, table, pool, rounds,
+                          x.partner_pairs)
         made = jnp.zeros((), jnp.int32)
 
     # Back to decision order; every area carries its input modes into refine_modes,
@@ -571,9 +586,18 @@ def _refine_one(
     return jax.tree.map(lambda a, b: jnp.where(keep, a, b), out, sol), made
 
 
+# XLA:CPU hands reductions and elementwise ops to YNNPACK by default, which keeps the
+# gathers that feed the search's min-plus products from fusing into them: each is
+# written out in full first. With no YNNPACK fusions a round runs about 1.8 times
+# faster on (12, 120) and 2.4 times on (30, 600) (benchmarks/profile_refine.py);
+# the model's programs keep them, as they help there. Other backends ignore it.
+SEARCH_COMPILER_OPTIONS = {"xla_cpu_experimental_ynn_fusion_type": ""}
+
+
 @functools.partial(jax.jit,
                    static_argnames=("route_len", "window", "neighbours", "pool", "chunk", "iterate", "segments",
-                                    "kick", "focus", "string", "history"))
+                                    "kick", "focus", "string", "history"),
+                   compiler_options=SEARCH_COMPILER_OPTIONS)
 def _refine_batch(instances, solution, rounds, kicks, kick_rounds, keys, deadlines, route_len, window, neighbours,
                   pool, chunk, iterate, segments, kick, focus, string, history):
     def one(args):
