@@ -594,12 +594,8 @@ def _refine_one(
 SEARCH_COMPILER_OPTIONS = {"xla_cpu_experimental_ynn_fusion_type": ""}
 
 
-@functools.partial(jax.jit,
-                   static_argnames=("route_len", "window", "neighbours", "pool", "chunk", "iterate", "segments",
-                                    "kick", "focus", "string", "history"),
-                   compiler_options=SEARCH_COMPILER_OPTIONS)
-def _refine_batch(instances, solution, rounds, kicks, kick_rounds, keys, deadlines, route_len, window, neighbours,
-                  pool, chunk, iterate, segments, kick, focus, string, history):
+def _refine_batch_fn(instances, solution, rounds, kicks, kick_rounds, keys, deadlines, route_len, window,
+                     neighbours, pool, chunk, iterate, segments, kick, focus, string, history):
     def one(args):
         inst, sol, key, r, deadline = args
         return _refine_one(inst, sol, r, kicks, kick_rounds, key, route_len, window, neighbours, pool,
@@ -609,6 +605,13 @@ def _refine_batch(instances, solution, rounds, kicks, kick_rounds, keys, deadlin
     # are not vmapped, so that the loop's conds stay conds (vmapped, a cond
     # with a traced predicate runs both branches).
     return lax.map(one, (instances, solution, keys, rounds, deadlines), batch_size=None if chunk == 1 else chunk)
+
+
+_STATIC = ("route_len", "window", "neighbours", "pool", "chunk", "iterate", "segments", "kick", "focus", "string",
+           "history")
+_refine_batch = jax.jit(_refine_batch_fn, static_argnames=_STATIC, compiler_options=SEARCH_COMPILER_OPTIONS)
+# Under an outer jit the outer program's options apply (a nested jit takes none).
+_refine_batch_nested = jax.jit(_refine_batch_fn, static_argnames=_STATIC)
 
 
 def refine(
@@ -725,7 +728,9 @@ def _run(instances, solution, rounds, kicks, kick_rounds, key, route_len, knobs,
             ends = np.minimum((np.arange(size) // chunk + 1) * chunk, count)
             deadlines = jnp.asarray(to_deadline(np.where(real, began - _ORIGIN + seconds * ends / count, 0.0)))
         inst, sol, r, kk = part_args
-        return _refine_batch(inst, sol, r, kicks, kick_rounds, kk, deadlines, k, iterate=iterate, **knobs)
+        nested = any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(part_args))
+        run = _refine_batch_nested if nested else _refine_batch
+        return run(inst, sol, r, kicks, kick_rounds, kk, deadlines, k, iterate=iterate, **knobs)
 
     signature = (parallel.shape_key(args), k, iterate, budget is None, tuple(sorted(knobs.items())))
     return parallel.over_parts(search, args, threads, signature)
