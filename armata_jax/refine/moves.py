@@ -489,11 +489,12 @@ def unique_pairs(near: jax.Array, area_mask: jax.Array) -> Pairs:
     x = jnp.broadcast_to(jnp.arange(n, dtype=jnp.int32)[:, None], near.shape)
     mutual = jnp.any(near[near] == x[:, :, None], axis=-1)  # x among y's neighbours
     keep = area_mask[:, None] & area_mask[near] & (near != x) & ~(mutual & (near < x))
-    rank = jnp.broadcast_to(jnp.arange(p, dtype=jnp.int32)[None, :], near.shape)
     size = min(n * p, math.ceil(PAIR_SHARE * n * p))
-    order = jnp.argsort(jnp.where(keep, rank * n + x, n * p).reshape(-1), stable=True)[:size]
-    held = keep.reshape(-1)[order]
-    return Pairs(jnp.where(held, x.reshape(-1)[order], 0), jnp.where(held, near.reshape(-1)[order], -1))
+    # Rank-major order (all first neighbours, then all second, ...), the kept ones packed to the front.
+    keep, x, y = keep.T.reshape(-1), x.T.reshape(-1), near.T.reshape(-1)
+    slot = jnp.where(keep, jnp.cumsum(keep.astype(jnp.int32)) - 1, size)
+    return Pairs(jnp.zeros((size,), jnp.int32).at[slot].set(x, mode="drop"),
+                 jnp.full((size,), -1, jnp.int32).at[slot].set(y, mode="drop"))
 
 
 def _partner_pairs(slot_of: jax.Array, route_len: int, near: jax.Array | Pairs, areas: jax.Array | None = None,
