@@ -42,6 +42,11 @@ def check_threads(threads: int | None) -> int:
     return default_threads() if threads is None else checks.positive_int("threads", threads)
 
 
+def traced(tree: Any) -> bool:
+    """Whether any leaf of ``tree`` is a tracer (the call is under an outer ``jit``)."""
+    return any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(tree))
+
+
 def layout(batch: int, threads: int) -> tuple[int, int]:
     """``(parts, size)``: the batch in ``parts`` parts of ``size`` rows, the last padded."""
     parts = max(1, min(threads, batch))
@@ -63,7 +68,7 @@ def over_parts(run: Callable[[int, Any], Any], args: Any, threads: int, key: Has
     leaves = jax.tree.leaves(args)
     batch = leaves[0].shape[0]
     parts, size = layout(batch, threads)
-    if parts == 1 or any(isinstance(x, jax.core.Tracer) for x in leaves):
+    if parts == 1 or traced(leaves):
         return run(0, args)
     pad = parts * size - batch
     # Split on the host: eager device slices would each compile and dispatch.
@@ -123,7 +128,7 @@ def over_devices(fn: Callable, devices: int) -> Callable:
 
     def split(variables, batch_args, *rest):
         args = (variables, batch_args) + rest
-        if any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(args)):
+        if traced(args):
             return fn(*args)
         size = jax.tree.leaves(batch_args)[0].shape[0]
         # Padded on the host, the batch arrives already split: the program then moves no data

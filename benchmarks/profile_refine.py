@@ -35,7 +35,8 @@ from _common import timed  # noqa: E402
 from armata_jax import generator, inference, io, pipeline  # noqa: E402
 from armata_jax.refine import mode_dp, moves, ruin, search  # noqa: E402
 
-KNOBS = dict(window=16, neighbours=16, pool=32, segments=8, focus=5, string=8)
+# refine's defaults.
+KNOBS = {k: search._KNOBS[k] for k in ("window", "neighbours", "pool", "segments", "focus", "string")}
 
 
 def _maps(m: int, n: int, count: int):

@@ -25,7 +25,6 @@ same way (:func:`armata_jax.problem.ranking`).
 
 from __future__ import annotations
 
-import functools
 import inspect
 import time
 import warnings
@@ -422,7 +421,7 @@ def late_acceptance(objective: str, current: jax.Array, rank: jax.Array, past: j
 
 
 def _ruin_iterated(geom, inst, routes, lengths, centre_d, near, table, pool, rounds, kick_rounds, kicks, key,
-                   partners, deadline, focus_size, max_string, history=0, near_pairs=None, partner_pairs=None):
+                   partners, deadline, focus_size, max_string, history, near_pairs, partner_pairs):
     """:func:`_iterated` with ruin-and-recreate kicks (:func:`armata_jax.refine.ruin.ruin_recreate`):
     the descent (at most ``rounds`` full rounds), then ``kicks`` times: ruin
     and recreate ``focus_size`` routes of the current orders and descend
@@ -433,12 +432,9 @@ def _ruin_iterated(geom, inst, routes, lengths, centre_d, near, table, pool, rou
     the current orders when it ranks no worse than them, or better than the
     current orders did L kicks before; the best found is kept apart. The
     clock is read as in :func:`_iterated`. ``near_pairs`` and ``partner_pairs``
-    (:class:`~armata_jax.refine.moves.Pairs`, or None: ``near`` and ``partners``)
-    are the first descent's."""
+    (:class:`~armata_jax.refine.moves.Pairs`) are the first descent's."""
     num_agents, route_len = routes.shape
     size = min(focus_size, num_agents)
-    whole_near = near if near_pairs is None else near_pairs
-    whole_partners = partners if partner_pairs is None else partner_pairs
 
     def descend_cond(state):
         _, done, improved, late, _ = state
@@ -446,8 +442,8 @@ def _ruin_iterated(geom, inst, routes, lengths, centre_d, near, table, pool, rou
 
     def descend_body(state):
         routes, done, _, _, clock = state
-        routes, saved = _search_round(geom, inst, routes, lengths, centre_d, whole_near, table, pool,
-                                      whole_partners)
+        routes, saved = _search_round(geom, inst, routes, lengths, centre_d, near_pairs, table, pool,
+                                      partner_pairs)
         late, clock = _count_round(deadline, clock)
         return routes, done + 1, saved > 0, late, clock
 
@@ -589,8 +585,8 @@ def _refine_one(
 # XLA:CPU hands reductions and elementwise ops to YNNPACK by default, which keeps the
 # gathers that feed the search's min-plus products from fusing into them: each is
 # written out in full first. With no YNNPACK fusions a round runs about 1.8 times
-# faster on (12, 120) and 2.4 times on (30, 600) (benchmarks/profile_refine.py);
-# the model's programs keep them, as they help there. Other backends ignore it.
+# faster on (12, 120) and 2.4 times on (30, 600) (docs/performance.md); the
+# model's programs keep them, as they help there. Only XLA:CPU reads the option.
 SEARCH_COMPILER_OPTIONS = {"xla_cpu_experimental_ynn_fusion_type": ""}
 
 
@@ -728,8 +724,7 @@ def _run(instances, solution, rounds, kicks, kick_rounds, key, route_len, knobs,
             ends = np.minimum((np.arange(size) // chunk + 1) * chunk, count)
             deadlines = jnp.asarray(to_deadline(np.where(real, began - _ORIGIN + seconds * ends / count, 0.0)))
         inst, sol, r, kk = part_args
-        nested = any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(part_args))
-        run = _refine_batch_nested if nested else _refine_batch
+        run = _refine_batch_nested if parallel.traced(part_args) else _refine_batch
         return run(inst, sol, r, kicks, kick_rounds, kk, deadlines, k, iterate=iterate, **knobs)
 
     signature = (parallel.shape_key(args), k, iterate, budget is None, tuple(sorted(knobs.items())))
