@@ -143,14 +143,15 @@ def score(instances: Instance, solutions: Solutions | Solution) -> tuple[np.ndar
 
 def generate(
     num_agents: int, num_areas: int, count: int = 1, seed: int = 0, *,
-    swath: float = problem.DEFAULT_SWATH, return_to_start: bool = True,
+    swath: float = problem.DEFAULT_SWATH, return_to_start: bool = True, clusters: int = 0,
 ) -> Instance:
     """``count`` random maps of PROBLEM.md's distribution (a batch), a pure
-    function of ``seed`` (``armata generate``'s)."""
+    function of ``seed`` (``armata generate``'s); ``clusters=K > 0``: areas
+    crowded about ``K`` random centres instead (``armata_jax.generator``)."""
     from armata_jax import generator
 
     return generator.generate_batch(jax.random.PRNGKey(seed), num_agents, num_areas, count, swath=swath,
-                                    return_to_start=return_to_start)
+                                    return_to_start=return_to_start, clusters=clusters)
 
 
 def write_solutions(path: PathLike, solutions: Solutions, instances: Instance | None = None) -> None:

@@ -2,7 +2,7 @@
 
 Subcommands (each also takes ``--help``)::
 
-    armata generate --m M --n N --count B --seed S --out FILE.npz [--swath W] [--open]
+    armata generate --m M --n N --count B --seed S --out FILE.npz [--swath W] [--open] [--clusters K]
     armata testsets --out DIR [--only NAME ...]
     armata score MAPS PLANS [--json]
     armata solve MAPS --out PLANS [--method METHOD] [--checkpoint DIR] [--raw-modes] [--seed S]
@@ -181,6 +181,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, metavar="FILE.npz", help="output instances file")
     p.add_argument("--swath", type=_positive_float, default=0.01, help="sensor swath width (default 0.01)")
     p.add_argument("--open", action="store_true", help="agents do not return to their start (return_to_start false)")
+    p.add_argument("--clusters", type=_nonnegative_int, default=0, metavar="K",
+                   help="crowd the areas about K random centres (default 0: the paper's uniform maps)")
     p.set_defaults(func=cmd_generate)
 
     p = sub.add_parser("testsets", help="write the fixed test sets",
@@ -320,12 +322,13 @@ def cmd_generate(args) -> int:
     try:
         instances = generator.generate_batch(
             jax.random.PRNGKey(args.seed), args.m, args.n, args.count,
-            swath=args.swath, return_to_start=not args.open,
+            swath=args.swath, return_to_start=not args.open, clusters=args.clusters,
         )
     except (ValueError, RuntimeError) as e:
         raise CLIError(f"cannot generate instances: {e}") from None
     io.save_instances(args.out, instances)
-    print(f"wrote {args.count} instances (m={args.m}, n={args.n}, seed={args.seed}) to {args.out}")
+    layout = f", {args.clusters} clusters" if args.clusters else ""
+    print(f"wrote {args.count} instances (m={args.m}, n={args.n}, seed={args.seed}{layout}) to {args.out}")
     return 0
 
 

@@ -14,6 +14,17 @@ Draw ``j`` of item ``i`` uses ``fold_in(fold_in(fold_in(key, kind), i), j)``
 the instance invalid; :func:`generate_with_status` reports it and
 :func:`generate_batch` raises.
 
+Clustered maps (``clusters=K > 0``, not the paper's distribution: a harder
+layout for evaluation, where areas crowd together and gaps lie between the
+crowds). ``K`` cluster centres are drawn uniform in
+``[CLUSTER_MARGIN, 1 - CLUSTER_MARGIN]²`` (centre ``k`` from
+``fold_in(fold_in(key, 2), k)``). Each draw of a square picks a cluster
+uniformly and its centre from an isotropic normal about that cluster's centre
+(standard deviation :data:`CLUSTER_SPREAD`); ``r`` and the rejection rules are
+as above, so the squares still lie in the map and do not intersect. Agents are
+placed as above, uniform over the map. ``clusters=0`` is the paper's
+distribution, draw for draw.
+
 Test sets (1280 instances each, ``swath=0.01``, ``return_to_start=True``), seed
 ``1000*m + n``, instance ``b`` generated from ``jax.random.split(PRNGKey(seed), 1280)[b]``:
 
@@ -53,6 +64,11 @@ _CHUNK = 8
 
 _AREA_STREAM = 0
 _AGENT_STREAM = 1
+_CLUSTER_STREAM = 2
+# Clustered maps: the spread of a crowd, and how far its centre keeps from
+# the map's edge (so most of a crowd lies in the map).
+CLUSTER_SPREAD = 0.07
+CLUSTER_MARGIN = 0.15
 _DTYPE = jnp.float32
 
 
@@ -85,21 +101,41 @@ def _first_accepted(item_key: jax.Array, propose, accept):
     return value, found
 
 
-def _place_areas(key: jax.Array, num_areas: int, num_real=None, avoid=None, avoid_mask=None):
+def cluster_centres(key: jax.Array, clusters: int) -> jax.Array:
+    """The ``(clusters, 2)`` crowd centres of a clustered map drawn from ``key``."""
+    stream = jax.random.fold_in(key, _CLUSTER_STREAM)
+    u = jax.vmap(lambda k: jax.random.uniform(jax.random.fold_in(stream, k), (2,), _DTYPE))(
+        jnp.arange(clusters))
+    return CLUSTER_MARGIN + (1.0 - 2.0 * CLUSTER_MARGIN) * u
+
+
+def _place_areas(key: jax.Array, num_areas: int, num_real=None, avoid=None, avoid_mask=None,
+                 clusters: int = 0):
     """(centers (n, 2), half_sizes (n,), ok) placed sequentially by rejection.
 
     With ``num_real`` (traced), only the first ``num_real`` are placed; the rest
     stay zero. With ``avoid`` (k, 2), a square must not contain (closed) any of
-    those points where ``avoid_mask`` holds.
+    those points where ``avoid_mask`` holds. With ``clusters`` (static) > 0,
+    centres are drawn about that many crowd centres (the module's docstring).
     """
     stream = jax.random.fold_in(key, _AREA_STREAM)
     index = jnp.arange(num_areas)
 
-    def propose(k):
-        u = jax.random.uniform(k, (3,), _DTYPE)
-        r = MIN_HALF_SIZE + (MAX_HALF_SIZE - MIN_HALF_SIZE) * u[0]
-        c = r + (1.0 - 2.0 * r) * u[1:]
-        return c, r
+    if clusters:
+        crowds = cluster_centres(key, clusters)
+
+        def propose(k):
+            size_key, pick_key, place_key = jax.random.split(k, 3)
+            r = jax.random.uniform(size_key, (), _DTYPE, MIN_HALF_SIZE, MAX_HALF_SIZE)
+            crowd = crowds[jax.random.randint(pick_key, (), 0, clusters)]
+            c = crowd + CLUSTER_SPREAD * jax.random.normal(place_key, (2,), _DTYPE)
+            return c, r
+    else:
+        def propose(k):
+            u = jax.random.uniform(k, (3,), _DTYPE)
+            r = MIN_HALF_SIZE + (MAX_HALF_SIZE - MIN_HALF_SIZE) * u[0]
+            c = r + (1.0 - 2.0 * r) * u[1:]
+            return c, r
 
     def step(i, carry):
         centers, half_sizes, ok = carry
@@ -183,6 +219,10 @@ def _check_int(name: str, value, minimum: int = 1) -> int:
     return checks.int_at_least(name, value, minimum)
 
 
+def _check_clusters(clusters) -> int:
+    return checks.int_at_least("clusters", clusters, 0)
+
+
 def _check_swath(swath) -> float:
     try:
         value = float(swath)
@@ -199,11 +239,13 @@ def generate_with_status(
     num_areas: int,
     swath=DEFAULT_SWATH,
     return_to_start=True,
+    clusters: int = 0,
 ) -> tuple[Instance, jax.Array]:
     """Like :func:`generate`, plus a () bool that is False if some item ran out of tries."""
     num_agents = _check_int("num_agents", num_agents)
     num_areas = _check_int("num_areas", num_areas)
-    centers, half_sizes, areas_ok = _place_areas(key, num_areas)
+    clusters = _check_clusters(clusters)
+    centers, half_sizes, areas_ok = _place_areas(key, num_areas, clusters=clusters)
     agents, agents_ok = _place_agents(key, num_agents, centers, half_sizes)
     instance = Instance(
         agents=agents,
@@ -225,14 +267,16 @@ def generate(
     num_areas: int,
     swath=DEFAULT_SWATH,
     return_to_start=True,
+    clusters: int = 0,
 ) -> Instance:
-    """One random unpadded instance with ``num_agents`` agents and ``num_areas`` areas.
+    """One random unpadded instance with ``num_agents`` agents and ``num_areas`` areas
+    (``clusters`` > 0: a clustered map, see the module's docstring).
 
-    Pure in ``key``; jit with ``num_agents``/``num_areas`` static, vmap over keys.
-    Does not report exhausted tries; use :func:`generate_with_status` or
-    :func:`generate_batch` for that.
+    Pure in ``key``; jit with ``num_agents``/``num_areas``/``clusters`` static,
+    vmap over keys. Does not report exhausted tries; use
+    :func:`generate_with_status` or :func:`generate_batch` for that.
     """
-    return generate_with_status(key, num_agents, num_areas, swath, return_to_start)[0]
+    return generate_with_status(key, num_agents, num_areas, swath, return_to_start, clusters)[0]
 
 
 def generate_padded(
@@ -288,20 +332,21 @@ def generate_padded(
     return instance.replace(homes=homes), areas_ok & agents_ok & homes_ok
 
 
-@functools.partial(jax.jit, static_argnames=("num_agents", "num_areas"))
-def _generate_from_keys(keys, swath, return_to_start, *, num_agents, num_areas):
+@functools.partial(jax.jit, static_argnames=("num_agents", "num_areas", "clusters"))
+def _generate_from_keys(keys, swath, return_to_start, *, num_agents, num_areas, clusters):
     return jax.vmap(
-        lambda k: generate_with_status(k, num_agents, num_areas, swath, return_to_start)
+        lambda k: generate_with_status(k, num_agents, num_areas, swath, return_to_start, clusters)
     )(keys)
 
 
-def _batch_from_keys(keys, num_agents, num_areas, swath, return_to_start) -> Instance:
+def _batch_from_keys(keys, num_agents, num_areas, swath, return_to_start, clusters=0) -> Instance:
     instances, ok = _generate_from_keys(
         keys,
         jnp.asarray(swath, _DTYPE),
         jnp.asarray(return_to_start, bool),
         num_agents=num_agents,
         num_areas=num_areas,
+        clusters=clusters,
     )
     if not bool(jnp.all(ok)):
         failed = int(jnp.sum(~ok))
@@ -320,8 +365,10 @@ def generate_batch(
     count: int,
     swath=DEFAULT_SWATH,
     return_to_start=True,
+    clusters: int = 0,
 ) -> Instance:
-    """``count`` instances (leading batch axis), instance ``b`` from ``split(key, count)[b]``.
+    """``count`` instances (leading batch axis), instance ``b`` from ``split(key, count)[b]``
+    (``clusters`` > 0: clustered maps, see the module's docstring).
 
     Raises ``ValueError`` on bad arguments and ``RuntimeError`` if any instance
     ran out of tries.
@@ -330,8 +377,9 @@ def generate_batch(
     num_areas = _check_int("num_areas", num_areas)
     count = _check_int("count", count)
     swath = _check_swath(swath)
+    clusters = _check_clusters(clusters)
     keys = jax.random.split(key, count)
-    return _batch_from_keys(keys, num_agents, num_areas, swath, bool(return_to_start))
+    return _batch_from_keys(keys, num_agents, num_areas, swath, bool(return_to_start), clusters)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -4,7 +4,8 @@
         --variants "default;neighbours=8,segments=4" [--start greedy] [--count 32] [--reference runs/abl/pyvrp10_{set}.npz]
 
 For each set (the first ``count`` maps of ``data/test_SET.npz``, see
-``armata testsets``; ``gen:MxN``: ``count`` generated maps; ``open:MxN``: open tours), decodes the start once (``pipeline.solve``, one host
+``armata testsets``; ``gen:MxN``: ``count`` generated maps; ``open:MxN``: open tours;
+``clustered:MxN``: clustered maps, 3 crowds), decodes the start once (``pipeline.solve``, one host
 thread, compiled apart), then runs each variant's ``refine.refine_within``
 on one host thread with what is left of each budget after the decoding
 (``S - decoding's core-s per map``, times the maps), its program compiled
@@ -43,11 +44,13 @@ def parse_variant(text: str) -> dict:
 
 def load(name: str, count: int):
     """The first ``count`` maps of test set ``name``, or for ``gen:MxN``, ``count`` maps
-    of ``generator.generate_batch`` with ``PRNGKey(0)`` (``open:MxN``: the same, open tours)."""
+    of ``generator.generate_batch`` with ``PRNGKey(0)`` (``open:MxN``: the same, open tours;
+    ``clustered:MxN``: ``clusters=3``)."""
     kind, _, size = name.partition(":")
-    if kind in ("gen", "open"):
+    if kind in ("gen", "open", "clustered"):
         m, n = (int(v) for v in size.split("x"))
-        return generator.generate_batch(jax.random.PRNGKey(0), m, n, count, return_to_start=kind == "gen")
+        return generator.generate_batch(jax.random.PRNGKey(0), m, n, count, return_to_start=kind != "open",
+                                        clusters=3 if kind == "clustered" else 0)
     return jax.tree.map(lambda x: x[:count], io.load_instances(f"data/test_{name}.npz"))
 
 

@@ -6,6 +6,7 @@ import os
 import subprocess
 import sys
 
+import jax
 import numpy as np
 import pytest
 
@@ -102,9 +103,21 @@ def test_generate_open_and_swath(tmp_path, capsys):
         assert not bool(f["return_to_start"]) and float(f["swath"]) == pytest.approx(0.02)
 
 
+def test_generate_clustered(tmp_path, capsys):
+    out = tmp_path / "clustered.npz"
+    code, stdout, _ = run(capsys, "generate", "--m", 2, "--n", 6, "--count", 2, "--seed", 0, "--out", out,
+                          "--clusters", 2)
+    assert code == 0 and "2 clusters" in stdout
+    expected = generator.generate_batch(jax.random.PRNGKey(0), 2, 6, 2, clusters=2)
+    with np.load(out) as f:
+        np.testing.assert_array_equal(f["centers"], np.asarray(expected.centers))
+
+
 @pytest.mark.parametrize(
     "argv,match",
     [
+        (["generate", "--m", "2", "--n", "3", "--count", "1", "--seed", "0", "--out", "x.npz", "--clusters", "-1"],
+         r"argument --clusters: expected a non-negative integer"),
         (["generate", "--m", "0", "--n", "3", "--count", "1", "--seed", "0", "--out", "x.npz"], r"argument --m: expected a positive integer, got 0"),
         (["generate", "--m", "2", "--n", "3", "--count", "1", "--seed", "0", "--out", "x.npz", "--swath", "-1"], r"argument --swath"),
         (["generate", "--m", "2", "--n", "3", "--count", "1", "--out", "x.npz"], r"required: --seed"),
@@ -329,7 +342,6 @@ def test_solve_help_leaves_out_the_removed_flags(capsys):
 
 
 def test_timed_compiles_then_times():
-    import jax
     import jax.numpy as jnp
 
     calls = []

@@ -198,6 +198,9 @@ def test_dense_maps_spread_over_the_square(dense_batch):
         dict(swath=float("nan")),
         dict(swath=float("inf")),
         dict(swath="wide"),
+        dict(clusters=-1),
+        dict(clusters=1.5),
+        dict(clusters="3"),
     ],
 )
 def test_bad_arguments_raise_value_error(kwargs):
@@ -205,6 +208,50 @@ def test_bad_arguments_raise_value_error(kwargs):
     args.update(kwargs)
     with pytest.raises(ValueError):
         generate_batch(jax.random.PRNGKey(0), **args)
+
+
+@pytest.fixture(scope="module")
+def clustered_batch() -> Instance:
+    return generate_batch(jax.random.PRNGKey(1), 8, 72, 32, clusters=3)
+
+
+def test_clustered_maps_keep_every_rule(clustered_batch):
+    agents, centers, half = (np.asarray(x) for x in (clustered_batch.agents, clustered_batch.centers,
+                                                     clustered_batch.half_sizes))
+    for b in range(half.shape[0]):
+        _check_instance(agents[b], centers[b], half[b])
+
+
+def test_clustered_areas_crowd_about_their_centres(clustered_batch, mid_batch):
+    """Squares lie near the drawn crowd centres (most within 3 spreads), far
+    nearer than on uniform maps of the same size, and agents stay uniform."""
+    keys = jax.random.split(jax.random.PRNGKey(1), 32)
+    crowds = np.asarray(jax.vmap(lambda k: generator.cluster_centres(k, 3))(keys))
+    assert np.all(crowds >= generator.CLUSTER_MARGIN) and np.all(crowds <= 1 - generator.CLUSTER_MARGIN)
+
+    def nearest_crowd(centers):
+        return np.min(np.linalg.norm(centers[:, :, None] - crowds[:, None], axis=-1), axis=-1)
+
+    clustered = nearest_crowd(np.asarray(clustered_batch.centers))
+    uniform = nearest_crowd(np.asarray(mid_batch.centers)[:32])
+    assert np.mean(clustered < 3 * generator.CLUSTER_SPREAD) > 0.9
+    assert np.mean(clustered) < 0.6 * np.mean(uniform)
+    # Every crowd gets a share of the squares (a third each, up to noise).
+    share = np.mean(np.argmin(np.linalg.norm(np.asarray(clustered_batch.centers)[:, :, None] - crowds[:, None],
+                                             axis=-1), axis=-1)[..., None] == np.arange(3), axis=(0, 1))
+    assert np.all(share > 0.2), share
+    assert 0.4 < float(np.mean(clustered_batch.agents)) < 0.6
+
+
+def test_clusters_zero_is_the_paper_distribution_and_clustered_is_pure(mid_batch):
+    key = jax.random.PRNGKey(1)
+    plain = generate_batch(key, 8, 72, 4, clusters=0)
+    np.testing.assert_array_equal(np.asarray(plain.centers), np.asarray(mid_batch.centers)[:4])
+    one = generate(jax.random.split(key, 4)[2], 8, 72, clusters=3)
+    batch = generate_batch(key, 8, 72, 4, clusters=3)
+    np.testing.assert_array_equal(np.asarray(one.centers), np.asarray(batch.centers)[2])
+    np.testing.assert_array_equal(np.asarray(one.agents), np.asarray(batch.agents)[2])
+    assert not np.array_equal(np.asarray(batch.centers), np.asarray(plain.centers))
 
 
 def test_generate_rejects_bad_sizes():
