@@ -9,6 +9,10 @@ Figures (all on the ``m8_n72`` test set's first maps unless said otherwise):
   the shipped model;
 - ``sample_shared``: 8 sampled solutions for each of 32 (8, 72) maps (the
   shipped recipe's training rollouts);
+- ``method_sample8``: ``armata solve --method sample:8`` on 32 (8, 72) maps
+  with the shipped model (``pipeline.solve``, optimal modes included), on one
+  host thread and on the default threads, also as a share of one
+  4096 x 4096 matmul's time;
 - ``greedy``: greedy decoding of ONE (8, 72) map with the paper-size model
   (d = 128, 3 layers, 8 heads, agents encoder, fresh parameters);
 - ``train``: one REINFORCE update of the shipped model's recipe
@@ -97,6 +101,21 @@ def bench_sample_shared(peak: float, repeats: int) -> None:
            f"{seconds / 256 * 1e3:.2f} ms / solution")
 
 
+def bench_method_sample8(peak: float, repeats: int) -> None:
+    from armata_jax import parallel, pipeline
+
+    model = inference.shipped()
+    maps = generator.make_test_set("m8_n72", 32)
+    enc, dec = model_flops(model.config, 8, 72)
+    matmul = 2.0 * 4096**3 / (peak * 1e9)
+    for threads in sorted({1, parallel.default_threads()}):
+        pipeline.solve("sample:8", maps, model=model, threads=threads, compile_apart=True)
+        seconds = min(pipeline.solve("sample:8", maps, model=model, threads=threads, compile_apart=True).wall
+                      for _ in range(max(1, repeats)))
+        report(f"method sample:8, shipped model, 32 x (8, 72), {threads} thread(s)", seconds,
+               32 * enc + 256 * dec, peak, f"{seconds / matmul:.3f} of the matmul's time")
+
+
 def bench_greedy(peak: float, repeats: int) -> None:
     config = ModelConfig()
     maps = generator.make_test_set("m8_n72", 1)
@@ -160,7 +179,8 @@ def bench_paper_train_no_agents(peak: float, repeats: int) -> None:
     _bench_train("paper_train_no_agents", peak, repeats)
 
 
-PARTS = {"sample": bench_sample, "sample_shared": bench_sample_shared, "greedy": bench_greedy, "train": bench_train, "paper_train": bench_paper_train,
+PARTS = {"sample": bench_sample, "sample_shared": bench_sample_shared, "method_sample8": bench_method_sample8,
+         "greedy": bench_greedy, "train": bench_train, "paper_train": bench_paper_train,
          "paper_train_no_agents": bench_paper_train_no_agents}
 
 
