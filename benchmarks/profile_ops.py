@@ -1,6 +1,10 @@
 """Where a jitted program's time goes on the CPU, by op class.
 
-    python benchmarks/profile_ops.py [--parts sample,train,greedy_paper,paper_train] [--top 0]
+    python benchmarks/profile_ops.py [--parts sample,sample8,augment8,train,greedy_paper,paper_train] [--top 0]
+
+``sample8``: the method ``sample:8``'s decoding (``strategies.best_of``) on 32
+(8, 72) maps with the shipped model; ``augment8``: ``augment:8``'s on 32
+(12, 120) maps.
 
 Runs the program once to compile and warm up, once under ``jax.profiler.trace``,
 then reads the trace back (``jax.profiler.ProfileData``): XLA's CPU runtime
@@ -204,6 +208,17 @@ def main() -> None:
             fn = jax.jit(lambda v, i, k: decoding.sample(v, config, i, k).cost)
             p = profile(fn, variables, maps, jax.random.PRNGKey(1))
             label = "sample, shipped model, 256 x (8, 72)"
+        elif part in ("sample8", "augment8"):
+            from armata_jax import inference, strategies
+
+            variables, config = inference.shipped()
+            set_name, knobs = ("m8_n72", dict(samples=8, temperature=0.5)) if part == "sample8" else (
+                "m12_n120", dict(augment=8))
+            maps = generator.make_test_set(set_name, 32)
+            fn = jax.jit(lambda v, i, k: strategies.best_of(v, config, i, k, **knobs)[1])
+            p = profile(fn, variables, maps, jax.random.PRNGKey(1))
+            label = {"sample8": "sample:8 (best_of), shipped model, 32 x 8 = 256 x (8, 72)",
+                     "augment8": "augment:8 (best_of), shipped model, 32 x 8 = 256 x (12, 120)"}[part]
         elif part == "greedy_paper":
             config = ModelConfig()
             maps = generator.make_test_set("m8_n72", 1)
