@@ -79,7 +79,7 @@ def bench_sample(peak: float, repeats: int) -> None:
     fn = jax.jit(lambda v, i, k: decoding.sample(v, config, i, k).cost)
     seconds = timed(fn, variables, maps, jax.random.PRNGKey(1), repeats=repeats).seconds
     enc, dec = model_flops(config, 8, 72)
-    report("sample, shipped model, 256 x (8, 72)", seconds, 256 * (enc + dec), peak,
+    report("sample, stage-2 model, 256 x (8, 72)", seconds, 256 * (enc + dec), peak,
            f"{seconds / 256 * 1e3:.2f} ms / solution")
 
 
@@ -97,7 +97,7 @@ def bench_sample_shared(peak: float, repeats: int) -> None:
             v, config, jax.tree_util.tree_map(lambda x: jnp.repeat(x, 8, axis=0), i), k).cost)
     seconds = timed(fn, variables, maps, key, repeats=repeats).seconds
     enc, dec = model_flops(config, 8, 72)
-    report("sample, shipped model, 32 x 8 = 256 x (8, 72)", seconds, 32 * enc + 256 * dec, peak,
+    report("sample, stage-2 model, 32 x 8 = 256 x (8, 72)", seconds, 32 * enc + 256 * dec, peak,
            f"{seconds / 256 * 1e3:.2f} ms / solution")
 
 

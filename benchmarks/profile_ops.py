@@ -207,7 +207,7 @@ def main() -> None:
             maps = generator.make_test_set("m8_n72", 256)
             fn = jax.jit(lambda v, i, k: decoding.sample(v, config, i, k).cost)
             p = profile(fn, variables, maps, jax.random.PRNGKey(1))
-            label = "sample, shipped model, 256 x (8, 72)"
+            label = "sample, stage-2 model, 256 x (8, 72)"
         elif part in ("sample8", "augment8"):
             from armata_jax import inference, strategies
 
