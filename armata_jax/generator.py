@@ -219,10 +219,6 @@ def _check_int(name: str, value, minimum: int = 1) -> int:
     return checks.int_at_least(name, value, minimum)
 
 
-def _check_clusters(clusters) -> int:
-    return checks.int_at_least("clusters", clusters, 0)
-
-
 def _check_swath(swath) -> float:
     try:
         value = float(swath)
@@ -244,7 +240,7 @@ def generate_with_status(
     """Like :func:`generate`, plus a () bool that is False if some item ran out of tries."""
     num_agents = _check_int("num_agents", num_agents)
     num_areas = _check_int("num_areas", num_areas)
-    clusters = _check_clusters(clusters)
+    clusters = _check_int("clusters", clusters, 0)
     centers, half_sizes, areas_ok = _place_areas(key, num_areas, clusters=clusters)
     agents, agents_ok = _place_agents(key, num_agents, centers, half_sizes)
     instance = Instance(
@@ -377,7 +373,7 @@ def generate_batch(
     num_areas = _check_int("num_areas", num_areas)
     count = _check_int("count", count)
     swath = _check_swath(swath)
-    clusters = _check_clusters(clusters)
+    clusters = _check_int("clusters", clusters, 0)
     keys = jax.random.split(key, count)
     return _batch_from_keys(keys, num_agents, num_areas, swath, bool(return_to_start), clusters)
 

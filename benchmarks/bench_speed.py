@@ -6,7 +6,7 @@ they are from this machine's matmul rate.
 Figures (all on the ``m8_n72`` test set's first maps unless said otherwise):
 
 - ``sample``: one sampled solution (eval mode) for each of 256 (8, 72) maps with
-  the shipped model;
+  the stage-2 model (a test fixture, shipped before the dynamic features);
 - ``sample_shared``: 8 sampled solutions for each of 32 (8, 72) maps (the
   shipped recipe's training rollouts);
 - ``method_sample8``: ``armata solve --method sample:8`` on 32 (8, 72) maps
