@@ -35,6 +35,7 @@ if _CACHE:
                       float(os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"]))
 
 from armata_jax import generator, problem
+from tests.crash_rerun import pytest_sessionfinish  # noqa: F401  (a hook: re-runs a test whose worker crashed)
 
 
 @pytest.fixture(scope="session")
