@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from armata_jax import generator, policies, problem, refine
-from armata_jax.refine import mode_dp, moves
+from armata_jax.refine import mode_dp, moves, ruin, search
 from tests.conftest import assert_valid_solution, take
 
 # Every batch here has 9 instances padded to (MAX_N, MAX_M) and route length 7,
@@ -445,6 +445,48 @@ def test_unique_pairs_hold_each_neighbour_pair_once(n, real, k):
     # Nearest ranks first: a pair's rank in x's list never falls below an earlier one's.
     ranks = [int(np.flatnonzero(near[a] == b)[0]) for a, b in zip(x[y >= 0], y[y >= 0])]
     assert ranks == sorted(ranks)
+
+
+def test_pairs_within_keep_the_inside_pairs_in_order():
+    centers = jax.random.uniform(jax.random.PRNGKey(4), (40, 2))
+    mask = jnp.ones(40, bool)
+    pairs = moves.unique_pairs(problem.nearest_areas(centers, mask, 8)[0], mask)
+    inside = np.asarray(jax.random.uniform(jax.random.PRNGKey(5), (40,)) < 0.5)
+    x, y = np.asarray(pairs.x), np.asarray(pairs.y)
+    wanted = [(a, b) for a, b in zip(x.tolist(), y.tolist()) if b >= 0 and inside[a] and inside[b]]
+    for size in (len(wanted) + 7, len(wanted) // 2):
+        got = moves.pairs_within(pairs, jnp.asarray(inside), size)
+        gx, gy = np.asarray(got.x), np.asarray(got.y)
+        assert gx.shape == (size,)
+        kept = wanted[:size]  # too few slots: the first ones, the nearest ranks
+        assert list(zip(gx[: len(kept)].tolist(), gy[: len(kept)].tolist())) == kept
+        assert np.all(gy[len(kept):] == -1)
+
+
+def test_a_kick_round_on_the_pairs_within_its_routes_is_the_round_on_all_pairs():
+    inst = generator.generate(jax.random.PRNGKey(9), 8, 60)
+    sol = policies.solve_batch(jax.tree.map(lambda a: a[None], inst), "nearest", jax.random.PRNGKey(0))
+    sol = jax.tree.map(lambda a: a[0], sol)
+    route_len = 8
+    x = search.search_inputs(inst, sol, route_len, 16, 8)
+    table = moves.move_table(route_len, 16)
+    focus, rows = ruin.ruin_recreate(inst, x.routes, x.lengths, x.centre_d, jax.random.PRNGKey(2), 4, 8)
+    sub = inst.replace(agents=inst.agents[focus], homes=inst.homes[focus], ready=inst.ready[focus],
+                       agent_mask=inst.agent_mask[focus])
+    real = np.arange(route_len)[None, :] < np.asarray(x.lengths[focus])[:, None]
+    inside = np.zeros(60, bool)
+    inside[np.asarray(rows)[real]] = True
+    size = 4 * route_len * 16
+    within = moves.pairs_within(x.near_pairs, jnp.asarray(inside), size)
+    assert int(jnp.sum(within.y >= 0)) < size  # nothing dropped
+    full, saved = search._search_round(x.geom, sub, rows, x.lengths[focus], x.centre_d, x.near_pairs, table, 16,
+                                       x.partner_pairs)
+    packed, saved_packed = search._search_round(
+        x.geom, sub, rows, x.lengths[focus], x.centre_d, within, table, 16,
+        moves.pairs_within(x.partner_pairs, jnp.asarray(inside), size // 2))
+    assert float(saved) > 0
+    np.testing.assert_array_equal(np.asarray(packed)[real], np.asarray(full)[real])
+    np.testing.assert_allclose(float(saved_packed), float(saved), rtol=1e-6)
 
 
 def test_unique_pairs_drop_the_farthest_ranks_when_full(monkeypatch):

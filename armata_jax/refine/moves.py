@@ -419,13 +419,10 @@ def exchanges(
     centre_d: jax.Array,
     near: jax.Array | Pairs,
     pool_size: int,
-    areas: jax.Array | None = None,
-    valid: jax.Array | None = None,
 ) -> Exchanges:
     """Every exchange of an area with one of its ``near`` (N, neighbours) areas (or of
     the pairs of a :class:`Pairs` list) on another route, priced exactly
-    (``centre_d``: (N, N) centre distances);
-    with ``areas`` and ``valid`` (X,), only those of the valid ``areas``."""
+    (``centre_d``: (N, N) centre distances)."""
     num_agents, route_len = routes.shape
     n = geom.scan.shape[0]
     real = jnp.arange(route_len)[None, :] < lengths[:, None]
@@ -444,7 +441,7 @@ def exchanges(
     ].set(jnp.broadcast_to(jnp.arange(pool_size, dtype=jnp.int32), pool.shape), mode="drop")
     ins = insertions(tabs, geom, pool)
 
-    x, y, ok, rx, ux, ry, uy = _partner_pairs(slot_of, route_len, near, areas, valid)
+    x, y, ok, rx, ux, ry, uy = _partner_pairs(slot_of, route_len, near)
     # A half whose area is not in the other route's pool may only swap in place.
     new_x, gx = exchange_costs(tabs, geom, ins, rx, ux, y, pool_slot[rx, y], lengths[rx])
     new_y, gy = exchange_costs(tabs, geom, ins, ry, uy, x, pool_slot[ry, x], lengths[ry])
@@ -497,32 +494,39 @@ def unique_pairs(near: jax.Array, area_mask: jax.Array) -> Pairs:
                  jnp.full((size,), -1, jnp.int32).at[slot].set(y, mode="drop"))
 
 
-def _partner_pairs(slot_of: jax.Array, route_len: int, near: jax.Array | Pairs, areas: jax.Array | None = None,
-                   valid: jax.Array | None = None):
+# A kick's descent keeps the pairs of a list that lie within its focus routes
+# in this share of ``focus * K * P`` slots (its routes' areas times their
+# partners): on the test sets and on (20, 400) and (30, 600) at most 55% of
+# them do when the focus is not the whole plan (40-50% on average), so it
+# rarely drops any; when it must, the farthest ranks go first.
+FOCUS_PAIR_SHARE = 0.6
+
+
+def pairs_within(pairs: Pairs, inside: jax.Array, size: int) -> Pairs:
+    """The pairs of ``pairs`` whose two areas are both ``inside`` ((N,) bool), in
+    their order, packed into ``size`` slots (any past ``size`` dropped; ``y = -1``
+    in slots that hold none)."""
+    keep = (pairs.y >= 0) & inside[pairs.x] & inside[jnp.maximum(pairs.y, 0)]
+    slot = jnp.where(keep, jnp.cumsum(keep.astype(jnp.int32)) - 1, size)
+    return Pairs(jnp.zeros((size,), jnp.int32).at[slot].set(pairs.x, mode="drop"),
+                 jnp.full((size,), -1, jnp.int32).at[slot].set(pairs.y, mode="drop"))
+
+
+def _partner_pairs(slot_of: jax.Array, route_len: int, near: jax.Array | Pairs):
     """Every area ``x`` with each of its ``near`` (N, P) partners ``y``, flattened,
     or the pairs of a :class:`Pairs` list: ``(x, y, ok, route_x, node_x, route_y,
     node_y)``; ``ok`` where both are on routes (padded areas never move, whoever
     their partners are) and the routes differ, the routes and nodes 0 and 1
-    elsewhere. ``areas`` (X,) and ``valid`` (X,) bool: only those areas ``x``
-    that are valid (None: all; not with a pair list)."""
+    elsewhere."""
     if isinstance(near, Pairs):
-        if areas is not None or valid is not None:
-            raise ValueError("a pair list takes no areas")
         x, y = near
         sx, sy = slot_of[x], jnp.where(y >= 0, slot_of[jnp.maximum(y, 0)], -1)
         y = jnp.maximum(y, 0)
     else:
-        if areas is None:
-            areas, rows = jnp.arange(near.shape[0], dtype=jnp.int32), near
-        else:
-            areas = areas.astype(jnp.int32)
-            rows = near[areas]
-        x = jnp.broadcast_to(areas[:, None], rows.shape).reshape(-1)
-        y = rows.reshape(-1)
+        x = jnp.broadcast_to(jnp.arange(near.shape[0], dtype=jnp.int32)[:, None], near.shape).reshape(-1)
+        y = near.reshape(-1)
         sx, sy = slot_of[x], slot_of[y]
     ok = (sx >= 0) & (sy >= 0) & (sx // route_len != sy // route_len)
-    if valid is not None:
-        ok = ok & jnp.repeat(valid, near.shape[1])
     sx, sy = jnp.where(ok, sx, 0), jnp.where(ok, sy, 0)
     return x, y, ok, sx // route_len, sx % route_len + 1, sy // route_len, sy % route_len + 1
 
@@ -577,16 +581,14 @@ class SegmentExchanges(NamedTuple):
 
 
 def segment_exchanges(tabs: RouteTables, routes: jax.Array, lengths: jax.Array, near: jax.Array | Pairs,
-                      areas: jax.Array | None = None, valid: jax.Array | None = None,
                       num_areas: int | None = None) -> SegmentExchanges:
     """Every exchange of equal segments of 2..MAX_SEGMENT areas between two
     routes whose first (or last) areas are ``near`` (N, partners) neighbours (or
     the pairs of a :class:`Pairs` list, with ``num_areas`` N), each segment in
-    either direction, priced exactly; with ``areas`` and ``valid`` (X,), only
-    segments anchored at those of the valid ``areas``."""
+    either direction, priced exactly."""
     route_len = routes.shape[1]
     n = near.shape[0] if num_areas is None else num_areas
-    x, _, ok, rx, ux, ry, uy = _partner_pairs(area_slots(routes, lengths, n), route_len, near, areas, valid)
+    x, _, ok, rx, ux, ry, uy = _partner_pairs(area_slots(routes, lengths, n), route_len, near)
     # Each neighbour pair anchors segments that start there and segments that end there.
     sizes = jnp.arange(2, MAX_SEGMENT + 1, dtype=jnp.int32)
     size = jnp.repeat(jnp.tile(sizes, 2), x.size)  # (2 anchors * sizes * pairs,)

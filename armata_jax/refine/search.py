@@ -26,6 +26,7 @@ same way (:func:`armata_jax.problem.ranking`).
 from __future__ import annotations
 
 import inspect
+import math
 import time
 import warnings
 from typing import NamedTuple
@@ -142,16 +143,12 @@ def _search_round(
     table: moves.MoveTable,
     pool_size: int,
     partners: jax.Array | moves.Pairs | None = None,
-    areas: jax.Array | None = None,
-    valid: jax.Array | None = None,
 ) -> tuple[jax.Array, jax.Array]:
     """One round: (new routes, > 0 iff any move was applied: under ``"sum"``
     the flight cost the moves save, under ``"makespan"`` how many there are).
     ``near`` (N, P) are each area's exchange partners and ``partners`` (N, P)
     anchor the segment exchanges (None: none), or either is a
-    :class:`~armata_jax.refine.moves.Pairs` list (each pair once); ``areas``
-    and ``valid`` (X,): only exchanges of those of the valid areas (None: all;
-    with arrays, not pair lists)."""
+    :class:`~armata_jax.refine.moves.Pairs` list (each pair once)."""
     num_agents, route_len = routes.shape
     tabs = jax.vmap(moves.route_tables, (None, 0, None, 0, 0, 0))(
         geom, inst.agents, inst.return_to_start, routes, lengths, inst.homes
@@ -159,10 +156,10 @@ def _search_round(
     costs = jax.vmap(lambda tab, length: moves.intra_costs(tab, table, length))(tabs, lengths)  # (M, C)
     best = jnp.argmin(costs, axis=-1)
     intra_gain = tabs.cost - jnp.take_along_axis(costs, best[:, None], -1)[:, 0]
-    ex = moves.exchanges(geom, tabs, routes, lengths, centre_d, near, pool_size, areas, valid)
+    ex = moves.exchanges(geom, tabs, routes, lengths, centre_d, near, pool_size)
     gains, r1, r2 = [intra_gain, ex.gain], [jnp.arange(num_agents), ex.route_x], [jnp.arange(num_agents), ex.route_y]
     if partners is not None:
-        seg = moves.segment_exchanges(tabs, routes, lengths, partners, areas, valid, geom.scan.shape[0])
+        seg = moves.segment_exchanges(tabs, routes, lengths, partners, geom.scan.shape[0])
         gains, r1, r2 = gains + [seg.gain], r1 + [seg.route_x], r2 + [seg.route_y]
 
     # All exchanges compete (no top-k), so the picked set does not depend on padded agents.
@@ -426,7 +423,8 @@ def _ruin_iterated(geom, inst, routes, lengths, centre_d, near, table, pool, rou
     the descent (at most ``rounds`` full rounds), then ``kicks`` times: ruin
     and recreate ``focus_size`` routes of the current orders and descend
     within those routes alone (at most ``kick_rounds`` rounds, each pricing
-    only their candidates). ``history`` 0: the current orders are the best
+    only their candidates: the pairs of ``near_pairs`` and ``partner_pairs``
+    within them, :func:`~armata_jax.refine.moves.pairs_within`). ``history`` 0: the current orders are the best
     so far, and a result is kept when the whole plan ranks better
     (:func:`_rank`). ``history`` L > 0, late acceptance: the result becomes
     the current orders when it ranks no worse than them, or better than the
@@ -456,8 +454,20 @@ def _ruin_iterated(geom, inst, routes, lengths, centre_d, near, table, pool, rou
         return inst.replace(agents=inst.agents[focus], homes=inst.homes[focus], ready=inst.ready[focus],
                             agent_mask=inst.agent_mask[focus])
 
-    def kick(current, k):  # (focus, their new orders)
-        return ruin.ruin_recreate(inst, current, lengths, centre_d, jax.random.fold_in(key, k), size, max_string)
+    def within(pairs, width, inside):  # the pairs a kick's descent can take (all, if it holds every route)
+        if pairs is None or size == num_agents:
+            return pairs
+        cap = min(pairs.x.shape[0], math.ceil(moves.FOCUS_PAIR_SHARE * size * route_len * width))
+        return moves.pairs_within(pairs, inside, cap)
+
+    def kick(current, k):  # (focus, their new orders, the pair lists of their descent)
+        focus, rows = ruin.ruin_recreate(inst, current, lengths, centre_d, jax.random.fold_in(key, k), size,
+                                         max_string)
+        real = jnp.arange(route_len)[None, :] < lengths[focus][:, None]
+        inside = jnp.zeros(inst.centers.shape[0], bool).at[jnp.where(real, rows, inst.centers.shape[0])].set(
+            True, mode="drop")
+        return (focus, rows, within(near_pairs, near.shape[1], inside),
+                within(partner_pairs, 0 if partners is None else partners.shape[1], inside))
 
     def merged(current, focus, rows):
         return current.at[focus].set(rows)
@@ -474,31 +484,30 @@ def _ruin_iterated(geom, inst, routes, lengths, centre_d, near, table, pool, rou
         return current, current_rank, best, best_rank, past
 
     def cond(state):
-        return (state[3] < kicks) & ~state[4]
+        return (state[5] < kicks) & ~state[6]
 
     def body(state):
-        walk, focus, rows, kick_no, _, done, clock = state
-        sub = part(focus)
+        walk, focus, rows, kick_near, kick_partners, kick_no, _, done, clock = state
         sub_len = lengths[focus]
-        real = jnp.arange(route_len)[None, :] < sub_len[:, None]
-        rows, saved = _search_round(geom, sub, rows, sub_len, centre_d, near, table, pool, partners,
-                                    rows.reshape(-1), real.reshape(-1))
+        rows, saved = _search_round(geom, part(focus), rows, sub_len, centre_d, kick_near, table, pool,
+                                    kick_partners)
         done = done + 1
         finished = (saved <= 0) | (done >= kick_rounds)
 
         def next_kick(args):
-            walk, focus, rows = args
-            walk = accepted(walk, merged(walk[0], focus, rows), kick_no)
+            walk = accepted(args[0], merged(args[0][0], args[1], args[2]), kick_no)
             return (walk,) + kick(walk[0], kick_no + 1)
 
-        walk, focus, rows = lax.cond(finished, next_kick, lambda args: args, (walk, focus, rows))
+        walk, focus, rows, kick_near, kick_partners = lax.cond(
+            finished, next_kick, lambda args: args, (walk, focus, rows, kick_near, kick_partners))
         late, clock = _count_round(deadline, clock)
-        return walk, focus, rows, kick_no + finished.astype(kick_no.dtype), late, jnp.where(finished, 0, done), clock
+        return (walk, focus, rows, kick_near, kick_partners, kick_no + finished.astype(kick_no.dtype), late,
+                jnp.where(finished, 0, done), clock)
 
     rank = _rank(geom, inst, routes, lengths)
     walk = (routes, rank, routes, rank, jnp.broadcast_to(rank, (max(history, 1),) + rank.shape))
     state = (walk,) + kick(routes, zero) + (zero, late, zero, clock)
-    walk, focus, rows, kick_no, _, _, _ = lax.while_loop(cond, body, state)
+    walk, focus, rows, _, _, kick_no, _, _, _ = lax.while_loop(cond, body, state)
     # A deadline may stop a descent midway, whose orders may beat the best so far.
     current, _, best, best_rank, _ = walk
     return _keep_better(geom, inst, lengths, merged(current, focus, rows), best, best_rank)[0], kick_no
@@ -546,7 +555,7 @@ def _refine_one(
     n = sol.area.shape[-1]
     pool = max(1, min(pool, n))
     table = moves.move_table(route_len, window)
-    # Whole-plan rounds price each neighbour pair once; a kick's rounds take the rows of its routes' areas.
+    # Every round prices each neighbour pair once; a kick's rounds only the pairs within its routes.
     if iterate and kick == "ruin":
         routes, made = _ruin_iterated(geom, inst, routes, lengths, centre_d, x.near, table, pool, rounds,
                                       kick_rounds, kicks, key, x.partners, deadline, focus, string, history,
