@@ -203,26 +203,36 @@ def _search_round(
     span = jnp.arange(moves.MAX_SEGMENT)
     slots = jnp.full((num_agents, moves.MAX_SEGMENT), route_len, jnp.int32)
     put = jnp.zeros((num_agents, moves.MAX_SEGMENT), routes.dtype)
+    # A move between two routes takes both, so at most M // 2 of a kind are
+    # taken: the applies read those alone, not every candidate.
+    most = max(1, num_agents // 2)
+
+    def taken(take):  # (most,) the taken candidates' indices, and which of the slots hold one
+        return (jnp.nonzero(take, size=most, fill_value=0)[0],
+                jnp.arange(most) < jnp.sum(take.astype(jnp.int32)))
+
+    i, held = taken(take_swap)
     for route, node, gap_in, area in ((ex.route_x, ex.node_x, ex.gap_x, ex.y),
                                       (ex.route_y, ex.node_y, ex.gap_y, ex.x)):
-        target = jnp.where(take_swap, route, num_agents)
+        target, node = jnp.where(held, route[i], num_agents), node[i]
         slots = slots.at[target, 0].set(node - 1, mode="drop")
-        put = put.at[target, 0].set(area, mode="drop")
+        put = put.at[target, 0].set(area[i], mode="drop")
         first, last = first.at[target].set(node, mode="drop"), last.at[target].set(node, mode="drop")
-        gap, reverse = gap.at[target].set(gap_in, mode="drop"), reverse.at[target].set(0, mode="drop")
+        gap, reverse = gap.at[target].set(gap_in[i], mode="drop"), reverse.at[target].set(0, mode="drop")
     if partners is not None:
-        take_seg = chosen[num_agents + ex.gain.size :]
+        i, held = taken(chosen[num_agents + ex.gain.size :])
+        size = seg.size[i]
+        within = span[None, :] < size[:, None]
         for route, node, donor, donor_node, backwards in (
             (seg.route_x, seg.node_x, seg.route_y, seg.node_y, seg.reversed_x),
             (seg.route_y, seg.node_y, seg.route_x, seg.node_x, seg.reversed_y),
         ):
-            target = jnp.where(take_seg, route, num_agents)
-            within = span[None, :] < seg.size[:, None]
-            k = jnp.where(backwards[:, None] == 1, seg.size[:, None] - 1 - span[None, :], span[None, :])
-            taken = routes[donor[:, None], jnp.clip(donor_node[:, None] - 1 + k, 0, route_len - 1)]
-            slots = slots.at[target].set(jnp.where(within, node[:, None] - 1 + span[None, :], route_len),
+            target = jnp.where(held, route[i], num_agents)
+            k = jnp.where(backwards[i][:, None] == 1, size[:, None] - 1 - span[None, :], span[None, :])
+            moved = routes[donor[i][:, None], jnp.clip(donor_node[i][:, None] - 1 + k, 0, route_len - 1)]
+            slots = slots.at[target].set(jnp.where(within, node[i][:, None] - 1 + span[None, :], route_len),
                                          mode="drop")
-            put = put.at[target].set(taken, mode="drop")
+            put = put.at[target].set(moved, mode="drop")
 
     def apply(row, slots, put, first, last, gap, reverse):
         return moves.moved_order(row.at[slots].set(put, mode="drop"), first, last, gap, reverse)
