@@ -447,6 +447,26 @@ def test_unique_pairs_hold_each_neighbour_pair_once(n, real, k):
     assert ranks == sorted(ranks)
 
 
+@pytest.mark.parametrize("seed", range(4))
+def test_the_picks_are_the_plain_greedy_over_every_candidate(seed):
+    rng = np.random.default_rng(seed)
+    m, c = 7, 300
+    r1, r2 = rng.integers(0, m, c), rng.integers(0, m, c)
+    # Coarse gains: many exact ties, within a pair and across pairs.
+    gain = rng.integers(-3, 12, c).astype(np.float32)
+    worth = (gain > 0) & (rng.random(c) < 0.9)
+    chosen = np.zeros(c, bool)
+    used = np.zeros(m, bool)
+    if seed % 2:  # a move already taken, as under "makespan"
+        chosen[5], used[[r1[5], r2[5]]] = True, True
+    got = np.asarray(search._greedy(*(jnp.asarray(a) for a in (gain, worth, r1, r2, chosen, used))))
+    want, taken = chosen.copy(), used.copy()
+    for i in sorted(range(c), key=lambda i: (-gain[i], i)):  # by decreasing gain, the first first
+        if worth[i] and not want[i] and not taken[r1[i]] and not taken[r2[i]]:
+            want[i], taken[r1[i]], taken[r2[i]] = True, True, True
+    np.testing.assert_array_equal(got, want)
+
+
 def test_pairs_within_keep_the_inside_pairs_in_order():
     centers = jax.random.uniform(jax.random.PRNGKey(4), (40, 2))
     mask = jnp.ones(40, bool)

@@ -54,18 +54,33 @@ def _greedy(gain: jax.Array, worth: jax.Array, r1: jax.Array, r2: jax.Array, cho
             used: jax.Array) -> jax.Array:
     """(C,) bool: ``chosen`` and, greedily by decreasing gain, the ``worth``
     moves (touching routes ``r1``, ``r2``) whose routes no move picked before
-    touches (``used``: (M,) the routes ``chosen`` touches)."""
+    touches (``used``: (M,) the routes ``chosen`` touches); of equal gains, the
+    first candidate first.
+
+    Once a move on a pair of routes is taken, both are used, so of each pair
+    (or single route) only its best candidate can be taken: the picks run
+    over the M x M pairs' best candidates, not over every candidate."""
+    num_agents, count = used.shape[0], gain.shape[0]
+    pair = jnp.minimum(r1, r2) * num_agents + jnp.maximum(r1, r2)
+    g = jnp.where(worth & ~chosen, gain, -jnp.inf)
+    best = jnp.full((num_agents * num_agents,), -jnp.inf, gain.dtype).at[pair].max(g)
+    index = jnp.arange(count, dtype=jnp.int32)
+    at_best = jnp.isfinite(g) & (g == best[pair])
+    first = jnp.full(best.shape, count, jnp.int32).at[pair].min(jnp.where(at_best, index, count))
+    p1, p2 = jnp.divmod(jnp.arange(best.shape[0], dtype=jnp.int32), num_agents)
 
     def pick(_, carry):
-        chosen, used = carry
-        free = worth & ~chosen & ~used[r1] & ~used[r2]
-        i = jnp.argmax(jnp.where(free, gain, -jnp.inf))
-        take = free[i]
-        used = used.at[r1[i]].set(used[r1[i]] | take).at[r2[i]].set(used[r2[i]] | take)
-        return chosen.at[i].set(chosen[i] | take), used
+        taken, used = carry
+        free = jnp.isfinite(best) & ~taken & ~used[p1] & ~used[p2]
+        top = jnp.max(jnp.where(free, best, -jnp.inf))
+        j = jnp.argmin(jnp.where(free & (best == top), first, count))
+        take = free[j]
+        used = used.at[p1[j]].set(used[p1[j]] | take).at[p2[j]].set(used[p2[j]] | take)
+        return taken.at[j].set(taken[j] | take), used
 
     # Each pick takes a route, so as many picks as routes exhaust them.
-    return lax.fori_loop(0, used.shape[0], pick, (chosen, used))[0]
+    taken = lax.fori_loop(0, num_agents, pick, (jnp.zeros(best.shape, bool), used))[0]
+    return chosen.at[jnp.where(taken, first, count)].set(True, mode="drop")
 
 
 def _tolerance(scale: jax.Array) -> jax.Array:
