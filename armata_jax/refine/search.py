@@ -449,13 +449,14 @@ def _ruin_iterated(geom, inst, routes, lengths, centre_d, near, table, pool, rou
     and recreate ``focus_size`` routes of the current orders and descend
     within those routes alone (at most ``kick_rounds`` rounds, each pricing
     only their candidates: the pairs of ``near_pairs`` and ``partner_pairs``
-    within them, :func:`~armata_jax.refine.moves.pairs_within`). ``history`` 0: the current orders are the best
-    so far, and a result is kept when the whole plan ranks better
-    (:func:`_rank`). ``history`` L > 0, late acceptance: the result becomes
+    within them, :func:`~armata_jax.refine.moves.pairs_within`). ``history``
+    0: the current orders are the best so far, and a result is kept when the
+    whole plan ranks better (:func:`_rank`). ``history`` L > 0, late acceptance: the result becomes
     the current orders when it ranks no worse than them, or better than the
     current orders did L kicks before; the best found is kept apart. The
     clock is read as in :func:`_iterated`. ``near_pairs`` and ``partner_pairs``
-    (:class:`~armata_jax.refine.moves.Pairs`) are the first descent's."""
+    (:class:`~armata_jax.refine.moves.Pairs`) are the first descent's, made
+    from ``near`` and ``partners`` (N, P), whose widths size the kicks' lists."""
     num_agents, route_len = routes.shape
     size = min(focus_size, num_agents)
 
