@@ -487,23 +487,27 @@ def test_a_kick_round_on_the_pairs_within_its_routes_is_the_round_on_all_pairs()
     inst = generator.generate(jax.random.PRNGKey(9), 8, 60)
     sol = policies.solve_batch(jax.tree.map(lambda a: a[None], inst), "nearest", jax.random.PRNGKey(0))
     sol = jax.tree.map(lambda a: a[0], sol)
-    route_len = 8
-    x = search.search_inputs(inst, sol, route_len, 16, 8)
+    route_len, size = 8, 4 * 8 * 16
     table = moves.move_table(route_len, 16)
-    focus, rows = ruin.ruin_recreate(inst, x.routes, x.lengths, x.centre_d, jax.random.PRNGKey(2), 4, 8)
-    sub = inst.replace(agents=inst.agents[focus], homes=inst.homes[focus], ready=inst.ready[focus],
-                       agent_mask=inst.agent_mask[focus])
-    real = np.arange(route_len)[None, :] < np.asarray(x.lengths[focus])[:, None]
-    inside = np.zeros(60, bool)
-    inside[np.asarray(rows)[real]] = True
-    size = 4 * route_len * 16
-    within = moves.pairs_within(x.near_pairs, jnp.asarray(inside), size)
-    assert int(jnp.sum(within.y >= 0)) < size  # nothing dropped
-    full, saved = search._search_round(x.geom, sub, rows, x.lengths[focus], x.centre_d, x.near_pairs, table, 16,
-                                       x.partner_pairs)
-    packed, saved_packed = search._search_round(
-        x.geom, sub, rows, x.lengths[focus], x.centre_d, within, table, 16,
-        moves.pairs_within(x.partner_pairs, jnp.asarray(inside), size // 2))
+
+    @functools.partial(jax.jit, compiler_options=search.SEARCH_COMPILER_OPTIONS)
+    def rounds(inst, sol):  # one kick's first round, on all pairs and on the pairs within its routes
+        x = search.search_inputs(inst, sol, route_len, 16, 8)
+        focus, rows = ruin.ruin_recreate(inst, x.routes, x.lengths, x.centre_d, jax.random.PRNGKey(2), 4, 8)
+        sub = inst.replace(agents=inst.agents[focus], homes=inst.homes[focus], ready=inst.ready[focus],
+                           agent_mask=inst.agent_mask[focus])
+        real = jnp.arange(route_len)[None, :] < x.lengths[focus][:, None]
+        inside = jnp.zeros(60, bool).at[jnp.where(real, rows, 60)].set(True, mode="drop")
+        within = moves.pairs_within(x.near_pairs, inside, size)
+        full = search._search_round(x.geom, sub, rows, x.lengths[focus], x.centre_d, x.near_pairs, table, 16,
+                                    x.partner_pairs)
+        packed = search._search_round(x.geom, sub, rows, x.lengths[focus], x.centre_d, within, table, 16,
+                                      moves.pairs_within(x.partner_pairs, inside, size // 2))
+        return real, jnp.sum(within.y >= 0), full, packed
+
+    real, held, (full, saved), (packed, saved_packed) = rounds(inst, sol)
+    real = np.asarray(real)
+    assert int(held) < size  # nothing dropped
     assert float(saved) > 0
     np.testing.assert_array_equal(np.asarray(packed)[real], np.asarray(full)[real])
     np.testing.assert_allclose(float(saved_packed), float(saved), rtol=1e-6)
