@@ -489,9 +489,7 @@ def _ruin_iterated(geom, inst, routes, lengths, centre_d, near, table, pool, rou
     def kick(current, k):  # (focus, their new orders, the pair lists of their descent)
         focus, rows = ruin.ruin_recreate(inst, current, lengths, centre_d, jax.random.fold_in(key, k), size,
                                          max_string)
-        real = jnp.arange(route_len)[None, :] < lengths[focus][:, None]
-        inside = jnp.zeros(inst.centers.shape[0], bool).at[jnp.where(real, rows, inst.centers.shape[0])].set(
-            True, mode="drop")
+        inside = moves.area_slots(rows, lengths[focus], inst.centers.shape[0]) >= 0
         return (focus, rows, within(near_pairs, near.shape[1], inside),
                 within(partner_pairs, 0 if partners is None else partners.shape[1], inside))
 
