@@ -29,19 +29,6 @@ OPTIONS = {"step_layers": STEP, "free_features": FREE}
 ADDED = ("step_encoder/", "network_1/free_embed")  # the parameters the options add
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _programs_kept_out_of_the_persistent_cache():
-    """No program of this file is written to the persistent compilation cache.
-    Three of the four worker crashes seen on clean clones came from this
-    file's programs, two of them segmentation faults inside jaxlib as it
-    serialised a program for the cache (docs/performance.md)."""
-    name = "jax_persistent_cache_min_compile_time_secs"
-    before = getattr(jax.config, name)
-    jax.config.update(name, float("inf"))
-    yield
-    jax.config.update(name, before)
-
-
 def with_active_options(variables):
     """``variables`` with the zero-initialised parameters the options add drawn
     at random, so that they change the decisions."""
