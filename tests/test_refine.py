@@ -497,7 +497,7 @@ def test_a_kick_round_on_the_pairs_within_its_routes_is_the_round_on_all_pairs()
         sub = inst.replace(agents=inst.agents[focus], homes=inst.homes[focus], ready=inst.ready[focus],
                            agent_mask=inst.agent_mask[focus])
         real = jnp.arange(route_len)[None, :] < x.lengths[focus][:, None]
-        inside = jnp.zeros(60, bool).at[jnp.where(real, rows, 60)].set(True, mode="drop")
+        inside = moves.area_slots(rows, x.lengths[focus], 60) >= 0
         within = moves.pairs_within(x.near_pairs, inside, size)
         full = search._search_round(x.geom, sub, rows, x.lengths[focus], x.centre_d, x.near_pairs, table, 16,
                                     x.partner_pairs)
