@@ -54,6 +54,17 @@ def load(name: str, count: int):
     return jax.tree.map(lambda x: x[:count], io.load_instances(f"data/test_{name}.npz"))
 
 
+def budgeted(insts, solution, decode: float, budget: float, route_len: int, **knobs):
+    """``refine.refine_within`` on one host thread with what is left of ``budget``
+    core-seconds per map after ``decode`` (the start's core-seconds per map):
+    ``(solution, kicks per map, core-seconds per map spent, decoding included)``."""
+    count = insts.half_sizes.shape[0]
+    began = time.perf_counter()
+    out, kicks = refine.refine_within(insts, solution, max(budget - decode, 0.0) * count, route_len=route_len,
+                                      threads=1, **knobs)
+    return out, kicks, (time.perf_counter() - began) / count + decode
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sets", default="m5_n40,m8_n72,m12_n120")
@@ -83,10 +94,7 @@ def main() -> None:
             for variant in variants:
                 knobs = parse_variant(variant)
                 refine.refine_within(insts, solved.solution, 0.0, route_len=route_len, threads=1, **knobs)
-                began = time.perf_counter()
-                out, kicks = refine.refine_within(insts, solved.solution, max(budget - decode, 0.0) * count,
-                                                  route_len=route_len, threads=1, **knobs)
-                spent = (time.perf_counter() - began) / count + decode
+                out, kicks, spent = budgeted(insts, solved.solution, decode, budget, route_len, **knobs)
                 total, span = jax.vmap(problem.evaluate)(insts, out)
                 cost = float(np.mean(total if args.objective == "sum" else span))
                 gap = "" if ref is None else f"{100 * (cost / ref - 1):7.2f}%"

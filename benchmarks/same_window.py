@@ -22,7 +22,6 @@ import argparse
 import multiprocessing as mp
 import os
 import sys
-import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -58,7 +57,7 @@ def main() -> None:
 
     import jax
     import numpy as np
-    from refine_ablation import load
+    from refine_ablation import budgeted, load
 
     from armata_jax import inference, pipeline, problem, refine
 
@@ -72,20 +71,17 @@ def main() -> None:
             return pipeline.solve("greedy", insts, model=model, threads=1, compile_apart=True)
 
         refine.refine_within(insts, greedy().solution, 0.0, route_len=route_len, threads=1)  # compile
-        queue = mp.get_context("spawn").Queue()
-        child = mp.get_context("spawn").Process(target=_pyvrp,
-                                                args=(name, count, args.pyvrp_seconds, pyvrp_core, queue))
+        spawn = mp.get_context("spawn")
+        queue = spawn.Queue()
+        child = spawn.Process(target=_pyvrp, args=(name, count, args.pyvrp_seconds, pyvrp_core, queue))
         child.start()
         if queue.get() != "ready":
             raise RuntimeError("the PyVRP process did not start")
         costs, kicks = [], []
         while child.is_alive() and queue.empty():
             solved = greedy()
-            decode = float(np.mean(solved.seconds))
-            began = time.perf_counter()
-            out, made = refine.refine_within(insts, solved.solution, max(args.budget - decode, 0.0) * count,
-                                             route_len=route_len, threads=1)
-            spent = (time.perf_counter() - began) / count + decode
+            out, made, spent = budgeted(insts, solved.solution, float(np.mean(solved.seconds)), args.budget,
+                                        route_len)
             costs.append(float(np.mean(jax.vmap(problem.evaluate)(insts, out)[0])))
             kicks.append(float(np.mean(made)))
             print(f"{name} pass {len(costs)}: mean cost {costs[-1]:.4f}, kicks {kicks[-1]:.1f}, "
